@@ -1,0 +1,7 @@
+"""Command-line interface (installed as `tracker_lite.cli`; the `tracker-lite` console script)."""
+from .app import main
+
+# Each module adds its commands to `main` when imported.
+from . import bench_cmd, play_cmd, rig_cmd, train_cmd, users_cmd  # noqa: F401,E402
+
+__all__ = ["main"]

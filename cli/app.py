@@ -1,0 +1,50 @@
+"""The click group every command hangs on; options shared by several commands live here."""
+from __future__ import annotations
+
+import functools
+import os
+from pathlib import Path
+
+import click
+
+from tracker_lite import __version__
+from tracker_lite.config import ConfigError, make_config, parse_set
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "show_default": True})
+@click.version_option(__version__, "--version", prog_name="tracker-lite")
+def main() -> None:
+    """tracker-lite: learn a tracking controller for a soft finger exoskeleton (Tracker, in NumPy).
+
+    \b
+    Examples:
+      tracker-lite train --preset debug          # a whole run on the simulator in seconds
+      tracker-lite play trajectories/slow.csv --controller pid
+      tracker-lite eval --suite manip --controller pid
+      tracker-lite bench
+    """
+
+
+def config_options(fn):
+    """--preset and --set key=value, turned into a Config passed as `cfg`."""
+    @click.option("--preset", default="default", help="Named config preset (join with '+', e.g. finger+debug).")
+    @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
+                  help="Override one config value, e.g. --set model.deter=64 (repeatable).")
+    @functools.wraps(fn)
+    def wrapper(*args, preset: str, sets: tuple[str, ...], **kwargs):
+        try:
+            cfg = make_config(preset, parse_set(sets))
+        except ConfigError as e:
+            raise click.BadParameter(str(e), param_hint="--preset/--set") from None
+        return fn(*args, cfg=cfg, **kwargs)
+    return wrapper
+
+
+def port_option(fn):
+    """--port PATH (or TRACKER_LITE_PORT): the rig's serial device; the simulator when absent."""
+    return click.option("--port", envvar="TRACKER_LITE_PORT", default=None, metavar="PATH",
+                        help="Serial device of the rig (or an emulator pty); simulator if not given.")(fn)
+
+
+def runs_root() -> Path:
+    return Path(os.environ.get("TRACKER_LITE_RUNS", "runs"))

@@ -1,0 +1,2 @@
+"""Commands: bench_cmd."""
+from .app import main  # noqa: F401

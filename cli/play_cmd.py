@@ -1,0 +1,2 @@
+"""Commands: play_cmd."""
+from .app import main  # noqa: F401

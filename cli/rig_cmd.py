@@ -1,0 +1,2 @@
+"""Commands: rig_cmd."""
+from .app import main  # noqa: F401

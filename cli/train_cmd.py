@@ -1,0 +1,2 @@
+"""Commands: train_cmd."""
+from .app import main  # noqa: F401

@@ -1,0 +1,2 @@
+"""Commands: users_cmd."""
+from .app import main  # noqa: F401

@@ -1,0 +1,254 @@
+"""The one typed configuration of tracker-lite, with the paper's values as defaults.
+
+Everything tunable lives here as frozen dataclasses. Presets are named sets of overrides;
+`--set section.key=value` overrides are parsed against the field types and unknown keys or
+wrong types are refused with a message that says what is wrong and how to fix it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+
+class ConfigError(ValueError):
+    """A config key, value or preset is invalid."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    preset: str = "manip"              # simulator preset: "manip" (2-link rig) or "finger" (human MCP)
+    participant: str = "nominal"       # nominal | p1 | p2 | p3 | random<N> (simulated person / rig)
+    reattach_seed: int = -1            # -1: no re-attachment perturbation; else its seed
+    control_period_s: float = 0.1      # paper: an action every 100 ms
+    episode_steps: int = 200           # steps per training episode (20 s)
+    p_limit_kpa: float = 300.0         # user's pressure limit per muscle (kPa gauge)
+    sensor_noise: bool = True          # sensor noise on (off only in some tests)
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    lookahead: int = 3                 # paper: l = 3 future steps of (angle, velocity) in tau_t
+    alpha: float = 40.0                # paper: angle-error scale (deg)
+    beta: float = 1000.0               # paper: weight divisor of the velocity-sign indicator
+    gamma: float = 50000.0             # paper: pressure scale, pressures in the wire unit 0.1 kPa
+    angle_min_deg: float = -25.0       # training-trajectory range (manip: -25..40, finger: 0..40)
+    angle_max_deg: float = 40.0
+    angle_scale_deg: float = 40.0      # observation normalisation: angle / 40 deg
+    velocity_scale_dps: float = 100.0  # observation normalisation of angular velocity
+    max_speed_dps: float = 400.0       # trajectories faster than this are refused
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    deter: int = 128                   # GRU state size
+    stoch_groups: int = 16             # discrete latent: groups x classes
+    stoch_classes: int = 16
+    hidden: int = 128                  # width of every MLP
+    layers: int = 2                    # depth of encoder / decoder / reward MLPs
+    kl_balance: float = 0.8            # DreamerV2 KL balancing
+    free_nats: float = 1.0             # applied after averaging
+    kl_scale: float = 1.0
+    unimix: float = 0.0                # uniform mixing of latent probabilities
+    lr: float = 4e-4                   # paper: world-model learning rate
+    eps: float = 1e-5
+    clip: float = 100.0                # global-norm gradient clip
+    weight_decay: float = 0.0
+
+
+@dataclass(frozen=True)
+class ActorCriticConfig:
+    horizon: int = 50                  # paper: imagined sequence length 50
+    discount: float = 0.99
+    lam: float = 0.95                  # lambda-return
+    actor_lr: float = 4e-4             # paper
+    critic_lr: float = 2e-4            # paper
+    eps: float = 1e-5
+    clip: float = 100.0
+    entropy: float = 1e-4
+    slow_critic_every: int = 100       # hard copy of the critic every N updates
+    start_states: int = 256            # random subset of posterior start states (0: all B*T)
+    hidden: int = 128
+    layers: int = 2
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    seed: int = 0
+    steps: int = 24000                 # environment steps (paper: 40 min at 10 Hz)
+    batch: int = 16
+    seq_len: int = 50
+    prefill_steps: int = 1000          # exploratory steps before learning starts
+    train_ratio: float = 0.2           # learner updates per environment step
+    eval_every: int = 2000             # env steps between evaluations on the suite
+    checkpoint_every: int = 2000
+    keep_checkpoints: int = 3
+    replay_capacity: int = 1_000_000   # steps
+    chunk_len: int = 100               # replay files hold at most this many steps
+    snapshot_every_s: float = 5.0      # learner publishes a policy snapshot this often
+
+
+@dataclass(frozen=True)
+class Config:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    task: TaskConfig = field(default_factory=TaskConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    ac: ActorCriticConfig = field(default_factory=ActorCriticConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    preset: str = "default"
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "finger": {
+        "env.preset": "finger", "env.participant": "p1",
+        "task.angle_min_deg": 0.0, "task.angle_max_deg": 40.0, "train.steps": 36000,
+    },
+    "finetune": {"train.steps": 9000, "train.prefill_steps": 0},
+    "debug": {
+        "model.deter": 16, "model.stoch_groups": 4, "model.stoch_classes": 4,
+        "model.hidden": 16, "model.layers": 1, "ac.hidden": 16, "ac.layers": 1,
+        "ac.horizon": 8, "ac.start_states": 32, "train.steps": 600, "train.batch": 4,
+        "train.seq_len": 16, "train.prefill_steps": 200, "train.train_ratio": 0.1,
+        "train.eval_every": 300, "train.checkpoint_every": 300, "env.episode_steps": 100,
+    },
+}
+
+
+def _section_types(section_cls: type) -> dict[str, type]:
+    return typing.get_type_hints(section_cls)
+
+
+def _coerce(key: str, raw: Any, typ: type) -> Any:
+    """Convert `raw` (a string from the CLI or a JSON value) to `typ`, or raise ConfigError."""
+    if isinstance(raw, str):
+        text = raw.strip()
+        try:
+            if typ is bool:
+                low = text.lower()
+                if low in ("1", "true", "yes", "on"):
+                    return True
+                if low in ("0", "false", "no", "off"):
+                    return False
+                raise ValueError
+            if typ is int:
+                return int(text)
+            if typ is float:
+                val = float(text)
+                if val != val or val in (float("inf"), float("-inf")):
+                    raise ValueError
+                return val
+            if typ is str:
+                return text
+        except ValueError:
+            raise ConfigError(f"{key}={raw!r}: expected a value of type {typ.__name__}") from None
+    if typ is float and isinstance(raw, int) and not isinstance(raw, bool):
+        return float(raw)
+    if typ is bool and not isinstance(raw, bool):
+        raise ConfigError(f"{key}={raw!r}: expected true or false")
+    if not isinstance(raw, typ) or (typ is int and isinstance(raw, bool)):
+        raise ConfigError(f"{key}={raw!r}: expected a value of type {typ.__name__}")
+    return raw
+
+
+def with_overrides(cfg: Config, overrides: Mapping[str, Any]) -> Config:
+    """Return `cfg` with dotted overrides (`"model.deter": "64"`) applied and type-checked."""
+    sections = {f.name: f for f in dataclasses.fields(Config) if f.name != "preset"}
+    changes: dict[str, dict[str, Any]] = {}
+    for key, raw in overrides.items():
+        if "." not in key:
+            raise ConfigError(f"unknown config key {key!r}: use section.key, sections are {sorted(sections)}")
+        sec, name = key.split(".", 1)
+        if sec not in sections:
+            raise ConfigError(f"unknown config section {sec!r} in {key!r}: sections are {sorted(sections)}")
+        types = _section_types(type(getattr(cfg, sec)))
+        if name not in types:
+            raise ConfigError(f"unknown config key {key!r}: {sec} has {', '.join(sorted(types))}")
+        changes.setdefault(sec, {})[name] = _coerce(key, raw, types[name])
+    new = {sec: dataclasses.replace(getattr(cfg, sec), **kv) for sec, kv in changes.items()}
+    out = dataclasses.replace(cfg, **new)
+    validate(out)
+    return out
+
+
+def parse_set(items: typing.Iterable[str]) -> dict[str, str]:
+    """Parse `key=value` strings from `--set` options."""
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value, for example --set model.deter=64")
+        k, v = item.split("=", 1)
+        out[k.strip()] = v
+    return out
+
+
+def make_config(preset: str = "default", overrides: Mapping[str, Any] | None = None) -> Config:
+    """Build the config of a named preset (names may be joined: 'finger+debug'), then overrides."""
+    cfg = Config()
+    names = [p for p in preset.split("+") if p]
+    merged: dict[str, Any] = {}
+    for name in names:
+        if name not in PRESETS:
+            raise ConfigError(f"unknown preset {name!r}: choose from {', '.join(sorted(PRESETS))}")
+        merged.update(PRESETS[name])
+    cfg = with_overrides(cfg, merged)
+    cfg = dataclasses.replace(cfg, preset=preset)
+    return with_overrides(cfg, overrides or {})
+
+
+def validate(cfg: Config) -> None:
+    """Check values that types alone cannot; raise ConfigError naming the key."""
+    checks = [
+        ("env.preset", cfg.env.preset in ("manip", "finger"), "must be 'manip' or 'finger'"),
+        ("env.control_period_s", cfg.env.control_period_s > 0, "must be > 0"),
+        ("env.episode_steps", cfg.env.episode_steps >= 2, "must be >= 2"),
+        ("env.p_limit_kpa", 0 < cfg.env.p_limit_kpa <= 500, "must be in (0, 500] kPa"),
+        ("task.lookahead", cfg.task.lookahead >= 1, "must be >= 1"),
+        ("task.angle_max_deg", cfg.task.angle_max_deg > cfg.task.angle_min_deg, "must exceed task.angle_min_deg"),
+        ("model.deter", cfg.model.deter >= 1, "must be >= 1"),
+        ("model.kl_balance", 0 <= cfg.model.kl_balance <= 1, "must be in [0, 1]"),
+        ("ac.horizon", cfg.ac.horizon >= 1, "must be >= 1"),
+        ("ac.lam", 0 <= cfg.ac.lam <= 1, "must be in [0, 1]"),
+        ("ac.discount", 0 < cfg.ac.discount <= 1, "must be in (0, 1]"),
+        ("train.batch", cfg.train.batch >= 1, "must be >= 1"),
+        ("train.seq_len", cfg.train.seq_len >= 2, "must be >= 2"),
+        ("train.train_ratio", cfg.train.train_ratio >= 0, "must be >= 0"),
+        ("train.chunk_len", cfg.train.chunk_len >= cfg.train.seq_len, "must be >= train.seq_len"),
+    ]
+    for key, ok, why in checks:
+        if not ok:
+            raise ConfigError(f"{key}: {why}")
+
+
+def to_dict(cfg: Config) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(d: Mapping[str, Any]) -> Config:
+    """Rebuild a Config from `to_dict` output (e.g. a run's config.json), type-checked."""
+    flat = {}
+    for sec, kv in d.items():
+        if sec == "preset":
+            continue
+        if not isinstance(kv, Mapping):
+            raise ConfigError(f"config section {sec!r} must be a mapping")
+        for k, v in kv.items():
+            flat[f"{sec}.{k}"] = v
+    cfg = with_overrides(Config(), flat)
+    return dataclasses.replace(cfg, preset=str(d.get("preset", "default")))
+
+
+def save_config(cfg: Config, run_dir: Path) -> Path:
+    from .files import atomic_write_json
+    return atomic_write_json(Path(run_dir) / "config.json", to_dict(cfg))
+
+
+def load_config(path: Path) -> Config:
+    try:
+        d = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        raise ConfigError(f"{path}: cannot read config ({e})") from e
+    return from_dict(d)
