@@ -1,0 +1,153 @@
+"""Dense, ELU, LayerNorm and MLP with hand-written backward passes (DESIGN.md section 3).
+
+Contract: `y, cache = *_forward(params, x)` and `dx, grads = *_backward(params, cache, dy)`,
+`grads` keyed exactly like `params`. No state lives between calls. Inputs may have any
+leading dims `(..., n)`; kernels work on 2-D views `(N, n)` so one `np.matmul` does the work.
+The dtype follows the inputs: float32 parameters and inputs in the hot path, float64 in
+gradient checks.
+
+Caches hold references (not copies) to inputs and outputs: do not modify an array in place
+between a forward call and its backward call.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# --------------------------------------------------------------------------- dense
+
+
+def dense_init(rng: np.random.Generator, n_in: int, n_out: int, scale: float = 1.0) -> dict:
+    """Glorot-uniform weights (n_in, n_out) times `scale`, zero bias (n_out,), float32."""
+    if n_in < 1 or n_out < 1:
+        raise ValueError(f"dense_init: n_in={n_in}, n_out={n_out}; both must be >= 1")
+    limit = scale * np.sqrt(6.0 / (n_in + n_out))
+    w = rng.uniform(-limit, limit, size=(n_in, n_out)).astype(np.float32)
+    return {"w": w, "b": np.zeros(n_out, np.float32)}
+
+
+def dense_forward(p: dict, x: np.ndarray) -> tuple[np.ndarray, tuple]:
+    """y = x @ w + b over the last axis; x (..., n_in) -> y (..., n_out)."""
+    w, b = p["w"], p["b"]
+    n_in, n_out = w.shape
+    if x.shape[-1] != n_in:
+        raise ValueError(f"dense_forward: x has last dim {x.shape[-1]}, weights expect {n_in} (x {x.shape}, w {w.shape})")
+    lead = x.shape[:-1]
+    x2 = x.reshape(-1, n_in)                      # (N, n_in), a view when x is contiguous
+    y2 = np.matmul(x2, w)                         # (N, n_out)
+    y2 += b
+    return y2.reshape(*lead, n_out), (x2, lead)
+
+
+def dense_backward(p: dict, cache: tuple, dy: np.ndarray, need_dx: bool = True) -> tuple[np.ndarray | None, dict]:
+    """dx = dy @ w.T, dw = x.T @ dy, db = sum(dy); `need_dx=False` skips dx (input is data)."""
+    x2, lead = cache
+    w = p["w"]
+    dy2 = dy.reshape(-1, w.shape[1])              # (N, n_out)
+    grads = {"w": np.matmul(x2.T, dy2), "b": dy2.sum(axis=0)}
+    if not need_dx:
+        return None, grads
+    dx = np.matmul(dy2, w.T)                      # (N, n_in): back through the weights
+    return dx.reshape(*lead, w.shape[0]), grads
+
+
+# --------------------------------------------------------------------------- ELU
+
+
+def elu_forward(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ELU(x) = x if x > 0 else exp(x) - 1; the cache is y itself."""
+    y = np.expm1(np.minimum(x, 0))                # exp(x)-1 on the negative side, 0 elsewhere
+    y += np.maximum(x, 0)                         # x on the positive side
+    return y, y
+
+
+def elu_backward(cache: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """ELU'(x) = 1 if x > 0 else y + 1, i.e. min(y, 0) + 1 (y > 0 exactly when x > 0)."""
+    d = np.minimum(cache, 0)
+    d += 1
+    d *= dy
+    return d
+
+
+# --------------------------------------------------------------------------- LayerNorm
+
+
+def layernorm_init(n: int) -> dict:
+    """Gain g = 1 and offset b = 0 over the last axis of size n, float32."""
+    return {"g": np.ones(n, np.float32), "b": np.zeros(n, np.float32)}
+
+
+def layernorm_forward(p: dict, x: np.ndarray, eps: float = 1e-3) -> tuple[np.ndarray, tuple]:
+    """y = g * (x - mean) / sqrt(var + eps) + b over the last axis (population variance)."""
+    n = p["g"].shape[0]
+    if x.shape[-1] != n:
+        raise ValueError(f"layernorm_forward: x has last dim {x.shape[-1]}, params expect {n}")
+    xc = x - x.mean(axis=-1, keepdims=True)       # (..., n)
+    var = np.einsum("...i,...i->...", xc, xc)[..., None] / n
+    s = 1.0 / np.sqrt(var + eps)                  # (..., 1) inverse std
+    xhat = xc
+    xhat *= s                                     # reuse the centred buffer
+    y = xhat * p["g"]
+    y += p["b"]
+    return y, (xhat, s)
+
+
+def layernorm_backward(p: dict, cache: tuple, dy: np.ndarray) -> tuple[np.ndarray, dict]:
+    """dx = s * (dxhat - mean(dxhat) - xhat * mean(dxhat * xhat)), dxhat = g * dy."""
+    xhat, s = cache
+    n = xhat.shape[-1]
+    dy2 = dy.reshape(-1, n)
+    xh2 = xhat.reshape(-1, n)
+    grads = {"g": np.einsum("ij,ij->j", dy2, xh2), "b": dy2.sum(axis=0)}
+    dxhat = dy * p["g"]                           # back through the gain
+    m1 = dxhat.mean(axis=-1, keepdims=True)
+    m2 = np.einsum("...i,...i->...", dxhat, xhat)[..., None] / n
+    dx = dxhat
+    dx -= m1                                      # back through the mean subtraction
+    dx -= xhat * m2                               # back through the variance
+    dx *= s
+    return dx, grads
+
+
+# --------------------------------------------------------------------------- MLP
+
+
+def mlp_init(rng: np.random.Generator, n_in: int, hidden: int, layers: int, n_out: int,
+             out_scale: float = 1.0) -> dict:
+    """`layers` x [Dense(hidden) -> ELU] then a linear Dense(n_out) under key "out"."""
+    if layers < 0:
+        raise ValueError(f"mlp_init: layers={layers} must be >= 0")
+    p, n = {}, n_in
+    for i in range(layers):
+        p[f"l{i}"] = dense_init(rng, n, hidden)
+        n = hidden
+    p["out"] = dense_init(rng, n, n_out, scale=out_scale)
+    return p
+
+
+def _mlp_depth(p: dict) -> int:
+    return len(p) - 1
+
+
+def mlp_forward(p: dict, x: np.ndarray) -> tuple[np.ndarray, list]:
+    """x (..., n_in) -> y (..., n_out) through the hidden Dense+ELU layers and the output layer."""
+    caches = []
+    h = x
+    for i in range(_mlp_depth(p)):
+        h, cd = dense_forward(p[f"l{i}"], h)
+        h, ce = elu_forward(h)
+        caches.append((cd, ce))
+    y, cd = dense_forward(p["out"], h)
+    caches.append(cd)
+    return y, caches
+
+
+def mlp_backward(p: dict, cache: list, dy: np.ndarray, need_dx: bool = True) -> tuple[np.ndarray | None, dict]:
+    """Back through output layer, then each ELU and Dense in reverse; grads keyed like p."""
+    L = _mlp_depth(p)
+    grads = {}
+    dh, grads["out"] = dense_backward(p["out"], cache[L], dy, need_dx=need_dx or L > 0)
+    for i in range(L - 1, -1, -1):
+        cd, ce = cache[i]
+        dh = elu_backward(ce, dh)
+        dh, grads[f"l{i}"] = dense_backward(p[f"l{i}"], cd, dh, need_dx=need_dx or i > 0)
+    return dh, {k: grads[k] for k in p}           # same key order as params
