@@ -1,0 +1,155 @@
+"""DreamerV2's layer-normalised GRU cell and its backward pass, one step and over a sequence.
+
+Equations (dreamerv2.md section 1.3), x (B, n_in), h (B, S):
+    q = [x ; h] @ W + b                      (B, 3S)   one dense layer, input first, state second
+    p = LayerNorm(q)                         (B, 3S)   over all 3S jointly, eps 1e-3
+    p_r, p_c, p_u = split(p, 3)              (B, S) each, in this order
+    r = sigmoid(p_r); c = tanh(r * p_c); u = sigmoid(p_u - 1)
+    h' = u * c + (1 - u) * h
+The -1 update bias makes u ~ sigmoid(-1) ~ 0.27 at init, so the state is mostly copied.
+Backward (section 9): g_c = u g; g_u = (c - h) g; g_h(direct) = (1 - u) g; g_pu = g_u u (1-u);
+g_a = g_c (1 - c^2); g_pc = g_a r; g_pr = g_a p_c r (1 - r); then LayerNorm and dense backward.
+
+The sequence helper projects all inputs at once (x @ W_x for every step in one matmul) and, in
+the backward pass, forms dW and dx with one matmul each; only h @ W_h runs per step.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .layers import dense_forward, dense_backward, dense_init, layernorm_init, layernorm_forward, layernorm_backward
+
+LN_EPS = 1e-3
+UPDATE_BIAS = -1.0
+
+
+def sigmoid(x: np.ndarray) -> np.ndarray:
+    """Overflow-free logistic function, 0.5 * (1 + tanh(x / 2))."""
+    y = np.tanh(x * 0.5)
+    y += 1.0
+    y *= 0.5
+    return y
+
+
+def gru_init(rng: np.random.Generator, n_in: int, size: int) -> dict:
+    """Dense [x; h] -> 3*size (Glorot, zero bias) and a LayerNorm over 3*size, float32."""
+    return {"dense": dense_init(rng, n_in + size, 3 * size), "ln": layernorm_init(3 * size)}
+
+
+def _check(p: dict, x: np.ndarray, h: np.ndarray, where: str) -> tuple[int, int]:
+    n_all, s3 = p["dense"]["w"].shape
+    S = s3 // 3
+    n_in = n_all - S
+    if h.shape[-1] != S or x.shape[-1] != n_in or x.shape[0] != h.shape[0]:
+        raise ValueError(f"{where}: x {x.shape} and h {h.shape} do not fit the cell (n_in={n_in}, size={S}); "
+                         f"expected x (B, [T,] {n_in}) and h (B, {S})")
+    return n_in, S
+
+
+def _cell_forward(p: dict, q: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, tuple]:
+    """From gate pre-activations q (B, 3S) and the old state h (B, S) to h' (B, S)."""
+    S = h.shape[-1]
+    pn, cl = layernorm_forward(p["ln"], q, LN_EPS)
+    r = sigmoid(pn[:, :S])
+    pc = pn[:, S:2 * S]
+    c = np.tanh(r * pc)
+    u = sigmoid(pn[:, 2 * S:] + UPDATE_BIAS)
+    h_new = c - h
+    h_new *= u
+    h_new += h                                    # h + u (c - h) = u c + (1 - u) h
+    return h_new, (cl, r, pc, c, u, h)
+
+
+def _cell_backward(p: dict, cache: tuple, dh_new: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Returns dq (B, 3S), the direct part of dh (B, S) and the LayerNorm grads."""
+    cl, r, pc, c, u, h = cache
+    B, S = h.shape
+    dc = u * dh_new                               # through u * c
+    dpre = np.empty((B, 3 * S), dtype=np.result_type(dh_new, c))
+    du = (c - h) * dh_new                         # through u * (c - h)
+    du *= u * (1 - u)                             # through sigmoid(p_u - 1)
+    dpre[:, 2 * S:] = du
+    da = dc * (1 - c * c)                         # through tanh
+    dpre[:, S:2 * S] = da * r                     # through r * p_c, to p_c
+    da *= pc
+    da *= r * (1 - r)                             # to p_r, through sigmoid
+    dpre[:, :S] = da
+    dq, gln = layernorm_backward(p["ln"], cl, dpre)
+    dh_direct = dh_new - dc                       # (1 - u) * dh'
+    return dq, dh_direct, gln
+
+
+def gru_forward(p: dict, x: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, tuple]:
+    """One step: x (B, n_in), h (B, S) -> h_new (B, S)."""
+    n_in, _ = _check(p, x, h, "gru_forward")
+    xh = np.concatenate([x, h], axis=1)           # (B, n_in + S)
+    q, cd = dense_forward(p["dense"], xh)         # (B, 3S)
+    h_new, cc = _cell_forward(p, q, h)
+    return h_new, (cd, cc, n_in)
+
+
+def gru_backward(p: dict, cache: tuple, dh_new: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+    """One step back: dh_new (B, S) -> dx (B, n_in), dh (B, S), grads keyed like p."""
+    cd, cc, n_in = cache
+    dq, dh, gln = _cell_backward(p, cc, dh_new)
+    dxh, gd = dense_backward(p["dense"], cd, dq)  # (B, n_in + S)
+    dh += dxh[:, n_in:]                           # through W_h
+    return dxh[:, :n_in], dh, {"dense": gd, "ln": gln}
+
+
+def gru_sequence_forward(p: dict, xs: np.ndarray, h0: np.ndarray) -> tuple[np.ndarray, tuple]:
+    """Run the cell over T steps: xs (B, T, n_in), h0 (B, S) -> hs (B, T, S), hs[:, t] = h_{t+1}."""
+    if xs.ndim != 3:
+        raise ValueError(f"gru_sequence_forward: xs must be (B, T, n_in), got {xs.shape}")
+    n_in, S = _check(p, xs, h0, "gru_sequence_forward")
+    B, T, _ = xs.shape
+    w, b = p["dense"]["w"], p["dense"]["b"]
+    wx, wh = w[:n_in], w[n_in:]
+    xs_tm = np.ascontiguousarray(xs.transpose(1, 0, 2)).reshape(T * B, n_in)   # (T*B, n_in)
+    xproj = np.matmul(xs_tm, wx).reshape(T, B, 3 * S)                          # (T, B, 3S)
+    xproj += b
+    dtype = np.result_type(xproj, h0)
+    hs_tm = np.empty((T + 1, B, S), dtype)        # hs_tm[t] = h_t, hs_tm[0] = h0
+    hs_tm[0] = h0
+    q = np.empty((B, 3 * S), dtype)
+    caches = []
+    for t in range(T):
+        np.matmul(hs_tm[t], wh, out=q)
+        q += xproj[t]
+        h_new, cc = _cell_forward(p, q, hs_tm[t])
+        hs_tm[t + 1] = h_new
+        caches.append(cc)
+    hs = np.ascontiguousarray(hs_tm[1:].transpose(1, 0, 2))                    # (B, T, S)
+    return hs, (caches, xs_tm, hs_tm, n_in)
+
+
+def gru_sequence_backward(p: dict, cache: tuple, dhs: np.ndarray, dh_last: np.ndarray | None = None
+                          ) -> tuple[np.ndarray, np.ndarray, dict]:
+    """BPTT: dhs (B, T, S) [+ dh_last (B, S) into the final state] -> dxs (B, T, n_in), dh0 (B, S), grads."""
+    caches, xs_tm, hs_tm, n_in = cache
+    T1, B, S = hs_tm.shape
+    T = T1 - 1
+    if dhs.shape != (B, T, S):
+        raise ValueError(f"gru_sequence_backward: dhs has shape {dhs.shape}, expected {(B, T, S)}")
+    w = p["dense"]["w"]
+    wx, wh = w[:n_in], w[n_in:]
+    dtype = np.result_type(dhs, hs_tm)
+    dq_all = np.empty((T, B, 3 * S), dtype)
+    dg = np.zeros(3 * S, dtype)
+    dbeta = np.zeros(3 * S, dtype)
+    dh = np.zeros((B, S), dtype) if dh_last is None else np.array(dh_last, dtype)
+    for t in range(T - 1, -1, -1):
+        dh += dhs[:, t]
+        dq, dh_direct, gln = _cell_backward(p, caches[t], dh)
+        dq_all[t] = dq
+        dg += gln["g"]
+        dbeta += gln["b"]
+        dh = np.matmul(dq, wh.T)                  # through W_h to h_t
+        dh += dh_direct
+    dq2 = dq_all.reshape(T * B, 3 * S)
+    dw = np.empty_like(w, dtype=dtype)
+    np.matmul(xs_tm.T, dq2, out=dw[:n_in])
+    np.matmul(hs_tm[:-1].reshape(T * B, S).T, dq2, out=dw[n_in:])
+    dxs = np.matmul(dq2, wx.T).reshape(T, B, n_in).transpose(1, 0, 2)
+    grads = {"dense": {"w": dw, "b": dq2.sum(axis=0)}, "ln": {"g": dg, "b": dbeta}}
+    return np.ascontiguousarray(dxs), dh, grads
