@@ -1,0 +1,44 @@
+"""Evaluation suites: the shipped trajectory files of the paper's two experiments."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from .trajectory import Trajectory, load_csv
+
+SUITES = {
+    "manip": ("manip/*.csv", "manip"),                    # experiment I: ten files, two-link manipulator
+    "finger": (("slow.csv", "faster.csv", "fast.csv", "step.csv"), "finger"),   # experiment II
+}
+SUITE_PRESET = {"manip": "manip", "finger": "finger"}     # the config preset each suite is run with
+
+
+def trajectories_dir() -> Path:
+    """The repository's `trajectories/` folder: $TRACKER_LITE_TRAJECTORIES, beside the package, or in cwd."""
+    env = os.environ.get("TRACKER_LITE_TRAJECTORIES")
+    candidates = [Path(env)] if env else []
+    candidates += [Path(__file__).resolve().parents[2] / "trajectories", Path.cwd() / "trajectories"]
+    for c in candidates:
+        if (c / "manip").is_dir():
+            return c
+    raise FileNotFoundError("cannot find the trajectories/ folder (looked in: "
+                            + ", ".join(str(c) for c in candidates)
+                            + "); run from the repository or set TRACKER_LITE_TRAJECTORIES")
+
+
+def suite_files(name: str) -> list[Path]:
+    """The CSV files of suite `name`, in table order."""
+    if name not in SUITES:
+        raise ValueError(f"unknown suite {name!r}: choose from {', '.join(SUITES)}")
+    root = trajectories_dir()
+    spec = SUITES[name][0]
+    files = sorted(root.glob(spec)) if isinstance(spec, str) else [root / f for f in spec]
+    missing = [str(f) for f in files if not f.is_file()]
+    if not files or missing:
+        raise FileNotFoundError(f"suite {name!r}: missing trajectory files {missing or spec} under {root}")
+    return files
+
+
+def load_suite(name: str, angle_range_deg=None, max_speed_dps: float = 400.0) -> list[Trajectory]:
+    """Load every trajectory of suite "manip" (trajectories/manip/*.csv) or "finger" (slow, faster, fast, step)."""
+    return [load_csv(f, angle_range_deg, max_speed_dps) for f in suite_files(name)]
