@@ -1,0 +1,99 @@
+"""Save and load parameter trees (with optional Adam state and extra arrays) as one `.npz`.
+
+Layout of the file (flat keys): "params/<tree key>", "opt/m/<tree key>", "opt/v/<tree key>",
+"opt/t" (0-d int64), "extra/<name>", "meta/format". Writes are atomic (temp file, fsync,
+rename, via `tracker_lite.files`); reads never unpickle. A file that is truncated, holds a
+pickled object, lacks or adds a key, or has a wrong shape, dtype or a non-finite value is
+refused with `DamagedFileError` naming the file and the key.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..files import DamagedFileError, atomic_save_npz, load_npz
+from .tree import flatten, unflatten
+
+FORMAT = 1
+
+
+def save_params(path: str | os.PathLike, params: dict, opt_state: dict | None = None,
+                extra: dict[str, np.ndarray] | None = None) -> Path:
+    """Write params [+ Adam state] [+ extra arrays] atomically to one `.npz`; returns the path."""
+    arrays: dict[str, np.ndarray] = {"meta/format": np.array(FORMAT, np.int64)}
+    for k, v in flatten(params).items():
+        arrays[f"params/{k}"] = np.asarray(v)
+    if opt_state is not None:
+        for part in ("m", "v"):
+            for k, v in flatten(opt_state[part]).items():
+                arrays[f"opt/{part}/{k}"] = np.asarray(v)
+        arrays["opt/t"] = np.array(int(opt_state["t"]), np.int64)
+    for k, v in (extra or {}).items():
+        arrays[f"extra/{k}"] = np.asarray(v)
+    return atomic_save_npz(path, arrays)
+
+
+def _split_keys(path: Path, data: dict) -> tuple[dict, dict, dict]:
+    params, opt, extra = {}, {}, {}
+    for k, v in data.items():
+        head, _, rest = k.partition("/")
+        if head == "params" and rest:
+            params[rest] = v
+        elif head == "opt" and rest:
+            opt[rest] = v
+        elif head == "extra" and rest:
+            extra[rest] = v
+        elif k != "meta/format":
+            raise DamagedFileError(f"{path}: unexpected key {k!r}; not a tracker-lite parameter file")
+    if not params:
+        raise DamagedFileError(f"{path}: no 'params/...' keys; not a tracker-lite parameter file")
+    return params, opt, extra
+
+
+def _check_against(path: Path, got: dict, want: dict, what: str) -> None:
+    for k, ref in want.items():
+        if k not in got:
+            raise DamagedFileError(f"{path}: missing key {what}{k!r}")
+        a, ref = got[k], np.asarray(ref)
+        if a.shape != ref.shape:
+            raise DamagedFileError(f"{path}: key {what}{k!r} has shape {a.shape}, expected {ref.shape}")
+        if a.dtype != ref.dtype:
+            raise DamagedFileError(f"{path}: key {what}{k!r} has dtype {a.dtype}, expected {ref.dtype}")
+    for k in got.keys() - want.keys():
+        raise DamagedFileError(f"{path}: unexpected key {what}{k!r}")
+
+
+def _check_finite(path: Path, flat: dict, what: str) -> None:
+    for k, a in flat.items():
+        if a.dtype.kind not in "fiu":
+            raise DamagedFileError(f"{path}: key {what}{k!r} has non-numeric dtype {a.dtype}")
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            raise DamagedFileError(f"{path}: key {what}{k!r} holds NaN or Inf")
+
+
+def load_params(path: str | os.PathLike, like: dict | None = None) -> tuple[dict, dict | None, dict]:
+    """Load (params, opt_state or None, extra); with `like`, every key, shape and dtype must match."""
+    path = Path(path)
+    data = load_npz(path)                         # refuses truncated and pickled files
+    fp, fo, extra = _split_keys(path, data)
+    if like is not None:
+        _check_against(path, fp, flatten(like), "params/")
+    _check_finite(path, fp, "params/")
+    opt_state = None
+    if fo:
+        t = fo.pop("t", None)
+        if t is None or t.shape != () or t.dtype.kind not in "iu" or int(t) < 0:
+            raise DamagedFileError(f"{path}: key 'opt/t' missing or not a non-negative integer scalar")
+        parts = {}
+        for part in ("m", "v"):
+            flat = {k[len(part) + 1:]: v for k, v in fo.items() if k.startswith(part + "/")}
+            _check_against(path, flat, fp, f"opt/{part}/")
+            _check_finite(path, flat, f"opt/{part}/")
+            parts[part] = unflatten(flat)
+        stray = [k for k in fo if not (k.startswith("m/") or k.startswith("v/"))]
+        if stray:
+            raise DamagedFileError(f"{path}: unexpected key 'opt/{stray[0]}'")
+        opt_state = {"m": parts["m"], "v": parts["v"], "t": int(t)}
+    return unflatten(fp), opt_state, extra
