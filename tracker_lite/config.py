@@ -52,6 +52,7 @@ class ModelConfig:
     kl_balance: float = 0.8            # DreamerV2 KL balancing
     free_nats: float = 1.0             # applied after averaging
     kl_scale: float = 1.0
+    reward_loss_scale: float = 1.0     # weight of the reward head's loss (rewards are small numbers)
     unimix: float = 0.0                # uniform mixing of latent probabilities
     lr: float = 4e-4                   # paper: world-model learning rate
     eps: float = 1e-5
@@ -103,6 +104,7 @@ class Config:
 
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
+    "manip": {"env.preset": "manip"},  # the two-link manipulator (experiment I); same as default today
     "finger": {
         "env.preset": "finger", "env.participant": "p1",
         "task.angle_min_deg": 0.0, "task.angle_max_deg": 40.0, "train.steps": 36000,

@@ -1,0 +1,118 @@
+"""Actor-critic in imagination: lambda-returns, index alignment and the dynamics gradient."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tracker_lite.config import make_config
+from tracker_lite.model import actor_critic as AC
+from tracker_lite.model import world_model as WM
+from tracker_lite.nn.gradcheck import numerical_grad, rel_error
+from tracker_lite.nn.tree import flatten, tree_astype
+
+
+def test_lambda_return_hand_computed():
+    # H = 2, gamma = 0.5, lambda = 0.5: R_2 = v_2 = 4; R_1 = r_2 + 0.5 (0.5 v_2 + 0.5 R_2) = 1 + 2 = 3;
+    # R_0 = r_1 + 0.5 (0.5 v_1 + 0.5 R_1) = 2 + 0.5 (1 + 1.5) = 3.25
+    r = np.array([[2.0, 1.0]])          # r_1, r_2
+    v = np.array([[9.0, 2.0, 4.0]])     # v_0 (unused by R), v_1, v_2
+    R = AC.lambda_returns(r, v, 0.5, 0.5)
+    np.testing.assert_allclose(R, [[3.25, 3.0]])
+
+
+def test_lambda_return_backward_matches_finite_differences():
+    rng = np.random.default_rng(0)
+    r, v, w = rng.normal(size=(3, 5)), rng.normal(size=(3, 6)), rng.normal(size=(3, 5))
+    dr, dv = AC.lambda_returns_backward(w, 0.9, 0.7)
+    f = lambda: float((w * AC.lambda_returns(r, v, 0.9, 0.7)).sum())
+    assert rel_error(dr, numerical_grad(f, r)) < 1e-8
+    assert rel_error(dv, numerical_grad(f, v)) < 1e-8
+
+
+def tiny(entropy=1e-2, horizon=3):
+    cfg = make_config("default", {"model.deter": 4, "model.stoch_groups": 2, "model.stoch_classes": 3,
+                                  "model.hidden": 4, "model.layers": 1, "task.lookahead": 1,
+                                  "ac.hidden": 5, "ac.layers": 1, "ac.horizon": horizon, "ac.entropy": entropy})
+    d = WM.Dims.from_config(cfg)
+    rng = np.random.default_rng(3)
+    wm = tree_astype(WM.init_params(rng, d), np.float64)
+    for v in flatten(wm).values():
+        v += rng.normal(scale=0.3, size=v.shape)
+    actor = tree_astype(AC.init_actor(rng, d, cfg), np.float64)
+    critic = tree_astype(AC.init_critic(rng, d, cfg), np.float64)
+    for v in flatten(critic).values():
+        v += rng.normal(scale=0.3, size=v.shape)
+    N, H = 3, cfg.ac.horizon
+    inputs = dict(h0=rng.normal(size=(N, d.deter)), z0=np.eye(3)[rng.integers(0, 3, (N, 2))].reshape(N, 6),
+                  taus=rng.normal(size=(N, H + 1, d.tau)), noise=rng.uniform(0.05, 0.95, size=(N, H, d.act)),
+                  uniform=rng.random((N, H, d.groups)))
+    return cfg, d, wm, actor, critic, inputs
+
+
+class FrozenActorInput:
+    """The actor sees sg(s_k): freeze its inputs at the recorded forward, as the ST samples."""
+
+    def __init__(self, actor, orig):
+        self.actor, self.orig, self.inputs, self.replay, self.i = actor, orig, [], False, 0
+
+    def __call__(self, p, x):
+        if p is self.actor:
+            if self.replay:
+                x = self.inputs[self.i]
+                self.i += 1
+            else:
+                self.inputs.append(x.copy())
+        return self.orig(p, x)
+
+
+@pytest.mark.parametrize("entropy", [0.0, 0.05])
+def test_actor_gradient_through_imagination_matches_finite_differences(frozen_st, monkeypatch, entropy):
+    cfg, d, wm, actor, critic, x = tiny(entropy)
+    frozen_in = FrozenActorInput(actor, AC.mlp_forward)
+    monkeypatch.setattr(AC, "mlp_forward", frozen_in)
+    img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
+    grads = AC.actor_backward(wm, d, actor, critic, cfg, img, cache)
+    frozen_st.start_replay()
+    frozen_in.replay = True
+
+    def f():
+        frozen_st.rewind()
+        frozen_in.i = 0
+        return AC.actor_loss(AC.imagine_forward(wm, d, actor, critic, cfg, **x)[0], cfg)
+
+    for key, val in flatten(actor).items():
+        err = rel_error(flatten(grads)[key], numerical_grad(f, val))
+        assert err < 1e-6, f"actor {key}: relative error {err:.3g}"
+
+
+def test_actor_gradient_is_nonzero_without_entropy():
+    """DreamerV2 ports often lose the dynamics gradient silently; with eta = 0 it must remain."""
+    cfg, d, wm, actor, critic, x = tiny(entropy=0.0)
+    img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
+    grads = AC.actor_backward(wm, d, actor, critic, cfg, img, cache)
+    norm = np.sqrt(sum(float((g ** 2).sum()) for g in flatten(grads).values()))
+    assert norm > 1e-6
+
+
+def test_imagination_aligns_reward_with_tau_k():
+    """r_{k+1} is predicted from (s_{k+1}, tau_k): perturbing tau_H changes values only, not rewards."""
+    cfg, d, wm, actor, critic, x = tiny()
+    img, _ = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
+    taus = x["taus"].copy()
+    taus[:, -1] += 5.0
+    img2, _ = AC.imagine_forward(wm, d, actor, critic, cfg, **dict(x, taus=taus))
+    np.testing.assert_array_equal(img.rewards, img2.rewards)
+    assert not np.allclose(img.values[:, -1], img2.values[:, -1])
+    taus = x["taus"].copy()
+    taus[:, 0] += 5.0                      # tau_0 drives a_0 and the reward r_1
+    img3, _ = AC.imagine_forward(wm, d, actor, critic, cfg, **dict(x, taus=taus))
+    assert not np.allclose(img.rewards[:, 0], img3.rewards[:, 0])
+
+
+def test_critic_gradient_matches_finite_differences():
+    cfg, d, wm, actor, critic, x = tiny()
+    img, _ = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
+    loss, grads = AC.critic_loss_and_grads(critic, img)
+    f = lambda: AC.critic_loss_and_grads(critic, img)[0]
+    for key, val in flatten(critic).items():
+        assert rel_error(flatten(grads)[key], numerical_grad(f, val)) < 1e-7, key

@@ -1,0 +1,162 @@
+"""Tracker's actor-critic, trained in imagination through the frozen world model.
+
+Index convention (one table, tested on a hand-computed example in tests/model):
+
+    k        0      1      2     ...   H-1     H
+    state    s_0    s_1    s_2         s_{H-1} s_H       s_0 = a posterior state of the batch
+    tau      tau_0  tau_1  tau_2       ...     tau_H     tau_k = targets of imagined steps k+1..k+l
+    action   a_0    a_1    ...         a_{H-1}           a_k ~ pi(. | sg s_k, tau_k)
+    reward          r_1    r_2   ...           r_H       r_{k+1} = rew(s_{k+1}, tau_k)  (tau_k = "tau_{t-1}" of s_{k+1})
+    value    v_0    v_1    ...                 v_H       v_k = slow_critic(s_k, tau_k)
+
+    R_H = v_H;  R_k = r_{k+1} + gamma * ((1 - lambda) * v_{k+1} + lambda * R_{k+1}),  k = H-1 .. 0
+    weights w_k = gamma^k (stop-gradient)
+
+    critic loss  = mean_{n,k<H} w_k * 1/2 (critic(sg s_k, tau_k) - sg R_k)^2
+    actor loss   = -mean_{n,k<H} w_k * (R_k + eta * H[pi(. | s_k, tau_k)])
+
+The actor's gradient is the dynamics gradient (DreamerV2 for continuous actions): from R_k
+back through rewards and slow-critic values, the straight-through prior samples, the GRU and
+the reparameterised actions into the actor. World-model and critic parameters are not
+updated by the actor loss.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import Config
+from ..nn import distributions as D
+from ..nn.layers import mlp_backward, mlp_forward, mlp_init
+from ..nn.tree import tree_add_, zeros_like
+from .world_model import Dims, prior_sample_backward, prior_sample_forward, transition_backward, transition_forward
+
+
+def init_actor(rng: np.random.Generator, d: Dims, cfg: Config) -> dict:
+    """Actor MLP on [z; h; tau] -> [mean_raw (m), std_raw (m)]."""
+    return mlp_init(rng, d.feat + d.tau, cfg.ac.hidden, cfg.ac.layers, 2 * d.act)
+
+
+def init_critic(rng: np.random.Generator, d: Dims, cfg: Config) -> dict:
+    """Critic MLP on [z; h; tau] -> value."""
+    return mlp_init(rng, d.feat + d.tau, cfg.ac.hidden, cfg.ac.layers, 1)
+
+
+def lambda_returns(rewards: np.ndarray, values: np.ndarray, discount: float, lam: float) -> np.ndarray:
+    """R_k for k = 0..H-1 from rewards r_{k+1} (N, H) and values v_k (N, H+1); see the module table."""
+    N, H = rewards.shape
+    assert values.shape == (N, H + 1), f"values must be (N, H+1) = {(N, H + 1)}, got {values.shape}"
+    R = np.empty_like(rewards)
+    nxt = values[:, H]
+    for k in range(H - 1, -1, -1):
+        nxt = rewards[:, k] + discount * ((1 - lam) * values[:, k + 1] + lam * nxt)
+        R[:, k] = nxt
+    return R
+
+
+def lambda_returns_backward(dR: np.ndarray, discount: float, lam: float):
+    """Given dL/dR_k (N, H) (direct terms), return (dr (N, H), dv (N, H+1))."""
+    N, H = dR.shape
+    G = np.empty_like(dR)
+    acc = np.zeros(N, dR.dtype)
+    for k in range(H):
+        acc = dR[:, k] + discount * lam * acc          # R_k feeds R_{k-1} with weight gamma*lambda
+        G[:, k] = acc
+    dv = np.zeros((N, H + 1), dR.dtype)
+    dv[:, 1:] = discount * (1 - lam) * G
+    dv[:, H] += discount * lam * G[:, H - 1]           # R_H = v_H
+    return G, dv
+
+
+@dataclass
+class Imagined:
+    """What one imagined rollout produced (all (N, H[+1], ...))."""
+
+    feats: np.ndarray      # (N, H+1, feat)
+    taus: np.ndarray       # (N, H+1, tau)
+    rewards: np.ndarray    # (N, H)    r_{k+1}
+    values: np.ndarray     # (N, H+1)  slow critic v_k
+    returns: np.ndarray    # (N, H)    R_k
+    weights: np.ndarray    # (H,)      gamma^k
+    entropy: np.ndarray    # (N, H)
+    actions: np.ndarray    # (N, H, act)
+
+
+def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Config,
+                    h0: np.ndarray, z0: np.ndarray, taus: np.ndarray, noise: np.ndarray, uniform: np.ndarray):
+    """Roll the prior H steps with actions from the actor; returns (Imagined, cache).
+
+    h0 (N, deter), z0 (N, stoch) start states; taus (N, H+1, tau) normalised; noise (N, H, act)
+    for the actor's reparameterised samples; uniform (N, H, G) for the prior samples.
+    """
+    N = h0.shape[0]
+    H = noise.shape[1]
+    assert taus.shape == (N, H + 1, d.tau), f"taus must be {(N, H + 1, d.tau)}, got {taus.shape}"
+    assert uniform.shape == (N, H, d.groups), f"uniform must be {(N, H, d.groups)}, got {uniform.shape}"
+    feats = np.empty((N, H + 1, d.feat), h0.dtype)
+    raws = np.empty((N, H, 2 * d.act), h0.dtype)
+    actions = np.empty((N, H, d.act), h0.dtype)
+    h, z = h0, z0
+    feats[:, 0] = np.concatenate([z, h], axis=-1)
+    steps = []
+    for k in range(H):
+        raw, c_act = mlp_forward(actor, np.concatenate([feats[:, k], taus[:, k]], axis=-1))  # sg(s_k): no grad to s_k
+        a, c_dist = D.actor_dist_forward(raw, noise[:, k])
+        h, c_tr = transition_forward(wm, h, z, a)
+        z, _, c_pr = prior_sample_forward(wm, h, uniform[:, k], d, cfg.model.unimix)
+        feats[:, k + 1] = np.concatenate([z, h], axis=-1)
+        raws[:, k], actions[:, k] = raw, a
+        steps.append((c_act, c_dist, c_tr, c_pr))
+    r, c_rew = mlp_forward(wm["rew"], np.concatenate([feats[:, 1:], taus[:, :H]], axis=-1))    # (N, H, 1)
+    v, c_val = mlp_forward(slow_critic, np.concatenate([feats, taus], axis=-1))              # (N, H+1, 1)
+    ent, c_ent = D.actor_entropy_forward(raws)                                               # (N, H)
+    rewards, values = r[..., 0], v[..., 0]
+    returns = lambda_returns(rewards, values, cfg.ac.discount, cfg.ac.lam)
+    weights = (cfg.ac.discount ** np.arange(H)).astype(h0.dtype)
+    img = Imagined(feats, taus, rewards, values, returns, weights, ent, actions)
+    return img, (steps, c_rew, c_val, c_ent)
+
+
+def actor_loss(img: Imagined, cfg: Config) -> float:
+    """-mean_{n,k} w_k (R_k + eta * entropy_k)."""
+    return float(-np.mean(img.weights * (img.returns + cfg.ac.entropy * img.entropy)))
+
+
+def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Config, img: Imagined, cache) -> dict:
+    """Dynamics-gradient of `actor_loss` with respect to the actor's parameters only."""
+    steps, c_rew, c_val, c_ent = cache
+    N, H = img.returns.shape
+    scale = -img.weights / (N * H)                                     # (H,) dL/dR_k and dL/dent_k / eta
+    dR = np.broadcast_to(scale, (N, H)).astype(img.returns.dtype)
+    dr, dv = lambda_returns_backward(dR, cfg.ac.discount, cfg.ac.lam)
+    dfr, _ = mlp_backward(wm["rew"], c_rew, dr[..., None])             # (N, H, feat+tau)
+    dfv, _ = mlp_backward(slow_critic, c_val, dv[..., None])           # (N, H+1, feat+tau)
+    dfeat = dfv[..., :d.feat].copy()
+    dfeat[:, 1:] += dfr[..., :d.feat]
+    draw_ent = D.actor_entropy_backward(c_ent, cfg.ac.entropy * dR)    # (N, H, 2m)
+    grads = zeros_like(actor)
+    dh_next = np.zeros((N, d.deter), dfeat.dtype)
+    dz_next = np.zeros((N, d.stoch), dfeat.dtype)
+    for k in range(H - 1, -1, -1):                                     # back through s_{k+1} = f(s_k, a_k)
+        c_act, c_dist, c_tr, c_pr = steps[k]
+        dz = dfeat[:, k + 1, :d.stoch] + dz_next
+        dh = dfeat[:, k + 1, d.stoch:] + dh_next
+        dh = dh + prior_sample_backward(wm, c_pr, dz, d, None)
+        dh_next, dz_next, da = transition_backward(wm, c_tr, dh, None, d.stoch)
+        draw = D.actor_dist_backward(c_dist, da) + draw_ent[:, k]
+        _, g = mlp_backward(actor, c_act, draw, need_dx=False)
+        tree_add_(grads, g)
+    return grads
+
+
+def critic_loss_and_grads(critic: dict, img: Imagined):
+    """Regress critic(sg s_k, tau_k) to sg R_k for k < H, weighted by w_k; returns (loss, grads)."""
+    N, H = img.returns.shape
+    x = np.concatenate([img.feats[:, :H], img.taus[:, :H]], axis=-1)  # (N, H, feat+tau)
+    v, c = mlp_forward(critic, x)
+    err = v[..., 0] - img.returns                                     # (N, H)
+    loss = float(np.mean(img.weights * 0.5 * err ** 2))
+    dv = (img.weights * err / (N * H))[..., None].astype(v.dtype)
+    _, grads = mlp_backward(critic, c, dv, need_dx=False)
+    return loss, grads

@@ -1,0 +1,158 @@
+"""The Tracker agent: world model + actor-critic behind DESIGN.md's Agent contract.
+
+    init_state(batch) -> carry
+    act(carry, obs, tau, explore) -> (carry, action)      action in [-1, 1]^m
+    train(batch) -> metrics                                one world-model + actor-critic update
+    snapshot() -> params ; load(params)                    what acting needs, as a flat dict of arrays
+
+State is passed explicitly as a carry; the collector and the learner share only the replay and
+the snapshot. Actions map affinely to pressures: p = (a + 1) / 2 * p_limit.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..config import Config
+from ..nn import distributions as D
+from ..nn.adam import adam_init, adam_update
+from ..nn.io import load_params, save_params
+from ..nn.layers import mlp_forward
+from ..nn.tree import flatten, tree_copy, unflatten
+from . import actor_critic as AC
+from . import world_model as WM
+from .tau_bank import TauBank
+
+
+def action_to_kpa(action: np.ndarray, p_limit_kpa: float) -> np.ndarray:
+    """[-1, 1] -> [0, p_limit] kPa (non-finite values become 0 kPa: vented)."""
+    a = np.nan_to_num(np.asarray(action, np.float64), nan=-1.0, posinf=1.0, neginf=-1.0)
+    return (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * p_limit_kpa
+
+
+def kpa_to_action(p_kpa: np.ndarray, p_limit_kpa: float) -> np.ndarray:
+    """[0, p_limit] kPa -> [-1, 1]."""
+    return (np.clip(np.asarray(p_kpa, np.float64) / p_limit_kpa, 0.0, 1.0) * 2.0 - 1.0).astype(np.float32)
+
+
+class Agent:
+    """Tracker: RSSM world model with tau-conditioned reward, actor and critic on (h, z, tau)."""
+
+    def __init__(self, cfg: Config, train_trajectories=None, n_joints: int = 1, n_muscles: int = 2,
+                 seed: int = 0) -> None:
+        self.cfg, self.n_joints = cfg, n_joints
+        self.d = WM.Dims.from_config(cfg, n_joints, n_muscles)
+        self.rng = np.random.default_rng(seed)
+        init_rng = np.random.default_rng([seed, 1])
+        self.wm = WM.init_params(init_rng, self.d)
+        self.actor = AC.init_actor(init_rng, self.d, cfg)
+        self.critic = AC.init_critic(init_rng, self.d, cfg)
+        self.slow_critic = tree_copy(self.critic)
+        self.opt = {"wm": adam_init(self.wm), "actor": adam_init(self.actor), "critic": adam_init(self.critic)}
+        self.updates = 0
+        self.tau_bank = TauBank(train_trajectories, cfg) if train_trajectories else None
+
+    # ------------------------------------------------------------------ acting
+    def init_state(self, batch: int = 1) -> dict:
+        h, z = WM.initial_state(batch, self.d)
+        return {"h": h, "z": z, "a": np.zeros((batch, self.d.act), np.float32), "first": np.ones(batch, bool)}
+
+    def act(self, carry: dict, obs: np.ndarray, tau: np.ndarray, explore: bool = False):
+        """One control step: raw obs (B, obs) and raw tau (B, tau) -> (carry, action (B, act) in [-1, 1])."""
+        o = WM.preprocess_obs(np.atleast_2d(obs), self.cfg, self.n_joints)
+        t = WM.preprocess_tau(np.atleast_2d(tau), self.cfg, self.n_joints)
+        B = o.shape[0]
+        uniform = self.rng.random((B, self.d.groups)).astype(np.float32) if explore else None
+        h, z = WM.obs_step(self.wm, self.d, carry["h"], carry["z"], carry["a"], o, carry["first"],
+                           uniform, self.cfg.model.unimix)
+        raw = mlp_forward(self.actor, np.concatenate([z, h, t], axis=-1))[0]
+        if explore:
+            a = D.actor_dist_forward(raw, D.actor_noise(self.rng, (B, self.d.act)).astype(np.float32))[0]
+        else:
+            a = D.actor_mode(raw)
+        a = np.asarray(a, np.float32)
+        return {"h": h, "z": z, "a": a, "first": np.zeros(B, bool)}, a
+
+    # ------------------------------------------------------------------ learning
+    def train(self, batch: dict) -> dict:
+        """One update from a replay batch (raw units, (B, T, ...)): world model, then actor, then critic."""
+        t0 = time.perf_counter()
+        cfg, d = self.cfg, self.d
+        data = WM.prepare_batch(batch, cfg, self.n_joints)
+        B, T = data["obs"].shape[:2]
+        uniform = self.rng.random((B, T, d.groups)).astype(np.float32)
+        loss, metrics, cache = WM.loss_forward(self.wm, d, cfg, data, uniform)
+        grads = WM.loss_backward(self.wm, d, cfg, cache)
+        m = cfg.model
+        metrics["wm/grad_norm"] = adam_update(self.wm, grads, self.opt["wm"], m.lr, m.eps, m.clip, m.weight_decay)["grad_norm"]
+        hs, zs = cache[-2], cache[-1]                                     # posterior states (B, T, ...)
+        metrics.update(self._train_actor_critic(hs.reshape(B * T, -1), zs.reshape(B * T, -1), data["tau"].reshape(B * T, -1)))
+        self.updates += 1
+        if self.updates % cfg.ac.slow_critic_every == 1 or cfg.ac.slow_critic_every == 1:
+            self.slow_critic = tree_copy(self.critic)
+        metrics["train/update_s"] = time.perf_counter() - t0
+        return metrics
+
+    def _train_actor_critic(self, h: np.ndarray, z: np.ndarray, tau_batch: np.ndarray) -> dict:
+        cfg, d = self.cfg, self.d
+        N = h.shape[0]
+        n = cfg.ac.start_states if 0 < cfg.ac.start_states < N else N
+        idx = self.rng.choice(N, size=n, replace=False) if n < N else np.arange(N)
+        H = cfg.ac.horizon
+        if self.tau_bank is not None:
+            taus = self.tau_bank.sample(self.rng, n, H + 1)
+        else:                                                             # no training set: hold the batch's tau
+            taus = np.repeat(tau_batch[idx][:, None], H + 1, axis=1)
+        noise = D.actor_noise(self.rng, (n, H, d.act)).astype(np.float32)
+        uniform = self.rng.random((n, H, d.groups)).astype(np.float32)
+        img, cache = AC.imagine_forward(self.wm, d, self.actor, self.slow_critic, cfg,
+                                        h[idx], z[idx], taus, noise, uniform)
+        a_loss = AC.actor_loss(img, cfg)
+        a_grads = AC.actor_backward(self.wm, d, self.actor, self.slow_critic, cfg, img, cache)
+        ac = cfg.ac
+        a_norm = adam_update(self.actor, a_grads, self.opt["actor"], ac.actor_lr, ac.eps, ac.clip)["grad_norm"]
+        c_loss, c_grads = AC.critic_loss_and_grads(self.critic, img)
+        c_norm = adam_update(self.critic, c_grads, self.opt["critic"], ac.critic_lr, ac.eps, ac.clip)["grad_norm"]
+        return {"actor/loss": a_loss, "actor/grad_norm": a_norm, "actor/entropy": float(img.entropy.mean()),
+                "critic/loss": c_loss, "critic/grad_norm": c_norm, "img/reward": float(img.rewards.mean()),
+                "img/return": float(img.returns.mean()), "img/value": float(img.values.mean())}
+
+    # ------------------------------------------------------------------ snapshots and checkpoints
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """Flat dict of what acting needs (world model and actor), copied."""
+        flat = {f"wm/{k}": v.copy() for k, v in flatten(self.wm).items()}
+        flat.update({f"actor/{k}": v.copy() for k, v in flatten(self.actor).items()})
+        return flat
+
+    def load(self, params: dict[str, np.ndarray]) -> None:
+        """Swap in a snapshot's world model and actor (shapes must match)."""
+        tree = unflatten(params)
+        for name in ("wm", "actor"):
+            mine, theirs = flatten(getattr(self, name)), flatten(tree[name])
+            if mine.keys() != theirs.keys():
+                raise ValueError(f"snapshot {name}: keys differ from this agent's ({sorted(mine.keys() ^ theirs.keys())[:5]})")
+            for k, v in theirs.items():
+                if v.shape != mine[k].shape:
+                    raise ValueError(f"snapshot {name}/{k}: shape {v.shape}, agent has {mine[k].shape}")
+            setattr(self, name, unflatten({k: np.array(v, np.float32) for k, v in theirs.items()}))
+
+    def state_tree(self) -> dict:
+        return {"wm": self.wm, "actor": self.actor, "critic": self.critic, "slow_critic": self.slow_critic}
+
+    def save(self, path: Path) -> Path:
+        """Full checkpoint: all parameters, the three optimisers' states and the update count."""
+        opt = {k: {"m": s["m"], "v": s["v"], "t": np.asarray(s["t"])} for k, s in self.opt.items()}
+        save_params(path, self.state_tree(), opt_state=opt,
+                    extra={"updates": np.asarray(self.updates), "rng": np.asarray(self.rng.bit_generator.state["state"]["state"] % (2**63))})
+        return Path(path)
+
+    def restore(self, path: Path) -> None:
+        """Load a checkpoint written by `save` (shapes must match this agent's config)."""
+        like_opt = {k: {"m": s["m"], "v": s["v"], "t": np.asarray(s["t"])} for k, s in self.opt.items()}
+        params, opt, extra = load_params(path, like=self.state_tree(), like_opt=like_opt)
+        self.wm, self.actor, self.critic, self.slow_critic = (params[k] for k in ("wm", "actor", "critic", "slow_critic"))
+        self.opt = {k: {"m": s["m"], "v": s["v"], "t": int(s["t"])} for k, s in opt.items()}
+        self.updates = int(extra["updates"])
+        self.rng = np.random.default_rng([int(extra["rng"]), self.updates])
