@@ -1,0 +1,420 @@
+"""A device emulator: the project's simulator behind a pseudo-terminal, speaking PROTOCOL.md.
+
+`Firmware` holds the device-side rules of PROTOCOL.md section 4 with no I/O (frames and a
+clock in, messages out). `Emulator` puts it on the master side of a pty, runs its clock
+`speed` times faster than wall time, steps a plant (the simulator) once per period, and can
+inject faults. The slave side (`Emulator.path`, e.g. /dev/pts/7) is a real serial device to
+pyserial, so the host code under test is the code that drives a real rig.
+
+Device-side choices where PROTOCOL.md leaves room (documented here, tested in tests/hw):
+- ARM is refused with NACK 4 while a fault *condition* persists (sensor invalid, measured
+  over-pressure); latched history bits (watchdog, vent requested, ...) are cleared by ARM.
+- A successful ARM starts a new command stream: the next CMD only has to be newer than the
+  ARM's own seq, so a restarted host (seq from 0) can drive the rig after its ARM.
+- CMD is acknowledged by TELEM's `last_cmd_seq`, not by ACK. A CMD with a pressure above
+  `p_ceiling`, or `ttl_ms` of 0 or above 1000, is NACK 3, sets fault 0x0040 and vents.
+- PING while armed is answered with ACK (and feeds the watchdog); while vented with HELLO.
+- More than 8 bad frames within 1 s of device time sets fault 0x0080 and vents.
+"""
+from __future__ import annotations
+
+import os
+import random
+import select
+import threading
+import time
+import tty
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+
+from . import protocol as P
+
+FAULT_MODES = ("none", "bitflip", "garbage", "stall", "silent", "reset")
+FW_VERSION = 1
+RX_ERROR_LIMIT, RX_ERROR_WINDOW_MS = 8, 1000
+OVERPRESSURE_MARGIN_RAW = 200   # 20 kPa above p_limit measured -> vent
+
+
+class Plant(Protocol):
+    """What the emulator needs from a simulator: pressures in, sensor readings out."""
+    n: int
+    m: int
+    period_s: float
+
+    def step(self, pressure_kpa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Apply (m,) kPa for one period; return (angle_deg (n,), pressure_kpa (m,))."""
+
+
+class EnvPlant:
+    """Adapts a tracker-lite simulator env (obs = [angle (n), velocity (n), pressure (m)])."""
+
+    def __init__(self, env, seed: int | None = None):
+        self.env = env
+        self.n, self.m, self.period_s = env.n_joints, env.n_muscles, env.period_s
+        self.obs, _ = env.reset(seed=seed)
+
+    def step(self, pressure_kpa):
+        self.obs, *_ = self.env.step(np.asarray(pressure_kpa, dtype=np.float64))
+        n = self.n
+        return self.obs[:n], self.obs[2 * n:]
+
+
+class ToyPlant:
+    """A first-order finger for codec and link tests: angle follows (p_flex - p_ext) / 10."""
+
+    def __init__(self, tau_s: float = 0.3, period_s: float = 0.1):
+        self.n, self.m, self.period_s = 1, 2, period_s
+        self.a = period_s / (tau_s + period_s)
+        self.angle = 0.0
+        self.pressure = np.zeros(2)
+
+    def step(self, pressure_kpa):
+        p = np.clip(np.asarray(pressure_kpa, dtype=np.float64), 0, None)
+        self.pressure += 0.7 * (p - self.pressure)
+        self.angle += self.a * ((self.pressure[0] - self.pressure[1]) / 10.0 - self.angle)
+        return np.array([self.angle]), self.pressure.copy()
+
+
+@dataclass
+class Firmware:
+    """Device-side rules of PROTOCOL.md section 4; no I/O, times in device ms."""
+
+    n: int = 1
+    m: int = 2
+    period_ms: int = 100
+    watchdog_ms: int = 300
+    p_ceiling: tuple[int, ...] = (4000, 4000)
+    rng: random.Random = field(default_factory=random.Random)
+
+    def __post_init__(self):
+        self.boot()
+
+    def boot(self) -> None:
+        """Power-on: vented, disarmed, new boot_id."""
+        self.boot_id = self.rng.getrandbits(32)
+        self.armed = False
+        self.faults = 0
+        self.conditions = 0              # persisting fault conditions (sensor invalid, ...)
+        self.p_limit = (0,) * self.m
+        self.angle_min = (0,) * self.n
+        self.angle_max = (0,) * self.n
+        self.last_seq = 0
+        self.last_cmd_seq = 0
+        self.cmd = (0,) * self.m
+        self.cmd_until = 0
+        self.last_valid = 0
+        self.rx_errors: list[int] = []
+
+    def hello(self) -> P.Hello:
+        return P.Hello(self.boot_id, FW_VERSION, self.n, self.m, self.period_ms, self.watchdog_ms,
+                       tuple(self.p_ceiling))
+
+    def vent(self, fault: int = 0) -> None:
+        self.armed = False
+        self.cmd = (0,) * self.m
+        self.faults |= fault
+
+    def applied(self, now: int) -> tuple[int, ...]:
+        """Pressures (0.1 kPa) the valves hold now: the last CMD until its ttl, else vented."""
+        if not self.armed or now >= self.cmd_until:
+            return (0,) * self.m
+        return self.cmd
+
+    def handle(self, seq: int, msg: P.Message, now: int) -> list[P.Message]:
+        """React to one valid frame from the host; return the replies."""
+        if isinstance(msg, P.Arm):
+            return [self._arm(seq, msg, now)]
+        if isinstance(msg, P.Cmd):
+            reply = self._cmd(seq, msg, now)
+            return [reply] if reply else []
+        if isinstance(msg, P.Vent):
+            self.vent(P.F_VENT_REQUESTED)
+            return [P.Ack(seq, P.VENT)]
+        if isinstance(msg, P.Ping):
+            if not self.armed:
+                return [self.hello()]
+            self.last_valid = now
+            return [P.Ack(seq, P.PING)]
+        return []
+
+    def _arm(self, seq: int, msg: P.Arm, now: int) -> P.Message:
+        if any(p > c for p, c in zip(msg.p_limit, self.p_ceiling)):
+            return P.Nack(seq, P.ARM, P.R_ABOVE_CEILING)
+        if self.conditions:
+            return P.Nack(seq, P.ARM, P.R_FAULT_LATCHED)
+        if any(lo >= hi for lo, hi in zip(msg.angle_min, msg.angle_max)):
+            return P.Nack(seq, P.ARM, P.R_OUT_OF_RANGE)
+        self.armed, self.faults = True, 0
+        self.p_limit, self.angle_min, self.angle_max = msg.p_limit, msg.angle_min, msg.angle_max
+        self.last_seq, self.cmd, self.cmd_until, self.last_valid = seq, (0,) * self.m, 0, now
+        return P.Ack(seq, P.ARM)
+
+    def _cmd(self, seq: int, msg: P.Cmd, now: int) -> P.Message | None:
+        if not self.armed:
+            return P.Nack(seq, P.CMD, P.R_NOT_ARMED)
+        if not P.seq_newer(seq, self.last_seq):
+            return P.Nack(seq, P.CMD, P.R_STALE_SEQ)
+        if not 0 < msg.ttl_ms <= 1000 or any(p > c for p, c in zip(msg.pressure, self.p_ceiling)):
+            self.vent(P.F_CMD_RANGE)
+            return P.Nack(seq, P.CMD, P.R_OUT_OF_RANGE)
+        self.cmd = tuple(min(p, lim) for p, lim in zip(msg.pressure, self.p_limit))
+        self.cmd_until, self.last_valid = now + msg.ttl_ms, now
+        self.last_seq = self.last_cmd_seq = seq
+        return None
+
+    def rx_error(self, now: int) -> None:
+        self.rx_errors = [t for t in self.rx_errors if now - t < RX_ERROR_WINDOW_MS] + [now]
+        if len(self.rx_errors) > RX_ERROR_LIMIT:
+            self.vent(P.F_FRAME_ERRORS if self.armed else 0)
+
+    def check(self, now: int, angle_raw: tuple[int, ...], pressure_raw: tuple[int, ...]) -> None:
+        """Per-tick supervision: watchdog, angle range, over-pressure, fault conditions."""
+        if self.conditions:
+            self.faults |= self.conditions
+            self.vent()
+        if not self.armed:
+            return
+        if now - self.last_valid > self.watchdog_ms:
+            self.vent(P.F_WATCHDOG)
+        elif any(not lo <= a <= hi for a, lo, hi in zip(angle_raw, self.angle_min, self.angle_max)):
+            self.vent(P.F_ANGLE_RANGE)
+        elif any(p > lim + OVERPRESSURE_MARGIN_RAW for p, lim in zip(pressure_raw, self.p_limit)):
+            self.vent(P.F_OVERPRESSURE)
+
+    def telem(self, now: int, angle_raw, pressure_raw) -> P.Telem:
+        return P.Telem(now & P.U32_MAX, int(self.armed), self.faults & 0xFFFF, self.last_cmd_seq,
+                       tuple(angle_raw), tuple(pressure_raw))
+
+
+def _clip_i16(x: float) -> int:
+    return int(max(P.I16_MIN, min(P.I16_MAX, round(x))))
+
+
+def _clip_u16(x: float) -> int:
+    return int(max(0, min(P.U16_MAX, round(x))))
+
+
+class Emulator:
+    """Firmware + plant on the master side of a pty; `path` is the device to give the host."""
+
+    def __init__(self, plant: Plant, *, speed: float = 1.0, fault: str = "none",
+                 fault_after_s: float = 2.0, stall_s: float = 1.0, seed: int | None = None,
+                 p_ceiling_kpa: float = 400.0, watchdog_ms: int = 300,
+                 log: Callable[[str], None] | None = None):
+        if fault not in FAULT_MODES:
+            raise ValueError(f"fault {fault!r}: choose one of {', '.join(FAULT_MODES)}")
+        if not speed > 0:
+            raise ValueError(f"speed {speed!r} must be > 0")
+        self.plant, self.speed, self.fault = plant, float(speed), fault
+        self.fault_after_ms, self.stall_ms = int(fault_after_s * 1000), int(stall_s * 1000)
+        self.rng = random.Random(seed)
+        self.fw = Firmware(plant.n, plant.m, int(round(plant.period_s * 1000)), watchdog_ms,
+                           (P.pressure_limit_to_wire(p_ceiling_kpa),) * plant.m, random.Random(seed))
+        self.log = log or (lambda msg: None)
+        self.decoder = P.FrameDecoder(P.Shape(plant.n, plant.m), accept=P.HOST_TO_DEVICE)
+        self.received: list[tuple[int, int, P.Message]] = []   # (t_ms, seq, msg) of valid host frames
+        self.sent_count = 0
+        self.tx_dropped = 0
+        self.lock = threading.RLock()
+        self._wlock = threading.Lock()
+        self._seq = 0
+        self._reading = True
+        self._silent = False
+        self._first_arm_ms: int | None = None
+        self._fault_done = False
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)            # no echo, no line discipline before the host opens it
+        os.set_blocking(self.master, False)
+        self.path = os.ttyname(self.slave)
+        self._t0 = time.monotonic()
+        self.angle = (0,) * plant.n
+        self.pressure = (0,) * plant.m
+        self._send(self.fw.hello())       # boot message; nobody may be listening yet
+
+    # ------------------------------------------------------------------ clock and I/O
+    def now_ms(self) -> int:
+        return int((time.monotonic() - self._t0) * self.speed * 1000)
+
+    def _send(self, msg: P.Message) -> None:
+        if self._silent:
+            return
+        data = P.encode(msg, self._seq, P.Shape(self.fw.n, self.fw.m))
+        self._seq = (self._seq + 1) & 0xFFFF
+        if self.fault == "bitflip" and self.rng.random() < 0.05:
+            b = bytearray(data)
+            i = self.rng.randrange(len(b) - 1)
+            b[i] ^= 1 << self.rng.randrange(8)
+            data = bytes(b)
+        self.write_raw(data)
+        self.sent_count += 1
+
+    def write_raw(self, data: bytes) -> None:
+        """Write bytes to the host; dropped (and counted) if the host is not reading (non-blocking TX)."""
+        with self._wlock:
+            try:
+                os.write(self.master, data)
+            except (BlockingIOError, OSError):
+                self.tx_dropped += 1
+
+    # ------------------------------------------------------------------ test hooks
+    def send(self, msg: P.Message, seq: int | None = None) -> None:
+        """Send one message now (tests: unsolicited HELLO, TELEM, ...)."""
+        with self.lock:
+            if seq is not None:
+                self._seq = seq
+            self._send(msg)
+
+    def inject(self, conditions: int) -> None:
+        """Set persisting fault conditions (e.g. P.F_ANGLE_SENSOR); 0 clears them."""
+        with self.lock:
+            self.fw.conditions = conditions
+
+    def reboot(self) -> None:
+        """An ESP32 reset: new boot_id, vented, disarmed, HELLO."""
+        with self.lock:
+            self.fw.boot()
+            self._send(self.fw.hello())
+            self.log(f"emulator: reset, new boot_id 0x{self.fw.boot_id:08x}")
+
+    def set_reading(self, on: bool) -> None:
+        """Stop (False) or resume reading the host's bytes (the device stops draining)."""
+        self._reading = on
+
+    def set_silent(self, on: bool) -> None:
+        """Stop (True) or resume sending anything (a dead TX line)."""
+        self._silent = on
+
+    def snapshot(self) -> dict:
+        with self.lock:
+            return dict(armed=self.fw.armed, faults=self.fw.faults, boot_id=self.fw.boot_id,
+                        applied=self.fw.applied(self.now_ms()), rx=dict(self.decoder.counts),
+                        t_ms=self.now_ms())
+
+    def cmd_pressures(self) -> list[tuple[int, ...]]:
+        """Raw (0.1 kPa) pressures of every valid CMD the device received."""
+        with self.lock:
+            return [msg.pressure for _, _, msg in self.received if isinstance(msg, P.Cmd)]
+
+    # ------------------------------------------------------------------ the device loop
+    def start(self) -> "Emulator":
+        self._thread = threading.Thread(target=self.run, name="emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def run(self) -> None:
+        """Device main loop: read frames as they come, tick the plant every period."""
+        period_wall = self.fw.period_ms / 1000.0 / self.speed
+        next_tick = time.monotonic() + period_wall
+        while not self._stop.is_set():
+            timeout = max(0.0, next_tick - time.monotonic())
+            if self._reading:
+                try:
+                    ready, _, _ = select.select([self.master], [], [], timeout)
+                except (OSError, ValueError):
+                    return
+                if ready:
+                    self._read()
+            else:
+                time.sleep(timeout)
+            if time.monotonic() >= next_tick:
+                self._tick()
+                next_tick += period_wall
+                if time.monotonic() > next_tick + period_wall:   # overran badly: skip, don't burst
+                    next_tick = time.monotonic() + period_wall
+
+    def _read(self) -> None:
+        try:
+            data = os.read(self.master, 4096)
+        except BlockingIOError:
+            return
+        except OSError:
+            return
+        with self.lock:
+            now = self.now_ms()
+            before = self.decoder.dropped
+            frames = self.decoder.feed(data)
+            for _ in range(self.decoder.dropped - before):
+                self.fw.rx_error(now)
+            for f in frames:
+                self.received.append((now, f.seq, f.msg))
+                was_armed = self.fw.armed
+                for reply in self.fw.handle(f.seq, f.msg, now):
+                    self._send(reply)
+                if self.fw.armed and not was_armed and self._first_arm_ms is None:
+                    self._first_arm_ms = now
+
+    def _tick(self) -> None:
+        with self.lock:
+            now = self.now_ms()
+            self._scheduled_faults(now)
+            applied = self.fw.applied(now)
+            angle, pressure = self.plant.step(np.array(applied, dtype=np.float64) * P.PRESSURE_LSB_KPA)
+            self.angle = tuple(_clip_i16(a / P.ANGLE_LSB_DEG) for a in angle)
+            self.pressure = tuple(_clip_u16(p / P.PRESSURE_LSB_KPA) for p in pressure)
+            self.fw.check(now, self.angle, self.pressure)
+            self._send(self.fw.telem(now, self.angle, self.pressure))
+            if self.fault == "garbage" and (now // 1000) != ((now - self.fw.period_ms) // 1000):
+                junk = bytes(self.rng.randrange(1, 256) for _ in range(24))
+                self.write_raw(b"ets Jun  8 2016 rst:0x1 " + junk + b"\x00" * 5)
+
+    def _scheduled_faults(self, now: int) -> None:
+        if self._first_arm_ms is None or self.fault in ("none", "bitflip", "garbage"):
+            return
+        since = now - self._first_arm_ms - self.fault_after_ms
+        if since < 0:
+            return
+        if self.fault == "stall":
+            self._reading = since >= self.stall_ms
+        elif self.fault == "silent":
+            self._silent = True
+        elif self.fault == "reset" and not self._fault_done:
+            self._fault_done = True
+            self.fw.boot()
+            self._send(self.fw.hello())
+
+    # ------------------------------------------------------------------ shutdown
+    def stop(self) -> None:
+        """Stop the device loop (the pty stays open)."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+
+    def vanish(self) -> None:
+        """The device disappears: stop and close the master side (a USB unplug)."""
+        self.stop()
+        for attr in ("master",):
+            fd = getattr(self, attr)
+            if fd is not None:
+                os.close(fd)
+                setattr(self, attr, None)
+
+    def close(self) -> None:
+        """Stop and close both ends of the pty; safe to call twice."""
+        self.stop()
+        for attr in ("master", "slave"):
+            fd = getattr(self, attr)
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+                setattr(self, attr, None)
+
+    def __enter__(self) -> "Emulator":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def make_plant(cfg_env, seed: int | None = None) -> Plant:
+    """The project's simulator as a plant (falls back to ToyPlant if it is not available)."""
+    try:
+        from tracker_lite.envs import make_env
+    except ImportError:
+        return ToyPlant(period_s=cfg_env.control_period_s)
+    return EnvPlant(make_env(cfg_env, seed), seed=seed)

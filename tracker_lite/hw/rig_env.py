@@ -1,0 +1,293 @@
+"""The rig as an env with the simulator's API, over PROTOCOL.md.
+
+`open_rig_env(port, cfg)` opens the port, waits for HELLO and returns a `RigEnv`:
+- `reset()` VENTs if armed, lets the finger settle, then ARMs with the user's limits
+  (`cfg.env.p_limit_kpa` per muscle, the calibrated angle range) and returns the first
+  armed TELEM as obs = [angle_deg (n), velocity_dps (n), pressure_kpa (m)];
+- `step(action_kpa)` answers the latest TELEM with one CMD (`ttl_ms` 250), then waits for
+  the next TELEM: the device is the clock of the loop. Angular velocity is the difference
+  of successive TELEM angles over their device `t_ms`.
+Every link-level safe-state trigger of PROTOCOL.md section 4 (telemetry stops for 3
+periods, serial exception or write timeout, a burst of bad frames, a new boot_id, a fault
+bit or a vented state in TELEM, a NACK) sends VENT (best effort) and raises
+`SafeStateError`; `SafetyWrapper` turns that into a truncated episode.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from collections import deque
+from typing import Callable
+
+import numpy as np
+
+from ..envs.safety import SafeStateError
+from ..envs.spaces import Box
+from . import protocol as P
+from .serial_link import Down, LinkError, Received, SerialLink
+
+TTL_MS = 250                 # PROTOCOL.md 4: about 2.5 periods
+STALE_PERIODS = 3            # no valid TELEM for 3 periods -> safe state
+BURST_BAD_FRAMES = 8         # more than this many dropped frames ...
+BURST_WINDOW_TELEMS = 10     # ... within the last 10 TELEM intervals (device time) -> safe state
+ACK_WAIT_S = 1.0
+SETTLE_S = 1.0               # device seconds vented between episodes (finger relaxes)
+DEFAULT_ANGLE_MARGIN_DEG = 10.0
+
+
+def _stderr(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+class RigEnv:
+    """A PROTOCOL.md rig with the FingerEnv API; raises SafeStateError after venting on triggers."""
+
+    def __init__(self, link: SerialLink, p_limit_kpa: float, angle_range_deg: tuple[float, float],
+                 *, settle_s: float = SETTLE_S, log: Callable[[str], None] | None = None):
+        hello = link.hello
+        if hello is None:
+            raise ValueError("RigEnv needs a link that has completed the HELLO handshake")
+        self.link, self.hello, self.boot_id = link, hello, hello.boot_id
+        self.log = log or _stderr
+        self.n_joints, self.n_muscles = hello.n, hello.m
+        self.period_s = hello.period_ms / 1000.0
+        self.settle_s = settle_s
+        self.limit_raw = P.pressure_limit_to_wire(p_limit_kpa)
+        for j, ceiling in enumerate(hello.p_ceiling):
+            if self.limit_raw > ceiling:
+                raise ValueError(
+                    f"env.p_limit_kpa={p_limit_kpa:g} kPa is above the rig's ceiling "
+                    f"{P.pressure_from_wire(ceiling):g} kPa for muscle {j}: lower env.p_limit_kpa")
+        self.p_limit_kpa = P.pressure_from_wire(self.limit_raw)
+        lo, hi = float(angle_range_deg[0]), float(angle_range_deg[1])
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+            raise ValueError(f"angle range ({lo}, {hi}) deg: must be finite with lo < hi")
+        self.angle_range_deg = (lo, hi)
+        self._arm_range = (P.angle_to_wire(lo), P.angle_to_wire(hi))
+        n, m = self.n_joints, self.n_muscles
+        self.observation_space = Box(
+            np.array([lo] * n + [-1000.0] * n + [0.0] * m), np.array([hi] * n + [1000.0] * n + [self.p_limit_kpa] * m),
+            tuple(f"angle{j}" for j in range(n)) + tuple(f"velocity{j}" for j in range(n))
+            + tuple(("p_flexor", "p_extensor")[i] if m == 2 else f"p{i}" for i in range(m)),
+            ("deg",) * n + ("deg/s",) * n + ("kPa",) * m)
+        self.action_space = Box(np.zeros(m), np.full(m, self.p_limit_kpa),
+                                tuple(("flexor", "extensor")[i] if m == 2 else f"muscle{i}" for i in range(m)),
+                                ("kPa",) * m)
+        self.armed = False
+        self.latencies_s: list[float] = []       # TELEM arrival -> CMD written, per step
+        self.counters = {"telem": 0, "late_telem": 0, "steps": 0}
+        self._drops_per_interval: deque = deque(maxlen=BURST_WINDOW_TELEMS)
+        self._last: tuple[float, P.Telem] | None = None     # (arrival perf_counter, TELEM)
+        self._vel = np.zeros(n)
+        self._t0_ms = 0
+
+    # ------------------------------------------------------------------ safe state
+    def vent(self) -> None:
+        """Send VENT (best effort: the device watchdog vents anyway if it cannot be sent)."""
+        self.armed = False
+        if not self.link.alive:
+            return
+        try:
+            self.link.send(P.Vent())
+        except LinkError as e:
+            self.log(f"rig: VENT not sent ({e}); the device watchdog vents within "
+                     f"{self.hello.watchdog_ms} ms")
+
+    def _safe(self, reason: str, message: str) -> SafeStateError:
+        self.vent()
+        return SafeStateError(reason, message)
+
+    def recover(self) -> None:
+        """After a safe state: reconnect if the link is down and take the rig's current HELLO."""
+        if not self.link.alive:
+            if not self.link.reconnect(lambda msg: True, give_up_s=10.0):
+                raise SafeStateError("link_down", f"the rig at {self.link.path} did not come back")
+        else:
+            self.link.handshake()
+        self.hello, self.boot_id = self.link.hello, self.link.hello.boot_id
+
+    # ------------------------------------------------------------------ events
+    def _next_telem(self, after: float | None = None) -> tuple[float, P.Telem]:
+        """Next TELEM (arrived after `after`), checking every event on the way; raises on triggers."""
+        wait = STALE_PERIODS * self.period_s
+        deadline = time.monotonic() + wait
+        while True:
+            left = deadline - time.monotonic()
+            ev = self.link.get(max(0.0, left)) if left > 0 else None
+            if ev is None:
+                raise self._safe("telemetry_stopped",
+                                 f"no valid TELEM from {self.link.path} for {wait * 1000:.0f} ms "
+                                 f"({STALE_PERIODS} periods); dropped frames so far: {self.link.decoder.dropped}")
+            if isinstance(ev, Down):
+                raise self._safe("link_down", f"the device at {self.link.path} vanished "
+                                              f"(unplugged or port closed): {ev.error}")
+            msg = ev.frame.msg
+            if isinstance(msg, P.Hello):
+                if msg.boot_id != self.boot_id:
+                    raise self._safe("device_reset",
+                                     f"the rig rebooted (boot_id 0x{self.boot_id:08x} -> 0x{msg.boot_id:08x}); "
+                                     f"it is vented and will not be re-armed without the operator")
+                continue
+            if isinstance(msg, P.Nack):
+                raise self._safe("nack", f"the rig refused {P.TYPE_NAMES.get(msg.ack_type, msg.ack_type)} "
+                                         f"seq {msg.ack_seq}: NACK {msg.reason} "
+                                         f"({P.NACK_NAMES.get(msg.reason, 'unknown reason')})")
+            if not isinstance(msg, P.Telem):
+                continue
+            self.counters["telem"] += 1
+            self._check_telem(msg)
+            if after is not None and ev.t < after:
+                self.counters["late_telem"] += 1     # arrived while the policy was still thinking
+                continue
+            return ev.t, msg
+
+    def _check_telem(self, msg: P.Telem) -> None:
+        dropped = self.link.decoder.dropped
+        self._drops_per_interval.append(dropped - getattr(self, "_dropped_seen", dropped))
+        self._dropped_seen = dropped
+        if sum(self._drops_per_interval) > BURST_BAD_FRAMES:
+            raise self._safe("bad_frames", f"burst of bad frames: {sum(self._drops_per_interval)} dropped in "
+                                           f"the last {len(self._drops_per_interval)} periods "
+                                           f"({self.link.decoder.counts})")
+        if not self.armed:
+            return
+        if msg.faults:
+            raise self._safe("fault", f"the rig reports fault 0x{msg.faults:04x}: {P.describe_faults(msg.faults)}")
+        if msg.state != 1:
+            raise self._safe("disarmed", "the rig vented and disarmed itself without reporting a fault")
+
+    def _obs(self, telem: P.Telem, prev: P.Telem | None) -> np.ndarray:
+        angle = np.array([P.angle_from_wire(a) for a in telem.angle])            # (n,)
+        if prev is not None:
+            dt_ms = (telem.t_ms - prev.t_ms) & P.U32_MAX
+            if dt_ms > 0:
+                prev_angle = np.array([P.angle_from_wire(a) for a in prev.angle])
+                self._vel = (angle - prev_angle) / (dt_ms / 1000.0)
+        pressure = np.array([P.pressure_from_wire(p) for p in telem.pressure])    # (m,)
+        return np.concatenate([angle, self._vel, pressure])                      # (2n+m,)
+
+    def _info(self, telem: P.Telem) -> dict:
+        return {"t_s": ((telem.t_ms - self._t0_ms) & P.U32_MAX) / 1000.0, "device_t_ms": telem.t_ms,
+                "true_angle_deg": np.full(self.n_joints, np.nan)}
+
+    # ------------------------------------------------------------------ env API
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Vent and settle if armed, ARM with the user's limits, return the first armed obs."""
+        del seed, options                       # the real world has no seed
+        if self.armed:
+            self._settle()
+        seq, _ = self._send(P.Arm((self.limit_raw,) * self.n_muscles, (self._arm_range[0],) * self.n_joints,
+                                  (self._arm_range[1],) * self.n_joints))
+        self._await_ack(seq, P.ARM)
+        self.armed = True
+        t, telem = self._next_telem()           # after the ACK: armed telemetry, checked
+        self._t0_ms = telem.t_ms
+        self._vel = np.zeros(self.n_joints)
+        self._last = (t, telem)
+        return self._obs(telem, None), self._info(telem)
+
+    def _settle(self) -> None:
+        self.vent()
+        end = time.monotonic() + 5.0
+        waited_ms, prev = 0, None
+        while waited_ms < self.settle_s * 1000 and time.monotonic() < end:
+            _, telem = self._next_telem()
+            if prev is not None:
+                waited_ms += (telem.t_ms - prev.t_ms) & P.U32_MAX
+            prev = telem
+
+    def _await_ack(self, seq: int, mtype: int) -> None:
+        deadline = time.monotonic() + ACK_WAIT_S
+        while time.monotonic() < deadline:
+            ev = self.link.get(deadline - time.monotonic())
+            if ev is None:
+                break
+            if isinstance(ev, Down):
+                raise self._safe("link_down", f"the device at {self.link.path} vanished: {ev.error}")
+            msg = ev.frame.msg
+            if isinstance(msg, P.Hello) and msg.boot_id != self.boot_id:
+                raise self._safe("device_reset", f"the rig rebooted (boot_id 0x{self.boot_id:08x} -> "
+                                                 f"0x{msg.boot_id:08x}) before it was armed")
+            if isinstance(msg, P.Ack) and msg.ack_seq == seq:
+                return
+            if isinstance(msg, P.Nack) and msg.ack_seq == seq:
+                hint = {P.R_FAULT_LATCHED: " (a sensor or pressure fault persists: check the rig)",
+                        P.R_ABOVE_CEILING: " (lower env.p_limit_kpa)"}.get(msg.reason, "")
+                raise self._safe("nack", f"the rig refused {P.TYPE_NAMES[mtype]}: NACK {msg.reason} "
+                                         f"({P.NACK_NAMES.get(msg.reason, 'unknown reason')}){hint}")
+        raise self._safe("no_ack", f"no ACK for {P.TYPE_NAMES[mtype]} within {ACK_WAIT_S:g} s")
+
+    def _send(self, msg: P.Message) -> tuple[int, float]:
+        try:
+            return self.link.send(msg)
+        except LinkError as e:
+            raise self._safe(e.reason, str(e)) from None
+
+    def step(self, action_kpa):
+        """One CMD answering the latest TELEM, then the next TELEM; returns (obs, 0.0, False, False, info)."""
+        if not self.armed or self._last is None:
+            raise SafeStateError("not_armed", "RigEnv.step called while the rig is not armed: call reset()")
+        a = np.asarray(action_kpa, dtype=np.float64).reshape(self.n_muscles)   # (m,)
+        if not np.all(np.isfinite(a)):
+            raise self._safe("non_finite_action", f"non-finite action {a}")
+        pressure = tuple(P.pressure_cmd_to_wire(float(x), self.limit_raw) for x in a)
+        t_arrival, prev = self._last
+        _, t_sent = self._send(P.Cmd(TTL_MS, pressure))
+        self.latencies_s.append(t_sent - t_arrival)
+        t, telem = self._next_telem(after=t_sent)
+        self._last = (t, telem)
+        self.counters["steps"] += 1
+        obs = self._obs(telem, prev)
+        info = self._info(telem)
+        info["cmd_kpa"] = np.array(pressure) * P.PRESSURE_LSB_KPA
+        return obs, 0.0, False, False, info
+
+    def timing(self) -> dict:
+        """Median / p99 / max of TELEM-arrival-to-CMD-written latency (ms) over all steps."""
+        if not self.latencies_s:
+            return {"n": 0}
+        lat = np.array(self.latencies_s) * 1000.0
+        return {"n": int(lat.size), "median_ms": float(np.median(lat)),
+                "p99_ms": float(np.percentile(lat, 99)), "max_ms": float(lat.max())}
+
+    def close(self) -> None:
+        """VENT, report the link's figures, close the port."""
+        try:
+            self.vent()
+            time.sleep(0.05)                     # let the VENT leave before the port closes
+            tm = self.timing()
+            if tm["n"]:
+                self.log(f"rig: {tm['n']} steps, TELEM->CMD median {tm['median_ms']:.2f} ms, "
+                         f"p99 {tm['p99_ms']:.2f} ms; late TELEMs {self.counters['late_telem']}; "
+                         f"dropped frames {self.link.decoder.dropped} {self._drop_summary()}")
+        finally:
+            self.link.close()
+
+    def _drop_summary(self) -> str:
+        c = self.link.decoder.counts
+        parts = [f"{k}={c[k]}" for k in P.DROP_REASONS if c[k]]
+        return f"({', '.join(parts)})" if parts else ""
+
+    def __enter__(self) -> "RigEnv":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def default_angle_range(cfg) -> tuple[float, float]:
+    """Until a calibration profile exists: the training range widened by 10 deg each side."""
+    return (cfg.task.angle_min_deg - DEFAULT_ANGLE_MARGIN_DEG, cfg.task.angle_max_deg + DEFAULT_ANGLE_MARGIN_DEG)
+
+
+def open_rig_env(port: str, cfg, *, angle_range_deg: tuple[float, float] | None = None,
+                 hello_timeout: float = 2.0, log: Callable[[str], None] | None = None) -> RigEnv:
+    """Open `port`, wait for HELLO, return a vented, not yet armed RigEnv (reset() arms it)."""
+    log = log or _stderr
+    link = SerialLink(port, log=log)
+    try:
+        link.handshake(hello_timeout)
+        return RigEnv(link, cfg.env.p_limit_kpa, angle_range_deg or default_angle_range(cfg), log=log)
+    except BaseException:
+        link.close()
+        raise
