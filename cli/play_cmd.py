@@ -1,2 +1,175 @@
-"""Commands: play_cmd."""
-from .app import main  # noqa: F401
+"""Commands: play (one trajectory), eval (a suite, the paper's table), tune-pid (Ziegler-Nichols + refinement)."""
+from __future__ import annotations
+
+import functools
+import json
+import time
+from pathlib import Path
+
+import click
+
+from tracker_lite.config import ConfigError, make_config, parse_set, save_config
+
+from .app import config_options, main, port_option, runs_root
+
+
+def _status(msg: str) -> None:
+    click.echo(msg, err=True)
+
+
+def _new_run_dir(run_dir: str | None, prefix: str) -> Path:
+    if run_dir:
+        return Path(run_dir)
+    return runs_root() / f"{prefix}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
+
+
+def _controller_choice():
+    from tracker_lite.control import CONTROLLERS
+    return click.Choice(sorted(CONTROLLERS))
+
+
+@main.command()
+@click.argument("trajectory", type=click.Path(exists=True, dir_okay=False))
+@click.option("--controller", default="pid", help="Controller name (registry: pid, ...).")
+@config_options
+@port_option
+@click.option("--run-dir", default=None, type=click.Path(file_okay=False),
+              help="Where to write the log and plot [default: runs/play-<timestamp>].")
+@click.option("--from-run", default=None, type=click.Path(exists=True, file_okay=False),
+              help="Run directory to load the controller from (PID gains, policy snapshot).")
+@click.option("--seed", default=0, type=int, help="Simulator seed.")
+def play(trajectory, controller, cfg, port, run_dir, from_run, seed):
+    """Run a controller over one trajectory CSV; write a CSV log and an SVG plot; print the MSE.
+
+    Runs on the built-in simulator unless --port names the rig's serial device.
+
+    \b
+    Examples:
+      tracker-lite play trajectories/slow.csv --controller pid --preset finger
+      tracker-lite play trajectories/manip/08_sine_slow.csv --run-dir runs/sine
+    """
+    from tracker_lite.control import build_controller
+    from tracker_lite.envs.factory import make_env_for
+    from tracker_lite.envs.tracking import TrackingEnv
+    from tracker_lite.report.episode_log import write_episode_csv, write_episode_svg
+    from tracker_lite.run.rollout import run_episode
+    from tracker_lite.task.trajectory import TrajectoryError, load_csv
+    from tracker_lite.files import atomic_write_json
+
+    try:
+        env = make_env_for(cfg, port=port, seed=seed)
+    except (RuntimeError, OSError, ValueError) as e:
+        raise click.ClickException(str(e)) from None
+    try:
+        try:
+            traj = load_csv(trajectory, getattr(env, "angle_range_deg", None), cfg.task.max_speed_dps,
+                            n_joints=int(env.n_joints))
+        except TrajectoryError as e:
+            raise click.ClickException(str(e)) from None
+        if traj.resampled:
+            _status(f"{trajectory}: resampled to the 100 ms control period ({traj.n_steps} rows)")
+        try:
+            ctrl = build_controller(controller, cfg, run_dir=from_run, env=env)
+        except (ValueError, FileNotFoundError) as e:
+            raise click.ClickException(str(e)) from None
+        out = _new_run_dir(run_dir, "play")
+        save_config(cfg, out)
+        _status(f"playing {traj.name} ({traj.n_steps} steps) with {controller} on "
+                f"{'the rig at ' + port if port else 'the simulator'} ...")
+        log = run_episode(TrackingEnv(env, cfg.task), ctrl, traj, seed=seed)
+    finally:
+        close = getattr(env, "close", None)
+        if close is not None:
+            close()
+    write_episode_csv(log, out / "episode.csv")
+    write_episode_svg(log, out / "episode.svg", f"{traj.name}: {controller} ({cfg.env.preset}/{cfg.env.participant})")
+    atomic_write_json(out / "summary.json", {"trajectory": str(trajectory), "controller": controller,
+                                             "mse": log.mse, "rmse": log.rmse, "max_error": log.max_error,
+                                             "steps": log.n_steps, "total_reward": log.total_reward, "seed": seed})
+    _status(f"wrote {out}/episode.csv, episode.svg, config.json")
+    click.echo(f"MSE {log.mse:.2f} deg^2 (RMSE {log.rmse:.2f} deg, max error {log.max_error:.2f} deg) on {traj.name}")
+
+
+def suite_config_options(fn):
+    """--preset (default: the suite's own preset) and --set, resolved after the suite is known."""
+    @click.option("--preset", default=None, help="Config preset [default: manip for --suite manip, finger for finger].")
+    @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="Override one config value (repeatable).")
+    @functools.wraps(fn)
+    def wrapper(*args, preset, sets, suite, **kwargs):
+        from tracker_lite.task.suites import SUITE_PRESET
+        try:
+            cfg = make_config(preset or SUITE_PRESET[suite], parse_set(sets))
+        except ConfigError as e:
+            raise click.BadParameter(str(e), param_hint="--preset/--set") from None
+        return fn(*args, cfg=cfg, suite=suite, **kwargs)
+    return wrapper
+
+
+@main.command("eval")
+@click.option("--suite", type=click.Choice(["manip", "finger"]), required=True, help="Evaluation suite.")
+@click.option("--controller", default="pid", help="Controller name (registry: pid, ...).")
+@suite_config_options
+@port_option
+@click.option("--from-run", default=None, type=click.Path(exists=True, file_okay=False),
+              help="Run directory to load the controller from.")
+@click.option("--run-dir", default=None, type=click.Path(file_okay=False),
+              help="Also write each episode's CSV and SVG and results.json here.")
+@click.option("--seed", default=0, type=int, help="Simulator seed (trajectory i uses seed + i).")
+@click.option("--only", multiple=True, metavar="NAME", help="Evaluate only these trajectories (repeatable).")
+@click.option("--limit-steps", default=None, type=click.IntRange(min=2), help="Cut every trajectory to N rows.")
+@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON instead of a table.")
+def eval_cmd(suite, controller, cfg, port, from_run, run_dir, seed, only, limit_steps, as_json):
+    """Evaluate a controller on a suite: per-trajectory MSE (deg^2) and mean +/- std.
+
+    \b
+    Examples:
+      tracker-lite eval --suite manip --controller pid
+      tracker-lite eval --suite finger --controller pid --set env.participant=p2 --json
+    """
+    from tracker_lite.run.evaluate import evaluate_suite, format_table
+    from tracker_lite.task.trajectory import TrajectoryError
+    try:
+        res = evaluate_suite(cfg, controller, suite, seed=seed, run_dir=run_dir, port=port, only=only,
+                             limit_steps=limit_steps, controller_run_dir=from_run)
+    except (TrajectoryError, ValueError, RuntimeError, FileNotFoundError) as e:
+        raise click.ClickException(str(e)) from None
+    if run_dir:
+        save_config(cfg, Path(run_dir))
+    click.echo(json.dumps(res, indent=2) if as_json else format_table(res))
+
+
+@main.command("tune-pid")
+@config_options
+@click.option("--budget-s", default=60.0, type=click.FloatRange(min=0), help="Wall-clock budget of the refinement.")
+@click.option("--run-dir", default=None, type=click.Path(file_okay=False),
+              help="Where to save pid_gains.json [default: runs/tune-pid-<timestamp>].")
+@click.option("--save-default", is_flag=True,
+              help="Also write the gains as the shipped default for this simulator preset.")
+@click.option("--seed", default=0, type=int, help="Simulator seed.")
+def tune_pid_cmd(cfg, budget_s, run_dir, save_default, seed):
+    """Tune the PID on the simulator: Ziegler-Nichols (relay test), then a timed coordinate search.
+
+    Saves pid_gains.json (with the relay result, the ZN gains and the search history) in the
+    run directory and prints the gains. Use it with `--from-run DIR` in play / eval.
+
+    \b
+    Examples:
+      tracker-lite tune-pid --preset manip
+      tracker-lite tune-pid --preset finger --budget-s 120 --save-default
+    """
+    from tracker_lite.control import GAINS_FILE, shipped_gains_path
+    from tracker_lite.control.tune import tune_pid
+    from tracker_lite.envs.factory import make_env_for
+    from tracker_lite.files import atomic_write_json
+    out = _new_run_dir(run_dir, "tune-pid")
+    try:
+        record = tune_pid(cfg, lambda: make_env_for(cfg, seed=seed), budget_s=budget_s, log=_status)
+    except RuntimeError as e:
+        raise click.ClickException(str(e)) from None
+    save_config(cfg, out)
+    atomic_write_json(out / GAINS_FILE, record)
+    _status(f"wrote {out / GAINS_FILE}")
+    if save_default:
+        atomic_write_json(shipped_gains_path(cfg), record)
+        _status(f"wrote {shipped_gains_path(cfg)}")
+    click.echo(json.dumps(record["gains"], indent=2))

@@ -1,0 +1,165 @@
+"""Ziegler-Nichols tuning of the PID on the simulator, then a short automatic refinement.
+
+1. Feedforward: hold a few differential pressures, read the settled angles, fit
+   u = kff (theta - ff_center). This is the static map the feedback then only corrects.
+2. Ultimate gain and period by a relay experiment (Astrom-Hagglund): around a mid-range
+   set-point the effort switches between u_ff +/- d with the sign of the error; the loop
+   settles into a limit cycle of amplitude a and period Tu, and Ku = 4 d / (pi a).
+3. Classic Ziegler-Nichols PID: kp = 0.6 Ku, Ti = Tu / 2, Td = Tu / 8 (ki = kp / Ti, kd = kp Td).
+4. Refinement (what the paper did by hand in a few trials): a coordinate search over kp, ki,
+   kd, kff and the co-contraction floor, multiplying each by 1.5 / 1/1.5 (then smaller
+   steps) and keeping a change when the mean MSE on a tuning set drops. The tuning set is
+   seeded and of the same families as the evaluation suite, but never its files, so the
+   reported suite MSE is not tuned on. Bounded by a wall-clock budget.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+from typing import Callable
+
+import numpy as np
+
+from ..envs.tracking import TrackingEnv
+from ..run.rollout import run_episode
+from ..task import generate as g
+from ..task.trajectory import Trajectory
+from .pid import PIDController, PIDGains
+
+SEARCH_KEYS = ("kp", "ki", "kd", "kff", "floor_kpa")
+
+
+def _hold(env, pressures: np.ndarray, steps: int) -> np.ndarray:
+    """Apply constant pressures for `steps` control periods; (steps,) measured angles of joint 0."""
+    out = np.empty(steps)
+    for k in range(steps):
+        obs, *_ = env.step(pressures)
+        out[k] = obs[0]
+    return out
+
+
+def _pair(u: float, floor: float, p_lim: float) -> np.ndarray:
+    return np.clip(np.array([floor + max(u, 0.0), floor + max(-u, 0.0)]), 0.0, p_lim)
+
+
+def identify_feedforward(env, floor: float, p_lim: float, efforts=(0, 60, 120, 0, -60, -120, 0),
+                         hold_steps: int = 25) -> dict:
+    """Fit u = kff (theta - center) from settled angles under constant efforts (kPa)."""
+    env.reset(seed=0)
+    us, th = [], []
+    for u in efforts:
+        a = _hold(env, _pair(float(u), floor, p_lim), hold_steps)
+        us.append(float(u))
+        th.append(float(np.mean(a[-5:])))
+    us, th = np.array(us), np.array(th)
+    A = np.stack([th, np.ones_like(th)], axis=1)
+    (slope, icpt), *_ = np.linalg.lstsq(A, us, rcond=None)                 # u = slope theta + icpt
+    kff = float(slope) if slope > 0 else 0.0
+    center = float(-icpt / slope) if slope > 0 else float(np.mean(th))
+    return {"kff": kff, "ff_center_deg": center, "efforts_kpa": us.tolist(), "angles_deg": th.tolist()}
+
+
+def relay_experiment(env, setpoint: float, ff: dict, floor: float, p_lim: float, relay_kpa: float = 40.0,
+                     band_deg: float = 0.5, steps: int = 160, skip: int = 60) -> dict:
+    """Relay feedback around `setpoint`; returns Ku, Tu and the limit cycle's amplitude."""
+    env.reset(seed=1)
+    u_ff = ff["kff"] * (setpoint - ff["ff_center_deg"])
+    sign, angles = 1.0, np.empty(steps)
+    obs = _hold(env, _pair(u_ff, floor, p_lim), 20)[-1:]                     # settle near the set-point first
+    theta = float(obs[0])
+    for k in range(steps):
+        e = setpoint - theta
+        if e > band_deg:
+            sign = 1.0
+        elif e < -band_deg:
+            sign = -1.0
+        o, *_ = env.step(_pair(u_ff + sign * relay_kpa, floor, p_lim))
+        theta = angles[k] = float(o[0])
+    tail = angles[skip:] - setpoint
+    up = [i + tail[i] / (tail[i] - tail[i + 1]) for i in range(len(tail) - 1) if tail[i] < 0 <= tail[i + 1]]
+    amp = 0.5 * float(tail.max() - tail.min())
+    if len(up) < 3 or amp <= 1e-6:
+        raise RuntimeError(f"relay experiment found no limit cycle (amplitude {amp:.3g} deg, {len(up)} crossings)")
+    period_s = float(np.mean(np.diff(up))) * float(env.period_s)
+    ku = 4.0 * relay_kpa / (np.pi * amp)
+    return {"ku_kpa_per_deg": float(ku), "tu_s": period_s, "amplitude_deg": amp, "relay_kpa": relay_kpa,
+            "setpoint_deg": setpoint, "cycles": len(up) - 1}
+
+
+def zn_classic(ku: float, tu: float) -> dict:
+    """Classic Ziegler-Nichols PID rule: kp = 0.6 Ku, Ti = Tu/2, Td = Tu/8."""
+    kp = 0.6 * ku
+    return {"kp": kp, "ki": kp / (tu / 2.0), "kd": kp * tu / 8.0}
+
+
+def tuning_set(kind: str, lo: float, hi: float, seed: int = 12345, n_steps: int = 150) -> list[Trajectory]:
+    """Seeded tuning trajectories of the suite's families (not the suite's files)."""
+    rng = np.random.default_rng(seed)
+    mid, half = 0.5 * (lo + hi), 0.4 * (hi - lo)
+    if kind == "manip":
+        return [g.random_moves(rng, n_steps, lo, hi, 2.0), g.random_moves(rng, n_steps, lo, hi, 4.0),
+                g.constant_velocity(n_steps, lo + 5, hi - 5, 50.0, start_deg=mid),
+                g.staircase(n_steps, lo, hi, 10.0, 20, mid), g.sine(n_steps, mid, half, 6.0)]
+    return [g.human_like(rng, n_steps, s, lo, hi) for s in g.HUMAN_SPEEDS] + [
+        g.staircase(n_steps, lo + 5, hi - 5, 6.0, 30, lo + 5)]
+
+
+def mean_mse(tracking_env, gains: PIDGains, trajs: list[Trajectory], p_lim, seed: int = 0) -> float:
+    """Mean MSE of a PID with `gains` over `trajs` (same env seed for every candidate)."""
+    pid = PIDController(gains, tracking_env.n_joints, tracking_env.n_muscles, p_lim, tracking_env.period_s)
+    vals = [run_episode(tracking_env, pid, tr, seed=seed + i).mse for i, tr in enumerate(trajs)]
+    m = float(np.mean(vals))
+    return m if np.isfinite(m) else float("inf")
+
+
+def refine(tracking_env, gains: PIDGains, trajs: list[Trajectory], p_lim, budget_s: float = 60.0,
+           log: Callable[[str], None] = lambda s: None) -> tuple[PIDGains, dict]:
+    """Coordinate search over SEARCH_KEYS with multiplicative steps, bounded by budget_s seconds."""
+    t0 = time.monotonic()
+    best, best_mse = gains, mean_mse(tracking_env, gains, trajs, p_lim)
+    start_mse, evals, history = best_mse, 1, []
+    log(f"refine: start mean MSE {best_mse:.2f} deg^2")
+    for factor in (1.5, 1.22, 1.1):
+        improved = True
+        while improved and time.monotonic() - t0 < budget_s:
+            improved = False
+            for key in SEARCH_KEYS:
+                for f in (factor, 1.0 / factor):
+                    if time.monotonic() - t0 >= budget_s:
+                        break
+                    val = getattr(best, key) * f
+                    if key == "floor_kpa":
+                        val = float(np.clip(val if getattr(best, key) > 0 else 5.0, 0.0, 0.5 * float(np.min(p_lim))))
+                    cand = best.replace(**{key: val})
+                    m = mean_mse(tracking_env, cand, trajs, p_lim)
+                    evals += 1
+                    if m < best_mse * (1 - 2e-3):                      # keep only real gains
+                        best, best_mse, improved = cand, m, True
+                        history.append({"key": key, "value": val, "mse": m})
+                        log(f"refine: {key} -> {val:.4g}: mean MSE {m:.2f}")
+                        break
+    info = {"mse_before": start_mse, "mse_after": best_mse, "evaluations": evals,
+            "seconds": round(time.monotonic() - t0, 2), "budget_s": budget_s, "history": history}
+    return best, info
+
+
+def tune_pid(cfg, make_env: Callable[[], object], budget_s: float = 60.0, log: Callable[[str], None] = print) -> dict:
+    """Full procedure on fresh simulator envs from `make_env()`; returns a JSON-ready record with "gains"."""
+    env = make_env()
+    p_lim = float(np.min(np.minimum(np.asarray(env.p_limit_kpa, np.float64), cfg.env.p_limit_kpa)))
+    floor = PIDGains().floor_kpa
+    ff = identify_feedforward(env, floor, p_lim)
+    log(f"feedforward: kff {ff['kff']:.3g} kPa/deg around {ff['ff_center_deg']:.2f} deg")
+    lo, hi = cfg.task.angle_min_deg, cfg.task.angle_max_deg
+    relay = relay_experiment(env, 0.5 * (lo + hi), ff, floor, p_lim)
+    zn = zn_classic(relay["ku_kpa_per_deg"], relay["tu_s"])
+    log(f"relay: Ku {relay['ku_kpa_per_deg']:.3g} kPa/deg, Tu {relay['tu_s']:.3g} s (amplitude {relay['amplitude_deg']:.2f} deg)")
+    log(f"Ziegler-Nichols: kp {zn['kp']:.3g}, ki {zn['ki']:.3g}, kd {zn['kd']:.3g}")
+    zn_gains = PIDGains(kp=zn["kp"], ki=zn["ki"], kd=zn["kd"], kff=ff["kff"], ff_center_deg=ff["ff_center_deg"],
+                        floor_kpa=floor)
+    tracking = TrackingEnv(env, cfg.task)
+    trajs = tuning_set(cfg.env.preset, lo, hi)
+    gains, ref = refine(tracking, zn_gains, trajs, p_lim, budget_s, log)
+    return {"gains": gains.to_dict(), "zn_gains": zn_gains.to_dict(), "relay": relay, "feedforward": ff,
+            "refine": ref, "preset": cfg.preset, "env": asdict(cfg.env),
+            "tuning_set": [t.source for t in trajs], "made_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
