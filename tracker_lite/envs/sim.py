@@ -260,8 +260,8 @@ class MuscleSim:
         self._rhs = _make_rhs(params)
         mf, me = params.muscles
         self._ka = tuple(braid_coeffs(m)[2] for m in params.muscles)
-        self._hk = tuple(m.h * braid_coeffs(m)[2] * (braid_coeffs(m)[0] - braid_coeffs(m)[1])
-                         for m in params.muscles)
+        # F_c = f_c0 + hk * A with A = eta pi r0^2 (p - P_th)_+, so hk = h (a - b)
+        self._hk = tuple(m.h * (braid_coeffs(m)[0] - braid_coeffs(m)[1]) for m in params.muscles)
         self._delay = mf.t_delay
         if me.t_delay != mf.t_delay:
             raise NotImplementedError("both muscles must share one delay t_delay for now")
