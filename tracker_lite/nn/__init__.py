@@ -1,1 +1,8 @@
-"""nn"""
+"""NumPy neural-network core with hand-written, gradient-checked backward passes.
+
+Modules: `tree` (parameter dicts), `layers` (dense, ELU, LayerNorm, MLP), `gru` (DreamerV2's
+layer-normalised GRU, step and BPTT), `distributions` (straight-through categorical, balanced
+KL, truncated-normal actor, Gaussian loss), `special` (float64 erfc / Phi / Phi^-1),
+`adam`, `io` (atomic .npz save/load), `gradcheck`, `bench`.
+Contract (DESIGN.md section 3): `y, cache = forward(params, x)`, `dx, grads = backward(params, cache, dy)`.
+"""

@@ -9,6 +9,7 @@ refused with `DamagedFileError` naming the file and the key.
 from __future__ import annotations
 
 import os
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -55,28 +56,61 @@ def _split_keys(path: Path, data: dict) -> tuple[dict, dict, dict]:
 def _check_against(path: Path, got: dict, want: dict, what: str) -> None:
     for k, ref in want.items():
         if k not in got:
-            raise DamagedFileError(f"{path}: missing key {what}{k!r}")
+            raise DamagedFileError(f"{path}: missing key {(what + k)!r}")
         a, ref = got[k], np.asarray(ref)
         if a.shape != ref.shape:
-            raise DamagedFileError(f"{path}: key {what}{k!r} has shape {a.shape}, expected {ref.shape}")
+            raise DamagedFileError(f"{path}: key {(what + k)!r} has shape {a.shape}, expected {ref.shape}")
         if a.dtype != ref.dtype:
-            raise DamagedFileError(f"{path}: key {what}{k!r} has dtype {a.dtype}, expected {ref.dtype}")
+            raise DamagedFileError(f"{path}: key {(what + k)!r} has dtype {a.dtype}, expected {ref.dtype}")
     for k in got.keys() - want.keys():
-        raise DamagedFileError(f"{path}: unexpected key {what}{k!r}")
+        raise DamagedFileError(f"{path}: unexpected key {(what + k)!r}")
 
 
 def _check_finite(path: Path, flat: dict, what: str) -> None:
     for k, a in flat.items():
         if a.dtype.kind not in "fiu":
-            raise DamagedFileError(f"{path}: key {what}{k!r} has non-numeric dtype {a.dtype}")
+            raise DamagedFileError(f"{path}: key {(what + k)!r} has non-numeric dtype {a.dtype}")
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
-            raise DamagedFileError(f"{path}: key {what}{k!r} holds NaN or Inf")
+            raise DamagedFileError(f"{path}: key {(what + k)!r} holds NaN or Inf")
+
+
+def _truncation_site(path: Path) -> str | None:
+    """Walk the zip's local headers and say where the data stops: inside which key, or after which."""
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    pos, last = 0, None
+    while pos + 30 <= len(data) and data[pos:pos + 4] == b"PK\x03\x04":
+        flags, csize, nlen, xlen = struct.unpack("<2xH10xI4xHH", data[pos + 4:pos + 30])
+        name = data[pos + 30:pos + 30 + nlen].decode("utf-8", "replace")
+        name = name[:-4] if name.endswith(".npy") else name
+        extra = data[pos + 30 + nlen:pos + 30 + nlen + xlen]
+        if csize == 0xFFFFFFFF and extra[:2] == b"\x01\x00" and len(extra) >= 20:
+            csize = struct.unpack("<Q", extra[12:20])[0]            # zip64: uncompressed, then compressed size
+        if flags & 0x08:                          # sizes in a trailing descriptor: cannot tell
+            return None
+        end = pos + 30 + nlen + xlen + csize
+        if end > len(data):
+            return f"truncated inside key {name!r}"
+        pos, last = end, name
+    if last is None:
+        return None
+    if data[pos:pos + 4] == b"PK\x01\x02":
+        return f"truncated in the zip directory (arrays up to key {last!r} are complete)"
+    return f"truncated after key {last!r}"
 
 
 def load_params(path: str | os.PathLike, like: dict | None = None) -> tuple[dict, dict | None, dict]:
     """Load (params, opt_state or None, extra); with `like`, every key, shape and dtype must match."""
     path = Path(path)
-    data = load_npz(path)                         # refuses truncated and pickled files
+    try:
+        data = load_npz(path)                     # refuses truncated and pickled files
+    except DamagedFileError as e:
+        site = _truncation_site(path)
+        if site is None:
+            raise
+        raise DamagedFileError(f"{path}: {site}; {e}") from e
     fp, fo, extra = _split_keys(path, data)
     if like is not None:
         _check_against(path, fp, flatten(like), "params/")
