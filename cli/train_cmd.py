@@ -1,2 +1,71 @@
-"""Commands: train_cmd."""
-from .app import main  # noqa: F401
+"""Commands: train (Tracker on the simulator or the rig)."""
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import click
+
+from tracker_lite.config import ConfigError, with_overrides
+
+from .app import config_options, main, port_option, runs_root
+
+
+@main.command()
+@config_options
+@port_option
+@click.option("--steps", type=int, default=None, help="Environment steps to train for [default: the preset's train.steps].")
+@click.option("--minutes", type=float, default=None, help="Stop after this much wall-clock time.")
+@click.option("--run-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Run directory [default: runs/train-<timestamp>].")
+@click.option("--seed", type=int, default=None, help="Seed of the run [default: the preset's train.seed].")
+@click.option("--resume", is_flag=True, help="Continue the run in --run-dir from its last checkpoint and replay.")
+@click.option("--participant", default=None, help="Simulated person (nominal, p1, p2, p3, random<N>).")
+def train(cfg, port, steps, minutes, run_dir, seed, resume, participant):
+    """Train Tracker (world model + actor-critic in imagination) and save the policy.
+
+    Trains on the built-in simulator unless --port names the rig. Writes config.json,
+    metrics.jsonl, episodes/, checkpoints/ and snapshot.npz into the run directory and
+    prints the final evaluation on the preset's suite (MSE, deg^2).
+
+    \b
+    Examples:
+      tracker-lite train --preset debug
+      tracker-lite train --steps 24000 --seed 1 --run-dir runs/manip-s1
+      tracker-lite train --preset finger --participant p1 --minutes 60
+      tracker-lite train --run-dir runs/manip-s1 --resume
+    """
+    from tracker_lite.config import load_config
+    from tracker_lite.run.train_loop import train as run_train
+
+    over = {}
+    if steps is not None:
+        over["train.steps"] = steps
+    if seed is not None:
+        over["train.seed"] = seed
+    if participant is not None:
+        over["env.participant"] = participant
+    if resume:
+        if run_dir is None or not (run_dir / "config.json").is_file():
+            raise click.UsageError("--resume needs --run-dir pointing at an existing run (with config.json)")
+        try:
+            cfg = load_config(run_dir / "config.json")
+        except ConfigError as e:
+            raise click.ClickException(str(e)) from None
+    try:
+        cfg = with_overrides(cfg, over)
+    except ConfigError as e:
+        raise click.BadParameter(str(e)) from None
+    if run_dir is None:
+        run_dir = runs_root() / f"train-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
+    click.echo(f"training {cfg.preset} preset ({cfg.env.preset}, participant {cfg.env.participant}) for "
+               f"{cfg.train.steps} env steps, seed {cfg.train.seed} -> {run_dir}", err=True)
+    try:
+        summary = run_train(cfg, run_dir, resume=resume, port=port, minutes=minutes)
+    except KeyboardInterrupt:
+        raise click.ClickException(f"interrupted; data and a checkpoint are in {run_dir} (resume with --resume)") from None
+    from tracker_lite.run.evaluate import format_table
+    click.echo(format_table(summary["eval"]))
+    click.echo(f"env steps {summary['env_steps']}, updates {summary['updates']}, wall {summary['wall_s'] / 60:.1f} min; "
+               f"eval MSE {summary['eval_mse_mean']:.1f} +/- {summary['eval_mse_std']:.1f} deg^2; run: {run_dir}")

@@ -139,20 +139,29 @@ class Agent:
             setattr(self, name, unflatten({k: np.array(v, np.float32) for k, v in theirs.items()}))
 
     def state_tree(self) -> dict:
-        return {"wm": self.wm, "actor": self.actor, "critic": self.critic, "slow_critic": self.slow_critic}
+        """The trained parameters, one subtree per optimiser."""
+        return {"wm": self.wm, "actor": self.actor, "critic": self.critic}
 
     def save(self, path: Path) -> Path:
         """Full checkpoint: all parameters, the three optimisers' states and the update count."""
-        opt = {k: {"m": s["m"], "v": s["v"], "t": np.asarray(s["t"])} for k, s in self.opt.items()}
-        save_params(path, self.state_tree(), opt_state=opt,
-                    extra={"updates": np.asarray(self.updates), "rng": np.asarray(self.rng.bit_generator.state["state"]["state"] % (2**63))})
+        opt = {"m": {k: s["m"] for k, s in self.opt.items()}, "v": {k: s["v"] for k, s in self.opt.items()},
+               "t": self.opt["wm"]["t"]}
+        extra = {f"t_{k}": np.asarray(s["t"], np.int64) for k, s in self.opt.items()}
+        extra["updates"] = np.asarray(self.updates, np.int64)
+        extra.update({f"slow_critic/{k}": v for k, v in flatten(self.slow_critic).items()})
+        save_params(path, self.state_tree(), opt_state=opt, extra=extra)
         return Path(path)
 
     def restore(self, path: Path) -> None:
-        """Load a checkpoint written by `save` (shapes must match this agent's config)."""
-        like_opt = {k: {"m": s["m"], "v": s["v"], "t": np.asarray(s["t"])} for k, s in self.opt.items()}
-        params, opt, extra = load_params(path, like=self.state_tree(), like_opt=like_opt)
-        self.wm, self.actor, self.critic, self.slow_critic = (params[k] for k in ("wm", "actor", "critic", "slow_critic"))
-        self.opt = {k: {"m": s["m"], "v": s["v"], "t": int(s["t"])} for k, s in opt.items()}
+        """Load a checkpoint written by `save` (keys and shapes must match this agent's config)."""
+        params, opt, extra = load_params(path, like=self.state_tree())
+        if opt is None:
+            raise ValueError(f"{path}: checkpoint holds no optimiser state")
+        self.wm, self.actor, self.critic = (params[k] for k in ("wm", "actor", "critic"))
+        slow = {k[len("slow_critic/"):]: v for k, v in extra.items() if k.startswith("slow_critic/")}
+        if set(slow) != set(flatten(self.critic)):
+            raise ValueError(f"{path}: slow critic keys do not match the critic's")
+        self.slow_critic = unflatten({k: np.array(v, np.float32) for k, v in slow.items()})
+        self.opt = {k: {"m": opt["m"][k], "v": opt["v"][k], "t": int(extra[f"t_{k}"])} for k in ("wm", "actor", "critic")}
         self.updates = int(extra["updates"])
-        self.rng = np.random.default_rng([int(extra["rng"]), self.updates])
+        self.rng = np.random.default_rng([self.updates, 7])

@@ -1,0 +1,101 @@
+"""The learned policy at run time: snapshot files and a Controller over the Agent's `act`.
+
+A snapshot holds what acting needs (world model and actor) plus the config that built them,
+written atomically; `PolicyController` turns it into `act(obs, tau_raw) -> pressures (kPa)`.
+Registered in `tracker_lite.control.CONTROLLERS` as "policy".
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..config import Config, from_dict, to_dict
+from ..control import CONTROLLERS
+from ..files import DamagedFileError, atomic_save_npz, load_npz
+from ..model.agent import Agent, action_to_kpa
+
+SNAPSHOT = "snapshot.npz"
+
+
+def save_snapshot(agent: Agent, path: Path, version: int, env_steps: int) -> Path:
+    """Write the agent's acting parameters, the config and a version number, atomically."""
+    arrays = dict(agent.snapshot())
+    arrays["meta/config_json"] = np.frombuffer(json.dumps(to_dict(agent.cfg)).encode(), np.uint8)
+    arrays["meta/version"] = np.asarray(version, np.int64)
+    arrays["meta/env_steps"] = np.asarray(env_steps, np.int64)
+    arrays["meta/updates"] = np.asarray(agent.updates, np.int64)
+    return atomic_save_npz(path, arrays)
+
+
+def load_snapshot(path: Path) -> tuple[dict[str, np.ndarray], Config, dict]:
+    """Read a snapshot: (params, config, meta). Raises DamagedFileError naming the file."""
+    data = load_npz(path)
+    try:
+        cfg = from_dict(json.loads(bytes(data.pop("meta/config_json")).decode()))
+    except (KeyError, ValueError) as e:
+        raise DamagedFileError(f"{path}: snapshot has no valid config ({e})") from e
+    meta = {k[5:]: int(data.pop(k)) for k in list(data) if k.startswith("meta/")}
+    return data, cfg, meta
+
+
+def latest_run(root: Path) -> Path | None:
+    """The most recently written run directory under `root` holding a snapshot (searched recursively)."""
+    found = sorted(Path(root).glob(f"**/{SNAPSHOT}"), key=lambda p: p.stat().st_mtime)
+    return found[-1].parent if found else None
+
+
+class PolicyController:
+    """Acts with a learned policy's mean action; keeps the recurrent state between steps."""
+
+    def __init__(self, agent: Agent, p_limit_kpa: float, explore: bool = False) -> None:
+        self.agent, self.p_limit, self.explore = agent, p_limit_kpa, explore
+        self.reset()
+
+    def reset(self) -> None:
+        self.carry = self.agent.init_state(1)
+
+    def act(self, obs: np.ndarray, tau_raw: np.ndarray) -> np.ndarray:
+        self.carry, a = self.agent.act(self.carry, obs[None], tau_raw[None], explore=self.explore)
+        return action_to_kpa(a[0], self.p_limit)
+
+
+def policy_from_run(run_dir: Path, cfg: Config | None = None) -> tuple[Agent, Config]:
+    """An Agent loaded from `run_dir/snapshot.npz`; `cfg` may change env limits, not the model."""
+    path = Path(run_dir) / SNAPSHOT
+    if not path.is_file():
+        raise FileNotFoundError(f"no policy snapshot at {path}: train one first (tracker-lite train)")
+    params, snap_cfg, _ = load_snapshot(path)
+    agent = Agent(snap_cfg if cfg is None else _with_model_of(cfg, snap_cfg))
+    agent.load(params)
+    return agent, agent.cfg
+
+
+def _with_model_of(cfg: Config, snap_cfg: Config) -> Config:
+    """`cfg` with everything the trained networks depend on taken from the snapshot's config.
+
+    That is the model sizes, the lookahead and the normalisation (angle and velocity scales and
+    the pressure limit that maps actions to kPa); the env's own limits still clamp every command.
+    """
+    import dataclasses
+    task = dataclasses.replace(cfg.task, lookahead=snap_cfg.task.lookahead,
+                               angle_scale_deg=snap_cfg.task.angle_scale_deg,
+                               velocity_scale_dps=snap_cfg.task.velocity_scale_dps)
+    env = dataclasses.replace(cfg.env, p_limit_kpa=snap_cfg.env.p_limit_kpa)
+    return dataclasses.replace(cfg, model=snap_cfg.model, ac=snap_cfg.ac, task=task, env=env)
+
+
+def _build_policy(cfg: Config, run_dir=None, env=None) -> PolicyController:
+    if run_dir is None:
+        root = Path(os.environ.get("TRACKER_LITE_RUNS", "runs"))
+        run_dir = latest_run(root)
+        if run_dir is None:
+            raise FileNotFoundError(f"no trained policy under {root}/: run `tracker-lite train` first "
+                                    "or pass --run-dir, or use --controller pid")
+    agent, acfg = policy_from_run(Path(run_dir), cfg)
+    return PolicyController(agent, acfg.env.p_limit_kpa)
+
+
+CONTROLLERS["policy"] = _build_policy

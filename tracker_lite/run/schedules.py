@@ -1,0 +1,51 @@
+"""Schedules as small predicate objects (DreamerV3 style) instead of modulo arithmetic in loops."""
+from __future__ import annotations
+
+import time
+
+
+class Every:
+    """True the first time `step` enters a new multiple of `every` (never if every <= 0)."""
+
+    def __init__(self, every: int, start: int = 0) -> None:
+        self.every = int(every)
+        self._bucket = start // self.every if self.every > 0 else 0
+
+    def __call__(self, step: int) -> bool:
+        if self.every <= 0:
+            return False
+        bucket = step // self.every
+        if bucket > self._bucket:
+            self._bucket = bucket
+            return True
+        return False
+
+
+class Clock:
+    """True once every `seconds` of wall time (monotonic)."""
+
+    def __init__(self, seconds: float) -> None:
+        self.seconds, self._last = float(seconds), time.monotonic()
+
+    def __call__(self) -> bool:
+        now = time.monotonic()
+        if now - self._last >= self.seconds:
+            self._last = now
+            return True
+        return False
+
+
+class Ratio:
+    """How many updates are due so that updates / (steps - offset) tracks `ratio` (floor and cap)."""
+
+    def __init__(self, ratio: float, offset: int = 0) -> None:
+        self.ratio, self.offset = float(ratio), int(offset)
+
+    def due(self, steps: int, updates: int) -> int:
+        """Updates to run now (>= 0) for `steps` env steps with `updates` done."""
+        target = int(self.ratio * max(0, steps - self.offset))
+        return max(0, target - updates)
+
+    def over_cap(self, steps: int, updates: int) -> bool:
+        """True when the learner is ahead of the ratio (the async learner then waits)."""
+        return updates >= self.ratio * max(0, steps - self.offset)
