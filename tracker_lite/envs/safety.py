@@ -2,9 +2,11 @@
 
 `SafetyWrapper(env)` has the env's API and adds, on every step:
 - the action is checked for finiteness and shape, clamped to [0, p_limit_kpa] per muscle, and
-  gated against the calibrated angle range: near an edge (or heading past it within one
-  period) it may not raise the drive that pushes the joint further out;
-- the observation is checked for finiteness and for the angle leaving the calibrated range.
+  gated against the hard angle range (`safe_range(env)`: the env's `safe_range_deg`, from the
+  user's calibration on a rig, else its target range `angle_range_deg` widened by 10 deg,
+  since a tracking controller may overshoot a target at the edge): near an edge (or heading
+  past it within one period) it may not raise the drive that pushes the joint further out;
+- the observation is checked for finiteness and for the angle leaving the hard range.
 
 On a safe-state trigger (anything the inner env reports as `SafeStateError` - telemetry
 stopped, serial exception, write timeout, a burst of bad frames, a new boot_id, a fault bit,
@@ -43,6 +45,16 @@ class SafeStateError(RuntimeError):
 
 
 ROM_MARGIN_DEG = 2.0   # within this of an edge, drive towards that edge may not increase
+SAFE_MARGIN_DEG = 10.0  # hard range = target range widened by this, unless the env gives one
+
+
+def safe_range(env) -> tuple[float, float]:
+    """The hard angle range of `env`: its `safe_range_deg` (rig, calibration) or `angle_range_deg` +- 10 deg."""
+    rng = getattr(env, "safe_range_deg", None)
+    if rng is not None:
+        return float(rng[0]), float(rng[1])
+    lo, hi = env.angle_range_deg
+    return float(lo) - SAFE_MARGIN_DEG, float(hi) + SAFE_MARGIN_DEG
 
 
 def _stderr(msg: str) -> None:
@@ -62,7 +74,7 @@ class SafetyWrapper:
         if not np.isfinite(limit) or limit <= 0:
             raise ValueError(f"p_limit_kpa={limit!r}: must be finite and > 0")
         self.p_limit = np.minimum(np.full(self.m, limit), float(env.p_limit_kpa))   # (m,) never above env's
-        lo, hi = angle_range_deg if angle_range_deg is not None else env.angle_range_deg
+        lo, hi = angle_range_deg if angle_range_deg is not None else safe_range(env)
         if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
             raise ValueError(f"angle_range_deg=({lo}, {hi}): must be finite with lo < hi")
         self.lo, self.hi = float(lo), float(hi)
@@ -83,7 +95,7 @@ class SafetyWrapper:
         return float(self.p_limit.min())
 
     @property
-    def angle_range_deg(self) -> tuple[float, float]:
+    def safe_range_deg(self) -> tuple[float, float]:
         return (self.lo, self.hi)
 
     # ------------------------------------------------------------------ safe state
@@ -192,7 +204,7 @@ class SafetyWrapper:
         angle = obs[:self.n]
         if np.any(angle < self.lo) or np.any(angle > self.hi):
             info = dict(info)
-            r = self._tripped("angle_out_of_range", f"joint angle {angle} deg left the calibrated range "
+            r = self._tripped("angle_out_of_range", f"joint angle {angle} deg left the safe range "
                                                      f"[{self.lo:g}, {self.hi:g}] deg")
             return obs, r[1], r[2], r[3], {**info, **r[4]}
         info = dict(info)

@@ -2,7 +2,7 @@
 
 `open_rig_env(port, cfg)` opens the port, waits for HELLO and returns a `RigEnv`:
 - `reset()` VENTs if armed, lets the finger settle, then ARMs with the user's limits
-  (`cfg.env.p_limit_kpa` per muscle, the calibrated angle range) and returns the first
+  (`cfg.env.p_limit_kpa` per muscle, the hard angle range `safe_range_deg`) and returns the first
   armed TELEM as obs = [angle_deg (n), velocity_dps (n), pressure_kpa (m)];
 - `step(action_kpa)` answers the latest TELEM with one CMD (`ttl_ms` 250), then waits for
   the next TELEM: the device is the clock of the loop. Angular velocity is the difference
@@ -43,7 +43,8 @@ class RigEnv:
     """A PROTOCOL.md rig with the FingerEnv API; raises SafeStateError after venting on triggers."""
 
     def __init__(self, link: SerialLink, p_limit_kpa: float, angle_range_deg: tuple[float, float],
-                 *, settle_s: float = SETTLE_S, log: Callable[[str], None] | None = None):
+                 safe_range_deg: tuple[float, float] | None = None, *, settle_s: float = SETTLE_S,
+                 log: Callable[[str], None] | None = None):
         hello = link.hello
         if hello is None:
             raise ValueError("RigEnv needs a link that has completed the HELLO handshake")
@@ -59,10 +60,12 @@ class RigEnv:
                     f"env.p_limit_kpa={p_limit_kpa:g} kPa is above the rig's ceiling "
                     f"{P.pressure_from_wire(ceiling):g} kPa for muscle {j}: lower env.p_limit_kpa")
         self.p_limit_kpa = P.pressure_from_wire(self.limit_raw)
-        lo, hi = float(angle_range_deg[0]), float(angle_range_deg[1])
-        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-            raise ValueError(f"angle range ({lo}, {hi}) deg: must be finite with lo < hi")
-        self.angle_range_deg = (lo, hi)
+        self.angle_range_deg = _check_range("angle_range_deg", angle_range_deg)
+        self.safe_range_deg = _check_range("safe_range_deg", safe_range_deg or widen(angle_range_deg))
+        lo, hi = self.safe_range_deg
+        if not (lo <= self.angle_range_deg[0] and self.angle_range_deg[1] <= hi):
+            raise ValueError(f"safe_range_deg {self.safe_range_deg} must contain angle_range_deg "
+                             f"{self.angle_range_deg}")
         self._arm_range = (P.angle_to_wire(lo), P.angle_to_wire(hi))
         n, m = self.n_joints, self.n_muscles
         self.observation_space = Box(
@@ -74,6 +77,7 @@ class RigEnv:
                                 tuple(("flexor", "extensor")[i] if m == 2 else f"muscle{i}" for i in range(m)),
                                 ("kPa",) * m)
         self.armed = False
+        self._vent_warned = False
         self.latencies_s: list[float] = []       # TELEM arrival -> CMD written, per step
         self.counters = {"telem": 0, "late_telem": 0, "steps": 0}
         self._drops_per_interval: deque = deque(maxlen=BURST_WINDOW_TELEMS)
@@ -86,6 +90,10 @@ class RigEnv:
         """Send VENT (best effort: the device watchdog vents anyway if it cannot be sent)."""
         self.armed = False
         if not self.link.alive:
+            if not self._vent_warned:
+                self.log(f"rig: link down, VENT cannot be sent; the device watchdog vents within "
+                         f"{self.hello.watchdog_ms} ms")
+            self._vent_warned = True
             return
         try:
             self.link.send(P.Vent())
@@ -221,7 +229,8 @@ class RigEnv:
         try:
             return self.link.send(msg)
         except LinkError as e:
-            raise self._safe(e.reason, str(e)) from None
+            what = "the device vanished (unplugged or port closed)" if e.reason == "link_down" else "link fault"
+            raise self._safe(e.reason, f"{what}: {e}") from None
 
     def step(self, action_kpa):
         """One CMD answering the latest TELEM, then the next TELEM; returns (obs, 0.0, False, False, info)."""
@@ -275,19 +284,32 @@ class RigEnv:
         self.close()
 
 
-def default_angle_range(cfg) -> tuple[float, float]:
-    """Until a calibration profile exists: the training range widened by 10 deg each side."""
-    return (cfg.task.angle_min_deg - DEFAULT_ANGLE_MARGIN_DEG, cfg.task.angle_max_deg + DEFAULT_ANGLE_MARGIN_DEG)
+def _check_range(what: str, rng) -> tuple[float, float]:
+    lo, hi = float(rng[0]), float(rng[1])
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+        raise ValueError(f"{what} ({lo}, {hi}) deg: must be finite with lo < hi")
+    return lo, hi
+
+
+def widen(rng, margin: float = DEFAULT_ANGLE_MARGIN_DEG) -> tuple[float, float]:
+    """Until a calibration profile gives the hard range: the target range widened by `margin` deg."""
+    return (float(rng[0]) - margin, float(rng[1]) + margin)
 
 
 def open_rig_env(port: str, cfg, *, angle_range_deg: tuple[float, float] | None = None,
-                 hello_timeout: float = 2.0, log: Callable[[str], None] | None = None) -> RigEnv:
-    """Open `port`, wait for HELLO, return a vented, not yet armed RigEnv (reset() arms it)."""
+                 safe_range_deg: tuple[float, float] | None = None, hello_timeout: float = 2.0,
+                 log: Callable[[str], None] | None = None) -> RigEnv:
+    """Open `port`, wait for HELLO, return a vented, not yet armed RigEnv (reset() arms it).
+
+    `angle_range_deg` is the range targets may use (default: cfg.task's, like the simulator's);
+    `safe_range_deg` the hard limit sent in ARM and checked by SafetyWrapper (default: 10 deg wider).
+    """
     log = log or _stderr
     link = SerialLink(port, log=log)
     try:
         link.handshake(hello_timeout)
-        return RigEnv(link, cfg.env.p_limit_kpa, angle_range_deg or default_angle_range(cfg), log=log)
+        rng = angle_range_deg or (cfg.task.angle_min_deg, cfg.task.angle_max_deg)
+        return RigEnv(link, cfg.env.p_limit_kpa, rng, safe_range_deg, log=log)
     except BaseException:
         link.close()
         raise

@@ -30,7 +30,7 @@ HELLO_WAIT_S = 2.0           # PROTOCOL.md 1: wait up to 2 s for HELLO after ope
 PING_EVERY_S = 0.25          # re-ask for HELLO (emulators and already-booted rigs do not reset on open)
 
 
-class LinkError(Exception):
+class LinkError(RuntimeError):
     """The serial link cannot be used; `reason` is a short machine-readable tag."""
 
     reason = "link"
