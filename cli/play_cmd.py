@@ -140,13 +140,14 @@ def eval_cmd(suite, controller, cfg, port, from_run, run_dir, seed, only, limit_
 
 @main.command("tune-pid")
 @config_options
-@click.option("--budget-s", default=60.0, type=click.FloatRange(min=0), help="Wall-clock budget of the refinement.")
+@click.option("--budget-s", default=120.0, type=click.FloatRange(min=0), help="Wall-clock budget of the refinement.")
+@click.option("--max-evals", default=400, type=click.IntRange(min=1), help="Most suite evaluations in the refinement.")
 @click.option("--run-dir", default=None, type=click.Path(file_okay=False),
               help="Where to save pid_gains.json [default: runs/tune-pid-<timestamp>].")
 @click.option("--save-default", is_flag=True,
               help="Also write the gains as the shipped default for this simulator preset.")
 @click.option("--seed", default=0, type=int, help="Simulator seed.")
-def tune_pid_cmd(cfg, budget_s, run_dir, save_default, seed):
+def tune_pid_cmd(cfg, budget_s, max_evals, run_dir, save_default, seed):
     """Tune the PID on the simulator: Ziegler-Nichols (relay test), then a timed coordinate search.
 
     Saves pid_gains.json (with the relay result, the ZN gains and the search history) in the
@@ -155,7 +156,7 @@ def tune_pid_cmd(cfg, budget_s, run_dir, save_default, seed):
     \b
     Examples:
       tracker-lite tune-pid --preset manip
-      tracker-lite tune-pid --preset finger --budget-s 120 --save-default
+      tracker-lite tune-pid --preset finger --save-default
     """
     from tracker_lite.control import GAINS_FILE, shipped_gains_path
     from tracker_lite.control.tune import tune_pid
@@ -163,7 +164,8 @@ def tune_pid_cmd(cfg, budget_s, run_dir, save_default, seed):
     from tracker_lite.files import atomic_write_json
     out = _new_run_dir(run_dir, "tune-pid")
     try:
-        record = tune_pid(cfg, lambda: make_env_for(cfg, seed=seed), budget_s=budget_s, log=_status)
+        record = tune_pid(cfg, lambda: make_env_for(cfg, seed=seed), budget_s=budget_s, log=_status,
+                          max_evals=max_evals)
     except RuntimeError as e:
         raise click.ClickException(str(e)) from None
     save_config(cfg, out)
@@ -172,4 +174,7 @@ def tune_pid_cmd(cfg, budget_s, run_dir, save_default, seed):
     if save_default:
         atomic_write_json(shipped_gains_path(cfg), record)
         _status(f"wrote {shipped_gains_path(cfg)}")
+    ref = record["refine"]
+    _status(f"refinement: mean tuning-set MSE {ref['mse_before']:.2f} -> {ref['mse_after']:.2f} deg^2 "
+            f"in {ref['evaluations']} evaluations ({ref['stopped_by']})")
     click.echo(json.dumps(record["gains"], indent=2))

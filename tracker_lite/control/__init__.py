@@ -27,24 +27,29 @@ def shipped_gains_path(cfg) -> Path:
     return _HERE / f"pid_gains_{cfg.env.preset}.json"
 
 
-def load_gains(path) -> PIDGains:
+def load_gains(path, key: str = "gains") -> PIDGains:
     """Read a gains JSON written by `tracker-lite tune-pid` ({"gains": {...}, ...} or the bare dict)."""
     try:
         d = json.loads(Path(path).read_text(encoding="utf-8"))
-        return PIDGains.from_dict(d.get("gains", d))
+        if key not in d and key != "gains":
+            raise ValueError(f"no {key!r} entry")
+        return PIDGains.from_dict(d.get(key, d))
     except (OSError, json.JSONDecodeError, ValueError, TypeError, AttributeError) as e:
         raise ValueError(f"{path}: not a valid PID gains file ({e}); re-run tracker-lite tune-pid") from e
 
 
-def find_gains(cfg, run_dir=None) -> tuple[PIDGains, str]:
-    """Gains from run_dir/pid_gains.json, else the shipped file for the preset, else defaults; and where from."""
+def find_gains(cfg, run_dir=None, key: str = "gains") -> tuple[PIDGains, str]:
+    """Gains from run_dir/pid_gains.json, else the shipped file for the preset, else defaults; and where from.
+
+    key="zn_gains" picks the plain Ziegler-Nichols gains (before refinement) from the same file.
+    """
     candidates = []
     if run_dir is not None:
         candidates.append(Path(run_dir) / GAINS_FILE)
     candidates.append(shipped_gains_path(cfg))
     for c in candidates:
         if c.is_file():
-            return load_gains(c), str(c)
+            return load_gains(c, key), str(c)
     return PIDGains(), "built-in defaults"
 
 
@@ -55,13 +60,18 @@ def _env_dims(cfg, env) -> tuple[int, int, object, float]:
     return int(env.n_joints), int(env.n_muscles), p_lim, float(env.period_s)
 
 
-def _build_pid(cfg, run_dir=None, env=None) -> PIDController:
-    gains, _ = find_gains(cfg, run_dir)
+def _build_pid(cfg, run_dir=None, env=None, key: str = "gains") -> PIDController:
+    gains, _ = find_gains(cfg, run_dir, key)
     n, m, p_lim, dt = _env_dims(cfg, env)
     return PIDController(gains, n, m, p_lim, dt)
 
 
-CONTROLLERS: dict[str, Callable[..., Controller]] = {"pid": _build_pid}
+def _build_pid_zn(cfg, run_dir=None, env=None) -> PIDController:
+    return _build_pid(cfg, run_dir, env, key="zn_gains")
+
+
+# "pid": tuned gains (ZN + refinement); "pid-zn": the plain Ziegler-Nichols gains of the same tuning.
+CONTROLLERS: dict[str, Callable[..., Controller]] = {"pid": _build_pid, "pid-zn": _build_pid_zn}
 
 
 def build_controller(name: str, cfg, run_dir=None, env=None) -> Controller:

@@ -3,14 +3,15 @@
 Per joint i (muscles 2i = flexor, 2i+1 = extensor), at control step t with period dt:
 
     e_t   = theta_hat_{t+1} - theta_t           (the first target of tau_t; the action lands at t+1)
-    I_t   = I_{t-1} + e_t dt                    (skipped while the output is saturated in e's direction)
+    I_t   = I_{t-1} + e_t dt                    (clamped: never beyond what saturates the output)
     D_t   = lowpass(-(theta_t - theta_{t-1}) / dt)   (derivative on measurement: no kick on steps)
     u_t   = kff (theta_hat_{t+1} - ff_center) + kp e_t + ki I_t + kd D_t        [kPa]
     p_f   = floor + max(u_t, 0),   p_e = floor + max(-u_t, 0),   both clamped to [0, p_limit]
 
 `floor` is the co-contraction both muscles always get (keeps them engaged past the pressure
-threshold and stiffens the joint). Anti-windup: conditional integration, plus the integral
-term itself limited to the effort range.
+threshold and stiffens the joint). Anti-windup by clamping: while the error drives the output
+past a limit, the integral grows only up to the value that puts the output at that limit, and
+the integral term on its own is limited to the effort range.
 """
 from __future__ import annotations
 
@@ -97,12 +98,15 @@ class PIDController:
         self.d_state = g.d_filter * self.d_state + (1.0 - g.d_filter) * d_raw
         lo, hi = self.effort_limits()
         base = g.kff * (target - g.ff_center_deg) + g.kp * e + g.kd * self.d_state
-        u_try = base + g.ki * (self.integral + e * self.dt)
-        # Conditional integration: integrate unless the output is saturated and e pushes further.
-        saturated = ((u_try > hi) & (e > 0)) | ((u_try < lo) & (e < 0))
-        self.integral = np.where(saturated, self.integral, self.integral + e * self.dt)
-        if g.ki > 0:                                 # the integral term alone never exceeds the range
-            self.integral = np.clip(self.integral, lo / g.ki, hi / g.ki)
+        integral = self.integral + e * self.dt
+        if g.ki > 0:
+            # Clamping anti-windup: while e drives the output past a limit, the integral may grow
+            # only until the output reaches that limit (and is never pulled back by the P term).
+            u_try = base + g.ki * integral
+            integral = np.where((u_try > hi) & (e > 0), np.maximum(self.integral, (hi - base) / g.ki), integral)
+            integral = np.where((u_try < lo) & (e < 0), np.minimum(self.integral, (lo - base) / g.ki), integral)
+            integral = np.clip(integral, lo / g.ki, hi / g.ki)   # the integral term alone stays in range
+        self.integral = integral
         u = np.clip(base + g.ki * self.integral, lo, hi)                     # (n,)
         p = np.empty(self.m)
         p[0::2] = g.floor_kpa + np.maximum(u, 0.0)

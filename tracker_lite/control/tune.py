@@ -112,20 +112,20 @@ def mean_mse(tracking_env, gains: PIDGains, trajs: list[Trajectory], p_lim, seed
     return m if np.isfinite(m) else float("inf")
 
 
-def refine(tracking_env, gains: PIDGains, trajs: list[Trajectory], p_lim, budget_s: float = 60.0,
-           log: Callable[[str], None] = lambda s: None) -> tuple[PIDGains, dict]:
-    """Coordinate search over SEARCH_KEYS with multiplicative steps, bounded by budget_s seconds."""
+def refine(tracking_env, gains: PIDGains, trajs: list[Trajectory], p_lim, budget_s: float = 120.0,
+           log: Callable[[str], None] = lambda s: None, max_evals: int = 400) -> tuple[PIDGains, dict]:
+    """Coordinate search over SEARCH_KEYS with multiplicative steps, bounded by budget_s seconds and max_evals."""
     t0 = time.monotonic()
     best, best_mse = gains, mean_mse(tracking_env, gains, trajs, p_lim)
     start_mse, evals, history = best_mse, 1, []
     log(f"refine: start mean MSE {best_mse:.2f} deg^2")
     for factor in (1.5, 1.22, 1.1):
         improved = True
-        while improved and time.monotonic() - t0 < budget_s:
+        while improved and time.monotonic() - t0 < budget_s and evals < max_evals:
             improved = False
             for key in SEARCH_KEYS:
                 for f in (factor, 1.0 / factor):
-                    if time.monotonic() - t0 >= budget_s:
+                    if time.monotonic() - t0 >= budget_s or evals >= max_evals:
                         break
                     val = getattr(best, key) * f
                     if key == "floor_kpa":
@@ -139,11 +139,14 @@ def refine(tracking_env, gains: PIDGains, trajs: list[Trajectory], p_lim, budget
                         log(f"refine: {key} -> {val:.4g}: mean MSE {m:.2f}")
                         break
     info = {"mse_before": start_mse, "mse_after": best_mse, "evaluations": evals,
-            "seconds": round(time.monotonic() - t0, 2), "budget_s": budget_s, "history": history}
+            "seconds": round(time.monotonic() - t0, 2), "budget_s": budget_s, "max_evals": max_evals,
+            "stopped_by": "budget" if time.monotonic() - t0 >= budget_s else
+            ("max_evals" if evals >= max_evals else "converged"), "history": history}
     return best, info
 
 
-def tune_pid(cfg, make_env: Callable[[], object], budget_s: float = 60.0, log: Callable[[str], None] = print) -> dict:
+def tune_pid(cfg, make_env: Callable[[], object], budget_s: float = 120.0, log: Callable[[str], None] = print,
+             max_evals: int = 400) -> dict:
     """Full procedure on fresh simulator envs from `make_env()`; returns a JSON-ready record with "gains"."""
     env = make_env()
     p_lim = float(np.min(np.minimum(np.asarray(env.p_limit_kpa, np.float64), cfg.env.p_limit_kpa)))
@@ -159,7 +162,7 @@ def tune_pid(cfg, make_env: Callable[[], object], budget_s: float = 60.0, log: C
                         floor_kpa=floor)
     tracking = TrackingEnv(env, cfg.task)
     trajs = tuning_set(cfg.env.preset, lo, hi)
-    gains, ref = refine(tracking, zn_gains, trajs, p_lim, budget_s, log)
+    gains, ref = refine(tracking, zn_gains, trajs, p_lim, budget_s, log, max_evals)
     return {"gains": gains.to_dict(), "zn_gains": zn_gains.to_dict(), "relay": relay, "feedforward": ff,
             "refine": ref, "preset": cfg.preset, "env": asdict(cfg.env),
             "tuning_set": [t.source for t in trajs], "made_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
