@@ -20,10 +20,10 @@ seeds = st.integers(0, 2**16)
 def test_erfc_and_cdf_match_math_module():
     xs = np.concatenate([np.linspace(-6, 6, 1201), np.linspace(6, 26, 201)])
     ref = np.array([math.erfc(v) for v in xs])
-    assert np.max(np.abs(erfc(xs) - ref) / ref) < 1e-13
+    assert np.max(np.abs(erfc(xs) - ref) / ref) < 1e-14
     z = np.linspace(-20, 5, 501)
     ref = np.array([0.5 * math.erfc(-v / math.sqrt(2)) for v in z])
-    assert np.max(np.abs(norm_cdf(z) - ref) / ref) < 1e-13
+    assert np.max(np.abs(norm_cdf(z) - ref) / ref) < 1e-14
 
 
 def test_ppf_inverts_cdf_down_to_tiny_tails():

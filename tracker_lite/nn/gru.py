@@ -144,12 +144,12 @@ def gru_sequence_backward(p: dict, cache: tuple, dhs: np.ndarray, dh_last: np.nd
         dq_all[t] = dq
         dg += gln["g"]
         dbeta += gln["b"]
-        dh = np.matmul(dq, wh.T)                  # through W_h to h_t
+        dh = np.matmul(wh, dq.T).T                # through W_h to h_t (see layers.dense_backward)
         dh += dh_direct
     dq2 = dq_all.reshape(T * B, 3 * S)
     dw = np.empty_like(w, dtype=dtype)
     np.matmul(xs_tm.T, dq2, out=dw[:n_in])
     np.matmul(hs_tm[:-1].reshape(T * B, S).T, dq2, out=dw[n_in:])
-    dxs = np.matmul(dq2, wx.T).reshape(T, B, n_in).transpose(1, 0, 2)
+    dxs = np.matmul(wx, dq2.T).T.reshape(T, B, n_in).transpose(1, 0, 2)
     grads = {"dense": {"w": dw, "b": dq2.sum(axis=0)}, "ln": {"g": dg, "b": dbeta}}
     return np.ascontiguousarray(dxs), dh, grads

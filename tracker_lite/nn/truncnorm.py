@@ -42,8 +42,7 @@ def _stats(raw: np.ndarray, where: str) -> dict:
     sigma = 2.0 * sg + MIN_STD
     alpha = (-1.0 - mu) / sigma
     beta = (1.0 - mu) / sigma
-    cdf_a = norm_cdf(alpha)                       # lower tail, accurate
-    sf_b = norm_cdf(-beta)                        # 1 - Phi(beta), accurate
+    cdf_a, sf_b = norm_cdf(np.stack([alpha, -beta]))   # Phi(alpha) and 1 - Phi(beta): both lower tails
     Z = 1.0 - cdf_a - sf_b
     return dict(mu=mu, sg=sg, sigma=sigma, alpha=alpha, beta=beta, cdf_a=cdf_a, sf_b=sf_b, Z=Z,
                 phi_a=norm_pdf(alpha), phi_b=norm_pdf(beta), dtype=np.asarray(raw).dtype)

@@ -1,0 +1,104 @@
+"""Forward-plus-backward timing of the learner's inner kernels (dense, GRU step, balanced KL).
+
+Figures are the median over repeats of the mean time per call, in microseconds, float32.
+Thread count is whatever BLAS was started with: run with OPENBLAS_NUM_THREADS=1 (as
+`benchmarks/bench_nn.py` does) to measure one thread. KL at width w uses w // 16 groups of
+16 classes, so widths 64 / 128 / 256 are 4x16 / 8x16 / 16x16 latents.
+"""
+from __future__ import annotations
+
+import os
+import time
+from typing import Callable
+
+import numpy as np
+
+from .distributions import (actor_dist_backward, actor_dist_forward, actor_entropy_backward,
+                            actor_entropy_forward, kl_balanced_backward, kl_balanced_forward)
+from .gru import gru_backward, gru_forward, gru_init
+from .layers import dense_backward, dense_forward, dense_init
+
+
+def _time(fn: Callable[[], object], min_time: float = 0.05, repeats: int = 5) -> float:
+    """Median over `repeats` of the mean seconds per call, each repeat lasting >= min_time."""
+    fn()                                          # warm up
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < min_time / 4:
+        fn()
+        n += 1
+    n = max(1, 4 * n)
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        out.append((time.perf_counter() - t0) / n)
+    return float(np.median(out))
+
+
+def _dense(rng, w, batch):
+    p = dense_init(rng, w, w)
+    x = rng.standard_normal((batch, w)).astype(np.float32)
+    dy = rng.standard_normal((batch, w)).astype(np.float32)
+
+    def run():
+        y, c = dense_forward(p, x)
+        return dense_backward(p, c, dy)
+    return run
+
+
+def _gru(rng, w, batch):
+    p = gru_init(rng, w, w)
+    x = rng.standard_normal((batch, w)).astype(np.float32)
+    h = rng.standard_normal((batch, w)).astype(np.float32)
+    dh = rng.standard_normal((batch, w)).astype(np.float32)
+
+    def run():
+        y, c = gru_forward(p, x, h)
+        return gru_backward(p, c, dh)
+    return run
+
+
+def _kl(rng, w, batch):
+    G, K = max(1, w // 16), 16
+    q = rng.standard_normal((batch, G, K)).astype(np.float32)
+    p = rng.standard_normal((batch, G, K)).astype(np.float32)
+
+    def run():
+        loss, value, c = kl_balanced_forward(q, p, 0.8, 0.0)
+        return kl_balanced_backward(c)
+    return run
+
+
+def _actor(rng, m, batch):
+    raw = rng.standard_normal((batch, 2 * m)).astype(np.float32)
+    u = rng.random((batch, m))
+    da = np.ones((batch, m), np.float32)
+    dent = np.ones(batch, np.float32)
+
+    def run():
+        a, c = actor_dist_forward(raw, u)
+        e, ce = actor_entropy_forward(raw)
+        return actor_dist_backward(c, da), actor_entropy_backward(ce, dent)
+    return run
+
+
+def bench_kernels(widths=(64, 128, 256), batch: int = 16, actor_dims: int = 2, verbose: bool = True) -> list[dict]:
+    """Time forward+backward of dense (w->w), GRU step (in w, size w) and KL per width; print a table."""
+    rng = np.random.default_rng(0)
+    threads = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
+    rows = []
+    for w in widths:
+        for name, make in (("dense", _dense), ("gru_step", _gru), ("kl_balanced", _kl)):
+            us = 1e6 * _time(make(rng, w, batch))
+            rows.append({"kernel": name, "width": int(w), "batch": int(batch), "fwd_bwd_us": round(us, 2),
+                         "dtype": "float32", "openblas_threads": threads})
+    if actor_dims:
+        us = 1e6 * _time(_actor(rng, actor_dims, batch))
+        rows.append({"kernel": "actor_sample+entropy", "width": int(actor_dims), "batch": int(batch),
+                     "fwd_bwd_us": round(us, 2), "dtype": "float32", "openblas_threads": threads})
+    if verbose:
+        print(f"{'kernel':<22}{'width':>6}{'batch':>6}{'fwd+bwd us':>12}   (OPENBLAS_NUM_THREADS={threads})")
+        for r in rows:
+            print(f"{r['kernel']:<22}{r['width']:>6}{r['batch']:>6}{r['fwd_bwd_us']:>12.1f}")
+    return rows
