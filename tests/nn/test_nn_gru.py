@@ -10,7 +10,7 @@ from tracker_lite.nn.layers import dense_forward, layernorm_forward
 from tracker_lite.nn.tree import flatten, tree_add_, tree_astype, zeros_like
 
 TOL = 1e-6
-SETTINGS = settings(max_examples=10, deadline=None)
+SETTINGS = settings(max_examples=20, deadline=None)
 dims = st.tuples(st.integers(1, 3), st.integers(1, 4), st.integers(1, 4))   # B, n_in, S
 
 

@@ -11,7 +11,7 @@ from tracker_lite.nn.tree import flatten, tree_astype
 TOL = 1e-6
 small = st.integers(1, 4)
 lead_shapes = st.lists(st.integers(1, 3), min_size=0, max_size=2).map(tuple)
-SETTINGS = settings(max_examples=12, deadline=None)
+SETTINGS = settings(max_examples=25, deadline=None)
 
 
 def _check_layer(fwd, bwd, p, x, rng):

@@ -24,10 +24,14 @@ from .truncnorm import (actor_dist_backward, actor_dist_forward, actor_entropy_b
                         actor_mode, actor_noise)
 
 
-def _log_softmax(l: np.ndarray) -> np.ndarray:
+def _log_softmax(l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(log softmax, softmax) over the last axis, sharing one exp."""
     z = l - l.max(axis=-1, keepdims=True)
-    z -= np.log(np.exp(z).sum(axis=-1, keepdims=True))
-    return z
+    e = np.exp(z)
+    tot = e.sum(axis=-1, keepdims=True)
+    e /= tot
+    z -= np.log(tot)
+    return z, e
 
 
 def _softmax(l: np.ndarray) -> np.ndarray:
@@ -98,26 +102,26 @@ def categorical_kl_forward(post_logits: np.ndarray, prior_logits: np.ndarray) ->
     if post_logits.shape != prior_logits.shape or post_logits.ndim < 2:
         raise ValueError(f"categorical_kl_forward: logits must share a shape (..., G, K); "
                          f"got {post_logits.shape} and {prior_logits.shape}")
-    lq, lp = _log_softmax(post_logits), _log_softmax(prior_logits)
-    q = np.exp(lq)
+    lq, q = _log_softmax(post_logits)
+    lp, p = _log_softmax(prior_logits)
     diff = lq - lp                                # (..., G, K)
     kl_g = np.einsum("...k,...k->...", q, diff)   # (..., G)
-    return kl_g.sum(axis=-1), (q, lp, diff, kl_g)
+    return kl_g.sum(axis=-1), (q, p, diff, kl_g)
 
 
 def categorical_kl_backward(cache: tuple, dkl: np.ndarray, post: bool = True, prior: bool = True
                             ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """d KL (...,) -> (d post_logits, d prior_logits); pass post/prior=False for a stop-gradient."""
-    q, lp, diff, kl_g = cache
-    g = np.asarray(dkl)[..., None, None]
+    q, p, diff, kl_g = cache
+    g = np.asarray(dkl)
+    g = g if g.ndim == 0 else g[..., None, None]  # a scalar scales every element alike
     dpost = dprior = None
     if post:
         dpost = diff - kl_g[..., None]
         dpost *= q
         dpost *= g
     if prior:
-        dprior = np.exp(lp)
-        dprior -= q
+        dprior = p - q
         dprior *= g
     return dpost, dprior
 
@@ -141,9 +145,9 @@ def kl_balanced_backward(cache: tuple, dloss: float = 1.0) -> tuple[np.ndarray, 
     q = c[0]
     if not active:
         return np.zeros_like(q), np.zeros_like(q)
-    w = np.full(shape, dloss / n, dtype=q.dtype)
-    dpost, _ = categorical_kl_backward(c, w * (1.0 - balance), prior=False)
-    _, dprior = categorical_kl_backward(c, w * balance, post=False)
+    w = dloss / n                                 # d mean / d element
+    dpost, _ = categorical_kl_backward(c, np.asarray(w * (1.0 - balance), q.dtype), prior=False)
+    _, dprior = categorical_kl_backward(c, np.asarray(w * balance, q.dtype), post=False)
     return dpost, dprior
 
 
