@@ -83,18 +83,19 @@ def _actor(rng, m, batch):
     return run
 
 
-def bench_kernels(widths=(64, 128, 256), batch: int = 16, actor_dims: int = 2, verbose: bool = True) -> list[dict]:
+def bench_kernels(widths=(64, 128, 256), batch: int = 16, actor_dims: int = 2, verbose: bool = True,
+                  min_time: float = 0.05) -> list[dict]:
     """Time forward+backward of dense (w->w), GRU step (in w, size w) and KL per width; print a table."""
     rng = np.random.default_rng(0)
     threads = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
     rows = []
     for w in widths:
         for name, make in (("dense", _dense), ("gru_step", _gru), ("kl_balanced", _kl)):
-            us = 1e6 * _time(make(rng, w, batch))
+            us = 1e6 * _time(make(rng, w, batch), min_time)
             rows.append({"kernel": name, "width": int(w), "batch": int(batch), "fwd_bwd_us": round(us, 2),
                          "dtype": "float32", "openblas_threads": threads})
     if actor_dims:
-        us = 1e6 * _time(_actor(rng, actor_dims, batch))
+        us = 1e6 * _time(_actor(rng, actor_dims, batch), min_time)
         rows.append({"kernel": "actor_sample+entropy", "width": int(actor_dims), "batch": int(batch),
                      "fwd_bwd_us": round(us, 2), "dtype": "float32", "openblas_threads": threads})
     if verbose:

@@ -136,12 +136,12 @@ def kl_balanced_forward(post_logits: np.ndarray, prior_logits: np.ndarray, balan
     free = float(free_nats or 0.0)
     active = value > free                         # max(value, free) passes gradient only above free
     loss = value if active else free              # both terms have the same forward value
-    return loss, value, (c, kl.shape, kl.size, active, balance)
+    return loss, value, (c, kl.size, active, balance)
 
 
 def kl_balanced_backward(cache: tuple, dloss: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """d loss -> (d post_logits, d prior_logits): prior gets `balance`, posterior `1 - balance`."""
-    c, shape, n, active, balance = cache
+    c, n, active, balance = cache
     q = c[0]
     if not active:
         return np.zeros_like(q), np.zeros_like(q)

@@ -1,0 +1,51 @@
+"""The float32 hot path agrees with float64, and the kernel bench returns well-formed rows."""
+import numpy as np
+
+from tracker_lite.nn import distributions as D
+from tracker_lite.nn.bench import bench_kernels
+from tracker_lite.nn.gru import gru_init, gru_sequence_backward, gru_sequence_forward
+from tracker_lite.nn.layers import mlp_backward, mlp_forward, mlp_init
+from tracker_lite.nn.tree import flatten, tree_astype
+
+
+def _close(a32, a64, tol=2e-4):
+    assert a32.dtype == np.float32
+    assert np.linalg.norm(a32 - a64) <= tol * max(np.linalg.norm(a64), 1e-6)
+
+
+def test_float32_paths_match_float64():
+    rng = np.random.default_rng(0)
+    p32 = mlp_init(rng, 6, 32, 2, 4)
+    p64 = tree_astype(p32, np.float64)
+    x64 = rng.standard_normal((4, 5, 6))
+    y32, c32 = mlp_forward(p32, x64.astype(np.float32))
+    y64, c64 = mlp_forward(p64, x64)
+    _close(y32, y64)
+    dy = rng.standard_normal(y64.shape)
+    dx32, g32 = mlp_backward(p32, c32, dy.astype(np.float32))
+    dx64, g64 = mlp_backward(p64, c64, dy)
+    _close(dx32, dx64)
+    for k, v in flatten(g32).items():
+        _close(v, flatten(g64)[k])
+    q32 = gru_init(rng, 6, 16)
+    q64 = tree_astype(q32, np.float64)
+    h0 = rng.standard_normal((4, 16))
+    hs32, k32 = gru_sequence_forward(q32, x64.astype(np.float32), h0.astype(np.float32))
+    hs64, k64 = gru_sequence_forward(q64, x64, h0)
+    _close(hs32, hs64)
+    dhs = rng.standard_normal(hs64.shape)
+    r32 = gru_sequence_backward(q32, k32, dhs.astype(np.float32))
+    r64 = gru_sequence_backward(q64, k64, dhs)
+    _close(r32[0], r64[0])
+    _close(r32[1], r64[1])
+    raw = rng.standard_normal((8, 4))
+    u = rng.random((8, 2))
+    a32, _ = D.actor_dist_forward(raw.astype(np.float32), u)
+    a64, _ = D.actor_dist_forward(raw, u)
+    _close(a32, a64, 1e-6)
+
+
+def test_bench_kernels_rows():
+    rows = bench_kernels(widths=(16,), batch=4, verbose=False, min_time=0.002)
+    assert [r["kernel"] for r in rows] == ["dense", "gru_step", "kl_balanced", "actor_sample+entropy"]
+    assert all(r["fwd_bwd_us"] > 0 and r["batch"] == 4 and r["dtype"] == "float32" for r in rows)
