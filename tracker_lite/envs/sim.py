@@ -276,6 +276,7 @@ class MuscleSim:
         self.p = [0.0, 0.0]
         self.z = [0.0, 0.0]
         self.t = 0.0
+        self.substeps = 0                                    # RK4 substeps taken since reset
         self.hist: deque = deque([(0.0, 0.0)], maxlen=64)   # past commands, newest last
         self.tremor = (0.0, 0.0)
 
@@ -371,6 +372,7 @@ class MuscleSim:
         self.p = [pf, pe]
         self.z = [zf, ze]
         self.t = t
+        self.substeps += n
 
     def advance(self, u: tuple[float, float], period: float, sample_lag: float = 0.0) -> float:
         """Hold command u (Pa) for one period; return theta (rad) at t_end - sample_lag."""
@@ -381,8 +383,9 @@ class MuscleSim:
         if j.tremor_sigma > 0.0:
             a, b = self.rng.normal(0.0, j.tremor_sigma, size=2)
             self.tremor = (float(a), float(b))
-        m0 = int(self._delay // period)              # whole periods of delay
+        m0 = int(math.floor(self._delay / period + 1e-9))   # whole periods of delay
         d = self._delay - m0 * period                # switch instant inside the period
+        d = 0.0 if d < 1e-12 else d
         hist = self.hist
         old = hist[-2 - m0] if len(hist) >= m0 + 2 else (0.0, 0.0)
         new = hist[-1 - m0] if len(hist) >= m0 + 1 else (0.0, 0.0)
@@ -397,11 +400,11 @@ class MuscleSim:
         return self.th if sample is None else sample
 
     # ---------------------------------------------------------------------- statics
-    def static_torque(self, theta: float, pf: float, pe: float) -> float:
-        """Net static torque (N m) at theta (rad), pressures (Pa), omega = 0 and z = 0."""
+    def static_torque(self, theta: float, pf: float, pe: float, tau_ext: float = 0.0) -> float:
+        """Net static torque (N m) at theta (rad), pressures (Pa), omega = 0, z = 0, plus tau_ext."""
         P = self.params
         j = P.joints[0]
-        tq = 0.0
+        tq = tau_ext
         for m, p in zip(P.muscles, (pf, pe)):
             eps = m.eps0 + m.sign * m.r * (theta - j.theta_n) / m.L0
             tq += m.sign * m.r * max(static_force(m, eps, p), 0.0)
@@ -415,19 +418,19 @@ class MuscleSim:
             tq -= j.k_x * (math.exp((theta - j.theta_hi) / j.theta_x) - math.exp((j.theta_lo - theta) / j.theta_x))
         return tq
 
-    def equilibrium(self, pf: float, pe: float) -> float:
-        """Static angle (rad) with pressures (Pa) held and no hysteresis (z = 0)."""
+    def equilibrium(self, pf: float, pe: float, tau_ext: float = 0.0) -> float:
+        """Static angle (rad) with pressures (Pa) and an external torque held, no hysteresis (z = 0)."""
         j = self.params.joints[0]
         lo, hi = j.theta_min - 60 * RAD, j.theta_max + 60 * RAD
         grid = np.linspace(lo, hi, 241)
-        vals = [self.static_torque(float(x), pf, pe) for x in grid]
+        vals = [self.static_torque(float(x), pf, pe, tau_ext) for x in grid]
         k = next((i for i in range(1, len(grid)) if vals[i - 1] >= 0.0 >= vals[i]), None)
         if k is None:
             raise RuntimeError("no static equilibrium found in the joint range")
         a, b = float(grid[k - 1]), float(grid[k])
         for _ in range(60):
             mid = 0.5 * (a + b)
-            if self.static_torque(mid, pf, pe) > 0.0:
+            if self.static_torque(mid, pf, pe, tau_ext) > 0.0:
                 a = mid
             else:
                 b = mid
