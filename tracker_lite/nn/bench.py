@@ -1,6 +1,7 @@
 """Forward-plus-backward timing of the learner's inner kernels (dense, GRU step, balanced KL).
 
-Figures are the median over repeats of the mean time per call, in microseconds, float32.
+Figures are the median (and the best) over repeats of the mean time per call, in microseconds,
+float32; on a shared machine the best repeat is the steadier estimate of the kernel's own cost.
 Thread count is whatever BLAS was started with: run with OPENBLAS_NUM_THREADS=1 (as
 `benchmarks/bench_nn.py` does) to measure one thread. KL at width w uses w // 16 groups of
 16 classes, so widths 64 / 128 / 256 are 4x16 / 8x16 / 16x16 latents.
@@ -19,8 +20,8 @@ from .gru import gru_backward, gru_forward, gru_init
 from .layers import dense_backward, dense_forward, dense_init
 
 
-def _time(fn: Callable[[], object], min_time: float = 0.05, repeats: int = 5) -> float:
-    """Median over `repeats` of the mean seconds per call, each repeat lasting >= min_time."""
+def _time(fn: Callable[[], object], min_time: float = 0.05, repeats: int = 5) -> tuple[float, float]:
+    """(median, best) over `repeats` of the mean seconds per call, each repeat lasting >= min_time."""
     fn()                                          # warm up
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < min_time / 4:
@@ -33,7 +34,7 @@ def _time(fn: Callable[[], object], min_time: float = 0.05, repeats: int = 5) ->
         for _ in range(n):
             fn()
         out.append((time.perf_counter() - t0) / n)
-    return float(np.median(out))
+    return float(np.median(out)), float(np.min(out))
 
 
 def _dense(rng, w, batch):
@@ -91,15 +92,17 @@ def bench_kernels(widths=(64, 128, 256), batch: int = 16, actor_dims: int = 2, v
     rows = []
     for w in widths:
         for name, make in (("dense", _dense), ("gru_step", _gru), ("kl_balanced", _kl)):
-            us = 1e6 * _time(make(rng, w, batch), min_time)
-            rows.append({"kernel": name, "width": int(w), "batch": int(batch), "fwd_bwd_us": round(us, 2),
-                         "dtype": "float32", "openblas_threads": threads})
+            med, best = _time(make(rng, w, batch), min_time)
+            rows.append({"kernel": name, "width": int(w), "batch": int(batch), "fwd_bwd_us": round(1e6 * med, 2),
+                         "best_us": round(1e6 * best, 2), "dtype": "float32", "openblas_threads": threads})
     if actor_dims:
-        us = 1e6 * _time(_actor(rng, actor_dims, batch), min_time)
+        med, best = _time(_actor(rng, actor_dims, batch), min_time)
         rows.append({"kernel": "actor_sample+entropy", "width": int(actor_dims), "batch": int(batch),
-                     "fwd_bwd_us": round(us, 2), "dtype": "float32", "openblas_threads": threads})
+                     "fwd_bwd_us": round(1e6 * med, 2), "best_us": round(1e6 * best, 2), "dtype": "float32",
+                     "openblas_threads": threads})
     if verbose:
-        print(f"{'kernel':<22}{'width':>6}{'batch':>6}{'fwd+bwd us':>12}   (OPENBLAS_NUM_THREADS={threads})")
+        print(f"{'kernel':<22}{'width':>6}{'batch':>6}{'median us':>11}{'best us':>9}"
+              f"   fwd+bwd per call (OPENBLAS_NUM_THREADS={threads})")
         for r in rows:
-            print(f"{r['kernel']:<22}{r['width']:>6}{r['batch']:>6}{r['fwd_bwd_us']:>12.1f}")
+            print(f"{r['kernel']:<22}{r['width']:>6}{r['batch']:>6}{r['fwd_bwd_us']:>11.1f}{r['best_us']:>9.1f}")
     return rows
