@@ -1,7 +1,4 @@
 """Adam (hand-computed steps, global-norm clipping, weight decay), parameter trees, save/load."""
-import io
-import math
-import zipfile
 
 import numpy as np
 import pytest
@@ -26,7 +23,7 @@ def test_flatten_unflatten_round_trip_and_helpers():
     flat = flatten(t)
     assert list(flat) == ["enc/l0/w", "enc/l0/b", "enc/out/w", "enc/out/b", "x"]
     back = unflatten(flat)
-    assert flatten(back).keys() == flat.keys() and all(back["enc"]["l0"]["w"] is flat["enc/l0/w"] for _ in [0])
+    assert flatten(back).keys() == flat.keys() and back["enc"]["l0"]["w"] is flat["enc/l0/w"]
     z = zeros_like(t)
     tree_add_(z, t)
     tree_add_(z, t)
