@@ -50,10 +50,10 @@ bad_cmd = st.one_of(pressure, st.floats(-1e6, 1e6), st.just(float("nan")), st.ju
 @SETTINGS
 @given(st.lists(st.tuples(bad_cmd, bad_cmd), min_size=3, max_size=12), st.integers(0, 2 ** 31))
 def test_2_input_saturation_equals_preclipped(acts, seed):
-    C2_check_saturation(lambda: make_env(EnvConfig(preset="finger"), seed=seed), acts)
+    check_saturation(lambda: make_env(EnvConfig(preset="finger"), seed=seed), acts)
 
 
-def C2_check_saturation(factory, acts) -> None:
+def check_saturation(factory, acts) -> None:
     """Out-of-range / non-finite commands give the same trajectory as the pre-clipped ones."""
     e1, e2 = factory(), factory()
     lim = e1.p_limit_kpa
