@@ -52,6 +52,7 @@ class ModelConfig:
     kl_balance: float = 0.8            # DreamerV2 KL balancing
     free_nats: float = 1.0             # applied after averaging
     kl_scale: float = 1.0
+    decoder_loss_scale: float = 1.0    # weight of the observation loss (unit-variance Gaussian)
     reward_loss_scale: float = 1.0     # weight of the reward head's loss (rewards are small numbers)
     unimix: float = 0.0                # uniform mixing of latent probabilities
     lr: float = 4e-4                   # paper: world-model learning rate

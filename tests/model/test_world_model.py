@@ -12,7 +12,7 @@ from tracker_lite.nn.tree import flatten, tree_astype
 
 def tiny_cfg(**over):
     base = {"model.deter": 5, "model.stoch_groups": 2, "model.stoch_classes": 3, "model.hidden": 4,
-            "model.layers": 1, "model.free_nats": 0.0, "task.lookahead": 2, "model.reward_loss_scale": 3.0}
+            "model.layers": 1, "model.free_nats": 0.0, "task.lookahead": 2, "model.reward_loss_scale": 3.0, "model.decoder_loss_scale": 2.0}
     base.update(over)
     return make_config("default", base)
 

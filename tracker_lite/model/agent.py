@@ -79,21 +79,26 @@ class Agent:
     def train(self, batch: dict) -> dict:
         """One update from a replay batch (raw units, (B, T, ...)): world model, then actor, then critic."""
         t0 = time.perf_counter()
+        metrics, (hs, zs, tau) = self.train_world_model(batch)
+        metrics.update(self._train_actor_critic(hs, zs, tau))
+        self.updates += 1
+        if self.updates % self.cfg.ac.slow_critic_every == 1 or self.cfg.ac.slow_critic_every == 1:
+            self.slow_critic = tree_copy(self.critic)
+        metrics["train/update_s"] = time.perf_counter() - t0
+        return metrics
+
+    def train_world_model(self, batch: dict):
+        """One world-model step; returns (metrics, flattened posterior states (h, z) and their tau)."""
         cfg, d = self.cfg, self.d
         data = WM.prepare_batch(batch, cfg, self.n_joints)
         B, T = data["obs"].shape[:2]
         uniform = self.rng.random((B, T, d.groups)).astype(np.float32)
-        loss, metrics, cache = WM.loss_forward(self.wm, d, cfg, data, uniform)
+        _, metrics, cache = WM.loss_forward(self.wm, d, cfg, data, uniform)
         grads = WM.loss_backward(self.wm, d, cfg, cache)
         m = cfg.model
         metrics["wm/grad_norm"] = adam_update(self.wm, grads, self.opt["wm"], m.lr, m.eps, m.clip, m.weight_decay)["grad_norm"]
         hs, zs = cache[-2], cache[-1]                                     # posterior states (B, T, ...)
-        metrics.update(self._train_actor_critic(hs.reshape(B * T, -1), zs.reshape(B * T, -1), data["tau"].reshape(B * T, -1)))
-        self.updates += 1
-        if self.updates % cfg.ac.slow_critic_every == 1 or cfg.ac.slow_critic_every == 1:
-            self.slow_critic = tree_copy(self.critic)
-        metrics["train/update_s"] = time.perf_counter() - t0
-        return metrics
+        return metrics, (hs.reshape(B * T, -1), zs.reshape(B * T, -1), data["tau"].reshape(B * T, -1))
 
     def _train_actor_critic(self, h: np.ndarray, z: np.ndarray, tau_batch: np.ndarray) -> dict:
         cfg, d = self.cfg, self.d

@@ -17,7 +17,7 @@ Per step t of a (B, T) batch (replay convention, see `tracker_lite.run.replay`):
 is_first_t resets (h, z, a) to zero before the step. No discount head: the task has no
 terminal states, and a time limit is not a terminal.
 
-Loss (mean over B*T): KL balancing with free nats + 1/2 |o - o^|^2 + s_r * 1/2 (r - r^)^2.
+Loss (mean over B*T): KL balancing with free nats + s_o * 1/2 |o - o^|^2 + s_r * 1/2 (r - r^)^2.
 """
 from __future__ import annotations
 
@@ -234,7 +234,7 @@ def loss_forward(p: dict, d: Dims, cfg: Config, batch: dict, uniform: np.ndarray
     rew, c_rew = mlp_forward(p["rew"], np.concatenate([feat, tau_prev], axis=-1))
     rew_loss, c_rl = D.gauss_nll_forward(rew, batch["reward"][..., None])
     kl_loss, kl_value, c_kl = D.kl_balanced_forward(post, prior, m.kl_balance, m.free_nats)
-    loss = m.kl_scale * kl_loss + dec_loss + m.reward_loss_scale * rew_loss
+    loss = m.kl_scale * kl_loss + m.decoder_loss_scale * dec_loss + m.reward_loss_scale * rew_loss
     metrics = {"wm/loss": float(loss), "wm/kl": float(kl_value), "wm/dec": float(dec_loss),
                "wm/rew": float(rew_loss)}
     cache = (c_obs, c_dec, c_dl, c_rew, c_rl, c_kl, hs, zs)
@@ -246,7 +246,7 @@ def loss_backward(p: dict, d: Dims, cfg: Config, cache) -> dict:
     m = cfg.model
     c_obs, c_dec, c_dl, c_rew, c_rl, c_kl, hs, zs = cache
     grads = zeros_like(p)
-    ddec = D.gauss_nll_backward(c_dl, 1.0)
+    ddec = D.gauss_nll_backward(c_dl, m.decoder_loss_scale)
     dfeat, g = mlp_backward(p["dec"], c_dec, ddec)
     tree_add_(grads["dec"], g)
     drew = D.gauss_nll_backward(c_rl, m.reward_loss_scale)
