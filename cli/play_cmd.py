@@ -110,10 +110,11 @@ def suite_config_options(fn):
 @click.option("--controller", default="pid", help="Controller name (registry: pid, ...).")
 @suite_config_options
 @port_option
+@click.option("--run-dir", default=None, type=click.Path(exists=True, file_okay=False),
+              help="Run to evaluate: the controller is loaded from it (PID gains, policy snapshot) and "
+                   "each episode's CSV, SVG and results.json go to RUN_DIR/eval-<suite>/.")
 @click.option("--from-run", default=None, type=click.Path(exists=True, file_okay=False),
-              help="Run directory to load the controller from.")
-@click.option("--run-dir", default=None, type=click.Path(file_okay=False),
-              help="Also write each episode's CSV and SVG and results.json here.")
+              help="Load the controller from this run instead of --run-dir.")
 @click.option("--seed", default=0, type=int, help="Simulator seed (trajectory i uses seed + i).")
 @click.option("--only", multiple=True, metavar="NAME", help="Evaluate only these trajectories (repeatable).")
 @click.option("--limit-steps", default=None, type=click.IntRange(min=2), help="Cut every trajectory to N rows.")
@@ -130,11 +131,11 @@ def eval_cmd(suite, controller, cfg, port, from_run, run_dir, seed, only, limit_
     from tracker_lite.task.trajectory import TrajectoryError
     try:
         res = evaluate_suite(cfg, controller, suite, seed=seed, run_dir=run_dir, port=port, only=only,
-                             limit_steps=limit_steps, controller_run_dir=from_run)
+                             limit_steps=limit_steps, controller_run_dir=from_run or run_dir)
     except (TrajectoryError, ValueError, RuntimeError, FileNotFoundError) as e:
         raise click.ClickException(str(e)) from None
-    if run_dir:
-        save_config(cfg, Path(run_dir))
+    if run_dir:                                  # never over the evaluated run's own config.json
+        save_config(cfg, Path(run_dir) / f"eval-{suite}")
     click.echo(json.dumps(res, indent=2) if as_json else format_table(res))
 
 

@@ -57,6 +57,7 @@ def test_eval_table_and_json(tmp_path):
     assert res.exit_code == 0, res.output
     assert "| MSE [deg^2] | pid |" in res.stdout and "| 06_step_minus5 |" in res.stdout
     assert "**mean +/- std**" in res.stdout
+    (tmp_path / "ev").mkdir()
     res = CliRunner().invoke(main, args + ["--json", "--run-dir", str(tmp_path / "ev")])
     assert res.exit_code == 0, res.output
     d = json.loads(res.stdout)
@@ -65,6 +66,7 @@ def test_eval_table_and_json(tmp_path):
     assert d["mean"] == pytest.approx(np.mean(mses)) and d["std"] == pytest.approx(np.std(mses))
     assert d["env_preset"] == "manip" and all(r["steps"] == 40 for r in d["trajectories"])
     assert (tmp_path / "ev" / "eval-manip" / "08_sine_slow.svg").is_file()
+    assert (tmp_path / "ev" / "eval-manip" / "config.json").is_file() and not (tmp_path / "ev" / "config.json").exists()
 
 
 def test_eval_finger_suite_uses_finger_preset():
@@ -90,5 +92,6 @@ def test_tune_pid_saves_gains(tmp_path):
     assert json.loads(res.stdout)["kp"] == rec["gains"]["kp"]
     # the saved gains are what `--from-run` then uses
     res = CliRunner().invoke(main, ["eval", "--suite", "manip", "--only", "08_sine_slow", "--limit-steps", "20",
-                                    "--from-run", str(out), "--json"])
+                                    "--run-dir", str(out), "--json"])
     assert res.exit_code == 0, res.output
+    assert (out / "eval-manip" / "results.json").is_file()

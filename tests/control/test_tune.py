@@ -4,7 +4,7 @@ import pytest
 
 from tracker_lite.config import make_config
 from tracker_lite.control.pid import PIDGains
-from tracker_lite.control.tune import identify_feedforward, relay_experiment, tune_pid
+from tracker_lite.control.tune import identify_feedforward, relay_experiment, tune_pid, ultimate_gain_sweep
 
 
 class Plant:
@@ -35,9 +35,21 @@ def test_relay_finds_a_limit_cycle():
     assert r["ku_kpa_per_deg"] > 0 and r["tu_s"] >= 2 * env.period_s - 1e-9 and r["cycles"] >= 2
 
 
+def test_sweep_finds_the_hand_computed_ultimate_gain():
+    # P-only with feedforward: theta_{t+1} = 0.5 theta_t + 0.1 (u_ff + kp (sp - theta_t)), pole 0.5 - 0.1 kp.
+    # It reaches -1 (sustained period-2 oscillation) at kp = 15: Ku = 15 kPa/deg, Tu = 2 periods = 0.2 s.
+    env = Plant()
+    ff = identify_feedforward(env, 20.0, 300.0)
+    r = ultimate_gain_sweep(env, 5.0, ff, 20.0, 300.0)
+    assert r["ku_kpa_per_deg"] == pytest.approx(15.0, rel=0.03)
+    assert r["tu_s"] == pytest.approx(0.2, rel=0.05)
+    assert r["last_stable_kpa_per_deg"] < r["ku_kpa_per_deg"]
+
+
 def test_tune_pid_improves_on_zn():
     rec = tune_pid(make_config(), Plant, budget_s=20.0, log=lambda s: None, max_evals=30)
     ref = rec["refine"]
     assert ref["mse_after"] <= ref["mse_before"] and ref["evaluations"] <= 31
     g = PIDGains.from_dict(rec["gains"])
-    assert g.kp > 0 and rec["relay"]["ku_kpa_per_deg"] > 0
+    assert g.kp > 0 and rec["ultimate"]["ku_kpa_per_deg"] == pytest.approx(15.0, rel=0.03)
+    assert rec["zn_gains"]["kp"] == pytest.approx(0.6 * rec["ultimate"]["ku_kpa_per_deg"])

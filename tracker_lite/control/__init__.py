@@ -74,8 +74,15 @@ def _build_pid_zn(cfg, run_dir=None, env=None) -> PIDController:
 CONTROLLERS: dict[str, Callable[..., Controller]] = {"pid": _build_pid, "pid-zn": _build_pid_zn}
 
 
+# Controllers registered by modules outside control/: imported on first use of the name.
+_PLUGINS = {"policy": "tracker_lite.run.policy"}
+
+
 def build_controller(name: str, cfg, run_dir=None, env=None) -> Controller:
     """A controller by registry name ("pid", ...), sized for `env` (or the config if env is None)."""
+    if name not in CONTROLLERS and name in _PLUGINS:
+        import importlib
+        importlib.import_module(_PLUGINS[name])
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}: choose from {', '.join(sorted(CONTROLLERS))}")
     return CONTROLLERS[name](cfg, run_dir=run_dir, env=env)

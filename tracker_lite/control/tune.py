@@ -2,9 +2,13 @@
 
 1. Feedforward: hold a few differential pressures, read the settled angles, fit
    u = kff (theta - ff_center). This is the static map the feedback then only corrects.
-2. Ultimate gain and period by a relay experiment (Astrom-Hagglund): around a mid-range
-   set-point the effort switches between u_ff +/- d with the sign of the error; the loop
-   settles into a limit cycle of amplitude a and period Tu, and Ku = 4 d / (pi a).
+2. Ultimate gain Ku and period Tu the way Ziegler and Nichols measured them: a P-only loop
+   (with the feedforward) on a mid-range set-point, the gain raised geometrically and then
+   bisected until the angle oscillates steadily. A relay experiment (Astrom-Hagglund:
+   effort u_ff +/- d switched on the error's sign, Ku = 4 d / (pi a)) is recorded as a
+   cross-check only: on this sampled loop with hysteresis its describing-function estimate
+   is off (1.8x the swept Ku on the manipulator, whose ZN gains then oscillated), so the
+   sweep is what is used.
 3. Classic Ziegler-Nichols PID: kp = 0.6 Ku, Ti = Tu / 2, Td = Tu / 8 (ki = kp / Ti, kd = kp Td).
 4. Refinement (what the paper did by hand in a few trials): a coordinate search over kp, ki,
    kd, kff and the co-contraction floor, multiplying each by 1.5 / 1/1.5 (then smaller
@@ -86,6 +90,55 @@ def relay_experiment(env, setpoint: float, ff: dict, floor: float, p_lim: float,
             "setpoint_deg": setpoint, "cycles": len(up) - 1}
 
 
+def _p_only_trial(env, kp: float, setpoint: float, ff: dict, floor: float, p_lim: float, steps: int, seed: int) -> dict:
+    """P-only closed loop (with the feedforward) on a constant set-point; is the tail a sustained oscillation?"""
+    pid = PIDController(PIDGains(kp=kp, ki=0.0, kd=0.0, kff=ff["kff"], ff_center_deg=ff["ff_center_deg"],
+                                 floor_kpa=floor), env.n_joints, env.n_muscles, p_lim, env.period_s)
+    obs, _ = env.reset(seed=seed)
+    tau = np.array([setpoint, 0.0] * 3, dtype=np.float64)
+    angles = np.empty(steps)
+    for k in range(steps):
+        obs, *_ = env.step(pid.act(obs, tau))
+        angles[k] = obs[0]
+    half = steps // 4
+    prev, last = angles[-2 * half:-half], angles[-half:]
+    amp_prev, amp_last = 0.5 * np.ptp(prev), 0.5 * np.ptp(last)
+    x = last - last.mean()
+    ups = [i + x[i] / (x[i] - x[i + 1]) for i in range(len(x) - 1) if x[i] < 0 <= x[i + 1]]
+    sustained = bool(amp_last >= 2.0 and amp_last >= 0.8 * amp_prev and len(ups) >= 3)
+    period = float(np.mean(np.diff(ups))) * float(env.period_s) if len(ups) >= 2 else float("nan")
+    return {"kp": kp, "sustained": sustained, "amplitude_deg": float(amp_last), "period_s": period}
+
+
+def ultimate_gain_sweep(env, setpoint: float, ff: dict, floor: float, p_lim: float, k0: float = 0.5,
+                        factor: float = 1.25, k_max: float = 1000.0, steps: int = 120, bisections: int = 6) -> dict:
+    """Ziegler-Nichols' own experiment: raise a P-only gain until the loop oscillates steadily.
+
+    Geometric sweep, then bisection between the last stable and the first oscillating gain;
+    Ku is the smallest oscillating gain found and Tu that oscillation's period.
+    """
+    k, stable, trials = k0, None, []
+    while True:
+        r = _p_only_trial(env, k, setpoint, ff, floor, p_lim, steps, seed=len(trials))
+        trials.append(r)
+        if r["sustained"]:
+            break
+        stable, k = k, k * factor
+        if k > k_max:
+            raise RuntimeError(f"no sustained oscillation with P gains up to {k_max:g} kPa/deg")
+    lo, hi, best = (stable if stable is not None else k / factor), k, r
+    for _ in range(bisections):
+        mid = float(np.sqrt(lo * hi))
+        r = _p_only_trial(env, mid, setpoint, ff, floor, p_lim, steps, seed=len(trials))
+        trials.append(r)
+        if r["sustained"]:
+            hi, best = mid, r
+        else:
+            lo = mid
+    return {"ku_kpa_per_deg": float(hi), "tu_s": best["period_s"], "amplitude_deg": best["amplitude_deg"],
+            "last_stable_kpa_per_deg": float(lo), "setpoint_deg": setpoint, "trials": len(trials)}
+
+
 def zn_classic(ku: float, tu: float) -> dict:
     """Classic Ziegler-Nichols PID rule: kp = 0.6 Ku, Ti = Tu/2, Td = Tu/8."""
     kp = 0.6 * ku
@@ -154,15 +207,21 @@ def tune_pid(cfg, make_env: Callable[[], object], budget_s: float = 120.0, log: 
     ff = identify_feedforward(env, floor, p_lim)
     log(f"feedforward: kff {ff['kff']:.3g} kPa/deg around {ff['ff_center_deg']:.2f} deg")
     lo, hi = cfg.task.angle_min_deg, cfg.task.angle_max_deg
-    relay = relay_experiment(env, 0.5 * (lo + hi), ff, floor, p_lim)
-    zn = zn_classic(relay["ku_kpa_per_deg"], relay["tu_s"])
-    log(f"relay: Ku {relay['ku_kpa_per_deg']:.3g} kPa/deg, Tu {relay['tu_s']:.3g} s (amplitude {relay['amplitude_deg']:.2f} deg)")
+    sweep = ultimate_gain_sweep(env, 0.5 * (lo + hi), ff, floor, p_lim)
+    log(f"P-only sweep: Ku {sweep['ku_kpa_per_deg']:.3g} kPa/deg, Tu {sweep['tu_s']:.3g} s "
+        f"(oscillation amplitude {sweep['amplitude_deg']:.2f} deg, {sweep['trials']} trials)")
+    try:                                              # cross-check only: the describing-function estimate
+        relay = relay_experiment(env, 0.5 * (lo + hi), ff, floor, p_lim)
+        log(f"relay cross-check: Ku {relay['ku_kpa_per_deg']:.3g} kPa/deg, Tu {relay['tu_s']:.3g} s")
+    except RuntimeError as e:
+        relay = {"error": str(e)}
+    zn = zn_classic(sweep["ku_kpa_per_deg"], sweep["tu_s"])
     log(f"Ziegler-Nichols: kp {zn['kp']:.3g}, ki {zn['ki']:.3g}, kd {zn['kd']:.3g}")
     zn_gains = PIDGains(kp=zn["kp"], ki=zn["ki"], kd=zn["kd"], kff=ff["kff"], ff_center_deg=ff["ff_center_deg"],
                         floor_kpa=floor)
     tracking = TrackingEnv(env, cfg.task)
     trajs = tuning_set(cfg.env.preset, lo, hi)
     gains, ref = refine(tracking, zn_gains, trajs, p_lim, budget_s, log, max_evals)
-    return {"gains": gains.to_dict(), "zn_gains": zn_gains.to_dict(), "relay": relay, "feedforward": ff,
+    return {"gains": gains.to_dict(), "zn_gains": zn_gains.to_dict(), "ultimate": sweep, "relay": relay, "feedforward": ff,
             "refine": ref, "preset": cfg.preset, "env": asdict(cfg.env),
             "tuning_set": [t.source for t in trajs], "made_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
