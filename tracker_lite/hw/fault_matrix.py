@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import errno
 import os
+import struct
 import time
+import zlib
 from dataclasses import dataclass
 from typing import Callable
 
@@ -23,6 +25,27 @@ from .emulator import Emulator, ToyPlant
 from .rig_env import open_rig_env
 
 AT = 5          # step at which the fault is injected
+
+
+def _frame(mtype: int = P.TELEM, payload: bytes | None = None, ver: int = P.VERSION, crc_xor: int = 0,
+           seq: int = 1) -> bytes:
+    """A delimited frame built by hand (so it can break one rule at a time); default: a valid TELEM."""
+    payload = payload if payload is not None else struct.pack("<IBHHhHH", 1, 1, 0, 0, 0, 0, 0)
+    body = struct.pack("<BBH", ver, mtype, seq) + payload
+    return P.cobs_encode(body + struct.pack("<I", (zlib.crc32(body) ^ crc_xor) & 0xFFFFFFFF)) + b"\x00"
+
+
+GOOD_FRAME = _frame()
+# One frame per drop rule of PROTOCOL.md section 2, device -> host, for n = 1, m = 2.
+BAD_FRAMES = {
+    "crc": _frame(crc_xor=1),
+    "cobs": b"\x05\x01\x02\x00",                                   # COBS code runs past the end
+    "oversize": P.cobs_encode(struct.pack("<BBH", 1, 2, 0) + b"\x01" * 70) + b"\x00",
+    "undersize": P.cobs_encode(b"\x01\x02\x03") + b"\x00",
+    "version": _frame(ver=2),
+    "type": _frame(mtype=0x7F, payload=b""),
+    "length": _frame(payload=b"\x01\x02\x03"),
+}
 STEPS = 30      # steps of a scenario without a safe state
 ACTION = np.array([100.0, 20.0])
 

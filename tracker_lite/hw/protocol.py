@@ -96,14 +96,17 @@ def pressure_limit_to_wire(kpa: float) -> int:
     """A pressure *limit* in kPa -> u16 in 0.1 kPa, rounded down so it never exceeds `kpa`."""
     if not math.isfinite(kpa) or kpa < 0:
         raise ValueError(f"pressure limit {kpa!r} kPa must be finite and >= 0")
-    return min(U16_MAX, int(math.floor(kpa / PRESSURE_LSB_KPA + 1e-9)))
+    return int(min(U16_MAX, math.floor(min(kpa, 1e6) / PRESSURE_LSB_KPA + 1e-9)))
 
 
 def pressure_cmd_to_wire(kpa: float, limit_raw: int) -> int:
     """A commanded pressure -> u16 in 0.1 kPa, clamped to [0, limit_raw]; non-finite -> 0 (vent)."""
     if not math.isfinite(kpa) or kpa <= 0:
         return 0
-    return max(0, min(int(limit_raw), int(math.floor(kpa / PRESSURE_LSB_KPA + 1e-9))))
+    raw = kpa / PRESSURE_LSB_KPA + 1e-9
+    if not raw < limit_raw:                 # also catches overflow to inf for huge kpa
+        return int(limit_raw)
+    return max(0, int(math.floor(raw)))
 
 
 def seq_newer(seq: int, last: int) -> bool:
@@ -319,13 +322,13 @@ def encode_frame(mtype: int, seq: int, payload: bytes, ver: int = VERSION) -> by
 def encode(msg: Message, seq: int, shape: Shape | None = None) -> bytes:
     """One message as wire bytes; ValueError/struct.error if a field does not fit its type."""
     shape = shape or Shape()
-    payload = _pack_payload(msg, shape)
-    if 8 + len(payload) > MAX_FRAME:
-        raise ValueError(f"{type(msg).__name__} frame would be {8 + len(payload)} bytes (> {MAX_FRAME})")
     try:
-        return encode_frame(MSG_TYPE[type(msg)], seq, payload)
+        payload = _pack_payload(msg, shape)
     except struct.error as e:
         raise ValueError(f"{type(msg).__name__}: a field does not fit its wire type ({e})") from None
+    if 8 + len(payload) > MAX_FRAME:
+        raise ValueError(f"{type(msg).__name__} frame would be {8 + len(payload)} bytes (> {MAX_FRAME})")
+    return encode_frame(MSG_TYPE[type(msg)], seq, payload)
 
 
 @dataclass(frozen=True)

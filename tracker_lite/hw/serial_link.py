@@ -136,6 +136,10 @@ class SerialLink:
     def open(self) -> None:
         """Open the port and start the reader thread (raises PortBusyError etc.)."""
         self._port = open_port(self.path, read_timeout=self._read_timeout, write_timeout=self._write_timeout)
+        # Discard whatever came before (boot log, stale frames). Only here, before the reader
+        # starts: a flush racing the reader's select/read makes pyserial (VMIN=0) report a
+        # disconnect ("readiness to read but returned no data").
+        self._port.reset_input_buffer()
         self.error = None
         self._stop.clear()
         with self._cond:
@@ -251,11 +255,7 @@ class SerialLink:
 
     # ------------------------------------------------------------------ handshake
     def handshake(self, timeout: float = HELLO_WAIT_S) -> P.Hello:
-        """Discard what came before, ask for and wait up to `timeout` s for a valid HELLO."""
-        try:
-            self._port.reset_input_buffer()
-        except Exception:  # noqa: BLE001
-            pass
+        """Discard queued frames, ask for and wait up to `timeout` s for a valid HELLO."""
         with self._cond:
             self._events.clear()
         deadline = time.monotonic() + timeout

@@ -1,0 +1,81 @@
+"""Fixtures for tests over real pseudo-terminals: emulators that always close, and leak checks."""
+from __future__ import annotations
+
+import faulthandler
+import os
+import sys
+import threading
+import time
+
+import pytest
+
+from tracker_lite.config import make_config
+from tracker_lite.hw.emulator import Emulator, ToyPlant
+from tracker_lite.hw.rig_env import open_rig_env
+
+TEST_TIMEOUT_S = 30      # a hung test dumps its stacks and fails the run instead of blocking it
+SPEED = 5.0
+
+
+def _pty_fds() -> set[str]:
+    out = set()
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("/dev/pts/") or target == "/dev/ptmx":
+            out.add(fd)
+    return out
+
+
+@pytest.fixture(autouse=True)
+def no_leaks():
+    """Each test must leave no emulator/reader threads and no pty file descriptors behind."""
+    faulthandler.dump_traceback_later(TEST_TIMEOUT_S, exit=True, file=sys.stderr)
+    threads = set(threading.enumerate())
+    fds = _pty_fds()
+    yield
+    faulthandler.cancel_dump_traceback_later()
+    deadline = time.monotonic() + 2.0
+    while True:
+        extra = [t for t in threading.enumerate() if t not in threads and t.is_alive()]
+        if not extra or time.monotonic() > deadline:
+            break
+        time.sleep(0.02)
+    assert not extra, f"threads leaked: {extra}"
+    leaked = _pty_fds() - fds
+    assert not leaked, f"pty fds leaked: {leaked}"
+
+
+@pytest.fixture
+def emulators():
+    """Factory of started emulators (ToyPlant unless given), all closed at teardown."""
+    made = []
+
+    def make(plant=None, **kw):
+        kw.setdefault("speed", SPEED)
+        kw.setdefault("seed", 0)
+        emu = Emulator(plant or ToyPlant(), **kw).start()
+        made.append(emu)
+        return emu
+
+    yield make
+    for emu in made:
+        emu.close()
+
+
+@pytest.fixture
+def cfg():
+    return make_config()
+
+
+@pytest.fixture
+def rig(emulators, cfg):
+    """(emulator, RigEnv) on a fresh pty; the env is closed at teardown."""
+    logs: list[str] = []
+    emu = emulators()
+    env = open_rig_env(emu.path, cfg, log=logs.append)
+    env.logs = logs
+    yield emu, env
+    env.close()

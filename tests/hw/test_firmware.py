@@ -1,0 +1,80 @@
+"""The emulator's device-side rules (PROTOCOL.md section 4), without a pty: clock and frames in."""
+from __future__ import annotations
+
+from tracker_lite.hw import protocol as P
+from tracker_lite.hw.emulator import Firmware
+
+ARM = P.Arm((3000, 3000), (-1000,), (1000,))
+
+
+def armed(now=0):
+    fw = Firmware()
+    assert fw.handle(10, ARM, now) == [P.Ack(10, P.ARM)]
+    return fw
+
+
+def test_boots_vented_disarmed_with_a_new_boot_id():
+    a, b = Firmware(), Firmware()
+    assert not a.armed and a.applied(0) == (0, 0) and a.boot_id != b.boot_id
+
+
+def test_cmd_clamped_to_the_armed_limit_and_held_for_its_ttl():
+    fw = armed()
+    assert fw.handle(11, P.Cmd(250, (3500, 100)), 0) == []
+    assert fw.applied(249) == (3000, 100)
+    assert fw.applied(250) == (0, 0) and fw.armed          # ttl over: muscles vent, still armed
+    assert fw.last_cmd_seq == 11
+
+
+def test_watchdog_vents_and_latches_until_the_next_arm():
+    fw = armed()
+    fw.handle(11, P.Cmd(250, (1000, 0)), 0)
+    fw.check(300, (0,), (0, 0))
+    assert fw.armed
+    fw.check(301, (0,), (0, 0))
+    assert not fw.armed and fw.faults == P.F_WATCHDOG
+    assert fw.telem(400, (0,), (0, 0)).faults == P.F_WATCHDOG
+    assert fw.handle(12, ARM, 500) == [P.Ack(12, P.ARM)] and fw.faults == 0
+
+
+def test_ping_feeds_the_watchdog_and_answers_hello_when_vented():
+    fw = Firmware()
+    assert isinstance(fw.handle(1, P.Ping(), 0)[0], P.Hello)
+    fw = armed()
+    assert fw.handle(11, P.Ping(), 250) == [P.Ack(11, P.PING)]
+    fw.check(500, (0,), (0, 0))
+    assert fw.armed
+
+
+def test_angle_outside_the_armed_range_vents():
+    fw = armed()
+    fw.check(100, (1001,), (0, 0))
+    assert not fw.armed and fw.faults & P.F_ANGLE_RANGE
+
+
+def test_over_pressure_vents():
+    fw = armed()
+    fw.check(100, (0,), (3201, 0))
+    assert not fw.armed and fw.faults & P.F_OVERPRESSURE
+
+
+def test_vent_acks_and_sets_the_vent_bit():
+    fw = armed()
+    assert fw.handle(11, P.Vent(), 50) == [P.Ack(11, P.VENT)]
+    assert not fw.armed and fw.faults == P.F_VENT_REQUESTED
+
+
+def test_seq_must_be_newer_modulo_wrap():
+    fw = Firmware()
+    fw.handle(65534, ARM, 0)
+    assert fw.handle(65535, P.Cmd(250, (1, 1)), 0) == []
+    assert fw.handle(0, P.Cmd(250, (2, 2)), 0) == []             # wrapped, newer
+    assert fw.handle(65535, P.Cmd(250, (3, 3)), 0) == [P.Nack(65535, P.CMD, P.R_STALE_SEQ)]
+    assert fw.applied(1) == (2, 2)
+
+
+def test_frame_error_burst_vents():
+    fw = armed()
+    for t in range(9):
+        fw.rx_error(t)
+    assert not fw.armed and fw.faults & P.F_FRAME_ERRORS
