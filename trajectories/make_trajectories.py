@@ -55,12 +55,12 @@ def manip_suite(rng: np.random.Generator) -> list[Trajectory]:
     ]
 
 
-def main() -> None:
+def main(out_dir: Path = HERE) -> None:
     rng = np.random.default_rng(SEED)
     for t in finger_suite(rng):
-        save_csv(t, HERE / f"{t.name}.csv")
+        save_csv(t, out_dir / f"{t.name}.csv")
     for i, t in enumerate(manip_suite(rng)):
-        save_csv(t, HERE / "manip" / f"{i:02d}_{t.name}.csv")
+        save_csv(t, out_dir / "manip" / f"{i:02d}_{t.name}.csv")
 
 
 if __name__ == "__main__":

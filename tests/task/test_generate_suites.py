@@ -55,3 +55,17 @@ def test_shipped_suites():
         assert 200 <= t.n_steps <= 300 and t.comment, t.name
     with pytest.raises(ValueError, match="unknown suite"):
         suite_files("hand")
+
+
+def test_shipped_files_are_what_the_seeded_script_makes(tmp_path):
+    import importlib.util
+    from tracker_lite.task.suites import trajectories_dir
+    root = trajectories_dir()
+    spec = importlib.util.spec_from_file_location("make_trajectories", root / "make_trajectories.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.main(tmp_path)
+    made = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*.csv"))
+    assert len(made) == 14
+    for rel in made:
+        assert (tmp_path / rel).read_text() == (root / rel).read_text(), f"{rel} differs from the generator"
