@@ -130,8 +130,8 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
     scale = -img.weights / (N * H)                                     # (H,) dL/dR_k and dL/dent_k / eta
     dR = np.broadcast_to(scale, (N, H)).astype(img.returns.dtype)
     dr, dv = lambda_returns_backward(dR, cfg.ac.discount, cfg.ac.lam)
-    dfr, _ = mlp_backward(wm["rew"], c_rew, dr[..., None])             # (N, H, feat+tau)
-    dfv, _ = mlp_backward(slow_critic, c_val, dv[..., None])           # (N, H+1, feat+tau)
+    dfr, _ = mlp_backward(wm["rew"], c_rew, dr[..., None], need_grads=False)      # (N, H, feat+tau)
+    dfv, _ = mlp_backward(slow_critic, c_val, dv[..., None], need_grads=False)    # (N, H+1, feat+tau)
     dfeat = dfv[..., :d.feat].copy()
     dfeat[:, 1:] += dfr[..., :d.feat]
     draw_ent = D.actor_entropy_backward(c_ent, cfg.ac.entropy * dR)    # (N, H, 2m)

@@ -60,11 +60,15 @@ class Agent:
         return {"h": h, "z": z, "a": np.zeros((batch, self.d.act), np.float32), "first": np.ones(batch, bool)}
 
     def act(self, carry: dict, obs: np.ndarray, tau: np.ndarray, explore: bool = False):
-        """One control step: raw obs (B, obs) and raw tau (B, tau) -> (carry, action (B, act) in [-1, 1])."""
+        """One control step: raw obs (B, obs) and raw tau (B, tau) -> (carry, action (B, act) in [-1, 1]).
+
+        explore=True samples the action; False takes the actor's mode (evaluation). The latent is
+        sampled from the posterior in both cases (DreamerV2's eval_state_mean=False).
+        """
         o = WM.preprocess_obs(np.atleast_2d(obs), self.cfg, self.n_joints)
         t = WM.preprocess_tau(np.atleast_2d(tau), self.cfg, self.n_joints)
         B = o.shape[0]
-        uniform = self.rng.random((B, self.d.groups)).astype(np.float32) if explore else None
+        uniform = self.rng.random((B, self.d.groups)).astype(np.float32)   # latents sampled, as DreamerV2 acts
         h, z = WM.obs_step(self.wm, self.d, carry["h"], carry["z"], carry["a"], o, carry["first"],
                            uniform, self.cfg.model.unimix)
         raw = mlp_forward(self.actor, np.concatenate([z, h, t], axis=-1))[0]

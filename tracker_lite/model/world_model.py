@@ -114,9 +114,10 @@ def transition_forward(p: dict, h_prev: np.ndarray, z_prev: np.ndarray, a: np.nd
 def transition_backward(p: dict, cache, dh: np.ndarray, grads: dict | None, stoch: int):
     """Back through the GRU and input layer; returns (dh_prev, dz_prev, da), accumulates into grads."""
     c_in, c_elu, c_gru = cache
-    dx, dh_prev, g_gru = gru_backward(p["gru"], c_gru, dh)
+    need = grads is not None
+    dx, dh_prev, g_gru = gru_backward(p["gru"], c_gru, dh, need_grads=need)
     du = elu_backward(c_elu, dx)
-    dza, g_in = dense_backward(p["img_in"], c_in, du)
+    dza, g_in = dense_backward(p["img_in"], c_in, du, need_grads=need)
     if grads is not None:
         tree_add_(grads["gru"], g_gru)
         tree_add_(grads["img_in"], g_in)
@@ -142,7 +143,7 @@ def prior_sample_backward(p: dict, cache, dz: np.ndarray, d: Dims, grads: dict |
     """Back through the straight-through sample and the prior MLP; returns dh."""
     c_mlp, c_st = cache
     dlogits = D.onehot_sample_backward(c_st, dz.reshape(-1, d.groups, d.classes))
-    dh, g = mlp_backward(p["prior"], c_mlp, dlogits.reshape(-1, d.stoch))
+    dh, g = mlp_backward(p["prior"], c_mlp, dlogits.reshape(-1, d.stoch), need_grads=grads is not None)
     if grads is not None:
         tree_add_(grads["prior"], g)
     return dh

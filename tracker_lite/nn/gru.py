@@ -88,13 +88,14 @@ def gru_forward(p: dict, x: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, tupl
     return h_new, (cd, cc, n_in)
 
 
-def gru_backward(p: dict, cache: tuple, dh_new: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
-    """One step back: dh_new (B, S) -> dx (B, n_in), dh (B, S), grads keyed like p."""
+def gru_backward(p: dict, cache: tuple, dh_new: np.ndarray, need_grads: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray, dict | None]:
+    """One step back: dh_new (B, S) -> dx (B, n_in), dh (B, S), grads keyed like p (None if not needed)."""
     cd, cc, n_in = cache
     dq, dh, gln = _cell_backward(p, cc, dh_new)
-    dxh, gd = dense_backward(p["dense"], cd, dq)  # (B, n_in + S)
+    dxh, gd = dense_backward(p["dense"], cd, dq, need_grads=need_grads)  # (B, n_in + S)
     dh += dxh[:, n_in:]                           # through W_h
-    return dxh[:, :n_in], dh, {"dense": gd, "ln": gln}
+    return dxh[:, :n_in], dh, ({"dense": gd, "ln": gln} if need_grads else None)
 
 
 def gru_sequence_forward(p: dict, xs: np.ndarray, h0: np.ndarray) -> tuple[np.ndarray, tuple]:

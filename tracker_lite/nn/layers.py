@@ -38,12 +38,14 @@ def dense_forward(p: dict, x: np.ndarray) -> tuple[np.ndarray, tuple]:
     return y2.reshape(*lead, n_out), (x2, lead)
 
 
-def dense_backward(p: dict, cache: tuple, dy: np.ndarray, need_dx: bool = True) -> tuple[np.ndarray | None, dict]:
-    """dx = dy @ w.T, dw = x.T @ dy, db = sum(dy); `need_dx=False` skips dx (input is data)."""
+def dense_backward(p: dict, cache: tuple, dy: np.ndarray, need_dx: bool = True,
+                   need_grads: bool = True) -> tuple[np.ndarray | None, dict | None]:
+    """dx = dy @ w.T, dw = x.T @ dy, db = sum(dy); `need_dx=False` skips dx (input is data),
+    `need_grads=False` skips dw, db (frozen weights, e.g. the world model during imagination)."""
     x2, lead = cache
     w = p["w"]
     dy2 = dy.reshape(-1, w.shape[1])              # (N, n_out)
-    grads = {"w": np.matmul(x2.T, dy2), "b": dy2.sum(axis=0)}
+    grads = {"w": np.matmul(x2.T, dy2), "b": dy2.sum(axis=0)} if need_grads else None
     if not need_dx:
         return None, grads
     # (N, n_in): back through the weights. w @ dy.T (then a transposed view) runs ~1.5x faster
@@ -143,13 +145,15 @@ def mlp_forward(p: dict, x: np.ndarray) -> tuple[np.ndarray, list]:
     return y, caches
 
 
-def mlp_backward(p: dict, cache: list, dy: np.ndarray, need_dx: bool = True) -> tuple[np.ndarray | None, dict]:
-    """Back through output layer, then each ELU and Dense in reverse; grads keyed like p."""
+def mlp_backward(p: dict, cache: list, dy: np.ndarray, need_dx: bool = True,
+                 need_grads: bool = True) -> tuple[np.ndarray | None, dict | None]:
+    """Back through output layer, then each ELU and Dense in reverse; grads keyed like p
+    (None with `need_grads=False`, when only the input gradient is wanted)."""
     L = _mlp_depth(p)
     grads = {}
-    dh, grads["out"] = dense_backward(p["out"], cache[L], dy, need_dx=need_dx or L > 0)
+    dh, grads["out"] = dense_backward(p["out"], cache[L], dy, need_dx=need_dx or L > 0, need_grads=need_grads)
     for i in range(L - 1, -1, -1):
         cd, ce = cache[i]
         dh = elu_backward(ce, dh)
-        dh, grads[f"l{i}"] = dense_backward(p[f"l{i}"], cd, dh, need_dx=need_dx or i > 0)
-    return dh, {k: grads[k] for k in p}           # same key order as params
+        dh, grads[f"l{i}"] = dense_backward(p[f"l{i}"], cd, dh, need_dx=need_dx or i > 0, need_grads=need_grads)
+    return dh, ({k: grads[k] for k in p} if need_grads else None)   # same key order as params

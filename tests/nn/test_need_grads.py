@@ -1,0 +1,25 @@
+"""Input-only backward (need_grads=False) gives the same input gradient and no parameter grads."""
+import numpy as np
+
+from tracker_lite.nn.gru import gru_backward, gru_forward, gru_init
+from tracker_lite.nn.layers import mlp_backward, mlp_forward, mlp_init
+
+
+def test_mlp_and_gru_input_only_backward_match_full_backward():
+    rng = np.random.default_rng(0)
+    p = mlp_init(rng, 5, 7, 2, 3)
+    x = rng.normal(size=(4, 5)).astype(np.float32)
+    y, c = mlp_forward(p, x)
+    dy = rng.normal(size=y.shape).astype(np.float32)
+    dx_full, g = mlp_backward(p, c, dy)
+    dx_only, g_none = mlp_backward(p, c, dy, need_grads=False)
+    np.testing.assert_array_equal(dx_full, dx_only)
+    assert g is not None and g_none is None
+    q = gru_init(rng, 3, 6)
+    h, c = gru_forward(q, rng.normal(size=(4, 3)).astype(np.float32), rng.normal(size=(4, 6)).astype(np.float32))
+    dh = rng.normal(size=h.shape).astype(np.float32)
+    a = gru_backward(q, c, dh)
+    b = gru_backward(q, c, dh, need_grads=False)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    assert b[2] is None
