@@ -21,7 +21,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..envs.safety import SafeStateError
+from ..envs.safety import SafeStateError, sigterm_as_interrupt
 from ..envs.spaces import Box
 from . import protocol as P
 from .serial_link import Down, LinkError, Received, SerialLink
@@ -305,6 +305,7 @@ def open_rig_env(port: str, cfg, *, angle_range_deg: tuple[float, float] | None 
     `safe_range_deg` the hard limit sent in ARM and checked by SafetyWrapper (default: 10 deg wider).
     """
     log = log or _stderr
+    sigterm_as_interrupt()                  # systemd stop / kill -> KeyboardInterrupt -> VENT on the way out
     link = SerialLink(port, log=log)
     try:
         link.handshake(hello_timeout)
