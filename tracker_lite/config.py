@@ -50,11 +50,14 @@ class ModelConfig:
     hidden: int = 128                  # width of every MLP
     layers: int = 2                    # depth of encoder / decoder / reward MLPs
     kl_balance: float = 0.8            # DreamerV2 KL balancing
-    free_nats: float = 1.0             # applied after averaging
+    free_nats: float = 0.1             # applied after averaging (DreamerV2: 1.0; our 16x16 latents carry < 1 nat)
     kl_scale: float = 1.0
-    decoder_loss_scale: float = 1.0    # weight of the observation loss (unit-variance Gaussian)
-    reward_loss_scale: float = 1.0     # weight of the reward head's loss (rewards are small numbers)
+    decoder_loss_scale: float = 100.0  # weight of the observation loss: a unit-variance Gaussian over 4 normalised
+                                       # dims is too weak a signal for degree-level precision (benchmarks/bench_world_model.py)
+    reward_loss_scale: float = 100.0   # weight of the reward head's loss (rewards are small numbers)
     unimix: float = 0.0                # uniform mixing of latent probabilities
+    condition_on_tau: bool = True      # Tracker; False = the paper's ablation: plain DreamerV2 with tau_t
+                                       # appended to the observation, reward/actor/critic unconditioned
     lr: float = 4e-4                   # paper: world-model learning rate
     eps: float = 1e-5
     clip: float = 100.0                # global-norm gradient clip
@@ -72,7 +75,8 @@ class ActorCriticConfig:
     clip: float = 100.0
     entropy: float = 1e-4
     slow_critic_every: int = 100       # hard copy of the critic every N updates
-    start_states: int = 256            # random subset of posterior start states (0: all B*T)
+    start_states: int = 128            # random subset of posterior start states (0: all B*T); sized for the
+                                       # one-core learner budget (tracker-lite bench)
     hidden: int = 128
     layers: int = 2
 
@@ -91,6 +95,10 @@ class TrainConfig:
     replay_capacity: int = 1_000_000   # steps
     chunk_len: int = 100               # replay files hold at most this many steps
     snapshot_every_s: float = 5.0      # learner publishes a policy snapshot this often
+    ratio_floor: float = 0.0           # threaded runtime: below this many updates per env step the collector
+                                       # holds (vented) between episodes until the learner catches up; 0 = never
+    switch_interval_s: float = 0.0002  # threaded runtime: sys.setswitchinterval while both threads run
+    report_every_s: float = 10.0       # threaded runtime: seconds between progress lines / metrics records
 
 
 @dataclass(frozen=True)
@@ -220,6 +228,9 @@ def validate(cfg: Config) -> None:
         ("train.seq_len", cfg.train.seq_len >= 2, "must be >= 2"),
         ("train.train_ratio", cfg.train.train_ratio >= 0, "must be >= 0"),
         ("train.chunk_len", cfg.train.chunk_len >= cfg.train.seq_len, "must be >= train.seq_len"),
+        ("train.ratio_floor", 0 <= cfg.train.ratio_floor <= max(cfg.train.train_ratio, 0.0),
+         "must be in [0, train.train_ratio] (the floor cannot exceed the cap)"),
+        ("train.switch_interval_s", 0 < cfg.train.switch_interval_s <= 0.1, "must be in (0, 0.1] s"),
     ]
     for key, ok, why in checks:
         if not ok:

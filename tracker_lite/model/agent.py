@@ -28,7 +28,7 @@ from .tau_bank import TauBank
 
 def action_to_kpa(action: np.ndarray, p_limit_kpa: float) -> np.ndarray:
     """[-1, 1] -> [0, p_limit] kPa (non-finite values become 0 kPa: vented)."""
-    a = np.nan_to_num(np.asarray(action, np.float64), nan=-1.0, posinf=1.0, neginf=-1.0)
+    a = np.nan_to_num(np.asarray(action, np.float64), nan=-1.0, posinf=-1.0, neginf=-1.0)
     return (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * p_limit_kpa
 
 
@@ -65,8 +65,7 @@ class Agent:
         explore=True samples the action; False takes the actor's mode (evaluation). The latent is
         sampled from the posterior in both cases (DreamerV2's eval_state_mean=False).
         """
-        o = WM.preprocess_obs(np.atleast_2d(obs), self.cfg, self.n_joints)
-        t = WM.preprocess_tau(np.atleast_2d(tau), self.cfg, self.n_joints)
+        o, t = WM.model_inputs(np.atleast_2d(obs), np.atleast_2d(tau), self.cfg, self.n_joints)
         B = o.shape[0]
         uniform = self.rng.random((B, self.d.groups)).astype(np.float32)   # latents sampled, as DreamerV2 acts
         h, z = WM.obs_step(self.wm, self.d, carry["h"], carry["z"], carry["a"], o, carry["first"],
@@ -110,7 +109,9 @@ class Agent:
         n = cfg.ac.start_states if 0 < cfg.ac.start_states < N else N
         idx = self.rng.choice(N, size=n, replace=False) if n < N else np.arange(N)
         H = cfg.ac.horizon
-        if self.tau_bank is not None:
+        if d.tau == 0:                                                    # ablation: the target is in the state
+            taus = np.zeros((n, H + 1, 0), np.float32)
+        elif self.tau_bank is not None:
             taus = self.tau_bank.sample(self.rng, n, H + 1)
         else:                                                             # no training set: hold the batch's tau
             taus = np.repeat(tau_batch[idx][:, None], H + 1, axis=1)

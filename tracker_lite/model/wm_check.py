@@ -31,10 +31,11 @@ def model_rollouts(agent, episodes: list[dict], wins: list[tuple[int, int]], war
     """Predicted angle (deg) for each window: (W, horizon, n); prediction k is of o_{start+k+1}."""
     cfg, d, n = agent.cfg, agent.d, agent.n_joints
     obs = np.stack([episodes[i]["obs"][s - warmup:s + 1] for i, s in wins])            # (W, warmup+1, obs)
+    tau = np.stack([episodes[i]["tau"][s - warmup:s + 1] for i, s in wins])
     act = np.stack([episodes[i]["action"][s - warmup:s + horizon + 1] for i, s in wins])  # a_{t-1} convention
     W = len(wins)
     h, z = WM.initial_state(W, d)
-    o = WM.preprocess_obs(obs, cfg, n)
+    o, _ = WM.model_inputs(obs, tau, cfg, n)
     first = np.zeros(W, bool)
     for t in range(warmup + 1):                                                        # filter up to o_start
         first[:] = t == 0

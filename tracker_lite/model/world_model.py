@@ -57,8 +57,11 @@ class Dims:
 
     @staticmethod
     def from_config(cfg: Config, n_joints: int = 1, n_muscles: int = 2) -> "Dims":
+        """Tracker: heads conditioned on tau. Ablation (condition_on_tau False): tau is part of the observation."""
         m = cfg.model
-        return Dims(obs=2 * n_joints + n_muscles, act=n_muscles, tau=2 * cfg.task.lookahead * n_joints,
+        n_tau = 2 * cfg.task.lookahead * n_joints
+        obs, tau = (2 * n_joints + n_muscles, n_tau) if m.condition_on_tau else (2 * n_joints + n_muscles + n_tau, 0)
+        return Dims(obs=obs, act=n_muscles, tau=tau,
                     deter=m.deter, groups=m.stoch_groups, classes=m.stoch_classes,
                     hidden=m.hidden, layers=m.layers)
 
@@ -259,15 +262,28 @@ def loss_backward(p: dict, d: Dims, cfg: Config, cache) -> dict:
     return grads
 
 
+def model_inputs(obs: np.ndarray, tau: np.ndarray, cfg: Config, n_joints: int = 1):
+    """Raw (obs, tau_t) -> normalised (encoder input, tau input of the heads); one function for acting and training.
+
+    Tracker: (obs, tau). The ablation (model.condition_on_tau False): ([obs; tau], empty).
+    """
+    o, t = preprocess_obs(obs, cfg, n_joints), preprocess_tau(tau, cfg, n_joints)
+    if cfg.model.condition_on_tau:
+        return o, t
+    return np.concatenate([o, t], axis=-1), t[..., :0]
+
+
 def prepare_batch(batch: dict, cfg: Config, n_joints: int = 1) -> dict:
     """Replay batch (raw units) -> model inputs (normalised float32)."""
+    obs, tau = model_inputs(batch["obs"], batch["tau"], cfg, n_joints)
+    tau_prev = preprocess_tau(batch["tau_prev"], cfg, n_joints)
     return {
-        "obs": preprocess_obs(batch["obs"], cfg, n_joints),
+        "obs": obs,
         "action": np.asarray(batch["action"], np.float32),
         "is_first": np.asarray(batch["is_first"], bool),
         "reward": np.asarray(batch["reward"], np.float32),
-        "tau_prev": preprocess_tau(batch["tau_prev"], cfg, n_joints),
-        "tau": preprocess_tau(batch["tau"], cfg, n_joints),
+        "tau_prev": tau_prev if cfg.model.condition_on_tau else tau_prev[..., :0],
+        "tau": tau,
     }
 
 

@@ -1,0 +1,79 @@
+"""Agent contract: one preprocessing path for acting and training, checkpoints, the ablation."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tracker_lite.config import make_config
+from tracker_lite.model import world_model as WM
+from tracker_lite.model.agent import Agent, action_to_kpa, kpa_to_action
+from tracker_lite.nn.tree import flatten
+
+
+def fake_batch(rng, B, T, tau_dim=6):
+    return {"obs": (rng.normal(size=(B, T, 4)) * [20, 100, 80, 80] + [0, 0, 150, 150]).astype(np.float32),
+            "action": rng.uniform(-1, 1, (B, T, 2)).astype(np.float32), "reward": -rng.random((B, T)).astype(np.float32),
+            "target": np.zeros((B, T, 2), np.float32), "tau": (rng.normal(size=(B, T, tau_dim)) * 20).astype(np.float32),
+            "tau_prev": (rng.normal(size=(B, T, tau_dim)) * 20).astype(np.float32),
+            "is_first": np.zeros((B, T), bool), "is_last": np.zeros((B, T), bool)}
+
+
+@pytest.mark.parametrize("conditioned", [True, False])
+def test_acting_and_training_share_preprocessing(conditioned):
+    """DreamerV2 pitfall P4: the observation must be normalised identically on both paths."""
+    cfg = make_config("debug", {"model.condition_on_tau": conditioned})
+    rng = np.random.default_rng(0)
+    b = fake_batch(rng, 2, 3)
+    data = WM.prepare_batch(b, cfg)
+    o, t = WM.model_inputs(b["obs"][:, 1], b["tau"][:, 1], cfg)
+    np.testing.assert_array_equal(data["obs"][:, 1], o)
+    np.testing.assert_array_equal(data["tau"][:, 1], t)
+    np.testing.assert_allclose(o[:, 0], b["obs"][:, 1, 0] / cfg.task.angle_scale_deg, rtol=1e-6)
+
+
+def test_ablation_puts_tau_in_the_observation_and_nowhere_else():
+    cfg = make_config("debug", {"model.condition_on_tau": False})
+    agent = Agent(cfg, seed=0)
+    assert agent.d.obs == 4 + 2 * cfg.task.lookahead and agent.d.tau == 0
+    assert agent.wm["rew"]["l0"]["w"].shape[0] == agent.d.feat           # reward head sees (h, z) only
+    assert agent.actor["l0"]["w"].shape[0] == agent.d.feat
+    m = agent.train(fake_batch(np.random.default_rng(1), 4, cfg.train.seq_len))
+    assert np.isfinite(m["wm/loss"]) and np.isfinite(m["actor/loss"])
+    carry, a = agent.act(agent.init_state(1), np.zeros((1, 4)), np.zeros((1, 6)))
+    assert a.shape == (1, 2) and np.all(np.abs(a) <= 1)
+
+
+def test_checkpoint_round_trip_is_bit_identical(tmp_path):
+    cfg = make_config("debug")
+    a = Agent(cfg, seed=0)
+    a.train(fake_batch(np.random.default_rng(2), 4, cfg.train.seq_len))
+    a.save(tmp_path / "c.npz")
+    b = Agent(cfg, seed=5)
+    b.restore(tmp_path / "c.npz")
+    for name in ("wm", "actor", "critic", "slow_critic"):
+        for k, v in flatten(getattr(a, name)).items():
+            np.testing.assert_array_equal(v, flatten(getattr(b, name))[k], err_msg=f"{name}/{k}")
+    for part in ("wm", "actor", "critic"):
+        assert a.opt[part]["t"] == b.opt[part]["t"]
+        for k, v in flatten(a.opt[part]["m"]).items():
+            np.testing.assert_array_equal(v, flatten(b.opt[part]["m"])[k])
+    assert b.updates == a.updates == 1
+
+
+def test_snapshot_load_reproduces_actions():
+    cfg = make_config("debug")
+    a = Agent(cfg, seed=0)
+    a.train(fake_batch(np.random.default_rng(3), 4, cfg.train.seq_len))
+    b = Agent(cfg, seed=0)
+    b.load(a.snapshot())
+    obs, tau = np.array([[5.0, 0.0, 100.0, 50.0]]), np.full((1, 6), 10.0)
+    a.rng, b.rng = np.random.default_rng(9), np.random.default_rng(9)
+    assert np.array_equal(a.act(a.init_state(1), obs, tau)[1], b.act(b.init_state(1), obs, tau)[1])
+    with pytest.raises(ValueError, match="shape"):
+        Agent(make_config("debug", {"model.deter": 8}), seed=0).load(a.snapshot())
+
+
+def test_action_mapping_is_affine_and_safe():
+    np.testing.assert_allclose(action_to_kpa(np.array([-1.0, 0.0, 1.0]), 300.0), [0.0, 150.0, 300.0])
+    assert np.all(action_to_kpa(np.array([np.nan, np.inf, -np.inf, 7.0]), 300.0) == [0.0, 0.0, 0.0, 300.0])
+    np.testing.assert_allclose(kpa_to_action(action_to_kpa(np.array([-0.5, 0.25]), 200.0), 200.0), [-0.5, 0.25], atol=1e-6)

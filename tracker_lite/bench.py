@@ -1,0 +1,87 @@
+"""`tracker-lite bench`: the figures the issues ask for, measured (never asserted in tests).
+
+For a named preset: model sizes, median world-model update, actor-critic update and policy
+step (observation in, pressures out), one simulator control step per preset, the NumPy kernel
+timings, and the peak resident memory of this process.
+"""
+from __future__ import annotations
+
+import resource
+import time
+
+import numpy as np
+
+from .config import Config
+from .nn.tree import tree_size
+
+
+def _median_ms(fn, n: int) -> float:
+    ts = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(ts))
+
+
+def bench_model(cfg: Config, updates: int = 5, steps: int = 300) -> dict:
+    """Sizes and median timings of the learner's parts for `cfg`, on synthetic replay data."""
+    from .model.agent import Agent
+    from .run.train_loop import training_trajectories
+    agent = Agent(cfg, training_trajectories(cfg, 0), seed=0)
+    B, T, d = cfg.train.batch, cfg.train.seq_len, agent.d
+    rng = np.random.default_rng(0)
+    batch = {"obs": (rng.normal(size=(B, T, d.obs)) * [20, 100, 80, 80] + [0, 0, 150, 150]).astype(np.float32),
+             "action": rng.uniform(-1, 1, (B, T, d.act)).astype(np.float32),
+             "reward": (-rng.random((B, T)) * 0.1).astype(np.float32),
+             "target": np.zeros((B, T, 2), np.float32), "tau": rng.normal(size=(B, T, d.tau)).astype(np.float32) * 20,
+             "tau_prev": rng.normal(size=(B, T, d.tau)).astype(np.float32) * 20,
+             "is_first": np.zeros((B, T), bool), "is_last": np.zeros((B, T), bool)}
+    post: list = []
+    agent.train(batch)                                                   # warm-up
+    wm_ms = _median_ms(lambda: post.append(agent.train_world_model(batch)[1]), updates)
+    h, z, tau = post[-1]
+    ac_ms = _median_ms(lambda: agent._train_actor_critic(h, z, tau), updates)
+    carry = [agent.init_state(1)]
+    obs, tau1 = batch["obs"][:1, 0], batch["tau"][:1, 0]
+
+    def step():
+        carry[0], _ = agent.act(carry[0], obs, tau1, explore=False)
+    pol_ms = _median_ms(step, steps)
+    return {"preset": cfg.preset, "params": {"world_model": tree_size(agent.wm), "actor": tree_size(agent.actor),
+                                             "critic": tree_size(agent.critic)},
+            "sizes": {"deter": d.deter, "stoch": f"{d.groups}x{d.classes}", "hidden": d.hidden, "layers": d.layers,
+                      "ac_hidden": cfg.ac.hidden, "batch": B, "seq_len": T, "horizon": cfg.ac.horizon,
+                      "start_states": cfg.ac.start_states},
+            "wm_update_ms": wm_ms, "ac_update_ms": ac_ms, "update_ms": wm_ms + ac_ms, "policy_step_ms": pol_ms}
+
+
+def peak_rss_mb() -> float:
+    """Peak resident set size of this process (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run_bench(cfg: Config, kernels: bool = True, updates: int = 5) -> dict:
+    from .envs.sim import bench_step
+    out = {"model": bench_model(cfg, updates=updates),
+           "simulator": [bench_step(p) for p in ("manip", "finger")]}
+    if kernels:
+        from .nn.bench import bench_kernels
+        out["kernels"] = bench_kernels(verbose=False)
+    out["peak_rss_mb"] = peak_rss_mb()
+    return out
+
+
+def format_bench(res: dict) -> str:
+    m = res["model"]
+    lines = [f"preset {m['preset']}: params world model {m['params']['world_model']:,}, actor {m['params']['actor']:,}, "
+             f"critic {m['params']['critic']:,}; sizes {m['sizes']}",
+             f"  world-model update  {m['wm_update_ms']:8.1f} ms (median)",
+             f"  actor-critic update {m['ac_update_ms']:8.1f} ms",
+             f"  policy step         {m['policy_step_ms']:8.3f} ms (observation in, pressures out)"]
+    for s in res["simulator"]:
+        lines.append(f"  simulator {s['preset']:6s} step {s['step_ms_median']:.3f} ms CPU = {s['x_realtime']:.0f}x real time")
+    for k in res.get("kernels", []):
+        lines.append("  kernel " + ", ".join(f"{a}={b:.3g}" if isinstance(b, float) else f"{a}={b}" for a, b in k.items()))
+    lines.append(f"  peak memory {res['peak_rss_mb']:.0f} MB")
+    return "\n".join(lines)
