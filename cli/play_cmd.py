@@ -30,7 +30,8 @@ def _controller_choice():
 
 @main.command()
 @click.argument("trajectory", type=click.Path(exists=True, dir_okay=False))
-@click.option("--controller", default="pid", help="Controller name (registry: pid, ...).")
+@click.option("--controller", default="policy",
+              help="Controller: policy (the latest trained run, or --from-run), pid, pid-zn.")
 @config_options
 @port_option
 @click.option("--run-dir", default=None, type=click.Path(file_okay=False),
@@ -98,7 +99,7 @@ def suite_config_options(fn):
     def wrapper(*args, preset, sets, suite, **kwargs):
         from tracker_lite.task.suites import SUITE_PRESET
         try:
-            cfg = make_config(preset or SUITE_PRESET[suite], parse_set(sets))
+            cfg = make_config(preset or SUITE_PRESET.get(suite, "default"), parse_set(sets))
         except ConfigError as e:
             raise click.BadParameter(str(e), param_hint="--preset/--set") from None
         return fn(*args, cfg=cfg, suite=suite, **kwargs)
@@ -106,8 +107,11 @@ def suite_config_options(fn):
 
 
 @main.command("eval")
-@click.option("--suite", type=click.Choice(["manip", "finger"]), required=True, help="Evaluation suite.")
-@click.option("--controller", default="pid", help="Controller name (registry: pid, ...).")
+@click.option("--suite", type=click.Choice(["manip", "finger"]), default=None, help="Evaluation suite.")
+@click.option("--controller", default="policy",
+              help="Controller: policy (the latest trained run, or --run-dir), pid, pid-zn.")
+@click.option("--world-model", "world_model", default=None, type=click.Path(exists=True, file_okay=False),
+              metavar="RUN", help="Instead: the world-model check of RUN (open-loop angle RMSE at 1/10/50 steps).")
 @suite_config_options
 @port_option
 @click.option("--run-dir", default=None, type=click.Path(exists=True, file_okay=False),
@@ -119,14 +123,32 @@ def suite_config_options(fn):
 @click.option("--only", multiple=True, metavar="NAME", help="Evaluate only these trajectories (repeatable).")
 @click.option("--limit-steps", default=None, type=click.IntRange(min=2), help="Cut every trajectory to N rows.")
 @click.option("--json", "as_json", is_flag=True, help="Print the results as JSON instead of a table.")
-def eval_cmd(suite, controller, cfg, port, from_run, run_dir, seed, only, limit_steps, as_json):
+def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed, only, limit_steps, as_json):
     """Evaluate a controller on a suite: per-trajectory MSE (deg^2) and mean +/- std.
+
+    With --world-model RUN, check RUN's world model instead (the paper's section VI-C): roll
+    the prior forward under the actions actually taken on held-out simulator episodes and
+    compare the predicted angle with the measured one, against holding the last angle and a
+    linear ARX model; writes RUN/world_model_open_loop.svg.
 
     \b
     Examples:
+      tracker-lite eval --suite manip                       # the latest trained policy
       tracker-lite eval --suite manip --controller pid
       tracker-lite eval --suite finger --controller pid --set env.participant=p2 --json
+      tracker-lite eval --world-model runs/train-20261213-080000
     """
+    if world_model:
+        from tracker_lite.model.wm_check import check_run, format_report
+        try:
+            rep = check_run(Path(world_model), seed=seed + 1234)
+        except (FileNotFoundError, ValueError) as e:
+            raise click.ClickException(str(e)) from None
+        click.echo(json.dumps({k: v for k, v in rep.items() if k != "example"}, indent=2) if as_json else format_report(rep))
+        _status(f"wrote {Path(world_model) / 'world_model_open_loop.svg'}")
+        return
+    if suite is None:
+        raise click.UsageError("give --suite manip|finger (or --world-model RUN)")
     from tracker_lite.run.evaluate import evaluate_suite, format_table
     from tracker_lite.task.trajectory import TrajectoryError
     try:
