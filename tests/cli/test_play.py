@@ -31,7 +31,7 @@ def test_play_writes_run_dir_and_prints_mse(tmp_path, short_csv):
 
 def test_play_default_run_dir_under_runs_root(tmp_path, short_csv, monkeypatch):
     monkeypatch.setenv("TRACKER_LITE_RUNS", str(tmp_path / "runs"))
-    res = CliRunner().invoke(main, ["play", str(short_csv)])
+    res = CliRunner().invoke(main, ["play", str(short_csv), "--controller", "pid"])
     assert res.exit_code == 0, res.output
     runs = list((tmp_path / "runs").glob("play-*"))
     assert len(runs) == 1 and (runs[0] / "episode.svg").is_file()
@@ -40,7 +40,7 @@ def test_play_default_run_dir_under_runs_root(tmp_path, short_csv, monkeypatch):
 def test_play_checks_csv_against_env_range(tmp_path):
     p = tmp_path / "low.csv"
     p.write_text("t_s,mcp_deg\n0,5\n0.1,-10\n")
-    res = CliRunner().invoke(main, ["play", str(p), "--preset", "finger", "--run-dir", str(tmp_path / "r")])
+    res = CliRunner().invoke(main, ["play", str(p), "--preset", "finger", "--controller", "pid", "--run-dir", str(tmp_path / "r")])
     assert res.exit_code != 0
     assert "row 3, column 2 (mcp_deg): angle -10 deg outside the allowed range [0, 40]" in res.output
 
@@ -78,7 +78,7 @@ def test_eval_finger_suite_uses_finger_preset():
 
 
 def test_eval_unknown_trajectory():
-    res = CliRunner().invoke(main, ["eval", "--suite", "finger", "--only", "nope"])
+    res = CliRunner().invoke(main, ["eval", "--suite", "finger", "--only", "nope", "--controller", "pid"])
     assert res.exit_code != 0 and "has no trajectory" in res.output
 
 
@@ -92,6 +92,6 @@ def test_tune_pid_saves_gains(tmp_path):
     assert json.loads(res.stdout)["kp"] == rec["gains"]["kp"]
     # the saved gains are what `--from-run` then uses
     res = CliRunner().invoke(main, ["eval", "--suite", "manip", "--only", "08_sine_slow", "--limit-steps", "20",
-                                    "--run-dir", str(out), "--json"])
+                                    "--run-dir", str(out), "--json", "--controller", "pid"])
     assert res.exit_code == 0, res.output
     assert (out / "eval-manip" / "results.json").is_file()
