@@ -99,6 +99,8 @@ class TrainConfig:
                                        # holds (vented) between episodes until the learner catches up; 0 = never
     switch_interval_s: float = 0.0002  # threaded runtime: sys.setswitchinterval while both threads run
     report_every_s: float = 10.0       # threaded runtime: seconds between progress lines / metrics records
+    rt_priority: int = 10              # threaded runtime: SCHED_FIFO priority of the collector thread (Linux,
+                                       # needs root or CAP_SYS_NICE; falls back to normal scheduling); 0 = off
 
 
 @dataclass(frozen=True)
@@ -231,6 +233,7 @@ def validate(cfg: Config) -> None:
         ("train.ratio_floor", 0 <= cfg.train.ratio_floor <= max(cfg.train.train_ratio, 0.0),
          "must be in [0, train.train_ratio] (the floor cannot exceed the cap)"),
         ("train.switch_interval_s", 0 < cfg.train.switch_interval_s <= 0.1, "must be in (0, 0.1] s"),
+        ("train.rt_priority", 0 <= cfg.train.rt_priority <= 99, "must be in [0, 99] (0: no real-time priority)"),
     ]
     for key, ok, why in checks:
         if not ok:

@@ -1,0 +1,295 @@
+"""The collector thread: drives the env at the device's clock and writes what happened to the replay.
+
+Per control step (observation o_t has just arrived):
+    swap in a newer policy snapshot if the learner published one (a reference swap, never a load)
+    a_t = exploratory behaviour (prefill) or the snapshot's actor (explore=True)
+    env.step(a_t): the command leaves, then the next observation arrives one period later
+    the step's replay row goes into a ChunkWriter; full chunks go to a writer thread
+
+Nothing in the loop waits on the learner: the snapshot arrives ready (an Agent whose parameters
+the learner thread already loaded), and chunk files (fsync) are written by `BackgroundWriter`
+on its own thread. A crash loses the chunk being collected (at most `train.chunk_len` steps) and,
+during the few milliseconds a completed chunk takes to reach the disk, that chunk.
+
+`PacedEnv` runs the instant simulator at its device clock (observation k arrives at
+t0 + k * period / speed), measures observation-arrival-to-command latency and counts missed
+periods the way `tracker_lite.hw.rig_env.RigEnv` does on the rig.
+"""
+from __future__ import annotations
+
+import os
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from ..config import Config
+from ..envs.safety import SafeStateError
+from ..model.agent import action_to_kpa, kpa_to_action
+from .replay import ChunkWriter, Replay
+from .train_loop import first_step, prefill_behaviour, step_row
+
+
+@dataclass
+class Shared:
+    """Counters and flags the collector, learner and monitor share (each field has one writer)."""
+
+    stop: threading.Event = field(default_factory=threading.Event)
+    env_steps: int = 0            # collector
+    episodes: int = 0             # collector
+    updates: int = 0              # learner
+    policy_version: int = -1      # collector: version of the snapshot it acts with (-1: prefill behaviour)
+    policy_published_at: float = float("nan")   # collector: monotonic time that snapshot was published
+    swaps: int = 0                # collector: snapshots swapped in
+    floor_waits_s: float = 0.0    # collector: time held between episodes by the ratio floor
+    safe_states: int = 0          # collector
+    events: list = field(default_factory=list)  # shutdown order ("vent", "flush", ...), for tests and logs
+    errors: list = field(default_factory=list)  # (thread name, exception)
+
+
+def realtime_priority(priority: int) -> str:
+    """Give the calling thread SCHED_FIFO `priority` (Linux); return what it got, in words.
+
+    Under CPU load the kernel's fair scheduler can keep a just-woken control thread waiting for
+    milliseconds (measured: wake-up p99 11 ms with a busy learner on a loaded 2-core machine,
+    1.7 ms with SCHED_FIFO). The thread sleeps between periods, so it cannot starve the others.
+    """
+    if priority <= 0:
+        return "normal scheduling (train.rt_priority=0)"
+    if not hasattr(os, "sched_setscheduler"):
+        return "normal scheduling (no SCHED_FIFO on this platform)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))   # 0: the calling thread
+    except (PermissionError, OSError) as e:
+        return (f"normal scheduling: SCHED_FIFO refused ({e.strerror or e}); grant it with "
+                f"`sudo setcap cap_sys_nice+ep $(readlink -f $(which python3))` or an rtprio limit")
+    return f"SCHED_FIFO priority {priority}"
+
+
+class Handoff:
+    """The latest policy snapshot, handed from learner to collector by reference (no lock on read)."""
+
+    def __init__(self) -> None:
+        self.latest: tuple[int, Any, float] | None = None     # (version, acting Agent, monotonic publish time)
+        self.published = 0
+
+    def publish(self, version: int, acting_agent: Any) -> None:
+        """Make `acting_agent` (parameters already loaded) the collector's next policy."""
+        self.latest = (int(version), acting_agent, time.monotonic())   # one reference assignment: atomic
+        self.published += 1
+
+
+def timing_summary(latencies_s, period_s: float) -> dict:
+    """Median / p99 / max (ms) of observation-to-command latencies, and periods missed (latency > period)."""
+    lat = np.asarray(latencies_s, np.float64) * 1000.0
+    if lat.size == 0:
+        return {"n": 0, "median_ms": float("nan"), "p99_ms": float("nan"), "max_ms": float("nan"), "missed": 0}
+    return {"n": int(lat.size), "median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99)),
+            "max_ms": float(lat.max()), "missed": int(np.sum(lat // (period_s * 1000.0)))}
+
+
+class PacedEnv:
+    """An instant simulator stepped at its device clock, `speed` times faster than real time.
+
+    `step(a)` is the command leaving: it records the latency since the current observation
+    arrived, advances the physics (holding the previous command for any period the host missed,
+    as the device would), then sleeps until the next observation's arrival time.
+    """
+
+    def __init__(self, env, speed: float = 1.0) -> None:
+        if not (np.isfinite(speed) and speed > 0):
+            raise ValueError(f"speed={speed!r}: must be a finite factor > 0 (1 = real time)")
+        self.env, self.speed = env, float(speed)
+        self.wall_period_s = float(env.period_s) / self.speed
+        self.latencies_s: list[float] = []     # observation arrival -> command, per step (wall seconds)
+        self.wake_s: list[float] = []           # observation arrival -> this thread running again (lateness)
+        self.missed = 0                         # periods in which no command arrived in time
+        self.vents = 0
+        self._arrival = time.perf_counter()
+        self._held = np.zeros(int(env.n_muscles))
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._held = np.zeros(int(self.env.n_muscles))
+        self._arrival = time.perf_counter()
+        return obs, info
+
+    def step(self, action):
+        t_cmd = time.perf_counter()
+        late = t_cmd - self._arrival
+        self.latencies_s.append(late)
+        missed = int(late // self.wall_period_s)
+        for _ in range(min(missed, 10)):           # the device held the last command through missed periods
+            self.env.step(self._held)
+        self.missed += missed
+        out = self.env.step(action)
+        self._held = np.asarray(action, np.float64).copy()
+        tick = self._arrival + (missed + 1) * self.wall_period_s
+        left = tick - time.perf_counter()
+        if left > 0:
+            time.sleep(left)
+        self.wake_s.append(time.perf_counter() - tick)
+        self._arrival = tick                       # the device sent the observation at its tick
+        return out
+
+    def vent(self) -> None:
+        """Zero pressure from now on (the simulator's VENT); counted so tests can see it happened."""
+        self.vents += 1
+        self._held = np.zeros(int(self.env.n_muscles))
+        inner = getattr(self.env, "vent", None)
+        if inner is not None:
+            inner()
+
+    def timing(self) -> dict:
+        return timing_summary(self.latencies_s, self.wall_period_s)
+
+    def close(self) -> None:
+        close = getattr(self.env, "close", None)
+        if close is not None:
+            close()
+
+
+class BackgroundWriter:
+    """Writes completed chunks to the replay on its own thread (fsync stays out of the control loop).
+
+    Has the `add(data)` of a Replay, so a ChunkWriter can flush into it.
+    """
+
+    def __init__(self, replay: Replay, log: Callable[[str], None]) -> None:
+        self.replay, self.log = replay, log
+        self.chunks = 0
+        self.steps = 0
+        self.errors = 0
+        self._q: queue.Queue = queue.Queue()
+        self._thread = threading.Thread(target=self._run, name="replay-writer", daemon=True)
+        self._thread.start()
+
+    def add(self, data: dict) -> None:
+        self._q.put(data)
+
+    def _run(self) -> None:
+        while True:
+            data = self._q.get()
+            if data is None:
+                return
+            try:
+                self.replay.add(data)
+                self.chunks += 1
+                self.steps += len(data["obs"])
+            except Exception as e:  # noqa: BLE001 - a bad chunk must not stop collection
+                self.errors += 1
+                self.log(f"replay: chunk of {len(data.get('obs', []))} steps not written ({e})")
+
+    def close(self) -> None:
+        """Write everything queued, then stop the thread."""
+        self._q.put(None)
+        self._thread.join()
+
+
+class Collector(threading.Thread):
+    """Drives `tracking` (TrackingEnv over SafetyWrapper over the device) until the stop event is set."""
+
+    def __init__(self, cfg: Config, tracking, safety, shared: Shared, handoff: Handoff, writer: ChunkWriter,
+                 trajectories: list, rng: np.random.Generator, log: Callable[[str], None],
+                 auto_rearm: bool = False) -> None:
+        super().__init__(name="collector", daemon=True)
+        self.cfg, self.tracking, self.safety = cfg, tracking, safety
+        self.shared, self.handoff, self.writer = shared, handoff, writer
+        self.trajs, self.rng, self.log, self.auto_rearm = trajectories, rng, log, auto_rearm
+        self.n, self.m = int(safety.n_joints), int(safety.n_muscles)
+        self.policy = None
+        self.scheduling = "not started"
+
+    def run(self) -> None:
+        sh = self.shared
+        self.scheduling = realtime_priority(self.cfg.train.rt_priority)
+        self.log(f"collector thread: {self.scheduling}")
+        try:
+            while not sh.stop.is_set():
+                if sh.env_steps >= self.cfg.train.steps:
+                    sh.stop.set()
+                    break
+                self._hold_for_floor()
+                if not sh.stop.is_set():
+                    self._episode()
+        except BaseException as e:  # noqa: BLE001 - reported by the runtime, which stops everything
+            sh.errors.append(("collector", e))
+            sh.stop.set()
+        finally:
+            self.safety.vent()                  # vent first, then keep what was collected
+            sh.events.append("vent")
+            self.writer.flush()
+            sh.events.append("flush")
+
+    def _swap(self) -> None:
+        latest = self.handoff.latest           # one reference read: never blocks
+        if latest is not None and latest[0] != self.shared.policy_version:
+            self.policy = latest[1]
+            self.shared.policy_version, self.shared.policy_published_at = latest[0], latest[2]
+            self.shared.swaps += 1
+
+    def _hold_for_floor(self) -> None:
+        """Between episodes only: wait (vented) while updates/env step is below train.ratio_floor."""
+        tc, sh = self.cfg.train, self.shared
+        if tc.ratio_floor <= 0:
+            return
+        t0, vented = time.monotonic(), False
+        while not sh.stop.is_set() and sh.updates < tc.ratio_floor * (sh.env_steps - tc.prefill_steps):
+            if not vented:
+                self.safety.vent()
+                vented = True
+            sh.stop.wait(0.02)
+        sh.floor_waits_s += time.monotonic() - t0 if vented else 0.0
+
+    def _episode(self) -> None:
+        cfg, sh, p_lim = self.cfg, self.shared, self.cfg.env.p_limit_kpa
+        self._swap()
+        prefill = sh.env_steps < cfg.train.prefill_steps or self.policy is None
+        behaviour = prefill_behaviour(cfg, self.safety, sh.episodes, self.rng) if prefill else None
+        if behaviour is not None:
+            behaviour.reset()
+        carry = None if prefill else self.policy.init_state(1)
+        traj = self.trajs[int(self.rng.integers(len(self.trajs)))]
+        try:
+            obs, info = self.tracking.reset(seed=int(self.rng.integers(2**31)), options={"trajectory": traj})
+        except SafeStateError as e:
+            self._after_safe_state(e.reason)
+            return
+        self.writer.add(first_step(obs, info, cfg, self.n, self.m))
+        truncated = False
+        while not truncated and not sh.stop.is_set():
+            if behaviour is None:
+                self._swap()
+                carry, a = self.policy.act(carry, obs[None], info["tau"][None], explore=True)
+                a_kpa = action_to_kpa(a[0], p_lim)
+            else:
+                a_kpa = behaviour.act(obs, info["tau"])
+            tau_prev = info["tau"]
+            obs, r, _, truncated, info = self.tracking.step(a_kpa)
+            applied = info.get("action_applied_kpa", a_kpa)
+            target = np.concatenate([info["target_deg"], info["target_dps"]])
+            self.writer.add(step_row(obs, kpa_to_action(applied, p_lim), r, target, info["tau"], tau_prev,
+                                     False, truncated))
+            sh.env_steps += 1
+            if sh.env_steps >= cfg.train.steps:
+                sh.stop.set()
+        sh.episodes += 1
+        if "safe_state" in info:
+            self._after_safe_state(info["safe_state"])
+
+    def _after_safe_state(self, reason: str) -> None:
+        self.shared.safe_states += 1
+        if self.auto_rearm:                    # the simulator has no person attached: re-arm and go on
+            self.safety.acknowledge()
+            self.log(f"simulator: safe state ({reason}) acknowledged automatically; collection continues")
+        else:
+            self.log(f"collector: stopping after the safe state ({reason}); acknowledge on the rig and --resume")
+            self.shared.stop.set()
