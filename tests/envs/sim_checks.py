@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 
 from tracker_lite.envs.params import RAD, SimParams, preset_params
-from tracker_lite.envs.sim import MuscleSim, free_contraction, static_force
+from tracker_lite.envs.sim import MuscleSim, free_contraction, safe_dt, stability_bound, static_force
 
 DEG = 1.0 / RAD
 
@@ -28,6 +28,12 @@ def with_joint(P: SimParams, **kw) -> SimParams:
 
 def no_hysteresis(P: SimParams) -> SimParams:
     return with_muscles(P, h=0.0, f_c0=0.0)
+
+
+def fit_dt(P: SimParams) -> SimParams:
+    """Lower dt when a variant's stability bound is below it (the bound is not monotone in the
+    parameters: removing stiffness speeds up an overdamped mode)."""
+    return P if P.dt <= stability_bound(P) else replace(P, dt=safe_dt(P))
 
 
 def run(sim: MuscleSim, acts_kpa, period: float = 0.1) -> np.ndarray:
@@ -70,7 +76,7 @@ def check_zero_rest(P: SimParams, theta0_deg: float, check: bool = True, secs: f
 def check_dissipation(P: SimParams, theta0_deg: float, omega0: float, check: bool = True,
                       secs: float = 1.0, dt_sample: float = 0.005) -> None:
     """Vented, F_c0 = 0: mechanical energy is non-increasing (relative tolerance 1e-9 per sample)."""
-    P = with_joint(with_muscles(P, f_c0=0.0), tremor_sigma=0.0)    # no process noise
+    P = fit_dt(with_joint(with_muscles(P, f_c0=0.0), tremor_sigma=0.0))    # no process noise
     sim = MuscleSim(P, check=check)
     sim.reset(theta0_deg * RAD)
     sim.om = omega0
@@ -126,7 +132,7 @@ def check_pressure_lag(P: SimParams, u_kpa: float, spec=None, check: bool = True
 
 # -------------------------------------------------------------------- 6. monotone static map
 def settled(P: SimParams, pf_kpa: float, pe_kpa: float, secs: float = 3.0, check: bool = True) -> float:
-    sim = MuscleSim(P, check=check)
+    sim = MuscleSim(fit_dt(P), check=check)
     return float(run(sim, [(pf_kpa, pe_kpa)] * int(round(secs / 0.1)))[-1, 0])
 
 
@@ -140,11 +146,28 @@ def check_monotone_static(P: SimParams, fixed_kpa: float, grid_kpa, check: bool 
     assert all(b <= a + 0.05 for a, b in zip(dn, dn[1:])), f"theta not non-increasing in p_e: {np.round(dn, 2)}"
 
 
+# -------------------------------------------------------------------- 7. branch monotonicity
+def check_branch_monotone(P: SimParams, pe_kpa: float = 50.0, secs: float = 10.0, top_kpa: float = 250.0,
+                          check: bool = True) -> None:
+    """h > 0, no noise: during a slow p_f ramp from a settled state theta (every 100 ms) is
+    non-decreasing within 0.05 deg going up, non-increasing going down."""
+    P = fit_dt(with_joint(P, tremor_sigma=0.0))
+    sim = MuscleSim(P, check=check)
+    n = int(round(secs / 0.1))
+    run(sim, [(0.0, pe_kpa)] * 50)                # settle (MANIP's bearing friction is slow)
+    up = run(sim, [(u, pe_kpa) for u in np.linspace(0.0, top_kpa, n)])[:, 0]
+    run(sim, [(top_kpa, pe_kpa)] * 30)
+    dn = run(sim, [(u, pe_kpa) for u in np.linspace(top_kpa, 0.0, n)])[:, 0]
+    assert np.all(np.isfinite(up)) and np.all(np.isfinite(dn)), "non-finite angle"
+    assert np.diff(up).min() >= -0.05, f"angle fell by {-np.diff(up).min():.3f} deg on a rising ramp"
+    assert np.diff(dn).max() <= 0.05, f"angle rose by {np.diff(dn).max():.3f} deg on a falling ramp"
+
+
 # ------------------------------------------------------------------------ 8. hysteresis loop
 def loop(P: SimParams, period_s: float, pe_kpa: float = 50.0, pmax_kpa: float = 250.0,
          check: bool = True) -> tuple[float, float]:
     """(area in deg kPa, mean descending-minus-ascending angle) of the 2nd cycle of a p_f triangle."""
-    sim = MuscleSim(P, check=check)
+    sim = MuscleSim(fit_dt(P), check=check)
     n = int(round(period_s / 0.1))
     half = n // 2
     tri = np.concatenate([np.linspace(0, pmax_kpa, half, endpoint=False),
@@ -249,7 +272,7 @@ def check_cocontraction(P: SimParams, pressures_kpa=(50.0, 100.0, 200.0, 300.0),
                         check: bool = True) -> None:
     """Equal pressures, G = 0: deflection under a test torque shrinks as the pressure rises."""
     P = with_joint(P, grav=0.0)
-    sim = MuscleSim(P, check=check)
+    sim = MuscleSim(fit_dt(P), check=check)
     defl = [abs(sim.equilibrium(p * 1e3, p * 1e3, tau_test) - sim.equilibrium(p * 1e3, p * 1e3))
             for p in sorted(pressures_kpa)]
     assert all(b < a * (1 - 1e-3) for a, b in zip(defl, defl[1:])), \

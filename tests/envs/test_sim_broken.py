@@ -84,6 +84,12 @@ def test_6_monotone_map_fails_with_extensor_on_the_flexor_side():
     broken(C.check_monotone_static, P, 50.0, [0.0, 100.0, 200.0])
 
 
+def test_7_branch_monotonicity_fails_without_damping():
+    # no joint damping, no viscous term, a fast valve: each 100 ms pressure step rings
+    P = C.with_muscles(C.with_joint(C.nominal("finger"), b_j=0.0), c_v=0.0, tau_up=0.005, tau_dn=0.005)
+    broken(C.check_branch_monotone, P)
+
+
 def test_8_hysteresis_fails_with_hysteresis_off():
     broken(C.check_hysteresis, C.no_hysteresis(C.nominal("finger")), 10.0)
 

@@ -20,7 +20,7 @@ from tracker_lite.envs.params import (HUMAN_RANGES, MANIP_RANGES, MOUNT_RANGES, 
                                       streams)
 from tracker_lite.envs.sim import MuscleSim, safe_dt, stability_bound
 
-SETTINGS = settings(max_examples=8, deadline=None, derandomize=True,
+SETTINGS = settings(max_examples=20, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow])
 
 presets = st.sampled_from(["manip", "finger"])
@@ -90,14 +90,21 @@ def test_5_pressure_lag(preset, u):
 
 
 # 6 -------------------------------------------------------------------------------------
-@settings(max_examples=4, deadline=None, derandomize=True)
+@settings(max_examples=8, deadline=None, derandomize=True)
 @given(presets, participants, st.floats(0.0, 200.0))
 def test_6_monotone_static_map(preset, participant, fixed):
     C.check_monotone_static(params_of(preset, participant), fixed, [0.0, 60.0, 120.0, 200.0, 300.0])
 
 
+# 7 -------------------------------------------------------------------------------------
+@settings(max_examples=10, deadline=None, derandomize=True)
+@given(presets, participants, st.floats(0.0, 100.0))
+def test_7_branch_monotonicity(preset, participant, pe):
+    C.check_branch_monotone(params_of(preset, participant), pe)
+
+
 # 8 -------------------------------------------------------------------------------------
-@settings(max_examples=3, deadline=None, derandomize=True)
+@settings(max_examples=5, deadline=None, derandomize=True)
 @given(st.sampled_from(["nominal", "p1", "p2", "p3"]), st.floats(10.0, 20.0))
 def test_8_hysteresis_loop_positive_rate_independent(participant, period):
     C.check_hysteresis(params_of("finger", participant), period)
@@ -140,7 +147,7 @@ def test_11_joint_limits(preset, participant):
 
 
 # 12 ------------------------------------------------------------------------------------
-@settings(max_examples=6, deadline=None, derandomize=True)
+@settings(max_examples=15, deadline=None, derandomize=True)
 @given(presets, participants, st.lists(st.tuples(pressure, pressure), min_size=30, max_size=30))
 def test_12_time_step_convergence(preset, participant, acts):
     C.check_convergence(params_of(preset, participant), acts)
@@ -244,7 +251,8 @@ def check_remount_reading(env, seed: int) -> None:
     lat = s.latency_s
     assert abs(s.zero_deg - m.zero_deg) < 1e-12 and abs(s.gain - m.gain) < 1e-12, "mount not applied to the sensor"
     expect = m.gain * th + m.zero_deg
-    assert abs(obs[0] - expect) <= 0.05 + 0.2 * (lat > 0) * abs(info["true_velocity_dps"][0]) * lat + 1e-6, \
+    moved = 1.5 * abs(info["true_velocity_dps"][0]) * lat * m.gain       # the reading is of t - latency
+    assert abs(obs[0] - expect) <= 0.05 + moved + 1e-6, \
         f"reading {obs[0]:.2f} after re-mount, expected o_s + g_s theta = {expect:.2f}"
 
 

@@ -140,9 +140,9 @@ def human() -> SimParams:
     """The index-finger MCP with an IMU data glove (range about 0..40 deg)."""
     joint = JointParams(
         inertia=5e-5, grav=7.5e-3, c_g=0.0, k_j=0.035, theta_r=20 * RAD, b_j=5e-3,
-        tau_c=0.0, omega_s=0.2, theta_min=-20 * RAD, theta_max=90 * RAD, k_lim=5.0,
-        b_lim=0.005)   # k_lim: muscle_sim.md has 1 N m/rad, but then the extensor at P_max
-                       # presses 4 deg into the soft limit (property 11 allows 2 deg)
+        tau_c=0.0, omega_s=0.2, theta_min=-20 * RAD, theta_max=90 * RAD, k_lim=10.0,
+        b_lim=0.03)    # k_lim, b_lim: muscle_sim.md has 1 N m/rad, but then the extensor at
+                       # P_max presses 4 deg into the soft limit (property 11 allows 2 deg)
     sensor = SensorParams(kind="imu", quant_deg=0.1, noise_deg=0.5, latency_s=0.020,
                           bias_tau_s=30.0, bias_sigma_deg=1.0, bias_rw_deg=0.1)
     return SimParams(preset="finger", joints=(joint,), sensor=sensor,
