@@ -27,6 +27,8 @@ class EnvConfig:
     episode_steps: int = 200           # steps per training episode (20 s)
     p_limit_kpa: float = 300.0         # user's pressure limit per muscle (kPa gauge)
     sensor_noise: bool = True          # sensor noise on (off only in some tests)
+    user: str = ""                     # calibrated user (calibration/<user>.json) whose frame and range apply; "" none
+    zero_offset_deg: float = 0.0       # that user's sensor zero offset, subtracted from every measured angle
 
 
 @dataclass(frozen=True)
@@ -219,6 +221,10 @@ def validate(cfg: Config) -> None:
         ("env.control_period_s", cfg.env.control_period_s > 0, "must be > 0"),
         ("env.episode_steps", cfg.env.episode_steps >= 2, "must be >= 2"),
         ("env.p_limit_kpa", 0 < cfg.env.p_limit_kpa <= 500, "must be in (0, 500] kPa"),
+        ("env.user", cfg.env.user == "" or (len(cfg.env.user) <= 32 and cfg.env.user.replace("-", "").replace("_", "").isascii()
+                                            and cfg.env.user.replace("-", "").replace("_", "").isalnum()),
+         "must be empty or a plain name (letters, digits, '-', '_', at most 32)"),
+        ("env.zero_offset_deg", abs(cfg.env.zero_offset_deg) <= 30, "must be in [-30, 30] deg (and finite)"),
         ("task.lookahead", cfg.task.lookahead >= 1, "must be >= 1"),
         ("task.angle_max_deg", cfg.task.angle_max_deg > cfg.task.angle_min_deg, "must exceed task.angle_min_deg"),
         ("model.deter", cfg.model.deter >= 1, "must be >= 1"),

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 def make_env_for(cfg, port: str | None = None, seed: int | None = None):
     """The simulator (`tracker_lite.envs.make_env(cfg.env, seed)`) when port is None, else the rig on `port`."""
+    if getattr(cfg.env, "user", ""):         # a calibrated user: their frame, range and limits (users/frame.py)
+        from ..users.frame import make_user_env
+        return make_user_env(cfg, port=port, seed=seed)
     if port is None:
         from . import make_env
         return make_env(cfg.env, 0 if seed is None else int(seed))

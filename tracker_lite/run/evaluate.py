@@ -37,7 +37,12 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
         else:
             ctrl = build_controller(controller_name_or_factory, cfg, run_dir=controller_run_dir, env=env)
             label = controller_name_or_factory
-        trajs = load_suite(suite_name, getattr(env, "angle_range_deg", None), cfg.task.max_speed_dps)
+        rng = getattr(env, "angle_range_deg", None)
+        if getattr(env, "clip_suite_to_range", False):   # a calibrated user's env: the suite clipped to their range
+            from ..users.ranges import clip_trajectory
+            trajs = [clip_trajectory(t, *rng) for t in load_suite(suite_name, None, cfg.task.max_speed_dps)]
+        else:
+            trajs = load_suite(suite_name, rng, cfg.task.max_speed_dps)
         if only:
             unknown = set(only) - {t.name for t in trajs}
             if unknown:

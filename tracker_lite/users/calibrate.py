@@ -1,0 +1,245 @@
+"""The guided calibration procedure, on any env with the FingerEnv API (simulator or rig).
+
+1. Vented rest: both muscles at 0 kPa; after settling, the mean reading is the resting angle
+   (or, with an operator's goniometer reading `rest_deg`, it gives the sensor zero offset).
+2. For each muscle in turn (flexor, then extensor): ramp the pressure up slowly in equal steps
+   to the user's limit, holding each step so the joint is static, stopping early if the angle
+   passes the stop limits; at the top, a shrinking pressure dither (never above the top) shakes
+   out the braid friction so the top angle is the friction-free static one; ramp back down
+   (the gap between the up and down ramps at equal pressure is the hysteresis); vent and rest.
+3. The rests before and after each ramp also track a drifting sensor (IMU gloves): readings are
+   corrected by the rest reading interpolated linearly in time.
+The reachable range is [extensor's top angle, flexor's top angle]. Nothing is written here;
+`build_profile` turns the record into a `Profile` that `save_profile` validates and writes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .profile import MUSCLES, Profile, now_iso
+
+
+class CalibrationError(RuntimeError):
+    """The procedure could not finish (safe state, wrong env, nothing moved); no profile is written."""
+
+
+@dataclass(frozen=True)
+class Procedure:
+    """How the calibration moves: pressure steps, holds and rests (steps are control periods)."""
+
+    p_limit_kpa: float                              # the user's confirmed limit, both muscles
+    stop_range_deg: tuple[float, float] = (-30.0, 90.0)   # stop a ramp when the angle passes these
+    rest_deg: float | None = None                   # operator's reading of the vented rest angle
+    levels: int = 16                                # pressure steps 0 .. limit, 0 included
+    hold_steps: int = 6                             # periods held at each step (0.6 s at 10 Hz)
+    settle_steps: int = 30                          # vented periods before a rest is read
+    rest_samples: int = 10                          # readings averaged for a rest
+    dither_cycles: int = 8                          # top dither: p_top - A_k then p_top, A_k = 0.3 p_top 0.6^k
+
+    def check(self) -> None:
+        if not (np.isfinite(self.p_limit_kpa) and self.p_limit_kpa > 0):
+            raise ValueError(f"p_limit_kpa={self.p_limit_kpa!r}: must be finite and > 0 kPa")
+        lo, hi = self.stop_range_deg
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+            raise ValueError(f"stop_range_deg={self.stop_range_deg!r}: must be finite with lo < hi")
+        if self.levels < 3 or self.hold_steps < 2 or self.settle_steps < 1 or self.rest_samples < 1:
+            raise ValueError("levels >= 3, hold_steps >= 2, settle_steps >= 1 and rest_samples >= 1 are needed")
+
+
+class _Runner:
+    """Steps the env, keeps the clock and the drift estimate, aborts on a safe state."""
+
+    def __init__(self, env, proc: Procedure, log: Callable[[str], None]):
+        if int(env.n_joints) != 1 or int(env.n_muscles) != 2:
+            raise CalibrationError(f"calibration needs one joint and two muscles (flexor, extensor); the env has "
+                                   f"{env.n_joints} joint(s) and {env.n_muscles} muscle(s)")
+        self.env, self.proc, self.log = env, proc, log
+        self.period = float(getattr(env, "period_s", 0.1))
+        self.t = 0.0
+        self.rests: list[dict] = []          # {"t_s", "reading_deg", "std_deg"}
+        self.rest_ref = 0.0
+
+    def reset(self) -> None:
+        obs, info = self.env.reset()
+        self.t = float(info.get("t_s", 0.0))
+        self.obs = np.asarray(obs, np.float64)
+
+    def step(self, flexor_kpa: float, extensor_kpa: float) -> tuple[float, float, np.ndarray]:
+        """Hold the pressures one period; return (t_s, angle reading, measured pressures)."""
+        obs, _, _, truncated, info = self.env.step(np.array([flexor_kpa, extensor_kpa]))
+        if truncated:
+            why = info.get("safe_state_message") or info.get("safe_state") or "the env ended the episode"
+            raise CalibrationError(f"calibration stopped: {why}. The muscles are vented; no profile was written")
+        self.t = float(info["t_s"]) if "t_s" in info else self.t + self.period
+        obs = np.asarray(obs, np.float64)
+        if not np.all(np.isfinite(obs)):
+            raise CalibrationError(f"non-finite observation {obs}; no profile was written")
+        self.obs = obs
+        return self.t, float(obs[0]), obs[2:4]
+
+    def bias(self, t: float | None = None) -> float:
+        """Sensor offset (reading - calibration-frame angle) at time t, from the rests so far."""
+        if not self.rests:
+            return 0.0
+        ts = [r["t_s"] for r in self.rests]
+        off = [r["reading_deg"] - self.rest_ref for r in self.rests]
+        return float(off[-1] if t is None else np.interp(t, ts, off))
+
+    def rest(self) -> dict:
+        """Vent, settle, average `rest_samples` readings; record and return the rest."""
+        p = self.proc
+        for _ in range(p.settle_steps):
+            self.step(0.0, 0.0)
+        samples = [self.step(0.0, 0.0) for _ in range(p.rest_samples)]
+        reading = np.array([s[1] for s in samples])
+        rec = {"t_s": float(np.mean([s[0] for s in samples])), "reading_deg": float(reading.mean()),
+               "std_deg": float(reading.std())}
+        if not self.rests:
+            self.rest_ref = float(p.rest_deg) if p.rest_deg is not None else rec["reading_deg"]
+        self.rests.append(rec)
+        return rec
+
+
+def _hold(run: _Runner, i: int, p: float, steps: int, last: int = 2) -> list[tuple[float, float, float]]:
+    """Hold muscle i at p (the other vented); return the last `last` (t, reading, pressure_i)."""
+    cmd = [0.0, 0.0]
+    cmd[i] = p
+    out = [run.step(*cmd) for _ in range(steps)]
+    return [(t, y, float(pr[i])) for t, y, pr in out[-last:]]
+
+
+def _past_limit(i: int, angle: float, stop: tuple[float, float]) -> bool:
+    return angle >= stop[1] if i == 0 else angle <= stop[0]
+
+
+def _ramp(run: _Runner, i: int) -> dict:
+    """Ramp muscle i up (stopping at the angle limits), dither at the top, ramp down; raw readings."""
+    proc = run.proc
+    grid = np.linspace(0.0, proc.p_limit_kpa, proc.levels)           # (L,) kPa
+    up, top_index, stopped = [], len(grid) - 1, False
+    for k, p in enumerate(grid):
+        samples = _hold(run, i, float(p), proc.hold_steps)
+        up.append((float(p), samples))
+        if any(_past_limit(i, y - run.bias(), proc.stop_range_deg) for _, y, _ in samples):
+            if k == 0:
+                raise CalibrationError(f"the {MUSCLES[i]}'s vented angle is already past the stop limit "
+                                       f"{proc.stop_range_deg}: check the sensor and the stop limits")
+            top_index, stopped = k - 1, True
+            up.pop()
+            run.log(f"  {MUSCLES[i]}: angle limit reached at {p:.0f} kPa; its limit becomes {grid[k - 1]:.0f} kPa")
+            break
+    p_top = float(grid[top_index])
+    amp = 0.3 * p_top
+    for _ in range(proc.dither_cycles):
+        _hold(run, i, max(0.0, p_top - amp), 3)
+        _hold(run, i, p_top, 4)
+        amp *= 0.6
+    top = _hold(run, i, p_top, 5, last=3)
+    down = [(float(p), _hold(run, i, float(p), proc.hold_steps)) for p in grid[:top_index + 1][::-1]]
+    return {"muscle": MUSCLES[i], "p_top": p_top, "stopped": stopped, "up": up, "top": top, "down": down}
+
+
+def _branch(run: _Runner, rows) -> dict:
+    """Drift-corrected static map of one ramp direction: command, measured pressure, angle per step."""
+    cmd = [p for p, _ in rows]
+    pres = [float(np.mean([s[2] for s in smp])) for _, smp in rows]
+    ang = [float(np.mean([y - run.bias(t) for t, y, _ in smp])) for _, smp in rows]
+    return {"command_kpa": cmd, "pressure_kpa": pres, "angle_deg": ang}
+
+
+def _hysteresis(up: dict, down: dict) -> float:
+    """Widest |down - up| angle gap at equal commanded pressure."""
+    u = dict(zip(up["command_kpa"], up["angle_deg"]))
+    gaps = [abs(a - u[p]) for p, a in zip(down["command_kpa"], down["angle_deg"]) if p in u]
+    return float(max(gaps)) if gaps else 0.0
+
+
+def run_procedure(env, proc: Procedure, log: Callable[[str], None] = lambda m: None) -> dict:
+    """Run the whole procedure on `env` (reset first); return the measurement record (calibration frame)."""
+    proc.check()
+    run = _Runner(env, proc, log)
+    run.reset()
+    r0 = run.rest()
+    log(f"vented rest: reading {r0['reading_deg']:.2f} deg (noise {r0['std_deg']:.2f} deg)")
+    raw = []
+    for i in (0, 1):
+        log(f"ramping the {MUSCLES[i]} to {proc.p_limit_kpa:g} kPa ...")
+        raw.append(_ramp(run, i))
+        r = run.rest()
+        log(f"  vented rest again: reading {r['reading_deg']:.2f} deg")
+    ramps = []
+    for rec in raw:                                    # corrected only now: needs the rest after the ramp
+        up, down = _branch(run, rec["up"]), _branch(run, rec["down"])
+        top = float(np.mean([y - run.bias(t) for t, y, _ in rec["top"]]))
+        ramps.append({"muscle": rec["muscle"], "top_command_kpa": rec["p_top"], "top_angle_deg": top,
+                      "stopped_at_limit": rec["stopped"], "hysteresis_deg": _hysteresis(up, down),
+                      "up": up, "down": down})
+    return {"rest_angle_deg": run.rest_ref, "zero_offset_deg": run.bias(),
+            "rest_reference": "operator" if proc.rest_deg is not None else "first vented rest",
+            "rests": run.rests, "drift_deg": run.rests[-1]["reading_deg"] - run.rests[0]["reading_deg"],
+            "stop_range_deg": list(proc.stop_range_deg), "ramps": ramps, "period_s": run.period,
+            "procedure": {"levels": proc.levels, "hold_steps": proc.hold_steps, "settle_steps": proc.settle_steps,
+                          "rest_samples": proc.rest_samples, "dither_cycles": proc.dither_cycles,
+                          "p_limit_kpa": proc.p_limit_kpa}}
+
+
+def build_profile(user: str, record: dict, rig: dict, device_ceiling_kpa: float) -> Profile:
+    """A Profile from `run_procedure`'s record (not yet validated or saved)."""
+    flex, ext = record["ramps"]
+    return Profile(
+        user=user, created_at=now_iso(), updated_at=now_iso(), rig=dict(rig),
+        rest_angle_deg=float(record["rest_angle_deg"]), zero_offset_deg=float(record["zero_offset_deg"]),
+        reachable_range_deg=[float(ext["top_angle_deg"]), float(flex["top_angle_deg"])],
+        p_limit_kpa=[float(flex["top_command_kpa"]), float(ext["top_command_kpa"])],
+        device_ceiling_kpa=float(device_ceiling_kpa),
+        hysteresis_deg=[float(flex["hysteresis_deg"]), float(ext["hysteresis_deg"])],
+        measured={k: record[k] for k in ("rest_reference", "rests", "drift_deg", "stop_range_deg", "ramps",
+                                         "period_s", "procedure")})
+
+
+def measure_zero_offset(env, rest_angle_deg: float, settle_steps: int = 30, samples: int = 20) -> dict:
+    """A short vented rest on `env` (reset first): the new zero offset = mean reading - the profile's rest angle."""
+    proc = Procedure(p_limit_kpa=1.0, settle_steps=settle_steps, rest_samples=samples)
+    run = _Runner(env, proc, lambda m: None)
+    run.reset()
+    rec = run.rest()
+    return {"zero_offset_deg": rec["reading_deg"] - float(rest_angle_deg), "reading_deg": rec["reading_deg"],
+            "std_deg": rec["std_deg"], "t_s": rec["t_s"]}
+
+
+def summary_lines(profile: Profile) -> list[str]:
+    """Human-readable summary of a profile."""
+    lo, hi = profile.reachable_range_deg
+    m = profile.measured
+    lines = [f"user {profile.user}: calibrated {profile.created_at} on {profile.rig.get('kind')} "
+             f"({', '.join(f'{k}={v}' for k, v in sorted(profile.rig.items()) if k != 'kind' and v is not None)})",
+             f"  resting angle        {profile.rest_angle_deg:7.2f} deg ({m.get('rest_reference', '?')})",
+             f"  sensor zero offset   {profile.zero_offset_deg:7.2f} deg (drift over the calibration "
+             f"{m.get('drift_deg', float('nan')):.2f} deg)",
+             f"  reachable range      {lo:7.2f} .. {hi:.2f} deg under actuation",
+             f"  pressure limit       flexor {profile.p_limit_kpa[0]:g} kPa, extensor {profile.p_limit_kpa[1]:g} kPa "
+             f"(device ceiling {profile.device_ceiling_kpa:g} kPa)",
+             f"  hysteresis (widest)  flexor {profile.hysteresis_deg[0]:.2f} deg, extensor {profile.hysteresis_deg[1]:.2f} deg"]
+    for r in m.get("ramps", []):
+        if r.get("stopped_at_limit"):
+            lines.append(f"  {r['muscle']} ramp stopped at the angle limit ({r['top_command_kpa']:g} kPa)")
+    return lines
+
+
+def ramps_svg(profile: Profile) -> str:
+    """An SVG of each ramp's static pressure-to-angle map (up and down)."""
+    from ..report.svg import Panel, Series, render
+    panels = []
+    for r in profile.measured.get("ramps", []):
+        ser = [Series(f"{r['muscle']} up", np.array(r["up"]["pressure_kpa"]), np.array(r["up"]["angle_deg"])),
+               Series(f"{r['muscle']} down", np.array(r["down"]["pressure_kpa"]), np.array(r["down"]["angle_deg"]),
+                      dash="4 3")]
+        panels.append(Panel(f"{r['muscle']} ramp (hysteresis {r['hysteresis_deg']:.1f} deg, top "
+                            f"{r['top_angle_deg']:.1f} deg at {r['top_command_kpa']:g} kPa)", "angle [deg]", ser))
+    lo, hi = profile.reachable_range_deg
+    return render(panels, f"calibration of {profile.user}", caption=f"reachable range {lo:.1f} .. {hi:.1f} deg; "
+                  f"rest {profile.rest_angle_deg:.1f} deg; zero offset {profile.zero_offset_deg:.2f} deg",
+                  xlabel="measured pressure [kPa]")

@@ -1,0 +1,49 @@
+"""From a profile to a config: the user's target range, limits and zero offset; trajectories clipped to the range."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..config import Config, ConfigError, with_overrides
+from ..task.trajectory import Trajectory, finite_difference_velocity
+from .profile import MIN_RANGE_WIDTH_DEG, Profile
+
+TARGET_MARGIN_DEG = 2.0     # targets stay this far inside the reachable range (full pressure is needed at its edge)
+
+
+def target_range(profile: Profile, task_range: tuple[float, float]) -> tuple[float, float]:
+    """The reachable range shrunk by the margin, intersected with the preset's task range (finger: 0..40 deg)."""
+    lo = max(float(task_range[0]), profile.reachable_range_deg[0] + TARGET_MARGIN_DEG)
+    hi = min(float(task_range[1]), profile.reachable_range_deg[1] - TARGET_MARGIN_DEG)
+    if hi - lo < MIN_RANGE_WIDTH_DEG:
+        raise ConfigError(f"user {profile.user!r}: the reachable range {profile.reachable_range_deg} deg leaves only "
+                          f"[{lo:g}, {hi:g}] deg of the task range {list(task_range)} deg for targets; "
+                          "recalibrate (a higher --max-kpa?) or check the glove")
+    return float(lo), float(hi)
+
+
+def apply_profile(cfg: Config, profile: Profile) -> Config:
+    """`cfg` for this user: pressure limit, zero offset, target range; on the simulator, the profile's participant."""
+    lo, hi = target_range(profile, (cfg.task.angle_min_deg, cfg.task.angle_max_deg))
+    over = {"env.user": profile.user, "env.zero_offset_deg": float(profile.zero_offset_deg),
+            "env.p_limit_kpa": profile.p_limit, "task.angle_min_deg": lo, "task.angle_max_deg": hi}
+    rig = profile.rig
+    if rig.get("kind") == "simulator":
+        if rig.get("preset") and rig["preset"] != cfg.env.preset:
+            raise ConfigError(f"user {profile.user!r} was calibrated on the {rig['preset']} simulator, but the config "
+                              f"uses {cfg.env.preset!r}: pass --preset {rig['preset']} (e.g. {rig['preset']}+debug)")
+        if rig.get("participant"):
+            over["env.participant"] = str(rig["participant"])
+    return with_overrides(cfg, over)
+
+
+def clip_trajectory(traj: Trajectory, lo: float, hi: float) -> Trajectory:
+    """Angles clipped into [lo, hi]; velocity re-derived (finite differences) where the clip changed it."""
+    ang = np.clip(traj.angle_deg, lo, hi)                       # (T, n)
+    changed = ang != traj.angle_deg
+    if not changed.any():
+        return traj
+    near = changed.copy()
+    near[1:] |= changed[:-1]                                    # the step after a clipped one changes too
+    vel = np.where(near, finite_difference_velocity(ang), traj.velocity_dps)
+    return Trajectory(traj.name, traj.t_s.copy(), ang, vel, traj.joints, traj.source + f" (clipped to {lo:g}..{hi:g} deg)",
+                      traj.resampled, traj.comment)
