@@ -1,6 +1,12 @@
 """Hypothesis property tests of the simulator (muscle_sim.md section 7).
 
-Numbers in the test names follow section 7. Each check lives in sim_checks.py; its
+Numbers in the test names follow section 7; 16 of the 17 are here: 1 bounded state,
+2 input saturation, 3 zero pressure -> passive rest, 4 dissipation, 5 pressure lag,
+6 monotone static map, 7 branch monotonicity, 8 hysteresis loop (positive, nearly
+rate-independent, monotone in h), 10 determinism, 11 joint limits, 12 time-step convergence
+(and refusal above the bound), 13 mirror symmetry, 14 static force laws, 15 co-contraction
+stiffening, 16 perturbation bookkeeping, 17 timing (ZOH, sensor latency). Property 9 is covered
+only at muscle level in test_sim_sanity.py. Each check lives in sim_checks.py (or below); its
 ability to fail is shown in test_sim_broken.py.
 """
 from __future__ import annotations

@@ -22,9 +22,15 @@ Accuracy is a separate matter: the presets use dt = 1 ms (MANIP) and 2 ms (HUMAN
 stays within 0.1 deg of the same run at dt/2 (tests/envs/test_properties.py). The right-hand side
 uses plain `math` on Python floats; numpy scalars would cost about 10x.
 
-The stops are one-sided springs whose damping ramps in over the first `lim_ramp` of penetration
-(a continuous Hunt-Crossley-like contact): a damping force that jumps on contact would cut RK4
-to first order at every impact.
+Where this departs from muscle_sim.md, and why:
+- The stops are one-sided springs whose damping ramps in over the first `lim_ramp` (2 deg) of
+  penetration (a continuous Hunt-Crossley-like contact): a damping force that jumps on contact
+  cuts RK4 to first order at every impact (MANIP bang-bang runs then missed 0.1 deg at dt/2).
+- HUMAN soft limit: K_lim = 10 N m/rad, B_lim = 0.03 N m s/rad instead of 1 N m/rad, so the
+  extensor at P_max stays within 2 deg of the limit (property 11).
+- Joint damping exponent q = 1 only (q < 1 is stiff at omega = 0 and optional in the spec).
+- The IMU bias restarts at 0 at every env reset (the host re-zeroes the glove per episode).
+- Pressure sensors read p at the period's end (L_p = 0); the angle sensor has its latency.
 """
 from __future__ import annotations
 
@@ -454,7 +460,8 @@ class MuscleSim:
             if x > 0.0:
                 e += 0.5 * j.k_lim * x * x
         if j.k_x:
-            e += j.k_x * j.theta_x * (math.exp((th - j.theta_hi) / j.theta_x) + math.exp((j.theta_lo - th) / j.theta_x))
+            e += j.k_x * j.theta_x * (math.exp((th - j.theta_hi) / j.theta_x)
+                                      + math.exp((j.theta_lo - th) / j.theta_x))
         return e
 
 
