@@ -22,7 +22,12 @@ from .app import config_options, main, port_option, runs_root
 @click.option("--seed", type=int, default=None, help="Seed of the run [default: the preset's train.seed].")
 @click.option("--resume", is_flag=True, help="Continue the run in --run-dir from its last checkpoint and replay.")
 @click.option("--participant", default=None, help="Simulated person (nominal, p1, p2, p3, random<N>).")
-def train(cfg, port, steps, minutes, run_dir, seed, resume, participant):
+@click.option("--realtime", is_flag=True,
+              help="Threaded collector/learner runtime with the simulator paced at its 100 ms clock "
+                   "(--port always uses it).")
+@click.option("--speed", type=click.FloatRange(min=0.01), default=1.0,
+              help="With --realtime: simulator clock speed-up (1 = real time).")
+def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtime, speed):
     """Train Tracker (world model + actor-critic in imagination) and save the policy.
 
     Trains on the built-in simulator unless --port names the rig. Writes config.json,
@@ -35,6 +40,7 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant):
       tracker-lite train --steps 24000 --seed 1 --run-dir runs/manip-s1
       tracker-lite train --preset finger --participant p1 --minutes 60
       tracker-lite train --run-dir runs/manip-s1 --resume
+      tracker-lite train --realtime --minutes 10          # collector and learner threads
     """
     from tracker_lite.config import load_config
     from tracker_lite.run.train_loop import train as run_train
@@ -62,10 +68,24 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant):
     click.echo(f"training {cfg.preset} preset ({cfg.env.preset}, participant {cfg.env.participant}) for "
                f"{cfg.train.steps} env steps, seed {cfg.train.seed} -> {run_dir}", err=True)
     try:
-        summary = run_train(cfg, run_dir, resume=resume, port=port, minutes=minutes)
+        if realtime or port is not None:
+            from tracker_lite.run.runtime import train_threaded
+            summary = train_threaded(cfg, run_dir, resume=resume, port=port, minutes=minutes, speed=speed)
+        else:
+            summary = run_train(cfg, run_dir, resume=resume, port=port, minutes=minutes)
+    except RuntimeError as e:
+        from tracker_lite.run.runtime import ThreadFailed
+        if not isinstance(e, ThreadFailed):
+            raise
+        raise click.ClickException(str(e)) from None
     except KeyboardInterrupt:
         raise click.ClickException(f"interrupted; data and a checkpoint are in {run_dir} (resume with --resume)") from None
     from tracker_lite.run.evaluate import format_table
     click.echo(format_table(summary["eval"]))
     click.echo(f"env steps {summary['env_steps']}, updates {summary['updates']}, wall {summary['wall_s'] / 60:.1f} min; "
                f"eval MSE {summary['eval_mse_mean']:.1f} +/- {summary['eval_mse_std']:.1f} deg^2; run: {run_dir}")
+    if "timing" in summary:
+        t = summary["timing"]
+        click.echo(f"control loop: latency median {t['median_ms']:.2f} ms, p99 {t['p99_ms']:.2f} ms, max "
+                   f"{t['max_ms']:.2f} ms over {t['n']} steps, {t['missed']} missed periods; train ratio reached "
+                   f"{summary['ratio_reached'] or 0:.3f} (cap {cfg.train.train_ratio:g})")

@@ -35,6 +35,10 @@ from .replay import ChunkWriter, Replay
 from .train_loop import Checkpoints, Progress, evaluate_policy, training_trajectories
 
 
+class ThreadFailed(RuntimeError):
+    """The collector or learner thread raised; the run was stopped, vented and checkpointed."""
+
+
 def _default_log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
@@ -173,7 +177,7 @@ class Runtime:
         self._report(t_start, steps_start, 0)
         if sh.errors:
             name, err = sh.errors[0]
-            raise RuntimeError(f"the {name} thread failed: {err!r}; data and a checkpoint are in {self.run_dir}") from err
+            raise ThreadFailed(f"the {name} thread failed: {err!r}; data and a checkpoint are in {self.run_dir}") from err
         if interrupted is not None:
             raise interrupted
         return self._finish(t_start)
@@ -191,11 +195,13 @@ class Runtime:
             self.shared.events.append("checkpoint")
         self.tracking.close()                  # SafetyWrapper.close vents again, then closes the device
 
+    def _period(self) -> float:
+        """The device's period in wall seconds (the paced simulator's is shortened by its speed)."""
+        return float(getattr(self.device, "wall_period_s", getattr(self.device, "period_s", self.cfg.env.control_period_s)))
+
     def timing(self) -> dict:
         """Observation-to-command latency summary of the whole run (ms) and missed periods."""
-        lat = getattr(self.device, "latencies_s", [])
-        period = getattr(self.device, "wall_period_s", getattr(self.device, "period_s", self.cfg.env.control_period_s))
-        return timing_summary(list(lat), period)
+        return timing_summary(list(getattr(self.device, "latencies_s", [])), self._period())
 
     def _report(self, t_start: float, steps_start: int, mark: int) -> int:
         """One metrics.jsonl record and one progress line; returns the latency index reached."""
@@ -203,7 +209,7 @@ class Runtime:
         updates = sh.updates                   # read before env_steps: steps only grow, so the ratio is not overstated
         steps = sh.env_steps
         lat = list(getattr(self.device, "latencies_s", []))
-        period = getattr(self.device, "wall_period_s", self.cfg.env.control_period_s)
+        period = self._period()
         recent, overall = timing_summary(lat[mark:], period), timing_summary(lat, period)
         elapsed = time.monotonic() - t_start
         after_prefill = max(0, steps - tc.prefill_steps)

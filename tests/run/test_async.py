@@ -1,0 +1,142 @@
+"""Threaded runtime: collector and learner together on the simulator (debug preset, sped up)."""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from tracker_lite.config import make_config
+from tracker_lite.files import load_npz
+from tracker_lite.run.collector import Handoff, PacedEnv, timing_summary
+from tracker_lite.run.policy import load_snapshot
+from tracker_lite.run.runtime import Runtime
+
+SPEED = 50.0          # 2 ms control periods: a run of a few hundred steps takes about a second
+
+
+def debug_cfg(**over):
+    base = {"train.steps": 500, "train.snapshot_every_s": 0.1, "train.eval_every": 0,
+            "train.checkpoint_every": 200, "train.report_every_s": 0.2}
+    base.update(over)
+    return make_config("debug", {k: str(v) for k, v in base.items()})
+
+
+def disk_rows(run_dir):
+    """(rows, first rows) over every chunk file of the run."""
+    chunks = [load_npz(p) for p in sorted((run_dir / "episodes").glob("*.npz"))]
+    return sum(len(c["obs"]) for c in chunks), sum(int(c["is_first"].sum()) for c in chunks)
+
+
+def metrics(run_dir):
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_collector_and_learner_run_together_and_stop_cleanly(tmp_path):
+    cfg = debug_cfg()
+    rt = Runtime(cfg, tmp_path, speed=SPEED, eval_limit_steps=10, log=lambda m: None)
+    summary = rt.run()
+
+    assert summary["env_steps"] == cfg.train.steps and summary["updates"] > 0
+    # the snapshot version advanced and the collector swapped several in while it ran
+    assert rt.handoff.published >= 3 and rt.shared.swaps >= 2, (rt.handoff.published, rt.shared.swaps)
+    versions = [r["policy/version"] for r in metrics(tmp_path) if "policy/version" in r]
+    assert versions == sorted(versions) and versions[-1] > 0, versions
+    _, _, meta = load_snapshot(tmp_path / "snapshot.npz")
+    assert meta["version"] == summary["updates"]
+    # the replay grew by every step collected: nothing buffered was lost on the clean stop
+    rows, firsts = disk_rows(tmp_path)
+    assert rows - firsts == summary["env_steps"]
+    assert rt.replay.steps == rows and summary["chunks_written"] == len(list((tmp_path / "episodes").glob("*.npz")))
+    # clean stop: threads gone; the collector vented before flushing, and the env was vented again on close
+    assert not rt.collector.is_alive() and not rt.learner.is_alive()
+    assert rt.shared.events[:4] == ["vent", "flush", "writer_closed", "checkpoint"], rt.shared.events
+    assert rt.device.vents >= 2
+    assert list((tmp_path / "checkpoints").glob("ckpt-*.npz"))
+    assert summary["timing"]["n"] == summary["env_steps"]
+    assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_stop_mid_episode_vents_and_keeps_the_partial_chunk(tmp_path):
+    cfg = debug_cfg(**{"train.steps": 10**6})
+    rt = Runtime(cfg, tmp_path, speed=SPEED, minutes=0.02, eval_limit_steps=10, log=lambda m: None)
+    summary = rt.run()
+    assert 50 < summary["env_steps"] < cfg.train.steps
+    assert rt.shared.events.index("vent") < rt.shared.events.index("flush")
+    rows, firsts = disk_rows(tmp_path)
+    assert rows - firsts == summary["env_steps"], "steps collected before the stop are missing from the replay"
+
+
+def test_train_ratio_cap_holds(tmp_path):
+    cap = 0.02
+    cfg = debug_cfg(**{"train.train_ratio": cap, "train.steps": 700})
+    rt = Runtime(cfg, tmp_path, speed=SPEED, eval_limit_steps=10, log=lambda m: None)
+    summary = rt.run()
+    pre = cfg.train.prefill_steps
+    checked = 0
+    for r in metrics(tmp_path):
+        if "updates" in r and "train/ratio" in r:
+            assert r["updates"] <= cap * max(0, r["step"] - pre) + 1, r
+            checked += 1
+    assert checked >= 3
+    assert summary["updates"] <= cap * (summary["env_steps"] - pre) + 1
+    assert summary["updates"] >= 0.5 * cap * (summary["env_steps"] - pre), "the learner never reached the cap"
+
+
+def test_ratio_floor_holds_the_next_episode_until_the_learner_catches_up(tmp_path):
+    floor = 0.3
+    cfg = debug_cfg(**{"train.train_ratio": 1.0, "train.ratio_floor": floor, "train.steps": 500})
+    rt = Runtime(cfg, tmp_path, speed=100.0, eval_limit_steps=10, log=lambda m: None)
+    summary = rt.run()
+    pre, ep = cfg.train.prefill_steps, cfg.env.episode_steps
+    # the floor is checked at each episode start, so at most one episode's steps run below it
+    assert summary["updates"] >= floor * (summary["env_steps"] - ep - pre), summary["updates"]
+    assert rt.shared.floor_waits_s > 0
+
+
+class SlowFake:
+    """Instant env with the FingerEnv attributes; counts the commands it receives."""
+
+    n_joints, n_muscles, period_s, p_limit_kpa = 1, 2, 0.1, 300.0
+
+    def __init__(self):
+        self.commands = []
+
+    def reset(self, seed=None, options=None):
+        return np.zeros(4), {}
+
+    def step(self, action):
+        self.commands.append(np.asarray(action, float).copy())
+        return np.zeros(4), 0.0, False, False, {}
+
+
+def test_paced_env_measures_latency_and_holds_the_command_through_missed_periods():
+    inner = SlowFake()
+    env = PacedEnv(inner, speed=10.0)                   # 10 ms periods
+    env.reset()
+    t0 = time.perf_counter()
+    env.step([1.0, 2.0])
+    assert time.perf_counter() - t0 >= 0.009           # the next observation arrives one period later
+    time.sleep(0.025)                                   # the host misses two periods
+    env.step([3.0, 4.0])
+    assert env.missed == 2
+    assert [list(c) for c in inner.commands] == [[1, 2], [1, 2], [1, 2], [3, 4]]   # the device held [1, 2]
+    t = env.timing()
+    assert t["n"] == 2 and t["max_ms"] >= 25.0 and t["missed"] == 2
+    env.vent()
+    assert env.vents == 1
+
+
+def test_timing_summary_counts_periods_missed():
+    t = timing_summary([0.001, 0.002, 0.25], period_s=0.1)
+    assert t["n"] == 3 and t["missed"] == 2 and t["max_ms"] == pytest.approx(250.0)
+
+
+def test_handoff_is_a_reference_swap():
+    h = Handoff()
+    assert h.latest is None
+    obj = object()
+    h.publish(7, obj)
+    version, agent, _ = h.latest
+    assert version == 7 and agent is obj and h.published == 1

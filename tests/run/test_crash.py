@@ -1,0 +1,72 @@
+"""kill -9 in the middle of a threaded run, then `train --resume`: nothing completed is lost."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from click.testing import CliRunner
+
+from tracker_lite.cli import main
+from tracker_lite.files import load_npz
+
+CHILD = "from tracker_lite.cli import main; main()"
+
+
+def wait_for(pred, timeout, proc):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        if proc.poll() is not None:
+            raise AssertionError(f"the child exited early: {proc.stderr.read().decode()[-2000:]}")
+        time.sleep(0.05)
+    return False
+
+
+def test_sigkill_mid_run_then_resume_loses_no_completed_chunk(tmp_path):
+    run = tmp_path / "run"
+    args = ["train", "--preset", "debug", "--realtime", "--speed", "25", "--steps", "100000", "--run-dir", str(run),
+            "--set", "train.checkpoint_every=150", "--set", "train.snapshot_every_s=0.2", "--set", "train.eval_every=0"]
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, *args], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    try:
+        ckpts = lambda: list((run / "checkpoints").glob("ckpt-*.json"))
+        chunks = lambda: list((run / "episodes").glob("*.npz"))
+        assert wait_for(lambda: len(ckpts()) >= 2 and len(chunks()) >= 5, 40, proc), "no checkpoint in time"
+        time.sleep(0.37)                                   # somewhere mid-episode, mid-chunk
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+
+    # what the killed run left: every chunk file is complete (atomic rename), none half-written
+    at_kill = {p.name: len(load_npz(p)["obs"]) for p in (run / "episodes").glob("*.npz")}
+    assert at_kill
+    ckpt_steps = max(json.loads(p.read_text())["env_steps"] for p in (run / "checkpoints").glob("ckpt-*.json"))
+    updates_at_kill = max(json.loads(p.read_text())["updates"] for p in (run / "checkpoints").glob("ckpt-*.json"))
+    # a write the kill interrupted leaves a temp file; plant one (truncated) so the resume must meet it
+    (run / "episodes" / ".20261213T000000-half-100.npz.x1y2.tmp").write_bytes(b"PK\x03\x04 truncated")
+
+    res = CliRunner().invoke(main, ["train", "--resume", "--run-dir", str(run), "--realtime", "--speed", "25",
+                                    "--minutes", "0.04"])
+    assert res.exit_code == 0, res.output
+    out = res.output
+    assert "recovered: checkpoint at" in out and "1 leftover temp file(s) removed" in out, out
+    assert "0 damaged file(s) skipped" in out, out
+    summary = json.loads((run / "summary.json").read_text())
+    rec = summary["recovered"]
+    assert rec["chunks"] == len(at_kill) and rec["damaged_skipped"] == []
+    assert rec["replay_rows"] == sum(at_kill.values())
+    assert rec["checkpoint_env_steps"] == ckpt_steps and rec["replay_env_steps"] >= ckpt_steps
+    # every chunk completed before the kill is still there, and loads
+    after = {p.name: len(load_npz(p)["obs"]) for p in (run / "episodes").glob("*.npz")}
+    assert all(after.get(name) == n for name, n in at_kill.items())
+    assert not list(run.rglob("*.tmp"))
+    # training continued: more data, more updates than at the kill
+    assert len(after) > len(at_kill)
+    assert summary["updates"] > updates_at_kill and summary["env_steps"] > rec["replay_env_steps"]
