@@ -281,3 +281,44 @@ def check_cocontraction(P: SimParams, pressures_kpa=(50.0, 100.0, 200.0, 300.0),
 
 def nominal(preset: str) -> SimParams:
     return preset_params(preset)
+
+
+# --------------------------------------------------------- 9. pressure-dependent hysteresis
+def muscle_loop(P: SimParams, p_kpa: float, amp: float = 0.3, omega: float = 0.2) -> tuple[float, float]:
+    """Flexor force loop at fixed pressure, with the joint driven kinematically (huge inertia,
+    omega set to +-omega): returns (loop area in N m, stroke r * 2 amp in m)."""
+    from collections import deque
+    P = with_joint(P, inertia=1e3, k_j=0.0, b_j=0.0, tau_c=0.0, grav=0.0, theta_min=-3.0,
+                   theta_max=3.0, k_x=0.0, tremor_sigma=0.0)
+    sim = MuscleSim(P)
+    p = p_kpa * 1e3
+    sim.reset(-amp)
+    sim.p = [p, 0.0]
+    sim.hist = deque([(p, 0.0)], maxlen=64)
+    m = P.muscles[0]
+    xs, ts = [], []
+    n = int(round(2 * amp / omega / 0.01))
+    for cycle in range(2):
+        for sign in (1.0, -1.0):
+            sim.om = sign * omega
+            for _ in range(n):
+                sim.advance((p, 0.0), 0.01)
+                sim.om = sign * omega
+                if cycle == 1:
+                    xs.append(-m.sign * m.r * sim.th)          # muscle length change
+                    ts.append(sim.tensions()[0])
+    x, t = np.array(xs), np.array(ts)
+    area = 0.5 * abs(float(np.dot(x, np.roll(t, -1)) - np.dot(t, np.roll(x, -1))))
+    return area, 2 * amp * m.r
+
+
+def check_pressure_hysteresis(P: SimParams, pressures_kpa=(100.0, 200.0, 300.0)) -> None:
+    """Muscle level: the force-loop area grows with p and is about 4 F_c(p) amplitude (+-15 %)."""
+    from tracker_lite.envs.sim import friction_force
+    areas = []
+    for p in sorted(pressures_kpa):
+        area, stroke = muscle_loop(P, p)
+        expect = 2.0 * friction_force(P.muscles[0], p * 1e3) * stroke     # 4 F_c (stroke / 2)
+        assert abs(area - expect) <= 0.15 * expect, f"force loop {area:.2e} vs 4 F_c A = {expect:.2e} at {p} kPa"
+        areas.append(area)
+    assert all(b > 1.05 * a for a, b in zip(areas, areas[1:])), f"force-loop area not rising with p: {areas}"

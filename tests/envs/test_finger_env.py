@@ -91,6 +91,9 @@ def test_p_limit_and_period_from_config():
     cfg = make_config("finger")
     env = make_env(cfg.env, seed=0)
     assert env.params.preset == "finger" and env.params.participant == "p1"
+    assert make_env(cfg, seed=0).params == env.params          # a whole Config is accepted too
+    with pytest.raises(TypeError, match="EnvConfig"):
+        make_env({"preset": "finger"})
 
 
 @pytest.mark.parametrize("participant", ["p1", "p2", "p3", "random7"])

@@ -99,6 +99,10 @@ def test_8_area_monotone_fails_when_h_has_no_effect():
     broken(C.check_area_monotone_in_h, C.with_muscles(C.nominal("finger"), delta=1.0), [0.0, 0.08, 0.15])
 
 
+def test_9_pressure_hysteresis_fails_with_constant_friction():
+    broken(C.check_pressure_hysteresis, C.with_muscles(C.nominal("finger"), h=0.0, f_c0=0.3))
+
+
 class UnseededSensors(Sensors):
     def angle_deg(self, theta, period):
         self.rng = np.random.default_rng()          # fresh OS entropy: not reproducible

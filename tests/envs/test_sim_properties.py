@@ -1,13 +1,13 @@
 """Hypothesis property tests of the simulator (muscle_sim.md section 7).
 
-Numbers in the test names follow section 7; 16 of the 17 are here: 1 bounded state,
-2 input saturation, 3 zero pressure -> passive rest, 4 dissipation, 5 pressure lag,
-6 monotone static map, 7 branch monotonicity, 8 hysteresis loop (positive, nearly
-rate-independent, monotone in h), 10 determinism, 11 joint limits, 12 time-step convergence
-(and refusal above the bound), 13 mirror symmetry, 14 static force laws, 15 co-contraction
-stiffening, 16 perturbation bookkeeping, 17 timing (ZOH, sensor latency). Property 9 is covered
-only at muscle level in test_sim_sanity.py. Each check lives in sim_checks.py (or below); its
-ability to fail is shown in test_sim_broken.py.
+Numbers in the test names follow section 7; all 17 are here: 1 bounded state, 2 input
+saturation, 3 zero pressure -> passive rest, 4 dissipation, 5 pressure lag, 6 monotone static
+map, 7 branch monotonicity, 8 hysteresis loop (positive, nearly rate-independent, monotone in
+h), 9 pressure-dependent hysteresis (muscle level only: the force loop under a kinematically
+driven joint is about 4 F_c(p) A and grows with p), 10 determinism, 11 joint limits,
+12 time-step convergence (and refusal above the bound), 13 mirror symmetry, 14 static force
+laws, 15 co-contraction stiffening, 16 perturbation bookkeeping, 17 timing (ZOH, latency).
+Each check lives in sim_checks.py (or below); test_sim_broken.py shows each can fail.
 """
 from __future__ import annotations
 
@@ -118,6 +118,13 @@ def test_8_hysteresis_loop_positive_rate_independent(participant, period):
 
 def test_8_area_monotone_in_h():
     C.check_area_monotone_in_h(C.nominal("finger"), [0.0, 0.04, 0.08, 0.15])
+
+
+# 9 -------------------------------------------------------------------------------------
+@settings(max_examples=5, deadline=None, derandomize=True)
+@given(presets, participants)
+def test_9_force_hysteresis_grows_with_pressure(preset, participant):
+    C.check_pressure_hysteresis(params_of(preset, participant))
 
 
 # 10 ------------------------------------------------------------------------------------

@@ -185,7 +185,9 @@ def make_env(cfg=None, seed: int = 0, **overrides: Any) -> FingerEnv:
     from dataclasses import replace
 
     from tracker_lite.config import EnvConfig
-    cfg = EnvConfig() if cfg is None else cfg
+    cfg = EnvConfig() if cfg is None else getattr(cfg, "env", cfg)    # a whole Config is fine too
+    if not isinstance(cfg, EnvConfig):
+        raise TypeError(f"make_env expects an EnvConfig (cfg.env), got {type(cfg).__name__}")
     if overrides:
         cfg = replace(cfg, **overrides)
     params, draw = participant_params(cfg.preset, cfg.participant)
