@@ -90,6 +90,8 @@ class TrainConfig:
     batch: int = 16
     seq_len: int = 50
     prefill_steps: int = 1000          # exploratory steps before learning starts
+    pretrain_updates: int = 100        # world-model-only updates once prefill ends (DreamerV2: 100), so the
+                                       # actor's first gradients do not come through an untrained model
     train_ratio: float = 0.2           # learner updates per environment step
     eval_every: int = 2000             # env steps between evaluations on the suite
     checkpoint_every: int = 2000
@@ -127,7 +129,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "model.deter": 16, "model.stoch_groups": 4, "model.stoch_classes": 4,
         "model.hidden": 16, "model.layers": 1, "ac.hidden": 16, "ac.layers": 1,
         "ac.horizon": 8, "ac.start_states": 32, "train.steps": 600, "train.batch": 4,
-        "train.seq_len": 16, "train.prefill_steps": 200, "train.train_ratio": 0.1,
+        "train.seq_len": 16, "train.prefill_steps": 200, "train.pretrain_updates": 20, "train.train_ratio": 0.1,
         "train.eval_every": 300, "train.checkpoint_every": 300, "env.episode_steps": 100,
     },
 }

@@ -62,7 +62,10 @@ class Agent:
     def act(self, carry: dict, obs: np.ndarray, tau: np.ndarray, explore: bool = False):
         """One control step: raw obs (B, obs) and raw tau (B, tau) -> (carry, action (B, act) in [-1, 1]).
 
-        explore=True samples the action; False takes the actor's mode (evaluation). The latent is
+        explore=True samples the action; False takes the mean of the actor's truncated normal
+        (evaluation). DreamerV2 evaluates with the mode clip(tanh(m)), but a wide distribution
+        pressed against a bound puts its mode on the bound while its samples act well inside:
+        on the simulator the mode scored about 3x worse MSE than the mean. The latent is
         sampled from the posterior in both cases (DreamerV2's eval_state_mean=False).
         """
         o, t = WM.model_inputs(np.atleast_2d(obs), np.atleast_2d(tau), self.cfg, self.n_joints)
@@ -74,7 +77,7 @@ class Agent:
         if explore:
             a = D.actor_dist_forward(raw, D.actor_noise(self.rng, (B, self.d.act)).astype(np.float32))[0]
         else:
-            a = D.actor_mode(raw)
+            a = D.actor_mean(raw)
         a = np.asarray(a, np.float32)
         return {"h": h, "z": z, "a": a, "first": np.zeros(B, bool)}, a
 
@@ -88,6 +91,13 @@ class Agent:
         if self.updates % self.cfg.ac.slow_critic_every == 1 or self.cfg.ac.slow_critic_every == 1:
             self.slow_critic = tree_copy(self.critic)
         metrics["train/update_s"] = time.perf_counter() - t0
+        return metrics
+
+    def pretrain(self, sample, n: int) -> dict:
+        """`n` world-model-only updates on batches from `sample()` (after prefill); returns the last metrics."""
+        metrics: dict = {}
+        for _ in range(n):
+            metrics, _ = self.train_world_model(sample())
         return metrics
 
     def train_world_model(self, batch: dict):

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .truncnorm import (actor_dist_backward, actor_dist_forward, actor_entropy_backward,  # noqa: F401
+from .truncnorm import (actor_mean, actor_dist_backward, actor_dist_forward, actor_entropy_backward,  # noqa: F401
                         actor_entropy_forward, actor_logprob_backward, actor_logprob_forward,
                         actor_mode, actor_noise)
 

@@ -66,6 +66,17 @@ def actor_mode(raw: np.ndarray) -> np.ndarray:
     return np.tanh(m_raw).astype(np.asarray(raw).dtype, copy=False)
 
 
+def actor_mean(raw: np.ndarray) -> np.ndarray:
+    """Mean of the truncated normal, mu + sigma (phi(alpha) - phi(beta)) / Z, (..., m).
+
+    Unlike the mode tanh(m), it moves inside [-1, 1] when a wide distribution presses against
+    a bound, so it summarises what the sampled policy does on average.
+    """
+    st = _stats(raw, "actor_mean")
+    mean = st["mu"] + st["sigma"] * (st["phi_a"] - st["phi_b"]) / st["Z"]
+    return np.clip(mean, -CLIP, CLIP).astype(st["dtype"], copy=False)
+
+
 def actor_dist_forward(raw: np.ndarray, noise: np.ndarray) -> tuple[np.ndarray, dict]:
     """Reparameterised truncated-normal sample in [-1, 1]: raw (..., 2m), noise (..., m) -> (..., m)."""
     st = _stats(raw, "actor_dist_forward")

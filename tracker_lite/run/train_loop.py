@@ -170,7 +170,11 @@ def train(cfg: Config, run_dir: Path, resume: bool = False, port: str | None = N
                 writer.add(step_row(obs, kpa_to_action(a_kpa, cfg.env.p_limit_kpa), r, target, info["tau"],
                                     tau_prev, False, truncated))
                 progress.env_steps += 1
-                for _ in range(ratio.due(progress.env_steps, agent.updates)):
+                due = ratio.due(progress.env_steps, agent.updates)
+                if due and agent.updates == 0 and replay.num_windows(tc.seq_len) and tc.pretrain_updates:
+                    log(f"prefill done ({replay.steps} steps): {tc.pretrain_updates} world-model updates first")
+                    agent.pretrain(lambda: replay.sample(tc.batch, tc.seq_len), tc.pretrain_updates)
+                for _ in range(due):
                     if replay.num_windows(tc.seq_len) == 0:
                         break
                     last_metrics = agent.train(replay.sample(tc.batch, tc.seq_len))
