@@ -48,3 +48,29 @@ def port_option(fn):
 
 def runs_root() -> Path:
     return Path(os.environ.get("TRACKER_LITE_RUNS", "runs"))
+
+
+def sim_options(fn):
+    """--participant NAME and --reattach SEED (the simulated person and re-fitting), applied to `cfg`.
+
+    Goes below `config_options` (it receives the built `cfg`).
+    """
+    @click.option("--participant", default=None, metavar="NAME",
+                  help="Simulated person: nominal, p1, p2, p3, random<N> [default: the preset's].")
+    @click.option("--reattach", type=int, default=None, metavar="SEED",
+                  help="Simulated re-attachment (glove off and on again) with this seed.")
+    @functools.wraps(fn)
+    def wrapper(*args, cfg, participant, reattach, **kwargs):
+        from tracker_lite.config import with_overrides
+        over = {}
+        if participant is not None:
+            over["env.participant"] = participant
+        if reattach is not None:
+            over["env.reattach_seed"] = reattach
+        click.get_current_context().meta["sim_overrides"] = over     # re-applied over a --user profile
+        try:
+            cfg = with_overrides(cfg, over) if over else cfg
+        except ConfigError as e:
+            raise click.BadParameter(str(e), param_hint="--participant/--reattach") from None
+        return fn(*args, cfg=cfg, **kwargs)
+    return wrapper

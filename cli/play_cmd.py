@@ -10,7 +10,8 @@ import click
 
 from tracker_lite.config import ConfigError, make_config, parse_set, save_config
 
-from .app import config_options, main, port_option, runs_root
+from .app import config_options, main, port_option, runs_root, sim_options
+from .users_cmd import user_option, user_play_setup
 
 
 def _status(msg: str) -> None:
@@ -39,7 +40,9 @@ def _controller_choice():
 @click.option("--from-run", default=None, type=click.Path(exists=True, file_okay=False),
               help="Run directory to load the controller from (PID gains, policy snapshot).")
 @click.option("--seed", default=0, type=int, help="Simulator seed.")
-def play(trajectory, controller, cfg, port, run_dir, from_run, seed):
+@user_option(help="Calibrated user: their profile's limits and range, their latest policy, runs/NAME/.")
+@sim_options
+def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
     """Run a controller over one trajectory CSV; write a CSV log and an SVG plot; print the MSE.
 
     Runs on the built-in simulator unless --port names the rig's serial device.
@@ -48,6 +51,7 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed):
     Examples:
       tracker-lite play trajectories/slow.csv --controller pid --preset finger
       tracker-lite play trajectories/manip/08_sine_slow.csv --run-dir runs/sine
+      tracker-lite play trajectories/slow.csv --preset finger --user alice
     """
     from tracker_lite.control import build_controller
     from tracker_lite.envs.factory import make_env_for
@@ -57,6 +61,8 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed):
     from tracker_lite.task.trajectory import TrajectoryError, load_csv
     from tracker_lite.files import atomic_write_json
 
+    if user is not None:
+        cfg, from_run, run_dir = user_play_setup(cfg, user, controller, from_run, run_dir)
     try:
         env = make_env_for(cfg, port=port, seed=seed)
     except (RuntimeError, OSError, ValueError) as e:
@@ -113,6 +119,7 @@ def suite_config_options(fn):
 @click.option("--world-model", "world_model", default=None, type=click.Path(exists=True, file_okay=False),
               metavar="RUN", help="Instead: the world-model check of RUN (open-loop angle RMSE at 1/10/50 steps).")
 @suite_config_options
+@sim_options
 @port_option
 @click.option("--run-dir", default=None, type=click.Path(exists=True, file_okay=False),
               help="Run to evaluate: the controller is loaded from it (PID gains, policy snapshot) and "
@@ -163,6 +170,7 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
 
 @main.command("tune-pid")
 @config_options
+@sim_options
 @click.option("--budget-s", default=120.0, type=click.FloatRange(min=0), help="Wall-clock budget of the refinement.")
 @click.option("--max-evals", default=400, type=click.IntRange(min=1), help="Most suite evaluations in the refinement.")
 @click.option("--run-dir", default=None, type=click.Path(file_okay=False),

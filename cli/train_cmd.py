@@ -10,6 +10,7 @@ import click
 from tracker_lite.config import ConfigError, with_overrides
 
 from .app import config_options, main, port_option, runs_root
+from .users_cmd import config_for_user, user_option, user_runs
 
 
 @main.command()
@@ -22,12 +23,14 @@ from .app import config_options, main, port_option, runs_root
 @click.option("--seed", type=int, default=None, help="Seed of the run [default: the preset's train.seed].")
 @click.option("--resume", is_flag=True, help="Continue the run in --run-dir from its last checkpoint and replay.")
 @click.option("--participant", default=None, help="Simulated person (nominal, p1, p2, p3, random<N>).")
+@click.option("--reattach", type=int, default=None, metavar="SEED", help="Simulated re-attachment (mount) seed.")
+@user_option()
 @click.option("--realtime", is_flag=True,
               help="Threaded collector/learner runtime with the simulator paced at its 100 ms clock "
                    "(--port always uses it).")
 @click.option("--speed", type=click.FloatRange(min=0.01), default=1.0,
               help="With --realtime: simulator clock speed-up (1 = real time).")
-def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtime, speed):
+def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtime, speed, reattach, user):
     """Train Tracker (world model + actor-critic in imagination) and save the policy.
 
     Trains on the built-in simulator unless --port names the rig. Writes config.json,
@@ -41,6 +44,7 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
       tracker-lite train --preset finger --participant p1 --minutes 60
       tracker-lite train --run-dir runs/manip-s1 --resume
       tracker-lite train --realtime --minutes 10          # collector and learner threads
+      tracker-lite train --preset finger --user alice     # alice's profile; runs/alice/
     """
     from tracker_lite.config import load_config
     from tracker_lite.run.train_loop import train as run_train
@@ -52,6 +56,10 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
         over["train.seed"] = seed
     if participant is not None:
         over["env.participant"] = participant
+    if reattach is not None:
+        over["env.reattach_seed"] = reattach
+    if user is not None and not resume:
+        cfg = config_for_user(cfg, user)        # the profile's limits, zero offset, range (users_cmd.py)
     if resume:
         if run_dir is None or not (run_dir / "config.json").is_file():
             raise click.UsageError("--resume needs --run-dir pointing at an existing run (with config.json)")
@@ -64,7 +72,7 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
     except ConfigError as e:
         raise click.BadParameter(str(e)) from None
     if run_dir is None:
-        run_dir = runs_root() / f"train-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
+        run_dir = (user_runs(user) if user else runs_root()) / f"train-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
     click.echo(f"training {cfg.preset} preset ({cfg.env.preset}, participant {cfg.env.participant}) for "
                f"{cfg.train.steps} env steps, seed {cfg.train.seed} -> {run_dir}", err=True)
     try:

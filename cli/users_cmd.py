@@ -1,2 +1,253 @@
-"""Commands: users_cmd."""
-from .app import main  # noqa: F401
+"""Commands: calibrate (a user's profile) and finetune (after re-fitting); --user helpers for train and play."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import click
+
+from .app import main, port_option
+
+
+def _status(msg: str) -> None:
+    click.echo(msg, err=True)
+
+
+def _check_user(ctx, param, value):
+    """Click callback: refuse a user name that is not a plain identifier before anything touches a file."""
+    if value is None:
+        return None
+    from tracker_lite.users.profile import UserNameError, check_user_name
+    try:
+        return check_user_name(value)
+    except UserNameError as e:
+        raise click.BadParameter(str(e)) from None
+
+
+def user_option(required: bool = False, help: str = "Calibrated user (calibration/NAME.json); runs live under runs/NAME/."):
+    """--user NAME, checked to be a plain identifier (letters, digits, '-', '_', at most 32)."""
+    return click.option("--user", default=None, required=required, metavar="NAME", callback=_check_user,
+                        expose_value=True, is_eager=True, help=help)
+
+
+def load_user_profile(user: str):
+    """The user's validated profile, or a ClickException saying what is wrong and how to fix it."""
+    from tracker_lite.users.profile import ProfileError, UserNameError, load_profile
+    try:
+        return load_profile(user)
+    except (ProfileError, UserNameError) as e:
+        raise click.ClickException(str(e)) from None
+
+
+def config_for_user(cfg, user: str):
+    """`cfg` with the user's profile applied (limits, zero offset, target range, simulated participant)."""
+    from tracker_lite.config import ConfigError
+    from tracker_lite.users.ranges import apply_profile
+    profile = load_user_profile(user)
+    try:
+        cfg = apply_profile(cfg, profile)
+    except ConfigError as e:
+        raise click.ClickException(str(e)) from None
+    _status(f"user {user}: limit {cfg.env.p_limit_kpa:g} kPa, zero offset {cfg.env.zero_offset_deg:+.2f} deg, "
+            f"targets {cfg.task.angle_min_deg:.1f}..{cfg.task.angle_max_deg:.1f} deg "
+            f"(reachable {profile.reachable_range_deg[0]:.1f}..{profile.reachable_range_deg[1]:.1f} deg)")
+    return cfg
+
+
+def user_runs(user: str) -> Path:
+    """runs/NAME/ (checked to stay inside the runs root)."""
+    from tracker_lite.users.finetune import user_runs_dir
+    return user_runs_dir(user)
+
+
+def user_policy_run(user: str) -> Path:
+    """The user's most recent run with a policy snapshot, or a ClickException."""
+    from tracker_lite.run.policy import latest_run
+    root = user_runs(user)
+    found = latest_run(root) if root.is_dir() else None
+    if found is None:
+        raise click.ClickException(f"user {user!r} has no trained policy under {root}/: run "
+                                   f"`tracker-lite train --user {user}` (or finetune) first")
+    return found
+
+
+def user_play_setup(cfg, user: str, controller: str, from_run, run_dir):
+    """play --user: (cfg, from_run, run_dir) using the user's profile, latest policy and runs/NAME/."""
+    cfg = config_for_user(cfg, user)
+    over = click.get_current_context().meta.get("sim_overrides") or {}
+    if over:                                       # an explicit --participant / --reattach wins over the profile's
+        from tracker_lite.config import with_overrides
+        cfg = with_overrides(cfg, over)
+    if controller == "policy" and from_run is None:
+        from_run = str(user_policy_run(user))
+        _status(f"user {user}: policy from {from_run}")
+    if run_dir is None:
+        run_dir = str(user_runs(user) / f"play-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}")
+    return cfg, from_run, run_dir
+
+
+# ----------------------------------------------------------------------------------- calibrate
+def _device_ceiling(cfg, port) -> tuple[float, dict]:
+    """The pressure ceiling (kPa) of the simulator or of the rig on `port`, and a description of it."""
+    import dataclasses
+    if port is None:
+        from tracker_lite.envs import make_env
+        env = make_env(cfg.env, 0)
+        return float(env.params.p_max) / 1e3, {"kind": "simulator", "preset": cfg.env.preset,
+                                                "participant": cfg.env.participant,
+                                                "reattach_seed": cfg.env.reattach_seed}
+    from tracker_lite.hw import protocol as P
+    from tracker_lite.hw.rig_env import open_rig_env
+    probe = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, p_limit_kpa=1.0))
+    rig = open_rig_env(port, probe)
+    try:
+        h = rig.hello
+        return min(P.pressure_from_wire(c) for c in h.p_ceiling), {
+            "kind": "rig", "port": str(port), "boot_id": f"0x{h.boot_id:08x}", "fw_version": int(h.fw_version),
+            "period_ms": int(h.period_ms)}
+    finally:
+        rig.close()
+
+
+def _ask_limit(max_kpa, yes: bool, port, ceiling: float, cfg) -> float:
+    from tracker_lite.users.profile import CONFIG_MAX_KPA
+    top = min(ceiling, CONFIG_MAX_KPA)
+    if max_kpa is None:
+        if yes and port is not None:
+            raise click.UsageError("on a rig, --yes needs an explicit --max-kpa (the user's pressure limit)")
+        default = min(cfg.env.p_limit_kpa, top)
+        max_kpa = default if yes else click.prompt(
+            f"Pressure limit per muscle for this user, kPa (device ceiling {top:g})", type=float, default=default)
+    if not (max_kpa == max_kpa and 0 < max_kpa <= top):
+        raise click.ClickException(f"pressure limit {max_kpa:g} kPa: must be > 0 and at most the device ceiling "
+                                   f"{top:g} kPa; nothing was moved")
+    return float(max_kpa)
+
+
+@main.command()
+@user_option(required=True, help="Whose profile: calibration/NAME.json (letters, digits, '-', '_').")
+@port_option
+@click.option("--max-kpa", type=float, default=None, help="The user's pressure limit per muscle [asked for].")
+@click.option("--yes", is_flag=True, help="Do not ask (simulator; on a rig only with --max-kpa).")
+@click.option("--preset", default="finger", help="Config preset (simulator: finger for a person).")
+@click.option("--participant", default=None, metavar="NAME", help="Simulated person: nominal, p1, p2, p3, random<N>.")
+@click.option("--reattach", type=int, default=None, metavar="SEED", help="Simulated re-attachment (mount) seed.")
+@click.option("--rest-deg", type=float, default=None,
+              help="Goniometer reading of the vented rest angle: sets the sensor zero offset [default: offset 0].")
+@click.option("--angle-min", type=float, default=-30.0, help="Stop the extensor ramp below this angle (deg).")
+@click.option("--angle-max", type=float, default=90.0, help="Stop the flexor ramp above this angle (deg).")
+@click.option("--seed", type=int, default=0, help="Simulator seed.")
+def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg, angle_min, angle_max, seed):
+    """Calibrate a user: rest angle, zero offset, reachable range, limits and hysteresis.
+
+    With both muscles vented it reads the resting angle; then it ramps each muscle slowly, one at a
+    time, up to the user's pressure limit (stopping early at the angle limits) and back down. It
+    writes calibration/NAME.json atomically (plus NAME-ramps.svg) and prints a summary.
+
+    \b
+    Examples:
+      tracker-lite calibrate --user alice --participant p2 --yes      # simulator, no prompts
+      tracker-lite calibrate --user alice --port /dev/serial/by-id/usb-XX --max-kpa 250
+    """
+    import dataclasses
+
+    from tracker_lite.config import ConfigError, make_config
+    from tracker_lite.envs.safety import SafetyWrapper
+    from tracker_lite.files import atomic_write_text
+    from tracker_lite.users.calibrate import (CalibrationError, Procedure, build_profile, ramps_svg, run_procedure,
+                                              summary_lines)
+    from tracker_lite.users.profile import ProfileError, profile_path, save_profile
+
+    over = {}
+    if participant is not None:
+        over["env.participant"] = participant
+    if reattach is not None:
+        over["env.reattach_seed"] = reattach
+    if not angle_min < angle_max:
+        raise click.BadParameter("--angle-min must be below --angle-max")
+    try:
+        cfg = make_config(preset, over)
+        ceiling, rig = _device_ceiling(cfg, port)
+    except (ConfigError, ValueError, RuntimeError, OSError) as e:
+        raise click.ClickException(str(e)) from None
+    limit = _ask_limit(max_kpa, yes, port, ceiling, cfg)
+    path = profile_path(user)
+    if path.exists() and not yes:
+        click.confirm(f"{path} exists: replace it?", abort=True)
+    if not yes:
+        click.confirm(f"Ramp the flexor, then the extensor, slowly up to {limit:g} kPa (stopping outside "
+                      f"{angle_min:g}..{angle_max:g} deg)? Keep the hand relaxed", abort=True)
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, p_limit_kpa=limit))
+    stop = (float(angle_min), float(angle_max))
+    hard = (stop[0] - 5.0, stop[1] + 5.0)
+    try:
+        if port is None:
+            from tracker_lite.envs import make_env
+            env = SafetyWrapper(make_env(cfg.env, seed), angle_range_deg=hard)
+        else:
+            from tracker_lite.hw.rig_env import open_rig_env
+            env = SafetyWrapper(open_rig_env(port, cfg, angle_range_deg=stop, safe_range_deg=hard))
+    except (ValueError, RuntimeError, OSError) as e:
+        raise click.ClickException(str(e)) from None
+    try:
+        record = run_procedure(env, Procedure(limit, stop, rest_deg), log=_status)
+    except (CalibrationError, ValueError) as e:
+        raise click.ClickException(f"{e}") from None
+    finally:
+        env.vent()
+        if port is not None:
+            env.close()
+    profile = build_profile(user, record, dict(rig, seed=seed) if port is None else rig, ceiling)
+    try:
+        saved = save_profile(profile)
+    except ProfileError as e:
+        raise click.ClickException(f"calibration result refused, no profile written: {e}") from None
+    svg = atomic_write_text(saved.with_name(f"{user}-ramps.svg"), ramps_svg(profile))
+    _status(f"wrote {saved} and {svg}")
+    click.echo("\n".join(summary_lines(profile)))
+
+
+# ------------------------------------------------------------------------------------ finetune
+@main.command()
+@user_option(required=True, help="Whose policy to fine-tune (calibration/NAME.json, runs/NAME/).")
+@port_option
+@click.option("--minutes", type=click.FloatRange(min=0.0, min_open=True), default=None, help="Stop after this long.")
+@click.option("--steps", type=click.IntRange(min=1), default=None,
+              help="Environment steps of fine-tuning [default: the preset's train.steps, finetune: 9000].")
+@click.option("--base", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
+              help="Run to start from [default: the user's latest run under runs/NAME/].")
+@click.option("--preset", default="finetune", help="Preset giving the step budget (finetune, finetune+debug).")
+@click.option("--participant", default=None, metavar="NAME", help="Simulated person [default: the profile's].")
+@click.option("--reattach", type=int, default=None, metavar="SEED", help="Simulated re-attachment (mount) seed.")
+@click.option("--run-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="New run directory [default: runs/NAME/finetune-<time>].")
+@click.option("--limit-steps", type=click.IntRange(min=2), default=None, help="Cut evaluation trajectories to N rows.")
+def finetune(user, port, minutes, steps, base, preset, participant, reattach, run_dir, limit_steps):
+    """Fine-tune a user's policy after the glove was taken off and put on again.
+
+    Re-measures the sensor zero offset (a short vented rest), resumes the user's latest policy,
+    world model and optimiser state in a new run that keeps the earlier replay, trains, and prints
+    the MSE on the user's evaluation trajectories before and after.
+
+    \b
+    Examples:
+      tracker-lite finetune --user alice --minutes 15
+      tracker-lite finetune --user p1 --reattach 3 --steps 9000          # simulator re-fitting
+    """
+    from tracker_lite.config import ConfigError
+    from tracker_lite.users.finetune import finetune as run_finetune
+    from tracker_lite.users.profile import ProfileError, UserNameError
+    if minutes is not None and steps is not None:
+        raise click.UsageError("give --minutes or --steps, not both")
+    try:
+        rec = run_finetune(user, preset=preset, steps=steps, minutes=minutes, base=base, port=port,
+                           participant=participant, reattach=reattach, run_dir=run_dir,
+                           eval_limit_steps=limit_steps, log=_status)
+    except (ConfigError, ProfileError, UserNameError, FileNotFoundError, FileExistsError, ValueError,
+            RuntimeError) as e:
+        raise click.ClickException(str(e)) from None
+    except KeyboardInterrupt:
+        raise click.ClickException("interrupted; the new run keeps its data and a checkpoint") from None
+    b, a = rec["before"], rec["after"]
+    click.echo(f"user {user}: MSE before fine-tuning {b['mean']:.2f} +/- {b['std']:.2f} deg^2, after "
+               f"{a['mean']:.2f} +/- {a['std']:.2f} deg^2 ({rec['finetune_env_steps']} env steps; run {rec['run_dir']})")

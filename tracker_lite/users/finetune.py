@@ -1,0 +1,162 @@
+"""Fine-tuning after the glove was taken off and put on again (the paper's Table II workflow).
+
+`finetune(user, ...)`:
+1. loads the user's profile and the base run (the user's latest run under runs/<user>/, or a named one);
+2. re-measures the sensor zero offset with a short vented rest (new offset = reading - the profile's
+   resting angle) and records it in the profile;
+3. starts a new run runs/<user>/finetune-<time>/ holding a copy of the base run's latest valid
+   checkpoint (world model, actor, critic, optimiser states) and links to all of its replay
+   episodes (the user's earlier experience stays sampleable; the base run is never written);
+4. evaluates the base policy on the user's evaluation trajectories (finger suite clipped to the
+   user's range) in the new fitting, trains `steps` more env steps (resuming the checkpoint), and
+   evaluates again; writes finetune.json with both MSEs.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Callable
+
+from ..config import Config, ConfigError, load_config, make_config, with_overrides
+from ..files import atomic_write_json
+from .calibrate import measure_zero_offset
+from .profile import (MAX_ZERO_OFFSET_DEG, Profile, ProfileError, inside, load_profile, now_iso, save_profile)
+from .ranges import apply_profile
+
+
+def runs_root() -> Path:
+    return Path(os.environ.get("TRACKER_LITE_RUNS", "runs"))
+
+
+def user_runs_dir(user: str, root: Path | None = None) -> Path:
+    """runs/<user>/ for a checked user name (verified to stay inside the runs root)."""
+    return inside(runs_root() if root is None else root, user)
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    """The newest checkpoint of a run with its progress file beside it."""
+    found = [p for p in sorted((Path(run_dir) / "checkpoints").glob("ckpt-*.npz")) if p.with_suffix(".json").is_file()]
+    return found[-1] if found else None
+
+
+def latest_user_run(user: str, root: Path | None = None) -> Path | None:
+    """The user's most recently checkpointed run under runs/<user>/ (None if there is none)."""
+    base = user_runs_dir(user, root)
+    runs = [d for d in base.glob("*/") if (d / "config.json").is_file() and latest_checkpoint(d) is not None]
+    if not runs:
+        return None
+    return max(runs, key=lambda d: latest_checkpoint(d).stat().st_mtime)
+
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    try:
+        os.link(src, dst)            # replay files are never rewritten in place (atomic writes replace them)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+def seed_run(base: Path, new: Path) -> dict:
+    """Fill a new run dir with the base's latest checkpoint (copied) and its episodes (hard-linked)."""
+    ckpt = latest_checkpoint(base)
+    if ckpt is None:
+        raise FileNotFoundError(f"{base}: no checkpoint to fine-tune from (checkpoints/ckpt-*.npz)")
+    (new / "checkpoints").mkdir(parents=True, exist_ok=True)
+    (new / "episodes").mkdir(parents=True, exist_ok=True)
+    shutil.copy2(ckpt, new / "checkpoints" / ckpt.name)
+    shutil.copy2(ckpt.with_suffix(".json"), new / "checkpoints" / ckpt.with_suffix(".json").name)
+    episodes = sorted((base / "episodes").glob("*.npz"))
+    for ep in episodes:
+        _link_or_copy(ep, new / "episodes" / ep.name)
+    meta = json.loads(ckpt.with_suffix(".json").read_text(encoding="utf-8"))
+    return {"checkpoint": ckpt.name, "env_steps": int(meta["env_steps"]), "episodes_linked": len(episodes)}
+
+
+def finetune_config(base_cfg: Config, profile: Profile, preset: str, steps: int | None, base_steps: int,
+                    participant: str | None, reattach: int | None, zero_offset: float) -> tuple[Config, int]:
+    """The base run's config (model, task, seed) for this user with the new offset and `steps` more env steps."""
+    budget = int(steps) if steps is not None else make_config(preset).train.steps
+    if budget < 1:
+        raise ConfigError(f"--steps {budget}: must be >= 1")
+    cfg = apply_profile(base_cfg, profile)
+    if abs(cfg.env.p_limit_kpa - base_cfg.env.p_limit_kpa) > 1e-9:
+        raise ConfigError(f"user {profile.user!r}: the profile's pressure limit {cfg.env.p_limit_kpa:g} kPa differs from "
+                          f"the base run's {base_cfg.env.p_limit_kpa:g} kPa, which scales the policy's actions; "
+                          "recalibrate with that --max-kpa or train afresh with `tracker-lite train --user`")
+    over = {"env.zero_offset_deg": zero_offset, "train.steps": base_steps + budget,
+            "env.reattach_seed": -1 if reattach is None else int(reattach)}
+    if participant is not None:
+        over["env.participant"] = participant
+    return with_overrides(cfg, over), budget
+
+
+def _evaluate(cfg: Config, run_dir: Path, ckpt: Path, out: Path, limit_steps: int | None) -> dict:
+    from ..model.agent import Agent
+    from ..run.train_loop import evaluate_policy, training_trajectories
+    agent = Agent(cfg, training_trajectories(cfg, cfg.train.seed), 1, 2, seed=cfg.train.seed)
+    agent.restore(ckpt)
+    return evaluate_policy(cfg, agent, out, cfg.train.seed, limit_steps)
+
+
+def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, minutes: float | None = None,
+             base: Path | None = None, port: str | None = None, participant: str | None = None,
+             reattach: int | None = None, run_dir: Path | None = None, eval_limit_steps: int | None = None,
+             log: Callable[[str], None] = print) -> dict:
+    """Re-zero, resume the user's policy in a new run, train, and return before/after MSEs (see module doc)."""
+    from ..envs.factory import make_env_for
+    from ..run.train_loop import train
+    profile = load_profile(user)
+    base = Path(base) if base is not None else latest_user_run(user)
+    if base is None:
+        raise FileNotFoundError(f"user {user!r} has no trained run under {user_runs_dir(user)}: run "
+                                f"`tracker-lite train --user {user}` first, or pass --base RUN")
+    if not (base / "config.json").is_file() or latest_checkpoint(base) is None:
+        raise FileNotFoundError(f"{base}: not a run with config.json and a checkpoint")
+    base_cfg = load_config(base / "config.json")
+    base_steps = int(json.loads(latest_checkpoint(base).with_suffix(".json").read_text())["env_steps"])
+
+    # 1. re-measure the zero offset on the raw sensor (no user frame) in the current fitting
+    probe, _ = finetune_config(base_cfg, profile, preset, steps, base_steps, participant, reattach, 0.0)
+    raw = with_overrides(probe, {"env.user": "", "env.zero_offset_deg": 0.0})
+    env = make_env_for(raw, port=port, seed=raw.train.seed)
+    try:
+        z = measure_zero_offset(env, profile.rest_angle_deg)
+    finally:
+        close = getattr(env, "close", None)
+        if close is not None:
+            close()
+    if abs(z["zero_offset_deg"]) > MAX_ZERO_OFFSET_DEG:
+        raise ProfileError(f"the vented rest now reads {z['reading_deg']:.1f} deg against the calibrated "
+                           f"{profile.rest_angle_deg:.1f} deg: a zero offset of {z['zero_offset_deg']:.1f} deg is too "
+                           f"large; re-seat the glove, or recalibrate with `tracker-lite calibrate --user {user}`")
+    log(f"zero offset re-measured: {z['zero_offset_deg']:+.2f} deg (was {profile.zero_offset_deg:+.2f} deg; "
+        f"vented rest reads {z['reading_deg']:.2f} deg)")
+    cfg, budget = finetune_config(base_cfg, profile, preset, steps, base_steps, participant, reattach,
+                                  z["zero_offset_deg"])
+
+    # 2. the new run, seeded with the base's checkpoint and replay
+    new = Path(run_dir) if run_dir is not None else user_runs_dir(user) / f"finetune-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
+    if new.exists() and any(new.iterdir()):
+        raise FileExistsError(f"{new}: exists and is not empty; choose another --run-dir")
+    seeded = seed_run(base, new)
+    profile.zero_offset_deg = float(z["zero_offset_deg"])
+    profile.updated_at = now_iso()
+    profile.history.append({"at": profile.updated_at, "event": "finetune re-zero", "run": new.name,
+                            "zero_offset_deg": profile.zero_offset_deg, "reading_deg": z["reading_deg"]})
+    save_profile(profile)
+    log(f"fine-tuning {base} -> {new}: {budget} env steps after {base_steps} ({seeded['episodes_linked']} replay files kept)")
+
+    # 3. before, train, after
+    before = _evaluate(cfg, new, new / "checkpoints" / seeded["checkpoint"], new / "before", eval_limit_steps)
+    log(f"before fine-tuning: MSE {before['mean']:.2f} +/- {before['std']:.2f} deg^2")
+    summary = train(cfg, new, resume=True, port=port, minutes=minutes, log=log, eval_limit_steps=eval_limit_steps)
+    after = summary["eval"]
+    record = {"user": user, "base_run": str(base), "run_dir": str(new), "base_env_steps": base_steps,
+              "finetune_env_steps": summary["env_steps"] - base_steps, "zero_offset_deg": profile.zero_offset_deg,
+              "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,
+              "before": {"mean": before["mean"], "std": before["std"], "trajectories": before["trajectories"]},
+              "after": {"mean": after["mean"], "std": after["std"], "trajectories": after["trajectories"]}}
+    atomic_write_json(new / "finetune.json", record)
+    return record
