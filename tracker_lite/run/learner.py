@@ -44,7 +44,8 @@ class Learner(threading.Thread):
         tc = cfg.train
         self.ratio = Ratio(tc.train_ratio, offset=tc.prefill_steps)
         self.last_metrics: dict = {}
-        self.busy_s = 0.0                      # time spent in updates (the rest is waiting)
+        self.idle_s = 0.0                      # time spent waiting once there was data (cap reached)
+        self.t_data = float("nan")             # monotonic time training could start (prefill done)
         self.t_started = time.monotonic()
 
     # ------------------------------------------------------------------ loop
@@ -61,12 +62,13 @@ class Learner(threading.Thread):
                 steps = sh.env_steps
                 if not has_data:
                     has_data = steps >= tc.prefill_steps and self.replay.num_windows(tc.seq_len) > 0
+                    self.t_data = time.monotonic() if has_data else self.t_data
                 if not has_data or self.ratio.over_cap(steps, self.agent.updates):
+                    t0 = time.perf_counter()
                     sh.stop.wait(0.005)
+                    self.idle_s += (time.perf_counter() - t0) if has_data else 0.0
                     continue
-                t0 = time.perf_counter()
                 self.last_metrics = self.agent.train(self.replay.sample(tc.batch, tc.seq_len))
-                self.busy_s += time.perf_counter() - t0
                 sh.updates = self.agent.updates
                 if self.agent.updates == 1 or publish():
                     self.publish()
@@ -110,4 +112,6 @@ class Learner(threading.Thread):
                  f"MSE {res['mean']:.1f} +/- {res['std']:.1f} deg^2")
 
     def busy_fraction(self) -> float:
-        return self.busy_s / max(time.monotonic() - self.t_started, 1e-9)
+        """Share of the time since prefill ended spent training, publishing, checkpointing or evaluating."""
+        since = time.monotonic() - self.t_data
+        return float("nan") if not since > 0 else 1.0 - self.idle_s / since

@@ -238,7 +238,7 @@ class Runtime:
                    "wall_s": time.monotonic() - t_start, "eval_mse_mean": res["mean"], "eval_mse_std": res["std"],
                    "eval": res, "runtime": "threaded", "timing": self.timing(),
                    "ratio_reached": self.agent.updates / after_prefill if after_prefill else None,
-                   "snapshots_published": self.handoff.published, "snapshot_swaps": sh.swaps,
+                   "learner_busy": self.learner.busy_fraction(), "snapshots_published": self.handoff.published, "snapshot_swaps": sh.swaps,
                    "chunks_written": self.writer.chunks, "safety": dict(self.safety.counters),
                    "recovered": self.recovered}
         self.metrics({"step": sh.env_steps, "wall_time": time.time(), "eval/mse_mean": res["mean"],

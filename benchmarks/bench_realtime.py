@@ -1,0 +1,110 @@
+"""Control-loop timing of `tracker-lite train --realtime` with the learner busy, and sync-vs-threaded MSE.
+
+Runs the real command in a child process (default preset, manipulator simulator at its 100 ms
+clock), then prints observation-to-command latency (median, p99, max), missed periods, the train
+ratio reached, the learner's busy share, snapshot versions and the machine's load while it ran.
+With --compare-sync it then trains the synchronous loop for the same number of env steps and the
+same number of updates (train.train_ratio = the ratio the threaded run reached) and prints both
+runs' suite MSE.
+
+    python benchmarks/bench_realtime.py --minutes 10 --compare-sync
+    python benchmarks/bench_realtime.py --minutes 1 --preset debug      # a quick look
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+CLI = "from tracker_lite.cli import main; main()"
+
+
+def other_load() -> str:
+    """Load average and the busiest processes not belonging to this benchmark."""
+    mine = {os.getpid()}
+    try:
+        out = subprocess.run(["ps", "-eo", "pid,ppid,pcpu,args", "--sort=-pcpu"], capture_output=True, text=True).stdout
+    except OSError:
+        return f"load average {os.getloadavg()}"
+    rows = []
+    for line in out.splitlines()[1:]:
+        pid, ppid, pcpu, args = line.split(None, 3)
+        if int(pid) in mine or int(ppid) in mine or float(pcpu) < 5.0:
+            continue
+        rows.append(f"{float(pcpu):5.1f}% {args[:90]}")
+    return "load average %.2f %.2f %.2f; " % os.getloadavg() + ("; ".join(rows[:5]) or "nothing else busy")
+
+
+def fmt(x, spec: str = ".2f") -> str:
+    return "n/a" if x is None else format(x, spec)
+
+
+def run_cli(args: list[str], log_path: Path) -> float:
+    env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
+    t0 = time.monotonic()
+    with open(log_path, "w") as log:
+        rc = subprocess.run([sys.executable, "-c", CLI, *args], env=env, stdout=log, stderr=subprocess.STDOUT).returncode
+    if rc != 0:
+        sys.exit(f"`tracker-lite {' '.join(args)}` failed (exit {rc}); see {log_path}")
+    return time.monotonic() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--preset", default="default")
+    ap.add_argument("--ratio-cap", type=float, default=1.0,
+                    help="train.train_ratio of the threaded run; above what the learner reaches keeps it busy")
+    ap.add_argument("--compare-sync", action="store_true")
+    ap.add_argument("--out", type=Path, default=None, help="where the runs go [default: a temp dir]")
+    a = ap.parse_args()
+    out = a.out or Path(tempfile.mkdtemp(prefix="bench-realtime-"))
+    out.mkdir(parents=True, exist_ok=True)
+    threaded = out / "threaded"
+    print(f"machine: {os.cpu_count()} cores; before: {other_load()}", flush=True)
+    args = ["train", "--preset", a.preset, "--realtime", "--minutes", str(a.minutes), "--run-dir", str(threaded),
+            "--set", f"train.train_ratio={a.ratio_cap}"]
+    print(f"running: tracker-lite {' '.join(args)}", flush=True)
+    wall = run_cli(args, out / "threaded.log")
+    print(f"after: {other_load()}", flush=True)
+    s = json.loads((threaded / "summary.json").read_text())
+    recs = [json.loads(x) for x in (threaded / "metrics.jsonl").read_text().splitlines()]
+    prog = [r for r in recs if "control/latency_p99_ms" in r]
+    t = s["timing"]
+    print(f"threaded: {s['env_steps']} env steps in {wall / 60:.1f} min, {s['updates']} updates, ratio reached "
+          f"{fmt(s['ratio_reached'], '.3f')} (cap {a.ratio_cap:g}), learner busy {fmt(s['learner_busy'] and 100 * s['learner_busy'], '.0f')}% of the time "
+          f"after prefill, {s['snapshots_published']} snapshots published, {s['snapshot_swaps']} swapped in")
+    print(f"control loop: latency median {fmt(t['median_ms'])} ms, p99 {fmt(t['p99_ms'])} ms, max {fmt(t['max_ms'])} ms "
+          f"over {t['n']} steps; missed periods {t['missed']}")
+    if prog:
+        worst = max(prog, key=lambda r: r.get("control/latency_p99_ms") or 0)
+        ages = [r["policy/age_s"] for r in prog if r.get("policy/age_s") is not None]
+        print(f"worst p99 of {len(prog)} report intervals {fmt(worst.get('control/latency_p99_ms'))} ms at step {worst['step']}; "
+              f"snapshot age at reports: max {max(ages) if ages else float('nan'):.1f} s")
+    print(f"threaded eval MSE {s['eval_mse_mean']:.1f} +/- {s['eval_mse_std']:.1f} deg^2", flush=True)
+    if not a.compare_sync:
+        return
+    sync = out / "sync"
+    ratio = max(1e-3, s["updates"] / max(1, s["env_steps"] - json.loads((threaded / "config.json").read_text())["train"]["prefill_steps"]))
+    args = ["train", "--preset", a.preset, "--steps", str(s["env_steps"]), "--run-dir", str(sync),
+            "--set", f"train.train_ratio={ratio:.4f}"]
+    print(f"running: tracker-lite {' '.join(args)}", flush=True)
+    wall = run_cli(args, out / "sync.log")
+    ss = json.loads((sync / "summary.json").read_text())
+    print(f"sync: {ss['env_steps']} env steps, {ss['updates']} updates in {wall / 60:.1f} min; "
+          f"eval MSE {ss['eval_mse_mean']:.1f} +/- {ss['eval_mse_std']:.1f} deg^2")
+    diffs = [a_["mse"] - b_["mse"] for a_, b_ in zip(s["eval"]["trajectories"], ss["eval"]["trajectories"])]
+    mean = sum(diffs) / len(diffs)
+    sd = (sum((d - mean) ** 2 for d in diffs) / max(1, len(diffs) - 1)) ** 0.5
+    print(f"threaded - sync, per trajectory: mean {mean:.1f} deg^2, std {sd:.1f} over {len(diffs)} trajectories "
+          f"(standard error {sd / len(diffs) ** 0.5:.1f})")
+    print(f"runs in {out}")
+
+
+if __name__ == "__main__":
+    main()
