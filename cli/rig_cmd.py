@@ -47,7 +47,10 @@ def emulate(preset, participant, reattach, speed, fault, fault_after, p_ceiling,
       tracker-lite emulate --preset finger --participant p2 --fault bitflip --link /tmp/finger-rig
     """
     from tracker_lite.config import ConfigError, make_config
+    from tracker_lite.envs.safety import sigterm_as_interrupt
     from tracker_lite.hw.emulator import Emulator, make_plant
+
+    sigterm_as_interrupt()                 # kill / systemd stop: clean up the pty and the --link like Ctrl-C
 
     overrides = {}
     if participant is not None:
