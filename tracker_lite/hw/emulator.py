@@ -15,6 +15,8 @@ Device-side choices where PROTOCOL.md leaves room (documented here, tested in te
   `p_ceiling`, or `ttl_ms` of 0 or above 1000, is NACK 3, sets fault 0x0040 and vents.
 - PING while armed is answered with ACK (and feeds the watchdog); while vented with HELLO.
 - More than 8 bad frames within 1 s of device time sets fault 0x0080 and vents.
+- Device time advances one period per tick (see `Emulator.now_ms`): with `speed` X a tick comes
+  every period / X of wall time, so the firmware's 300 ms watchdog is 300 / X ms of wall time.
 """
 from __future__ import annotations
 
@@ -230,14 +232,19 @@ class Emulator:
         tty.setraw(self.slave)            # no echo, no line discipline before the host opens it
         os.set_blocking(self.master, False)
         self.path = os.ttyname(self.slave)
-        self._t0 = time.monotonic()
+        self._tick_ms = 0                 # device time of the last tick
+        self._tick_wall = time.monotonic()
         self.angle = (0,) * plant.n
         self.pressure = (0,) * plant.m
         self._send(self.fw.hello())       # boot message; nobody may be listening yet
 
     # ------------------------------------------------------------------ clock and I/O
     def now_ms(self) -> int:
-        return int((time.monotonic() - self._t0) * self.speed * 1000)
+        """Device clock (ms since boot). It advances one period per tick and at most one period
+        between ticks, so if this process is starved of CPU the device's time slows down instead of
+        jumping ahead - a real MCU is never descheduled, and a jump would fire its watchdog spuriously."""
+        elapsed = (time.monotonic() - self._tick_wall) * self.speed * 1000.0
+        return self._tick_ms + int(min(elapsed, self.fw.period_ms))
 
     def _send(self, msg: P.Message) -> None:
         if self._silent:
@@ -349,7 +356,9 @@ class Emulator:
 
     def _tick(self) -> None:
         with self.lock:
-            now = self.now_ms()
+            self._tick_ms += self.fw.period_ms
+            self._tick_wall = time.monotonic()
+            now = self._tick_ms
             self._scheduled_faults(now)
             applied = self.fw.applied(now)
             angle, pressure = self.plant.step(np.array(applied, dtype=np.float64) * P.PRESSURE_LSB_KPA)

@@ -105,10 +105,11 @@ class RigEnv:
         self.vent()
         return SafeStateError(reason, message)
 
-    def recover(self) -> None:
-        """After a safe state: reconnect if the link is down and take the rig's current HELLO."""
+    def recover(self, wait_s: float = 120.0) -> None:
+        """After a safe state (the operator acknowledged it): reconnect if the link is down, waiting
+        up to `wait_s` for the rig to come back, and take its current HELLO. Does not arm."""
         if not self.link.alive:
-            if not self.link.reconnect(lambda msg: True, give_up_s=10.0):
+            if not self.link.reconnect(lambda msg: True, give_up_s=wait_s):
                 raise SafeStateError("link_down", f"the rig at {self.link.path} did not come back")
         else:
             self.link.handshake()
