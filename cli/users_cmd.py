@@ -113,8 +113,6 @@ def _ask_limit(max_kpa, yes: bool, port, ceiling: float, cfg) -> float:
     from tracker_lite.users.profile import CONFIG_MAX_KPA
     top = min(ceiling, CONFIG_MAX_KPA)
     if max_kpa is None:
-        if yes and port is not None:
-            raise click.UsageError("on a rig, --yes needs an explicit --max-kpa (the user's pressure limit)")
         default = min(cfg.env.p_limit_kpa, top)
         max_kpa = default if yes else click.prompt(
             f"Pressure limit per muscle for this user, kPa (device ceiling {top:g})", type=float, default=default)
@@ -165,6 +163,8 @@ def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg,
         over["env.reattach_seed"] = reattach
     if not angle_min < angle_max:
         raise click.BadParameter("--angle-min must be below --angle-max")
+    if yes and port is not None and max_kpa is None:
+        raise click.UsageError("on a rig, --yes needs an explicit --max-kpa (the user's pressure limit)")
     try:
         cfg = make_config(preset, over)
         ceiling, rig = _device_ceiling(cfg, port)

@@ -1,0 +1,65 @@
+"""The user's frame: offset subtracted, ranges reported, suite clipped, config from a profile."""
+import numpy as np
+import pytest
+
+from tracker_lite.config import ConfigError, make_config, with_overrides
+from tracker_lite.envs.factory import make_env_for
+from tracker_lite.run.evaluate import evaluate_suite
+from tracker_lite.task.trajectory import from_angles
+from tracker_lite.users.frame import UserFrame
+from tracker_lite.users.profile import validate
+from tracker_lite.users.ranges import apply_profile, clip_trajectory
+
+
+def test_apply_profile_sets_limits_offset_range_participant(good_profile):
+    prof = validate(good_profile())
+    cfg = apply_profile(make_config("finger"), prof)
+    assert (cfg.env.user, cfg.env.p_limit_kpa, cfg.env.zero_offset_deg, cfg.env.participant) == ("alice", 300.0, 0.5, "p1")
+    assert (cfg.task.angle_min_deg, cfg.task.angle_max_deg) == (0.0, 40.0)      # reach -20..45 covers 0..40
+    d = good_profile()
+    d["reachable_range_deg"], d["p_limit_kpa"], d["rig"]["participant"] = [5.0, 30.0], [200.0, 180.0], "p3"
+    cfg = apply_profile(make_config("finger"), validate(d))
+    assert (cfg.task.angle_min_deg, cfg.task.angle_max_deg) == (7.0, 28.0) and cfg.env.p_limit_kpa == 180.0
+    assert apply_profile(cfg, validate(d)) == cfg                               # idempotent
+
+
+def test_apply_profile_refusals(good_profile):
+    with pytest.raises(ConfigError, match="--preset finger"):
+        apply_profile(make_config("default"), validate(good_profile()))
+    d = good_profile()
+    d["reachable_range_deg"], d["rest_angle_deg"] = [30.0, 38.0], 35.0
+    with pytest.raises(ConfigError, match="leaves only"):
+        apply_profile(make_config("finger"), validate(d))
+
+
+def test_user_frame_subtracts_the_offset_and_reports_ranges(good_profile):
+    cfg = apply_profile(make_config("finger"), validate(good_profile()))
+    raw = make_env_for(with_overrides(cfg, {"env.user": ""}), seed=3)          # same simulator, no user frame
+    env = make_env_for(cfg, seed=3)
+    assert isinstance(env, UserFrame) and env.angle_range_deg == (0.0, 40.0) and env.safe_range_deg == (-10.0, 50.0)
+    o_raw, _ = raw.reset(seed=1)
+    o_usr, _ = env.reset(seed=1)
+    assert np.isclose(o_usr[0], o_raw[0] - 0.5) and np.allclose(o_usr[1:], o_raw[1:])
+    a = np.array([120.0, 0.0])
+    s_raw, s_usr = raw.step(a)[0], env.step(a)[0]
+    assert np.isclose(s_usr[0], s_raw[0] - 0.5) and np.allclose(s_usr[1:], s_raw[1:])
+    assert env.p_limit_kpa == 300.0 and env.n_muscles == 2
+
+
+def test_clip_trajectory():
+    traj = from_angles("t", np.array([0.0, 10.0, 20.0, 30.0, 20.0, 10.0]))
+    c = clip_trajectory(traj, 5.0, 25.0)
+    assert np.allclose(c.angle_deg[:, 0], [5, 10, 20, 25, 20, 10])
+    assert np.allclose(c.velocity_dps[:, 0], [0, 50, 100, 50, -50, -100])
+    assert clip_trajectory(traj, -1.0, 31.0) is traj and "clipped" in c.source
+
+
+def test_suite_is_clipped_into_a_narrow_user_range(good_profile):
+    d = good_profile()
+    d["reachable_range_deg"], d["rest_angle_deg"] = [8.0, 30.0], 15.0
+    cfg = apply_profile(make_config("finger"), validate(d))
+    res = evaluate_suite(cfg, "pid", "finger", limit_steps=40)
+    assert len(res["trajectories"]) == 4 and np.isfinite(res["mean"])
+    with pytest.raises(ValueError):       # the same suite is refused (not clipped) by a plain env of that range
+        from tracker_lite.task.suites import load_suite
+        load_suite("finger", (10.0, 28.0))

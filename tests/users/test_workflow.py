@@ -1,0 +1,114 @@
+"""train --user, play --user and finetune --user end to end on the simulator with the debug presets."""
+import hashlib
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from tracker_lite.cli import main
+from tracker_lite.files import load_npz
+
+SLOW = str(Path(__file__).resolve().parents[2] / "trajectories" / "slow.csv")
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """alice (p1, 250 kPa) and bob (p2) calibrated and trained once with finger+debug."""
+    root = tmp_path_factory.mktemp("users")
+    env = {"TRACKER_LITE_CALIBRATION_DIR": str(root / "calibration"), "TRACKER_LITE_RUNS": str(root / "runs"),
+           "OPENBLAS_NUM_THREADS": "1"}
+    run = lambda args: CliRunner().invoke(main, args, env=env)     # noqa: E731
+    for user, who, kpa in (("alice", "p1", "250"), ("bob", "p2", "300")):
+        res = run(["calibrate", "--user", user, "--participant", who, "--yes", "--max-kpa", kpa])
+        assert res.exit_code == 0, res.output
+        res = run(["train", "--user", user, "--preset", "finger+debug"])
+        assert res.exit_code == 0, res.output
+    return root, run
+
+
+def _state(root: Path) -> dict:
+    return {str(p.relative_to(root)): (p.stat().st_mtime_ns, hashlib.sha256(p.read_bytes()).hexdigest())
+            for p in root.rglob("*") if p.is_file()}
+
+
+def test_train_user_uses_the_profile(world):
+    root, _ = world
+    prof = json.loads((root / "calibration" / "alice.json").read_text())
+    (run,) = list((root / "runs" / "alice").glob("train-*"))
+    cfg = json.loads((run / "config.json").read_text())
+    lo, hi = prof["reachable_range_deg"]
+    assert cfg["env"]["user"] == "alice" and cfg["env"]["p_limit_kpa"] == 250.0
+    assert cfg["env"]["zero_offset_deg"] == prof["zero_offset_deg"] and cfg["env"]["participant"] == "p1"
+    assert cfg["task"]["angle_min_deg"] == max(0.0, lo + 2.0) and cfg["task"]["angle_max_deg"] == min(40.0, hi - 2.0)
+    eps = [load_npz(p) for p in sorted((run / "episodes").glob("*.npz"))]
+    targets = np.concatenate([e["target"][:, 0] for e in eps])
+    pressures = np.concatenate([e["obs"][:, 2:4] for e in eps])
+    assert targets.min() >= cfg["task"]["angle_min_deg"] - 1e-6 and targets.max() <= cfg["task"]["angle_max_deg"] + 1e-6
+    assert pressures.max() <= 250.0 + 5.0          # the user's limit (plus pressure-sensor noise)
+    assert (run / "snapshot.npz").is_file() and list((root / "runs" / "bob").glob("train-*"))
+
+
+def test_play_user_uses_their_policy_and_limits(world):
+    root, run = world
+    res = run(["play", SLOW, "--preset", "finger", "--user", "alice"])
+    assert res.exit_code == 0, res.output
+    assert "policy from" in res.output and "runs/alice/train-" in res.output and "MSE" in res.stdout
+    (out,) = list((root / "runs" / "alice").glob("play-*"))
+    assert json.loads((out / "config.json").read_text())["env"]["p_limit_kpa"] == 250.0
+    rows = (out / "episode.csv").read_text().splitlines()
+    head = rows[0].split(",")
+    cols = [head.index("u1_kpa"), head.index("u2_kpa")]
+    u = np.array([[float(r.split(",")[c] or "nan") for c in cols] for r in rows[1:]])    # (T, 2), last row empty
+    assert np.nanmax(u) <= 250.0 + 1e-9 and np.nanmax(u) > 0
+    res = run(["play", SLOW, "--preset", "finger", "--user", "carol"])
+    assert res.exit_code == 1 and "calibrate --user carol" in res.output
+
+
+def test_finetune_resumes_and_changes_only_that_users_files(world):
+    root, run = world
+    before = _state(root)
+    (base,) = list((root / "runs" / "alice").glob("train-*"))
+    res = run(["finetune", "--user", "alice", "--preset", "finetune+debug", "--reattach", "3", "--limit-steps", "60"])
+    assert res.exit_code == 0, res.output
+    assert "resumed at 600 env steps" in res.output and "zero offset re-measured" in res.output
+    m = re.search(r"MSE before fine-tuning ([\d.]+) \+/- [\d.]+ deg\^2, after ([\d.]+) \+/-", res.stdout)
+    assert m, res.stdout
+    (new,) = list((root / "runs" / "alice").glob("finetune-*"))
+    rec = json.loads((new / "finetune.json").read_text())
+    assert rec["base_run"] == str(base) and rec["base_env_steps"] == 600 and rec["finetune_env_steps"] == 600
+    assert f"{rec['before']['mean']:.2f}" == m.group(1) and f"{rec['after']['mean']:.2f}" == m.group(2)
+    ckpt = base / "checkpoints" / "ckpt-00000600.npz"
+    assert (new / "checkpoints" / "ckpt-00001200.npz").is_file()
+    assert len(list((new / "episodes").glob("*.npz"))) > len(list((base / "episodes").glob("*.npz")))
+    cfg = json.loads((new / "config.json").read_text())
+    assert cfg["env"]["reattach_seed"] == 3 and cfg["env"]["user"] == "alice" and cfg["train"]["steps"] == 1200
+    after = _state(root)
+    changed = {k for k in after if before.get(k) != after[k]}
+    gone = set(before) - set(after)
+    assert not gone
+    allowed = lambda k: k == "calibration/alice.json" or k.startswith(f"runs/alice/{new.name}/")   # noqa: E731
+    assert changed and all(allowed(k) for k in changed), sorted(k for k in changed if not allowed(k))
+    prof = json.loads((root / "calibration" / "alice.json").read_text())
+    assert prof["zero_offset_deg"] == cfg["env"]["zero_offset_deg"] == rec["zero_offset_deg"]
+    assert prof["history"][-1]["run"] == new.name
+    assert before[str(ckpt.relative_to(root))] == after[str(ckpt.relative_to(root))]
+    res = run(["play", SLOW, "--preset", "finger", "--user", "alice", "--reattach", "3"])
+    assert res.exit_code == 0 and f"runs/alice/{new.name}" in res.output, res.output
+
+
+def test_finetune_refusals(world):
+    root, run = world
+    res = run(["finetune", "--user", "carol"])
+    assert res.exit_code == 1 and "calibrate --user carol" in res.output
+    res = run(["calibrate", "--user", "dave", "--participant", "p3", "--yes"])
+    assert res.exit_code == 0, res.output
+    res = run(["finetune", "--user", "dave"])
+    assert res.exit_code == 1 and "train --user dave" in res.output
+    (bob_run,) = list((root / "runs" / "bob").glob("train-*"))
+    res = run(["finetune", "--user", "alice", "--base", str(bob_run), "--preset", "finetune+debug"])
+    assert res.exit_code == 1 and "pressure limit" in res.output      # bob's run has a 300 kPa action scale
+    res = run(["finetune", "--user", "alice", "--steps", "5", "--minutes", "1"])
+    assert res.exit_code == 2
