@@ -98,3 +98,28 @@ def test_the_real_simulator_behind_the_emulator(emulators, cfg):
         assert obs[0] > -25.0 and np.isfinite(obs).all()
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("fault", ["bad_frames", "write_timeout"])
+def test_operator_recovery_after_a_link_fault(rig, fault):
+    from tracker_lite.hw.fault_matrix import fill_output
+    emu, env = rig
+    safe = SafetyWrapper(env, log=lambda m: None)
+    safe.reset()
+    if fault == "bad_frames":
+        emu.write_raw(b"\x05\x01\x02\x00" * 12)
+    else:
+        emu.set_reading(False)
+        fill_output(emu.path)
+    for _ in range(5):
+        *_, truncated, info = safe.step([80.0, 10.0])
+        if truncated:
+            break
+    assert info["safe_state"] == fault
+    emu.set_reading(True)
+    safe.acknowledge()                         # reconnects (write timeout) or re-handshakes
+    safe.reset()
+    for _ in range(5):
+        *_, truncated, info = safe.step([80.0, 10.0])
+        assert not truncated, info
+    assert emu.snapshot()["armed"]

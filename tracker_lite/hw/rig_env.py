@@ -81,6 +81,7 @@ class RigEnv:
         self.latencies_s: list[float] = []       # TELEM arrival -> CMD written, per step
         self.counters = {"telem": 0, "late_telem": 0, "steps": 0}
         self._drops_per_interval: deque = deque(maxlen=BURST_WINDOW_TELEMS)
+        self._dropped_seen: int | None = None
         self._last: tuple[float, P.Telem] | None = None     # (arrival perf_counter, TELEM)
         self._vel = np.zeros(n)
         self._t0_ms = 0
@@ -114,6 +115,7 @@ class RigEnv:
         else:
             self.link.handshake()
         self.hello, self.boot_id = self.link.hello, self.link.hello.boot_id
+        self._vent_warned = False
 
     # ------------------------------------------------------------------ events
     def _next_telem(self, after: float | None = None) -> tuple[float, P.Telem]:
@@ -152,7 +154,8 @@ class RigEnv:
 
     def _check_telem(self, msg: P.Telem) -> None:
         dropped = self.link.decoder.dropped
-        self._drops_per_interval.append(dropped - getattr(self, "_dropped_seen", dropped))
+        seen = dropped if self._dropped_seen is None else self._dropped_seen
+        self._drops_per_interval.append(dropped - seen)       # bad frames since the previous TELEM
         self._dropped_seen = dropped
         if sum(self._drops_per_interval) > BURST_BAD_FRAMES:
             raise self._safe("bad_frames", f"burst of bad frames: {sum(self._drops_per_interval)} dropped in "
@@ -185,6 +188,8 @@ class RigEnv:
         del seed, options                       # the real world has no seed
         if self.armed:
             self._settle()
+        self._drops_per_interval.clear()        # a burst that ended the last episode is history
+        self._dropped_seen = None
         seq, _ = self._send(P.Arm((self.limit_raw,) * self.n_muscles, (self._arm_range[0],) * self.n_joints,
                                   (self._arm_range[1],) * self.n_joints))
         self._await_ack(seq, P.ARM)
