@@ -159,3 +159,14 @@ def test_reconnect_waits_for_hello_and_the_operator_and_never_arms(emulators, tm
         assert not second.snapshot()["armed"]
     finally:
         lk.close()
+
+
+def test_esp32_reset_on_open_boot_log_then_hello(emulators):
+    emu = emulators()
+    with SerialLink(emu.path) as lk:                # the open "reset" the board: boot log, then HELLO
+        emu.write_raw(b"ESP-ROM:esp32s3-20210327\r\nrst:0x1 (POWERON),boot:0x8 (SPI_FAST_FLASH_BOOT)\r\n"
+                      b"\x00\x00load:0x3fce3818,len:0x508\r\n")
+        emu.reboot()
+        hello = lk.handshake()
+        assert hello.boot_id == emu.fw.boot_id
+        assert lk.decoder.dropped >= 1             # the log was dropped (and counted), not raised
