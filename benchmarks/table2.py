@@ -1,0 +1,182 @@
+"""The paper's Table II on the finger simulator: first training, after re-attachment, after fine-tuning.
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py --out runs/table2 \\
+        --train-steps 36000 --finetune-steps 9000 --seed 0 --reattach 3 --jobs 3
+
+For each simulated participant (p1, p2, p3) it runs the product's own workflow, one CLI process
+per stage, each stage's output kept in OUT (a finished stage is reused, so an interrupted table
+can be completed):
+  1. `tracker-lite calibrate --user table2-<p> --participant <p> --yes`   -> OUT/calibration/
+  2. `tracker-lite train --user table2-<p> --preset finger --steps N1`     -> OUT/runs/table2-<p>/train/
+     ("after first training": its final evaluation on the user's finger suite)
+  3. `tracker-lite finetune --user table2-<p> --reattach R --steps N2`     -> OUT/runs/table2-<p>/finetune-r<R>/
+     ("after re-attachment": the base policy in the new fitting, after the zero-offset re-measure;
+      "after fine-tuning": the same evaluation after N2 more env steps)
+Each cell is the finger suite's MSE (deg^2) mean +/- std over its four trajectories (ddof 0).
+The paper's budgets are N1 <= 36,000 steps (60 min) and N2 <= 9,000 steps (15 min); smaller
+budgets and the debug presets (`--preset finger+debug --finetune-preset finetune+debug`) make a
+smoke run. The table, the seeds, the commands and the check "fine-tuning below the re-attached
+MSE and within 10 % of the first" go to stdout and OUT/table2.md (and OUT/table2.json).
+
+Re-attachment seed: one mount draw (muscle_sim.md section 6) for every participant. Seeds 0 and 2
+shrink the flexor's reach below the 40 deg targets (the muscles can no longer get there, whatever
+the controller); the default, 3, moves the glove's zero by about 5 deg and changes strap
+tightness, moment arms and friction while keeping the targets reachable.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]]:
+    """(stage, marker file that says it is done, command) for one participant."""
+    user = f"table2-{p}"
+    runs = Path(a.out) / "runs" / user
+    cli = [sys.executable, "-m", "tracker_lite.cli"]
+    sets = [x for s in a.sets for x in ("--set", s)]
+    cal = cli + ["calibrate", "--user", user, "--participant", p, "--yes", "--seed", str(a.seed)]
+    if a.max_kpa is not None:
+        cal += ["--max-kpa", str(a.max_kpa)]
+    train = cli + ["train", "--user", user, "--preset", a.preset, "--steps", str(a.train_steps),
+                   "--seed", str(a.seed), "--run-dir", str(runs / "train")] + sets
+    ft = cli + ["finetune", "--user", user, "--preset", a.finetune_preset, "--steps", str(a.finetune_steps),
+                "--reattach", str(reattach), "--base", str(runs / "train"), "--run-dir", str(runs / f"finetune-r{reattach}")]
+    if a.limit_steps is not None:
+        ft += ["--limit-steps", str(a.limit_steps)]
+    return [("calibrate", Path(a.out) / "calibration" / f"{user}.json", cal),
+            ("train", runs / "train" / "summary.json", train),
+            ("finetune", runs / f"finetune-r{reattach}" / "finetune.json", ft)]
+
+
+def run_chains(chains: dict[str, list], parallel: int, env: dict) -> dict[str, float]:
+    """Run each participant's stages in order, `parallel` participants at a time; wall seconds per stage."""
+    pending = {p: list(stages) for p, stages in chains.items()}
+    running: dict[str, tuple] = {}
+    walls: dict[str, float] = {}
+    failed = []
+    while pending or running:
+        for p in list(pending):
+            if len(running) >= parallel or p in running:
+                continue
+            stages = pending[p]
+            while stages and stages[0][1].is_file():
+                print(f"{p}: {stages[0][0]} done before, reused ({stages[0][1]})", file=sys.stderr, flush=True)
+                stages.pop(0)
+            if not stages:
+                del pending[p]
+                continue
+            name, marker, cmd = stages.pop(0)
+            log_path = Path(env["TRACKER_LITE_RUNS"]).parent / "logs" / f"{p}-{name}.log"
+            log_path.parent.mkdir(parents=True, exist_ok=True)
+            log = open(log_path, "w")
+            print(f"{p}: start {name}: {shlex.join(cmd)}", file=sys.stderr, flush=True)
+            running[p] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), name, log, log_path,
+                          time.monotonic())
+        time.sleep(0.2)
+        for p, (proc, name, log, log_path, t0) in list(running.items()):
+            if proc.poll() is None:
+                continue
+            log.close()
+            del running[p]
+            walls[f"{p}/{name}"] = time.monotonic() - t0
+            if proc.returncode != 0:
+                failed.append(f"{p} {name} (exit {proc.returncode}; see {log_path})")
+                pending.pop(p, None)
+            print(f"{p}: {name} {'done' if proc.returncode == 0 else 'FAILED'} in {walls[f'{p}/{name}']:.0f} s",
+                  file=sys.stderr, flush=True)
+    if failed:
+        raise SystemExit("table2: stages failed: " + "; ".join(failed))
+    return walls
+
+
+def _cell(r: dict) -> str:
+    return f"{r['mean']:.1f} +/- {r['std']:.1f}"
+
+
+def collect(a, participants, reattach) -> list[dict]:
+    rows = []
+    for p, r in zip(participants, reattach):
+        runs = Path(a.out) / "runs" / f"table2-{p}"
+        first = json.loads((runs / "train" / "summary.json").read_text())
+        ft = json.loads((runs / f"finetune-r{r}" / "finetune.json").read_text())
+        prof = json.loads((Path(a.out) / "calibration" / f"table2-{p}.json").read_text())
+        rows.append({"participant": p, "reattach_seed": r,
+                     "first": {"mean": first["eval_mse_mean"], "std": first["eval_mse_std"],
+                               "trajectories": first["eval"]["trajectories"]},
+                     "first_env_steps": first["env_steps"], "reattached": ft["before"], "finetuned": ft["after"],
+                     "finetune_env_steps": ft["finetune_env_steps"], "zero_offset_deg": ft["zero_offset_deg"],
+                     "reachable_range_deg": prof["reachable_range_deg"],
+                     "ok": ft["after"]["mean"] < ft["before"]["mean"]
+                     and ft["after"]["mean"] <= 1.1 * first["eval_mse_mean"]})
+    return rows
+
+
+def format_table(rows: list[dict], command: str, a) -> str:
+    lines = ["Table II on the finger simulator: finger-suite MSE [deg^2], mean +/- std over its 4 trajectories "
+             "(ddof 0)", "",
+             "| participant | after first training | after re-attachment | after fine-tuning | fine-tuning below "
+             "re-attached and within 10 % of first |",
+             "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['participant']} (reattach seed {r['reattach_seed']}) | {_cell(r['first'])} | "
+                     f"{_cell(r['reattached'])} | {_cell(r['finetuned'])} | {'yes' if r['ok'] else 'NO'} |")
+    lines += ["", "per trajectory (first / re-attached / fine-tuned):"]
+    for r in rows:
+        names = [t["name"] for t in r["reattached"]["trajectories"]]
+        cells = [f"{n} {f_['mse']:.1f}/{a_['mse']:.1f}/{b_['mse']:.1f}" for n, f_, a_, b_ in
+                 zip(names, r["first"]["trajectories"], r["reattached"]["trajectories"], r["finetuned"]["trajectories"])]
+        lines.append(f"- {r['participant']}: {', '.join(cells)}; zero offset re-measured "
+                     f"{r['zero_offset_deg']:+.2f} deg; calibrated reach {r['reachable_range_deg'][0]:.1f}.."
+                     f"{r['reachable_range_deg'][1]:.1f} deg; env steps {r['first_env_steps']} + "
+                     f"{r['finetune_env_steps']}")
+    lines += ["", f"presets: first training {a.preset}, fine-tuning {a.finetune_preset}; seed {a.seed}; "
+              f"train steps {a.train_steps}, fine-tune steps {a.finetune_steps}"
+              + (f"; evaluation cut to {a.limit_steps} rows" if a.limit_steps else ""), "",
+              f"command: {command}"]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="runs/table2", help="output folder (calibration/, runs/, logs/, table2.md)")
+    ap.add_argument("--participants", nargs="+", default=["p1", "p2", "p3"])
+    ap.add_argument("--train-steps", type=int, default=36000, help="first training budget (paper: <= 36000)")
+    ap.add_argument("--finetune-steps", type=int, default=9000, help="fine-tuning budget (paper: <= 9000)")
+    ap.add_argument("--reattach", type=int, nargs="+", default=[3], help="re-attachment seed (one, or one per participant)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--preset", default="finger", help="first-training preset (finger+debug for a smoke run)")
+    ap.add_argument("--finetune-preset", default="finetune", help="fine-tuning preset (finetune+debug for a smoke run)")
+    ap.add_argument("--max-kpa", type=float, default=None, help="calibration pressure limit [the config's]")
+    ap.add_argument("--limit-steps", type=int, default=None, help="cut the fine-tune evaluations to N rows (smoke)")
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="config override for the first training")
+    ap.add_argument("--jobs", type=int, default=1, help="participants trained at the same time")
+    a = ap.parse_args()
+    if len(a.reattach) not in (1, len(a.participants)):
+        ap.error("--reattach takes one seed or one per participant")
+    if a.train_steps > 36000 or a.finetune_steps > 9000:
+        print("note: budgets above the paper's (36000 / 9000 steps)", file=sys.stderr)
+    reattach = a.reattach * len(a.participants) if len(a.reattach) == 1 else a.reattach
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", TRACKER_LITE_CALIBRATION_DIR=str(out / "calibration"),
+               TRACKER_LITE_RUNS=str(out / "runs"))
+    chains = {p: stage_commands(p, a, r) for p, r in zip(a.participants, reattach)}
+    walls = run_chains(chains, max(1, a.jobs), env)
+    rows = collect(a, a.participants, reattach)
+    command = "OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py " + shlex.join(sys.argv[1:])
+    text = format_table(rows, command, a)
+    (out / "table2.md").write_text(text + "\n", encoding="utf-8")
+    (out / "table2.json").write_text(json.dumps({"rows": rows, "command": command, "wall_s": walls}, indent=2) + "\n",
+                                     encoding="utf-8")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

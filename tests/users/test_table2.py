@@ -1,0 +1,26 @@
+"""benchmarks/table2.py runs its whole chain at smoke size and prints the table with its command."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_table2_smoke(tmp_path):
+    out = tmp_path / "t2"
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "table2.py"), "--out", str(out), "--participants", "p2",
+           "--preset", "finger+debug", "--finetune-preset", "finetune+debug", "--train-steps", "300",
+           "--finetune-steps", "100", "--limit-steps", "40", "--reattach", "3"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                         env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "| p2 (reattach seed 3) |" in res.stdout and "command: OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py" in res.stdout
+    rec = json.loads((out / "table2.json").read_text())
+    (row,) = rec["rows"]
+    assert row["first_env_steps"] == 300 and row["finetune_env_steps"] == 100
+    assert (out / "calibration" / "table2-p2.json").is_file() and (out / "table2.md").read_text().startswith("Table II")
+    # a second call reuses every finished stage and prints the same table
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                           env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})
+    assert again.returncode == 0 and "reused" in again.stderr and again.stdout == res.stdout
