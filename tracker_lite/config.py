@@ -46,10 +46,10 @@ class TaskConfig:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    deter: int = 128                   # GRU state size
-    stoch_groups: int = 16             # discrete latent: groups x classes
-    stoch_classes: int = 16
-    hidden: int = 128                  # width of every MLP
+    deter: int = 64                    # GRU state size (sized for a one-core Pi learner: tracker-lite bench)
+    stoch_groups: int = 8              # discrete latent: groups x classes
+    stoch_classes: int = 8
+    hidden: int = 64                   # width of every MLP
     layers: int = 2                    # depth of encoder / decoder / reward MLPs
     kl_balance: float = 0.8            # DreamerV2 KL balancing
     free_nats: float = 0.1             # applied after averaging (DreamerV2: 1.0; our 16x16 latents carry < 1 nat)
@@ -77,9 +77,9 @@ class ActorCriticConfig:
     clip: float = 100.0
     entropy: float = 1e-4
     slow_critic_every: int = 100       # hard copy of the critic every N updates
-    start_states: int = 128            # random subset of posterior start states (0: all B*T); sized for the
+    start_states: int = 64             # random subset of posterior start states (0: all B*T); sized for the
                                        # one-core learner budget (tracker-lite bench)
-    hidden: int = 128
+    hidden: int = 64
     layers: int = 2
 
 
@@ -92,7 +92,7 @@ class TrainConfig:
     prefill_steps: int = 1000          # exploratory steps before learning starts
     pretrain_updates: int = 100        # world-model-only updates once prefill ends (DreamerV2: 100), so the
                                        # actor's first gradients do not come through an untrained model
-    train_ratio: float = 0.2           # learner updates per environment step
+    train_ratio: float = 0.5           # learner updates per environment step (DreamerV2: 0.2 at batch 16 x 50)
     eval_every: int = 2000             # env steps between evaluations on the suite
     checkpoint_every: int = 2000
     keep_checkpoints: int = 3
