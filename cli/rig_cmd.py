@@ -26,7 +26,7 @@ def _status(msg: str) -> None:
               default="none", help="Fault to inject (stall/silent/reset start --fault-after s after the first ARM).")
 @click.option("--fault-after", type=click.FloatRange(min=0.0), default=5.0,
               help="Device seconds after the first ARM at which stall / silent / reset begin.")
-@click.option("--p-ceiling", type=click.FloatRange(min=1.0, max=6000.0), default=400.0,
+@click.option("--p-ceiling", type=click.FloatRange(min=1.0, max=500.0), default=400.0,
               help="The emulated firmware's pressure ceiling per muscle (kPa).")
 @click.option("--seed", type=int, default=0, help="Simulator and emulator seed.")
 @click.option("--link", "link_path", type=click.Path(dir_okay=False), default=None,
@@ -52,7 +52,9 @@ def emulate(preset, participant, reattach, speed, fault, fault_after, p_ceiling,
 
     sigterm_as_interrupt()                 # kill / systemd stop: clean up the pty and the --link like Ctrl-C
 
-    overrides = {}
+    # The plant accepts what the firmware would pass (up to its ceiling); the host's user limit
+    # (env.p_limit_kpa of the host's own config) is enforced by the host and by ARM.
+    overrides = {"env.p_limit_kpa": p_ceiling}
     if participant is not None:
         overrides["env.participant"] = participant
     if reattach is not None:

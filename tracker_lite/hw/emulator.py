@@ -395,11 +395,9 @@ class Emulator:
     def vanish(self) -> None:
         """The device disappears: stop and close the master side (a USB unplug)."""
         self.stop()
-        for attr in ("master",):
-            fd = getattr(self, attr)
-            if fd is not None:
-                os.close(fd)
-                setattr(self, attr, None)
+        if self.master is not None:
+            os.close(self.master)
+            self.master = None
 
     def close(self) -> None:
         """Stop and close both ends of the pty; safe to call twice."""
@@ -421,9 +419,6 @@ class Emulator:
 
 
 def make_plant(cfg_env, seed: int | None = None) -> Plant:
-    """The project's simulator as a plant (falls back to ToyPlant if it is not available)."""
-    try:
-        from tracker_lite.envs import make_env
-    except ImportError:
-        return ToyPlant(period_s=cfg_env.control_period_s)
-    return EnvPlant(make_env(cfg_env, seed), seed=seed)
+    """The project's simulator (`tracker_lite.envs.make_env`) as the emulator's plant."""
+    from tracker_lite.envs import make_env
+    return EnvPlant(make_env(cfg_env, 0 if seed is None else int(seed)), seed=seed)
