@@ -63,3 +63,15 @@ def test_suite_is_clipped_into_a_narrow_user_range(good_profile):
     with pytest.raises(ValueError):       # the same suite is refused (not clipped) by a plain env of that range
         from tracker_lite.task.suites import load_suite
         load_suite("finger", (10.0, 28.0))
+
+
+def test_rig_hard_range_covers_the_calibrated_reach(dirs, good_profile):
+    from tracker_lite.users.frame import hard_range
+    from tracker_lite.users.profile import save_profile
+    save_profile(validate(good_profile()))                     # reach -20..45 deg
+    assert hard_range("alice", (0.0, 40.0)) == (-25.0, 50.0)
+    assert hard_range("alice", (10.0, 30.0)) == (-25.0, 50.0)
+    d = good_profile()
+    d["reachable_range_deg"], d["rest_angle_deg"] = [5.0, 30.0], 10.0
+    save_profile(validate(d))
+    assert hard_range("alice", (7.0, 28.0)) == (-3.0, 38.0)    # the target range +- 10 deg is wider here

@@ -92,12 +92,17 @@ def finetune_config(base_cfg: Config, profile: Profile, preset: str, steps: int 
     return with_overrides(cfg, over), budget
 
 
-def _evaluate(cfg: Config, run_dir: Path, ckpt: Path, out: Path, limit_steps: int | None) -> dict:
+def _evaluate(cfg: Config, ckpt: Path, out: Path, limit_steps: int | None, port: str | None) -> dict:
+    """The checkpoint's policy on the user's suite (finger suite clipped to their range), on the sim or the rig."""
     from ..model.agent import Agent
-    from ..run.train_loop import evaluate_policy, training_trajectories
+    from ..run.evaluate import evaluate_suite
+    from ..run.policy import PolicyController
+    from ..run.train_loop import training_trajectories
     agent = Agent(cfg, training_trajectories(cfg, cfg.train.seed), 1, 2, seed=cfg.train.seed)
     agent.restore(ckpt)
-    return evaluate_policy(cfg, agent, out, cfg.train.seed, limit_steps)
+    suite = "finger" if cfg.env.preset == "finger" else "manip"
+    make = lambda c, run_dir=None, env=None: PolicyController(agent, cfg.env.p_limit_kpa)   # noqa: E731
+    return evaluate_suite(cfg, make, suite, seed=cfg.train.seed, run_dir=out, port=port, limit_steps=limit_steps)
 
 
 def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, minutes: float | None = None,
@@ -149,10 +154,16 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     log(f"fine-tuning {base} -> {new}: {budget} env steps after {base_steps} ({seeded['episodes_linked']} replay files kept)")
 
     # 3. before, train, after
-    before = _evaluate(cfg, new, new / "checkpoints" / seeded["checkpoint"], new / "before", eval_limit_steps)
+    before = _evaluate(cfg, new / "checkpoints" / seeded["checkpoint"], new / "before", eval_limit_steps, port)
     log(f"before fine-tuning: MSE {before['mean']:.2f} +/- {before['std']:.2f} deg^2")
-    summary = train(cfg, new, resume=True, port=port, minutes=minutes, log=log, eval_limit_steps=eval_limit_steps)
-    after = summary["eval"]
+    if port is None:
+        summary = train(cfg, new, resume=True, minutes=minutes, log=log, eval_limit_steps=eval_limit_steps)
+        after = summary["eval"]                     # its final evaluation: the same suite, seed and env
+    else:                                           # the rig: collector and learner threads, evaluated on the rig
+        from ..run.runtime import train_threaded
+        summary = train_threaded(cfg, new, resume=True, port=port, minutes=minutes, log=log,
+                                 eval_limit_steps=eval_limit_steps)
+        after = _evaluate(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port)
     record = {"user": user, "base_run": str(base), "run_dir": str(new), "base_env_steps": base_steps,
               "finetune_env_steps": summary["env_steps"] - base_steps, "zero_offset_deg": profile.zero_offset_deg,
               "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,

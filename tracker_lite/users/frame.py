@@ -6,7 +6,8 @@ names a user (`cfg.env.user`, set from `calibration/<user>.json` by `apply_profi
 - `angle_range_deg` is the user's target range (`cfg.task.angle_min_deg .. angle_max_deg`, the
   reachable range clipped as `apply_profile` set it), and the finger suite is clipped into it;
 - pressures are limited by `cfg.env.p_limit_kpa` (the user's limit) in the env, in the safety
-  wrapper and, on the rig, in ARM; the ARM angle range is shifted into the sensor's frame.
+  wrapper and, on the rig, in ARM; on the rig the hard angle range (ARM and safety wrapper) also
+  covers the calibrated reachable range (`hard_range`), shifted into the sensor's frame for ARM.
 """
 from __future__ import annotations
 
@@ -14,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-SAFE_MARGIN_DEG = 10.0          # hard range = the user's target range widened by this (as envs/safety.py)
+SAFE_MARGIN_DEG = 10.0          # hard range = the user's target range widened by this (as envs/safety.py) ...
+REACH_MARGIN_DEG = 5.0          # ... and on a rig at least the calibrated reachable range widened by this
 
 
 class UserFrame:
@@ -65,6 +67,15 @@ class UserFrame:
             close()
 
 
+def hard_range(user: str, target: tuple[float, float]) -> tuple[float, float]:
+    """The rig's hard angle range for a user: the target range widened by 10 deg, and at least the
+    calibrated reachable range (where the user's limit was seen to drive the joint) plus 5 deg."""
+    from .profile import load_profile
+    r_lo, r_hi = load_profile(user).reachable_range_deg
+    return (min(target[0] - SAFE_MARGIN_DEG, r_lo - REACH_MARGIN_DEG),
+            max(target[1] + SAFE_MARGIN_DEG, r_hi + REACH_MARGIN_DEG))
+
+
 def make_user_env(cfg, port: str | None = None, seed: int | None = None):
     """The simulator or the rig on `port`, in the user's frame with the user's range and limits."""
     off = float(cfg.env.zero_offset_deg)
@@ -74,6 +85,6 @@ def make_user_env(cfg, port: str | None = None, seed: int | None = None):
         return UserFrame(make_env(cfg.env, 0 if seed is None else int(seed)), off, (lo, hi))
     from ..envs.safety import SafetyWrapper
     from ..hw.rig_env import open_rig_env
-    safe = (lo - SAFE_MARGIN_DEG, hi + SAFE_MARGIN_DEG)
+    safe = hard_range(cfg.env.user, (lo, hi))
     rig = open_rig_env(port, cfg, angle_range_deg=(lo + off, hi + off), safe_range_deg=(safe[0] + off, safe[1] + off))
     return SafetyWrapper(UserFrame(rig, off, (lo, hi), safe))
