@@ -7,7 +7,7 @@ from tracker_lite.envs.factory import make_env_for
 from tracker_lite.run.evaluate import evaluate_suite
 from tracker_lite.task.trajectory import from_angles
 from tracker_lite.users.frame import UserFrame
-from tracker_lite.users.profile import validate
+from tracker_lite.users.profile import save_profile, validate
 from tracker_lite.users.ranges import apply_profile, clip_trajectory
 
 
@@ -32,11 +32,12 @@ def test_apply_profile_refusals(good_profile):
         apply_profile(make_config("finger"), validate(d))
 
 
-def test_user_frame_subtracts_the_offset_and_reports_ranges(good_profile):
+def test_user_frame_subtracts_the_offset_and_reports_ranges(dirs, good_profile):
+    save_profile(validate(good_profile()))
     cfg = apply_profile(make_config("finger"), validate(good_profile()))
     raw = make_env_for(with_overrides(cfg, {"env.user": ""}), seed=3)          # same simulator, no user frame
     env = make_env_for(cfg, seed=3)
-    assert isinstance(env, UserFrame) and env.angle_range_deg == (0.0, 40.0) and env.safe_range_deg == (-10.0, 50.0)
+    assert isinstance(env, UserFrame) and env.angle_range_deg == (0.0, 40.0) and env.safe_range_deg == (-25.0, 50.0)
     o_raw, _ = raw.reset(seed=1)
     o_usr, _ = env.reset(seed=1)
     assert np.isclose(o_usr[0], o_raw[0] - 0.5) and np.allclose(o_usr[1:], o_raw[1:])
@@ -54,9 +55,10 @@ def test_clip_trajectory():
     assert clip_trajectory(traj, -1.0, 31.0) is traj and "clipped" in c.source
 
 
-def test_suite_is_clipped_into_a_narrow_user_range(good_profile):
+def test_suite_is_clipped_into_a_narrow_user_range(dirs, good_profile):
     d = good_profile()
     d["reachable_range_deg"], d["rest_angle_deg"] = [8.0, 30.0], 15.0
+    save_profile(validate(d))
     cfg = apply_profile(make_config("finger"), validate(d))
     res = evaluate_suite(cfg, "pid", "finger", limit_steps=40)
     assert len(res["trajectories"]) == 4 and np.isfinite(res["mean"])
@@ -65,9 +67,30 @@ def test_suite_is_clipped_into_a_narrow_user_range(good_profile):
         load_suite("finger", (10.0, 28.0))
 
 
+def test_user_env_needs_the_profile(dirs, good_profile):
+    from tracker_lite.users.profile import ProfileError
+    cfg = apply_profile(make_config("finger"), validate(good_profile()))
+    with pytest.raises(ProfileError, match="calibrate --user alice"):
+        make_env_for(cfg)
+
+
+def test_realtime_training_under_the_supervisor_does_not_trip_at_the_reach(dirs, good_profile):
+    """Exploring at the user's full limit drives the finger to its reach: the hard range must cover it."""
+    from tracker_lite.envs.safety import SafetyWrapper
+    d = good_profile()
+    d["reachable_range_deg"] = [-25.5, 47.5]          # p1 at 300 kPa
+    save_profile(validate(d))
+    cfg = apply_profile(make_config("finger"), validate(d))
+    env = SafetyWrapper(make_env_for(cfg, seed=0), log=lambda m: None)
+    env.reset()
+    for a in ([0.0, 300.0], [300.0, 0.0]):
+        for _ in range(30):
+            *_, truncated, info = env.step(np.array(a))
+            assert not truncated, info.get("safe_state_message")
+
+
 def test_rig_hard_range_covers_the_calibrated_reach(dirs, good_profile):
     from tracker_lite.users.frame import hard_range
-    from tracker_lite.users.profile import save_profile
     save_profile(validate(good_profile()))                     # reach -20..45 deg
     assert hard_range("alice", (0.0, 40.0)) == (-25.0, 50.0)
     assert hard_range("alice", (10.0, 30.0)) == (-25.0, 50.0)

@@ -65,8 +65,8 @@ def seed_run(base: Path, new: Path) -> dict:
         raise FileNotFoundError(f"{base}: no checkpoint to fine-tune from (checkpoints/ckpt-*.npz)")
     (new / "checkpoints").mkdir(parents=True, exist_ok=True)
     (new / "episodes").mkdir(parents=True, exist_ok=True)
-    shutil.copy2(ckpt, new / "checkpoints" / ckpt.name)
-    shutil.copy2(ckpt.with_suffix(".json"), new / "checkpoints" / ckpt.with_suffix(".json").name)
+    for src in (ckpt, ckpt.with_suffix(".json")):      # fresh mtimes: the new run is the user's latest from now on
+        shutil.copyfile(src, new / "checkpoints" / src.name)
     episodes = sorted((base / "episodes").glob("*.npz"))
     for ep in episodes:
         _link_or_copy(ep, new / "episodes" / ep.name)

@@ -6,8 +6,9 @@ names a user (`cfg.env.user`, set from `calibration/<user>.json` by `apply_profi
 - `angle_range_deg` is the user's target range (`cfg.task.angle_min_deg .. angle_max_deg`, the
   reachable range clipped as `apply_profile` set it), and the finger suite is clipped into it;
 - pressures are limited by `cfg.env.p_limit_kpa` (the user's limit) in the env, in the safety
-  wrapper and, on the rig, in ARM; on the rig the hard angle range (ARM and safety wrapper) also
-  covers the calibrated reachable range (`hard_range`), shifted into the sensor's frame for ARM.
+  wrapper and, on the rig, in ARM; the hard angle range (`safe_range_deg`: the safety wrapper, and
+  ARM on the rig, shifted into the sensor's frame) also covers the calibrated reachable range
+  (`hard_range`), so exploring at the user's limit does not trip it. The profile must exist.
 """
 from __future__ import annotations
 
@@ -80,11 +81,11 @@ def make_user_env(cfg, port: str | None = None, seed: int | None = None):
     """The simulator or the rig on `port`, in the user's frame with the user's range and limits."""
     off = float(cfg.env.zero_offset_deg)
     lo, hi = float(cfg.task.angle_min_deg), float(cfg.task.angle_max_deg)
+    safe = hard_range(cfg.env.user, (lo, hi))          # needs calibration/<user>.json
     if port is None:
         from ..envs import make_env
-        return UserFrame(make_env(cfg.env, 0 if seed is None else int(seed)), off, (lo, hi))
+        return UserFrame(make_env(cfg.env, 0 if seed is None else int(seed)), off, (lo, hi), safe)
     from ..envs.safety import SafetyWrapper
     from ..hw.rig_env import open_rig_env
-    safe = hard_range(cfg.env.user, (lo, hi))
     rig = open_rig_env(port, cfg, angle_range_deg=(lo + off, hi + off), safe_range_deg=(safe[0] + off, safe[1] + off))
     return SafetyWrapper(UserFrame(rig, off, (lo, hi), safe))
