@@ -1,4 +1,4 @@
-"""Threaded runtime: collector and learner together on the simulator (debug preset, sped up)."""
+"""Threaded runtime: collector and learner together on the simulator (smallest preset, sped up)."""
 from __future__ import annotations
 
 import json
@@ -7,20 +7,22 @@ import time
 import numpy as np
 import pytest
 
-from tracker_lite.config import make_config
+from tracker_lite.config import PRESETS, make_config
 from tracker_lite.files import load_npz
 from tracker_lite.run.collector import Handoff, PacedEnv, timing_summary
 from tracker_lite.run.policy import load_snapshot
 from tracker_lite.run.runtime import Runtime
 
 SPEED = 50.0          # 2 ms control periods: a run of a few hundred steps takes about a second
+PRESET = "tiny" if "tiny" in PRESETS else "debug"      # the smallest preset: mechanics, not learning
 
 
 def debug_cfg(**over):
-    base = {"train.steps": 500, "train.snapshot_every_s": 0.1, "train.eval_every": 0,
+    base = {"train.steps": 500, "train.snapshot_every_s": 0.1, "train.eval_every": 0, "train.prefill_steps": 200,
+            "train.train_ratio": 0.1, "env.episode_steps": 100, "train.pretrain_updates": 5,
             "train.checkpoint_every": 200, "train.report_every_s": 0.2}
     base.update(over)
-    return make_config("debug", {k: str(v) for k, v in base.items()})
+    return make_config(PRESET, {k: str(v) for k, v in base.items()})
 
 
 def disk_rows(run_dir):

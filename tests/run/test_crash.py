@@ -11,9 +11,11 @@ import time
 from click.testing import CliRunner
 
 from tracker_lite.cli import main
+from tracker_lite.config import PRESETS
 from tracker_lite.files import load_npz
 
 CHILD = "from tracker_lite.cli import main; main()"
+PRESET = "tiny" if "tiny" in PRESETS else "debug"      # the smallest preset: mechanics, not learning
 
 
 def wait_for(pred, timeout, proc):
@@ -29,7 +31,7 @@ def wait_for(pred, timeout, proc):
 
 def test_sigkill_mid_run_then_resume_loses_no_completed_chunk(tmp_path):
     run = tmp_path / "run"
-    args = ["train", "--preset", "debug", "--realtime", "--speed", "25", "--steps", "100000", "--run-dir", str(run),
+    args = ["train", "--preset", PRESET, "--realtime", "--speed", "25", "--steps", "100000", "--run-dir", str(run),
             "--set", "train.checkpoint_every=150", "--set", "train.snapshot_every_s=0.2", "--set", "train.eval_every=0"]
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     proc = subprocess.Popen([sys.executable, "-c", CHILD, *args], env=env, stdout=subprocess.DEVNULL,

@@ -3,6 +3,7 @@
 Loop (until the stop event):
     wait while prefill is not done, the replay holds no window, or updates / env step has reached
       the cap train.train_ratio (the `Ratio` schedule, counted from the end of prefill)
+    once, when prefill ends: train.pretrain_updates world-model-only updates (as the sync loop)
     one Agent.train update on a (B, T) batch
     every train.snapshot_every_s: snapshot.npz (atomic) + a ready acting Agent handed to the collector
     every train.checkpoint_every env steps: a checkpoint (and the snapshot file);
@@ -62,7 +63,9 @@ class Learner(threading.Thread):
                 steps = sh.env_steps
                 if not has_data:
                     has_data = steps >= tc.prefill_steps and self.replay.num_windows(tc.seq_len) > 0
-                    self.t_data = time.monotonic() if has_data else self.t_data
+                    if has_data:
+                        self.t_data = time.monotonic()
+                        self.pretrain()
                 if not has_data or self.ratio.over_cap(steps, self.agent.updates):
                     t0 = time.perf_counter()
                     sh.stop.wait(0.005)
@@ -79,6 +82,17 @@ class Learner(threading.Thread):
         except BaseException as e:  # noqa: BLE001 - reported by the runtime, which stops everything
             sh.errors.append(("learner", e))
             sh.stop.set()
+
+    def pretrain(self) -> None:
+        """World-model-only updates once prefill ends (train.pretrain_updates; fresh agents only), as the sync loop."""
+        n, tc = self.cfg.train.pretrain_updates, self.cfg.train
+        if n <= 0 or self.agent.updates > 0:
+            return
+        self.log(f"prefill done ({self.replay.steps} steps): {n} world-model updates first")
+        for _ in range(n):
+            if self.shared.stop.is_set():
+                return
+            self.last_metrics, _ = self.agent.train_world_model(self.replay.sample(tc.batch, tc.seq_len))
 
     # ------------------------------------------------------------------ outputs
     def publish(self) -> int:
