@@ -125,12 +125,17 @@ PRESETS: dict[str, dict[str, Any]] = {
         "task.angle_min_deg": 0.0, "task.angle_max_deg": 40.0, "train.steps": 36000,
     },
     "finetune": {"train.steps": 9000, "train.prefill_steps": 0},
-    "debug": {
+    "tiny": {                          # mechanics only (tests of loops, files, threads): seconds, learns nothing
         "model.deter": 16, "model.stoch_groups": 4, "model.stoch_classes": 4,
         "model.hidden": 16, "model.layers": 1, "ac.hidden": 16, "ac.layers": 1,
         "ac.horizon": 8, "ac.start_states": 32, "train.steps": 600, "train.batch": 4,
         "train.seq_len": 16, "train.prefill_steps": 200, "train.pretrain_updates": 20, "train.train_ratio": 0.1,
         "train.eval_every": 300, "train.checkpoint_every": 300, "env.episode_steps": 100,
+    },
+    "debug": {                         # a whole train + eval in well under a minute of CPU (CI runs it)
+        "ac.horizon": 15, "ac.start_states": 32, "train.steps": 2000, "train.batch": 8,
+        "train.seq_len": 32, "train.prefill_steps": 800, "train.pretrain_updates": 50,
+        "train.eval_every": 1000, "train.checkpoint_every": 1000,
     },
 }
 

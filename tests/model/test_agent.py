@@ -21,7 +21,7 @@ def fake_batch(rng, B, T, tau_dim=6):
 @pytest.mark.parametrize("conditioned", [True, False])
 def test_acting_and_training_share_preprocessing(conditioned):
     """DreamerV2 pitfall P4: the observation must be normalised identically on both paths."""
-    cfg = make_config("debug", {"model.condition_on_tau": conditioned})
+    cfg = make_config("tiny", {"model.condition_on_tau": conditioned})
     rng = np.random.default_rng(0)
     b = fake_batch(rng, 2, 3)
     data = WM.prepare_batch(b, cfg)
@@ -32,7 +32,7 @@ def test_acting_and_training_share_preprocessing(conditioned):
 
 
 def test_ablation_puts_tau_in_the_observation_and_nowhere_else():
-    cfg = make_config("debug", {"model.condition_on_tau": False})
+    cfg = make_config("tiny", {"model.condition_on_tau": False})
     agent = Agent(cfg, seed=0)
     assert agent.d.obs == 4 + 2 * cfg.task.lookahead and agent.d.tau == 0
     assert agent.wm["rew"]["l0"]["w"].shape[0] == agent.d.feat           # reward head sees (h, z) only
@@ -44,7 +44,7 @@ def test_ablation_puts_tau_in_the_observation_and_nowhere_else():
 
 
 def test_checkpoint_round_trip_is_bit_identical(tmp_path):
-    cfg = make_config("debug")
+    cfg = make_config("tiny")
     a = Agent(cfg, seed=0)
     a.train(fake_batch(np.random.default_rng(2), 4, cfg.train.seq_len))
     a.save(tmp_path / "c.npz")
@@ -61,7 +61,7 @@ def test_checkpoint_round_trip_is_bit_identical(tmp_path):
 
 
 def test_snapshot_load_reproduces_actions():
-    cfg = make_config("debug")
+    cfg = make_config("tiny")
     a = Agent(cfg, seed=0)
     a.train(fake_batch(np.random.default_rng(3), 4, cfg.train.seq_len))
     b = Agent(cfg, seed=0)
@@ -70,7 +70,7 @@ def test_snapshot_load_reproduces_actions():
     a.rng, b.rng = np.random.default_rng(9), np.random.default_rng(9)
     assert np.array_equal(a.act(a.init_state(1), obs, tau)[1], b.act(b.init_state(1), obs, tau)[1])
     with pytest.raises(ValueError, match="shape"):
-        Agent(make_config("debug", {"model.deter": 8}), seed=0).load(a.snapshot())
+        Agent(make_config("tiny", {"model.deter": 8}), seed=0).load(a.snapshot())
 
 
 def test_action_mapping_is_affine_and_safe():

@@ -196,8 +196,8 @@ def train(cfg: Config, run_dir: Path, resume: bool = False, port: str | None = N
         raise
     finally:
         writer.flush()
+        ckpts.save(agent, progress)
         if agent.updates > 0:
-            ckpts.save(agent, progress)
             save_snapshot(agent, run_dir / SNAPSHOT, agent.updates, progress.env_steps)
         close = getattr(env, "close", None)
         if close is not None:
