@@ -14,8 +14,8 @@ can be completed):
       "after fine-tuning": the same evaluation after N2 more env steps)
 Each cell is the finger suite's MSE (deg^2) mean +/- std over its four trajectories (ddof 0).
 The paper's budgets are N1 <= 36,000 steps (60 min) and N2 <= 9,000 steps (15 min); smaller
-budgets and the debug presets (`--preset finger+debug --finetune-preset finetune+debug`) make a
-smoke run. The table, the seeds, the commands and the check "fine-tuning below the re-attached
+budgets and the small presets make a smoke run: `--preset finger+tiny --finetune-preset finetune+tiny`
+(mechanics only, seconds) or `finger+debug` / `finetune+debug` (a small model that learns, minutes). The table, the seeds, the commands and the check "fine-tuning below the re-attached
 MSE and within 10 % of the first" go to stdout and OUT/table2.md (and OUT/table2.json).
 
 Re-attachment seed: one mount draw (muscle_sim.md section 6) for every participant. Seeds 0 and 2
@@ -151,8 +151,8 @@ def main() -> None:
     ap.add_argument("--finetune-steps", type=int, default=9000, help="fine-tuning budget (paper: <= 9000)")
     ap.add_argument("--reattach", type=int, nargs="+", default=[3], help="re-attachment seed (one, or one per participant)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--preset", default="finger", help="first-training preset (finger+debug for a smoke run)")
-    ap.add_argument("--finetune-preset", default="finetune", help="fine-tuning preset (finetune+debug for a smoke run)")
+    ap.add_argument("--preset", default="finger", help="first-training preset (finger+tiny or finger+debug for a smoke run)")
+    ap.add_argument("--finetune-preset", default="finetune", help="fine-tuning preset (finetune+tiny or finetune+debug for a smoke run)")
     ap.add_argument("--max-kpa", type=float, default=None, help="calibration pressure limit [the config's]")
     ap.add_argument("--limit-steps", type=int, default=None, help="cut the fine-tune evaluations to N rows (smoke)")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="config override for the first training")

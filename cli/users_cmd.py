@@ -216,7 +216,7 @@ def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg,
               help="Environment steps of fine-tuning [default: the preset's train.steps, finetune: 9000].")
 @click.option("--base", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
               help="Run to start from [default: the user's latest run under runs/NAME/].")
-@click.option("--preset", default="finetune", help="Preset giving the step budget (finetune, finetune+debug).")
+@click.option("--preset", default="finetune", help="Preset giving the step budget (finetune: 9000 steps; finetune+debug, finetune+tiny).")
 @click.option("--participant", default=None, metavar="NAME", help="Simulated person [default: the profile's].")
 @click.option("--reattach", type=int, default=None, metavar="SEED", help="Simulated re-attachment (mount) seed.")
 @click.option("--run-dir", type=click.Path(file_okay=False, path_type=Path), default=None,

@@ -40,7 +40,7 @@ def test_name_rule_is_the_whitelist(name):
 
 
 @pytest.mark.parametrize("name", ["../x", "/etc/passwd", "", "a\x00b", "x" * 33, "a/../../b"])
-@pytest.mark.parametrize("command", [["calibrate", "--yes"], ["finetune"], ["train", "--preset", "finger+debug"],
+@pytest.mark.parametrize("command", [["calibrate", "--yes"], ["finetune"], ["train", "--preset", "finger+tiny"],
                                      ["play", "trajectories/slow.csv"]])
 def test_cli_refuses_bad_names_and_touches_no_file(tmp_path, dirs, monkeypatch, name, command):
     monkeypatch.chdir(tmp_path)

@@ -10,7 +10,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_table2_smoke(tmp_path):
     out = tmp_path / "t2"
     cmd = [sys.executable, str(ROOT / "benchmarks" / "table2.py"), "--out", str(out), "--participants", "p2",
-           "--preset", "finger+debug", "--finetune-preset", "finetune+debug", "--train-steps", "300",
+           "--preset", "finger+tiny", "--finetune-preset", "finetune+tiny", "--train-steps", "300",
            "--finetune-steps", "100", "--limit-steps", "40", "--reattach", "3"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path,
                          env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})

@@ -1,4 +1,4 @@
-"""train --user, play --user and finetune --user end to end on the simulator with the debug presets."""
+"""train --user, play --user and finetune --user end to end on the simulator with the tiny presets (mechanics, seconds)."""
 import hashlib
 import json
 import re
@@ -16,7 +16,7 @@ SLOW = str(Path(__file__).resolve().parents[2] / "trajectories" / "slow.csv")
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    """alice (p1, 250 kPa) and bob (p2) calibrated and trained once with finger+debug."""
+    """alice (p1, 250 kPa) and bob (p2) calibrated and trained once with finger+tiny."""
     root = tmp_path_factory.mktemp("users")
     env = {"TRACKER_LITE_CALIBRATION_DIR": str(root / "calibration"), "TRACKER_LITE_RUNS": str(root / "runs"),
            "OPENBLAS_NUM_THREADS": "1"}
@@ -24,7 +24,7 @@ def world(tmp_path_factory):
     for user, who, kpa in (("alice", "p1", "250"), ("bob", "p2", "300")):
         res = run(["calibrate", "--user", user, "--participant", who, "--yes", "--max-kpa", kpa])
         assert res.exit_code == 0, res.output
-        res = run(["train", "--user", user, "--preset", "finger+debug"])
+        res = run(["train", "--user", user, "--preset", "finger+tiny"])
         assert res.exit_code == 0, res.output
     return root, run
 
@@ -71,7 +71,7 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     root, run = world
     before = _state(root)
     (base,) = list((root / "runs" / "alice").glob("train-*"))
-    res = run(["finetune", "--user", "alice", "--preset", "finetune+debug", "--reattach", "3", "--limit-steps", "60"])
+    res = run(["finetune", "--user", "alice", "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60"])
     assert res.exit_code == 0, res.output
     assert "resumed at 600 env steps" in res.output and "zero offset re-measured" in res.output
     m = re.search(r"MSE before fine-tuning ([\d.]+) \+/- [\d.]+ deg\^2, after ([\d.]+) \+/-", res.stdout)
@@ -108,7 +108,7 @@ def test_finetune_refusals(world):
     res = run(["finetune", "--user", "dave"])
     assert res.exit_code == 1 and "train --user dave" in res.output
     (bob_run,) = list((root / "runs" / "bob").glob("train-*"))
-    res = run(["finetune", "--user", "alice", "--base", str(bob_run), "--preset", "finetune+debug"])
+    res = run(["finetune", "--user", "alice", "--base", str(bob_run), "--preset", "finetune+tiny"])
     assert res.exit_code == 1 and "pressure limit" in res.output      # bob's run has a 300 kPa action scale
     res = run(["finetune", "--user", "alice", "--steps", "5", "--minutes", "1"])
     assert res.exit_code == 2
