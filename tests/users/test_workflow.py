@@ -112,3 +112,5 @@ def test_finetune_refusals(world):
     assert res.exit_code == 1 and "pressure limit" in res.output      # bob's run has a 300 kPa action scale
     res = run(["finetune", "--user", "alice", "--steps", "5", "--minutes", "1"])
     assert res.exit_code == 2
+    res = run(["train", "--user", "alice"])                 # default preset: the manipulator, not alice's finger
+    assert res.exit_code == 1 and "--preset finger" in res.output
