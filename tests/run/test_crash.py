@@ -53,6 +53,8 @@ def test_sigkill_mid_run_then_resume_loses_no_completed_chunk(tmp_path):
     updates_at_kill = max(json.loads(p.read_text())["updates"] for p in (run / "checkpoints").glob("ckpt-*.json"))
     # a write the kill interrupted leaves a temp file; plant one (truncated) so the resume must meet it
     (run / "episodes" / ".20261213T000000-half-100.npz.x1y2.tmp").write_bytes(b"PK\x03\x04 truncated")
+    with open(run / "metrics.jsonl", "a") as f:                # and a metrics line cut off mid-append
+        f.write('{"step": 12, "upda')
 
     res = CliRunner().invoke(main, ["train", "--resume", "--run-dir", str(run), "--realtime", "--speed", "25",
                                     "--minutes", "0.04"])
@@ -69,6 +71,8 @@ def test_sigkill_mid_run_then_resume_loses_no_completed_chunk(tmp_path):
     after = {p.name: len(load_npz(p)["obs"]) for p in (run / "episodes").glob("*.npz")}
     assert all(after.get(name) == n for name, n in at_kill.items())
     assert not list(run.rglob("*.tmp"))
+    assert "cut the half-written last line of metrics.jsonl" in out
+    assert all(json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines())
     # training continued: more data, more updates than at the kill
     assert len(after) > len(at_kill)
     assert summary["updates"] > updates_at_kill and summary["env_steps"] > rec["replay_env_steps"]

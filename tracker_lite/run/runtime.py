@@ -53,6 +53,18 @@ def remove_temp_files(run_dir: Path) -> list[str]:
     return removed
 
 
+def repair_jsonl(path: Path) -> bool:
+    """Cut a half-written last line (a crash mid-append) off a .jsonl file; True if one was cut."""
+    if not path.is_file():
+        return False
+    data = path.read_bytes()
+    if not data or data.endswith(b"\n"):
+        return False
+    with open(path, "r+b") as f:
+        f.truncate(data.rfind(b"\n") + 1)
+    return True
+
+
 def replay_env_steps(replay: Replay) -> int:
     """Env steps held in the replay: rows minus the episodes' first rows (which follow no action)."""
     with replay._lock:
@@ -86,6 +98,7 @@ class Runtime:
         cfg, tc, log = self.cfg, self.cfg.train, self.log
         self.run_dir.mkdir(parents=True, exist_ok=True)
         removed = remove_temp_files(self.run_dir) if self.resume else []
+        cut = self.resume and repair_jsonl(self.run_dir / "metrics.jsonl")
         save_config(cfg, self.run_dir)
         self.trajs = training_trajectories(cfg, tc.seed)
         base = factory.make_env_for(cfg, port=self.port, seed=tc.seed)
@@ -102,7 +115,7 @@ class Runtime:
         self.ckpts = Checkpoints(self.run_dir, tc.keep_checkpoints)
         self.progress = Progress()
         if self.resume:
-            self._recover(removed)
+            self._recover(removed, cut)
         self.shared.env_steps, self.shared.episodes = self.progress.env_steps, self.progress.episodes
         self.shared.updates = self.agent.updates
         self.metrics = MetricsLog(self.run_dir / "metrics.jsonl")
@@ -114,12 +127,12 @@ class Runtime:
         self.learner = Learner(cfg, self.agent, self.template, self.replay, self.shared, self.handoff, self.ckpts,
                                self.progress, self.run_dir, self.metrics, log, self.eval_limit_steps)
 
-    def _recover(self, removed: list[str]) -> None:
+    def _recover(self, removed: list[str], metrics_cut: bool) -> None:
         """Restore the newest checkpoint; count the replay; say what was recovered."""
         log = self.log
         restored = self.ckpts.restore_latest(self.agent, log)
         in_replay = replay_env_steps(self.replay)
-        rec = {"temp_files_removed": removed, "damaged_skipped": list(self.replay.skipped),
+        rec = {"temp_files_removed": removed, "metrics_line_cut": metrics_cut, "damaged_skipped": list(self.replay.skipped),
                "chunks": len(self.replay.chunks), "replay_rows": self.replay.steps, "replay_env_steps": in_replay,
                "checkpoint_env_steps": None, "updates": 0}
         if restored is not None:
@@ -137,6 +150,8 @@ class Runtime:
             log(f"  removed half-written {name}")
         for s in rec["damaged_skipped"]:
             log(f"  skipped damaged {s}")
+        if metrics_cut:
+            log("  cut the half-written last line of metrics.jsonl")
         log(f"resumed at {self.progress.env_steps} env steps, {self.agent.updates} updates")
 
     # ------------------------------------------------------------------ running
@@ -189,10 +204,10 @@ class Runtime:
                 t.join()
         self.writer.close()
         self.shared.events.append("writer_closed")
+        self.ckpts.save(self.agent, self.learner.progress_now())     # also with 0 updates: resume keeps the counters
+        self.shared.events.append("checkpoint")
         if self.agent.updates > 0:
-            self.ckpts.save(self.agent, self.learner.progress_now())
             save_snapshot(self.agent, self.run_dir / SNAPSHOT, self.agent.updates, self.shared.env_steps)
-            self.shared.events.append("checkpoint")
         self.tracking.close()                  # SafetyWrapper.close vents again, then closes the device
 
     def _period(self) -> float:
