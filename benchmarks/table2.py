@@ -12,6 +12,8 @@ can be completed):
   3. `tracker-lite finetune --user table2-<p> --reattach R --steps N2`     -> OUT/runs/table2-<p>/finetune-r<R>/
      ("after re-attachment": the base policy in the new fitting, after the zero-offset re-measure;
       "after fine-tuning": the same evaluation after N2 more env steps)
+  4. in-process, for reference: the base policy in the new fitting with the calibration's zero
+     offset, i.e. what re-attachment costs when the zero offset is not re-measured.
 Each cell is the finger suite's MSE (deg^2) mean +/- std over its four trajectories (ddof 0).
 The paper's budgets are N1 <= 36,000 steps (60 min) and N2 <= 9,000 steps (15 min); smaller
 budgets and the small presets make a smoke run: `--preset finger+tiny --finetune-preset finetune+tiny`
@@ -100,17 +102,36 @@ def _cell(r: dict) -> str:
     return f"{r['mean']:.1f} +/- {r['std']:.1f}"
 
 
+def not_rezeroed(a, runs: Path, r: int) -> dict:
+    """The first policy in the re-attached fitting with the calibration's zero offset (no re-measure); cached."""
+    path = runs / f"not-rezeroed-r{r}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    from tracker_lite.config import load_config, with_overrides
+    from tracker_lite.run.evaluate import evaluate_suite
+    from tracker_lite.run.policy import PolicyController, policy_from_run
+    cfg = with_overrides(load_config(runs / "train" / "config.json"), {"env.reattach_seed": r})
+    agent, acfg = policy_from_run(runs / "train", cfg)
+    make = lambda c, run_dir=None, env=None: PolicyController(agent, acfg.env.p_limit_kpa)   # noqa: E731
+    res = evaluate_suite(cfg, make, "finger", seed=cfg.train.seed, limit_steps=a.limit_steps)
+    out = {"mean": res["mean"], "std": res["std"], "zero_offset_deg": cfg.env.zero_offset_deg}
+    path.write_text(json.dumps(out) + "\n")
+    return out
+
+
 def collect(a, participants, reattach) -> list[dict]:
     rows = []
     for p, r in zip(participants, reattach):
         runs = Path(a.out) / "runs" / f"table2-{p}"
         first = json.loads((runs / "train" / "summary.json").read_text())
+        stale = not_rezeroed(a, runs, r)
         ft = json.loads((runs / f"finetune-r{r}" / "finetune.json").read_text())
         prof = json.loads((Path(a.out) / "calibration" / f"table2-{p}.json").read_text())
         rows.append({"participant": p, "reattach_seed": r,
                      "first": {"mean": first["eval_mse_mean"], "std": first["eval_mse_std"],
                                "trajectories": first["eval"]["trajectories"]},
                      "first_env_steps": first["env_steps"], "reattached": ft["before"], "finetuned": ft["after"],
+                     "reattached_not_rezeroed": stale,
                      "finetune_env_steps": ft["finetune_env_steps"], "zero_offset_deg": ft["zero_offset_deg"],
                      "reachable_range_deg": prof["reachable_range_deg"],
                      "ok": ft["after"]["mean"] < ft["before"]["mean"]
@@ -122,11 +143,12 @@ def format_table(rows: list[dict], command: str, a) -> str:
     lines = ["Table II on the finger simulator: finger-suite MSE [deg^2], mean +/- std over its 4 trajectories "
              "(ddof 0)", "",
              "| participant | after first training | after re-attachment | after fine-tuning | fine-tuning below "
-             "re-attached and within 10 % of first |",
-             "|---|---|---|---|---|"]
+             "re-attached and within 10 % of first | (re-attached, zero offset not re-measured) |",
+             "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['participant']} (reattach seed {r['reattach_seed']}) | {_cell(r['first'])} | "
-                     f"{_cell(r['reattached'])} | {_cell(r['finetuned'])} | {'yes' if r['ok'] else 'NO'} |")
+                     f"{_cell(r['reattached'])} | {_cell(r['finetuned'])} | {'yes' if r['ok'] else 'NO'} | "
+                     f"{_cell(r['reattached_not_rezeroed'])} |")
     lines += ["", "per trajectory (first / re-attached / fine-tuned):"]
     for r in rows:
         names = [t["name"] for t in r["reattached"]["trajectories"]]
@@ -169,6 +191,8 @@ def main() -> None:
                TRACKER_LITE_RUNS=str(out / "runs"))
     chains = {p: stage_commands(p, a, r) for p, r in zip(a.participants, reattach)}
     walls = run_chains(chains, max(1, a.jobs), env)
+    os.environ.update(TRACKER_LITE_CALIBRATION_DIR=env["TRACKER_LITE_CALIBRATION_DIR"],
+                      TRACKER_LITE_RUNS=env["TRACKER_LITE_RUNS"], OPENBLAS_NUM_THREADS="1")
     rows = collect(a, a.participants, reattach)
     command = "OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py " + shlex.join(sys.argv[1:])
     text = format_table(rows, command, a)
