@@ -65,6 +65,13 @@ def repair_jsonl(path: Path) -> bool:
     return True
 
 
+def _innermost_with(env, attr: str):
+    """The wrapped env (following `.env`) that itself holds `attr`, else the innermost one."""
+    while attr not in vars(env) and "env" in vars(env):
+        env = vars(env)["env"]
+    return env
+
+
 def replay_env_steps(replay: Replay) -> int:
     """Env steps held in the replay: rows minus the episodes' first rows (which follow no action)."""
     with replay._lock:
@@ -105,8 +112,9 @@ class Runtime:
         if self.port is None:                  # the simulator, paced at its device clock, under the supervisor
             self.device = PacedEnv(base, self.speed)
             self.safety = SafetyWrapper(self.device, log=log)
-        else:                                  # the rig: make_env_for already wrapped it in the supervisor
-            self.device, self.safety = base.env, base
+        else:                                  # the rig: make_env_for already wraps it in the supervisor
+            self.safety = base if isinstance(base, SafetyWrapper) else SafetyWrapper(base, log=log)
+            self.device = _innermost_with(self.safety, "latencies_s")
         self.tracking = TrackingEnv(self.safety, cfg.task)
         n, m = int(self.safety.n_joints), int(self.safety.n_muscles)
         self.replay = Replay(self.run_dir / "episodes", tc.replay_capacity, tc.seed)
