@@ -43,8 +43,11 @@ def test_collector_and_learner_run_together_and_stop_cleanly(tmp_path):
     assert summary["env_steps"] == cfg.train.steps and summary["updates"] > 0
     # the snapshot version advanced and the collector swapped several in while it ran
     assert rt.handoff.published >= 3 and rt.shared.swaps >= 2, (rt.handoff.published, rt.shared.swaps)
-    versions = [r["policy/version"] for r in metrics(tmp_path) if "policy/version" in r]
+    recs = [r for r in metrics(tmp_path) if "policy/version" in r]
+    versions = [r["policy/version"] for r in recs]
     assert versions == sorted(versions) and versions[-1] > 0, versions
+    assert all(r["policy/age_s"] is not None and r["policy/age_s"] >= 0 for r in recs if r["policy/version"] >= 0)
+    assert rt.collector.policy is not rt.agent       # the collector acts with its own copy, never the learner's
     _, _, meta = load_snapshot(tmp_path / "snapshot.npz")
     assert meta["version"] == summary["updates"]
     # the replay grew by every step collected: nothing buffered was lost on the clean stop
