@@ -1,7 +1,7 @@
 """The paper's Table II on the finger simulator: first training, after re-attachment, after fine-tuning.
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py --out runs/table2 \\
-        --train-steps 36000 --finetune-steps 9000 --seed 0 --reattach 3 --jobs 3
+        --train-steps 36000 --finetune-steps 9000 --seed 0 --reattach 1 --jobs 3
 
 For each simulated participant (p1, p2, p3) it runs the product's own workflow, one CLI process
 per stage, each stage's output kept in OUT (a finished stage is reused, so an interrupted table
@@ -20,10 +20,12 @@ budgets and the small presets make a smoke run: `--preset finger+tiny --finetune
 (mechanics only, seconds) or `finger+debug` / `finetune+debug` (a small model that learns, minutes). The table, the seeds, the commands and the check "fine-tuning below the re-attached
 MSE and within 10 % of the first" go to stdout and OUT/table2.md (and OUT/table2.json).
 
-Re-attachment seed: one mount draw (muscle_sim.md section 6) for every participant. Seeds 0 and 2
-shrink the flexor's reach below the 40 deg targets (the muscles can no longer get there, whatever
-the controller); the default, 3, moves the glove's zero by about 5 deg and changes strap
-tightness, moment arms and friction while keeping the targets reachable.
+Re-attachment seed: one mount draw (muscle_sim.md section 6) for every participant. The default is
+the first seed whose re-fitting keeps the flexor's reach above the 40 deg targets for all three
+participants: seed 0 shrinks it to 33-38 deg (no controller can reach the targets then), seed 1
+keeps it (45-54 deg), moves the glove's zero by -2.3 deg and changes strap tightness, moment arms
+and friction enough to hurt a trained policy even after the zero offset is re-measured. Seed 3
+(zero +5.3 deg) is a milder re-fitting once re-zeroed.
 """
 from __future__ import annotations
 
@@ -171,7 +173,7 @@ def main() -> None:
     ap.add_argument("--participants", nargs="+", default=["p1", "p2", "p3"])
     ap.add_argument("--train-steps", type=int, default=36000, help="first training budget (paper: <= 36000)")
     ap.add_argument("--finetune-steps", type=int, default=9000, help="fine-tuning budget (paper: <= 9000)")
-    ap.add_argument("--reattach", type=int, nargs="+", default=[3], help="re-attachment seed (one, or one per participant)")
+    ap.add_argument("--reattach", type=int, nargs="+", default=[1], help="re-attachment seed (one, or one per participant)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--preset", default="finger", help="first-training preset (finger+tiny or finger+debug for a smoke run)")
     ap.add_argument("--finetune-preset", default="finetune", help="fine-tuning preset (finetune+tiny or finetune+debug for a smoke run)")
