@@ -8,7 +8,8 @@ per stage, each stage's output kept in OUT (a finished stage is reused, so an in
 can be completed):
   1. `tracker-lite calibrate --user table2-<p> --participant <p> --yes`   -> OUT/calibration/
   2. `tracker-lite train --user table2-<p> --preset finger --steps N1`     -> OUT/runs/table2-<p>/train/
-     ("after first training": its final evaluation on the user's finger suite)
+     ("after first training": its final checkpoint on the user's finger suite, scored in-process the
+      way finetune scores its two: a freshly restored agent, so the same checkpoint scores the same)
   3. `tracker-lite finetune --user table2-<p> --reattach R --steps N2`     -> OUT/runs/table2-<p>/finetune-r<R>/
      ("after re-attachment": the base policy in the new fitting, after the zero-offset re-measure;
       "after fine-tuning": the same evaluation after N2 more env steps)
@@ -110,13 +111,24 @@ def not_rezeroed(a, runs: Path, r: int) -> dict:
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config, with_overrides
-    from tracker_lite.run.evaluate import evaluate_suite
-    from tracker_lite.run.policy import PolicyController, policy_from_run
+    from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
     cfg = with_overrides(load_config(runs / "train" / "config.json"), {"env.reattach_seed": r})
-    agent, acfg = policy_from_run(runs / "train", cfg)
-    make = lambda c, run_dir=None, env=None: PolicyController(agent, acfg.env.p_limit_kpa)   # noqa: E731
-    res = evaluate_suite(cfg, make, "finger", seed=cfg.train.seed, limit_steps=a.limit_steps)
+    res = evaluate_checkpoint(cfg, latest_checkpoint(runs / "train"), limit_steps=a.limit_steps)
     out = {"mean": res["mean"], "std": res["std"], "zero_offset_deg": cfg.env.zero_offset_deg}
+    path.write_text(json.dumps(out) + "\n")
+    return out
+
+
+def first_training(a, runs: Path) -> dict:
+    """The first training's final checkpoint on its own fitting, scored as finetune scores its two; cached."""
+    path = runs / "first-eval.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    from tracker_lite.config import load_config
+    from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
+    res = evaluate_checkpoint(load_config(runs / "train" / "config.json"), latest_checkpoint(runs / "train"),
+                              limit_steps=a.limit_steps)
+    out = {"mean": res["mean"], "std": res["std"], "trajectories": res["trajectories"]}
     path.write_text(json.dumps(out) + "\n")
     return out
 
@@ -125,19 +137,17 @@ def collect(a, participants, reattach) -> list[dict]:
     rows = []
     for p, r in zip(participants, reattach):
         runs = Path(a.out) / "runs" / f"table2-{p}"
-        first = json.loads((runs / "train" / "summary.json").read_text())
+        summary = json.loads((runs / "train" / "summary.json").read_text())
+        first = first_training(a, runs)
         stale = not_rezeroed(a, runs, r)
         ft = json.loads((runs / f"finetune-r{r}" / "finetune.json").read_text())
         prof = json.loads((Path(a.out) / "calibration" / f"table2-{p}.json").read_text())
-        rows.append({"participant": p, "reattach_seed": r,
-                     "first": {"mean": first["eval_mse_mean"], "std": first["eval_mse_std"],
-                               "trajectories": first["eval"]["trajectories"]},
-                     "first_env_steps": first["env_steps"], "reattached": ft["before"], "finetuned": ft["after"],
+        rows.append({"participant": p, "reattach_seed": r, "first": first,
+                     "first_env_steps": summary["env_steps"], "reattached": ft["before"], "finetuned": ft["after"],
                      "reattached_not_rezeroed": stale,
                      "finetune_env_steps": ft["finetune_env_steps"], "zero_offset_deg": ft["zero_offset_deg"],
                      "reachable_range_deg": prof["reachable_range_deg"],
-                     "ok": ft["after"]["mean"] < ft["before"]["mean"]
-                     and ft["after"]["mean"] <= 1.1 * first["eval_mse_mean"]})
+                     "ok": ft["after"]["mean"] < ft["before"]["mean"] and ft["after"]["mean"] <= 1.1 * first["mean"]})
     return rows
 
 

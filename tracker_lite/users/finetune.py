@@ -7,9 +7,9 @@
 3. starts a new run runs/<user>/finetune-<time>/ holding a copy of the base run's latest valid
    checkpoint (world model, actor, critic, optimiser states) and links to all of its replay
    episodes (the user's earlier experience stays sampleable; the base run is never written);
-4. evaluates the base policy on the user's evaluation trajectories (finger suite clipped to the
-   user's range) in the new fitting, trains `steps` more env steps (resuming the checkpoint), and
-   evaluates again; writes finetune.json with both MSEs.
+4. evaluates the base checkpoint's policy on the user's evaluation trajectories (finger suite
+   clipped to the user's range) in the new fitting, trains `steps` more env steps (resuming the
+   checkpoint), and evaluates the final checkpoint the same way; writes finetune.json with both MSEs.
 """
 from __future__ import annotations
 
@@ -92,8 +92,13 @@ def finetune_config(base_cfg: Config, profile: Profile, preset: str, steps: int 
     return with_overrides(cfg, over), budget
 
 
-def _evaluate(cfg: Config, ckpt: Path, out: Path, limit_steps: int | None, port: str | None) -> dict:
-    """The checkpoint's policy on the user's suite (finger suite clipped to their range), on the sim or the rig."""
+def evaluate_checkpoint(cfg: Config, ckpt: Path, out: Path | None = None, limit_steps: int | None = None,
+                        port: str | None = None) -> dict:
+    """A checkpoint's policy on the user's suite (finger suite clipped to their range), on the sim or the rig.
+
+    The agent is restored fresh (its acting noise seeded from the checkpoint), so the same checkpoint
+    always scores the same on the simulator: before and after are measured the same way.
+    """
     from ..model.agent import Agent
     from ..run.evaluate import evaluate_suite
     from ..run.policy import PolicyController
@@ -154,16 +159,15 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     log(f"fine-tuning {base} -> {new}: {budget} env steps after {base_steps} ({seeded['episodes_linked']} replay files kept)")
 
     # 3. before, train, after
-    before = _evaluate(cfg, new / "checkpoints" / seeded["checkpoint"], new / "before", eval_limit_steps, port)
+    before = evaluate_checkpoint(cfg, new / "checkpoints" / seeded["checkpoint"], new / "before", eval_limit_steps, port)
     log(f"before fine-tuning: MSE {before['mean']:.2f} +/- {before['std']:.2f} deg^2")
     if port is None:
         summary = train(cfg, new, resume=True, minutes=minutes, log=log, eval_limit_steps=eval_limit_steps)
-        after = summary["eval"]                     # its final evaluation: the same suite, seed and env
-    else:                                           # the rig: collector and learner threads, evaluated on the rig
+    else:                                           # the rig: collector and learner threads
         from ..run.runtime import train_threaded
         summary = train_threaded(cfg, new, resume=True, port=port, minutes=minutes, log=log,
                                  eval_limit_steps=eval_limit_steps)
-        after = _evaluate(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port)
+    after = evaluate_checkpoint(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port)
     record = {"user": user, "base_run": str(base), "run_dir": str(new), "base_env_steps": base_steps,
               "finetune_env_steps": summary["env_steps"] - base_steps, "zero_offset_deg": profile.zero_offset_deg,
               "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,
