@@ -9,6 +9,7 @@ runs' suite MSE.
 
     python benchmarks/bench_realtime.py --minutes 10 --compare-sync
     python benchmarks/bench_realtime.py --minutes 1 --preset debug      # a quick look
+    python benchmarks/bench_realtime.py --minutes 2 --rt-priority 0     # without SCHED_FIFO, to compare
 """
 from __future__ import annotations
 
@@ -60,6 +61,10 @@ def main() -> None:
     ap.add_argument("--preset", default="default")
     ap.add_argument("--ratio-cap", type=float, default=1.0,
                     help="train.train_ratio of the threaded run; above what the learner reaches keeps it busy")
+    ap.add_argument("--rt-priority", type=int, default=None,
+                    help="train.rt_priority of the collector thread (0: normal scheduling) [default: the config's]")
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                    help="extra config override for the threaded run (repeatable)")
     ap.add_argument("--compare-sync", action="store_true")
     ap.add_argument("--out", type=Path, default=None, help="where the runs go [default: a temp dir]")
     a = ap.parse_args()
@@ -69,6 +74,10 @@ def main() -> None:
     print(f"machine: {os.cpu_count()} cores; before: {other_load()}", flush=True)
     args = ["train", "--preset", a.preset, "--realtime", "--minutes", str(a.minutes), "--run-dir", str(threaded),
             "--set", f"train.train_ratio={a.ratio_cap}"]
+    if a.rt_priority is not None:
+        args += ["--set", f"train.rt_priority={a.rt_priority}"]
+    for kv in a.sets:
+        args += ["--set", kv]
     print(f"running: tracker-lite {' '.join(args)}", flush=True)
     wall = run_cli(args, out / "threaded.log")
     print(f"after: {other_load()}", flush=True)

@@ -124,6 +124,9 @@ class Runtime:
         self.progress = Progress()
         if self.resume:
             self._recover(removed, cut)
+        elif self.replay.chunks:
+            log(f"note: {self.run_dir} already holds {len(self.replay.chunks)} replay chunks; this fresh run "
+                f"trains on them too (use --resume to continue that run, or a new --run-dir)")
         self.shared.env_steps, self.shared.episodes = self.progress.env_steps, self.progress.episodes
         self.shared.updates = self.agent.updates
         self.metrics = MetricsLog(self.run_dir / "metrics.jsonl")
