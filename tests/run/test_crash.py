@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -16,6 +17,10 @@ from tracker_lite.files import load_npz
 
 CHILD = "from tracker_lite.cli import main; main()"
 PRESET = "tiny" if "tiny" in PRESETS else "debug"      # the smallest preset: mechanics, not learning
+
+
+def rec_removed(out: str) -> int:
+    return int(re.search(r"(\d+) leftover temp file\(s\) removed", out).group(1))
 
 
 def wait_for(pred, timeout, proc):
@@ -60,13 +65,18 @@ def test_sigkill_mid_run_then_resume_loses_no_completed_chunk(tmp_path):
                                     "--minutes", "0.04"])
     assert res.exit_code == 0, res.output
     out = res.output
-    assert "recovered: checkpoint at" in out and "1 leftover temp file(s) removed" in out, out
+    assert "recovered: checkpoint at" in out, out
+    # the planted temp file, and any the kill really left mid-write (e.g. .snapshot.npz.*.tmp), are removed
+    assert "removed half-written episodes/.20261213T000000-half-100.npz.x1y2.tmp" in out, out
+    assert rec_removed(out) >= 1
     assert "0 damaged file(s) skipped" in out, out
     summary = json.loads((run / "summary.json").read_text())
     rec = summary["recovered"]
     assert rec["chunks"] == len(at_kill) and rec["damaged_skipped"] == []
     assert rec["replay_rows"] == sum(at_kill.values())
-    assert rec["checkpoint_env_steps"] == ckpt_steps and rec["replay_env_steps"] >= ckpt_steps
+    # the checkpoint may count steps still in the collector's unfinished chunk: at most one chunk is lost
+    chunk_len = json.loads((run / "config.json").read_text())["train"]["chunk_len"]
+    assert rec["checkpoint_env_steps"] == ckpt_steps and rec["replay_env_steps"] >= ckpt_steps - chunk_len
     # every chunk completed before the kill is still there, and loads
     after = {p.name: len(load_npz(p)["obs"]) for p in (run / "episodes").glob("*.npz")}
     assert all(after.get(name) == n for name, n in at_kill.items())

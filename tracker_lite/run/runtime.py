@@ -154,8 +154,10 @@ class Runtime:
         self.recovered = rec
         ck = ("no readable checkpoint (starting the learner fresh)" if restored is None else
               f"checkpoint at {rec['checkpoint_env_steps']} env steps, {rec['updates']} updates")
-        log(f"recovered: {ck}; replay {rec['chunks']} complete chunks, {in_replay} env steps "
-            f"({in_replay - (rec['checkpoint_env_steps'] or 0)} after that checkpoint); "
+        after = in_replay - (rec["checkpoint_env_steps"] or 0)
+        after = (f"{after} after that checkpoint" if after >= 0 else
+                 f"{-after} steps the checkpoint counted were still in the collector's unfinished chunk and are lost")
+        log(f"recovered: {ck}; replay {rec['chunks']} complete chunks, {in_replay} env steps ({after}); "
             f"{len(removed)} leftover temp file(s) removed; {len(rec['damaged_skipped'])} damaged file(s) skipped")
         for name in removed:
             log(f"  removed half-written {name}")
