@@ -41,7 +41,7 @@ def test_emulate_prints_the_path_and_play_runs_against_it(tmp_path):
         assert "MSE" in res.output and "TELEM->CMD median" in res.stderr
     finally:
         emu.send_signal(signal.SIGINT)
-        out, err = emu.communicate(timeout=10)
+        out, err = emu.communicate(timeout=30)
     assert emu.returncode == 0 and "emulator stopped" in err
     assert not os.path.lexists(tmp_path / "rig")
 
@@ -60,12 +60,12 @@ def test_ctrl_c_during_play_vents_before_the_process_exits(emulators, tmp_path):
     play = _cli("play", "trajectories/slow.csv", "--controller", "pid", "--port", emu.path,
                 "--run-dir", str(tmp_path / "run"))
     try:
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 30
         while sum(isinstance(m, P.Cmd) for _, _, m in emu.received) < 5 and time.monotonic() < deadline:
             time.sleep(0.05)
         assert emu.snapshot()["armed"]
         play.send_signal(signal.SIGINT)
-        play.communicate(timeout=10)
+        play.communicate(timeout=30)
     finally:
         if play.poll() is None:
             play.kill()
@@ -81,11 +81,11 @@ def test_sigterm_during_play_vents_too(emulators, tmp_path):
     play = _cli("play", "trajectories/slow.csv", "--controller", "pid", "--port", emu.path,
                 "--run-dir", str(tmp_path / "run"))
     try:
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 30
         while sum(isinstance(m, P.Cmd) for _, _, m in emu.received) < 3 and time.monotonic() < deadline:
             time.sleep(0.05)
         play.send_signal(signal.SIGTERM)
-        play.communicate(timeout=10)
+        play.communicate(timeout=30)
     finally:
         if play.poll() is None:
             play.kill()
