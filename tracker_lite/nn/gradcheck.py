@@ -39,18 +39,23 @@ def rel_error(a: np.ndarray, b: np.ndarray, floor: float = 1e-12) -> float:
 
 
 def check_grads(f: Callable[[], float], arrays: dict[str, np.ndarray], analytic: dict[str, np.ndarray],
-                tol: float = 1e-6, eps: float = 1e-6) -> dict[str, float]:
+                tol: float = 1e-6, eps: float = 1e-6, floor: float = 1e-4) -> dict[str, float]:
     """Compare each analytic gradient with central differences; raise AssertionError above `tol`.
 
     `arrays` maps names to the float64 arrays `f` reads (perturbed in place); `analytic` maps the
     same names to their analytic gradients. Returns {name: relative error}.
+    The error is relative to max(|analytic|, |numerical|, `floor`): central differences at
+    eps = 1e-6 carry a round-off of about 1e-16 |f| / eps ~ 1e-10 in absolute terms, so a
+    gradient whose whole norm is below ~1e-4 (a saturated softmax, say) is checked to an
+    absolute 1e-10 instead of a relative 1e-6 that round-off alone can exceed. A wrong
+    gradient of any size above 1e-9 still fails.
     """
     if arrays.keys() != analytic.keys():
         raise KeyError(f"check_grads: names differ {sorted(arrays)} vs {sorted(analytic)}")
     errs = {}
     for k, x in arrays.items():
         num = numerical_grad(f, x, eps)
-        errs[k] = rel_error(analytic[k], num)
+        errs[k] = rel_error(analytic[k], num, floor)
     bad = {k: e for k, e in errs.items() if not e < tol}
     if bad:
         raise AssertionError(f"gradient check failed (tol {tol:g}): " +
