@@ -7,10 +7,10 @@ For each simulated participant (p1, p2, p3) it runs the product's own workflow, 
 per stage, each stage's output kept in OUT (a finished stage is reused, so an interrupted table
 can be completed):
   1. `tracker-lite calibrate --user table2-<p> --participant <p> --yes`   -> OUT/calibration/
-  2. `tracker-lite train --user table2-<p> --preset finger --steps N1`     -> OUT/runs/table2-<p>/train/
+  2. `tracker-lite train --user table2-<p> --preset finger --steps N1`     -> OUT/runs/table2-<p>/train-N1/
      ("after first training": its final checkpoint on the user's finger suite, scored in-process the
       way finetune scores its two: a freshly restored agent, so the same checkpoint scores the same)
-  3. `tracker-lite finetune --user table2-<p> --reattach R --steps N2`     -> OUT/runs/table2-<p>/finetune-r<R>/
+  3. `tracker-lite finetune --user table2-<p> --reattach R --steps N2`     -> OUT/runs/table2-<p>/finetune-r<R>-N2/
      ("after re-attachment": the base policy in the new fitting, after the zero-offset re-measure;
       "after fine-tuning": the same evaluation after N2 more env steps)
   4. in-process, for reference: the base policy in the new fitting with the calibration's zero
@@ -18,7 +18,9 @@ can be completed):
 Each cell is the finger suite's MSE (deg^2) mean +/- std over its four trajectories (ddof 0).
 The paper's budgets are N1 <= 36,000 steps (60 min) and N2 <= 9,000 steps (15 min); smaller
 budgets and the small presets make a smoke run: `--preset finger+tiny --finetune-preset finetune+tiny`
-(mechanics only, seconds) or `finger+debug` / `finetune+debug` (a small model that learns, minutes). The table, the seeds, the commands and the check "fine-tuning below the re-attached
+(mechanics only, seconds) or `finger+debug` / `finetune+debug` (a small model that learns, minutes).
+Run folders are named by their budgets, so a run at other budgets never reuses them. The table, the
+seeds, the commands and the check "fine-tuning below the re-attached
 MSE and within 10 % of the first" go to stdout and OUT/table2.md (and OUT/table2.json).
 
 Re-attachment seed: one mount draw (muscle_sim.md section 6) for every participant. The default is
@@ -50,14 +52,15 @@ def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]
     if a.max_kpa is not None:
         cal += ["--max-kpa", str(a.max_kpa)]
     train = cli + ["train", "--user", user, "--preset", a.preset, "--steps", str(a.train_steps),
-                   "--seed", str(a.seed), "--run-dir", str(runs / "train")] + sets
+                   "--seed", str(a.seed), "--run-dir", str(runs / f"train-{a.train_steps}")] + sets
+    base, new = runs / f"train-{a.train_steps}", runs / f"finetune-r{reattach}-{a.finetune_steps}"
     ft = cli + ["finetune", "--user", user, "--preset", a.finetune_preset, "--steps", str(a.finetune_steps),
-                "--reattach", str(reattach), "--base", str(runs / "train"), "--run-dir", str(runs / f"finetune-r{reattach}")]
+                "--reattach", str(reattach), "--base", str(base), "--run-dir", str(new)]
     if a.limit_steps is not None:
         ft += ["--limit-steps", str(a.limit_steps)]
     return [("calibrate", Path(a.out) / "calibration" / f"{user}.json", cal),
-            ("train", runs / "train" / "summary.json", train),
-            ("finetune", runs / f"finetune-r{reattach}" / "finetune.json", ft)]
+            ("train", runs / f"train-{a.train_steps}" / "summary.json", train),
+            ("finetune", runs / f"finetune-r{reattach}-{a.finetune_steps}" / "finetune.json", ft)]
 
 
 def run_chains(chains: dict[str, list], parallel: int, env: dict) -> dict[str, float]:
@@ -107,13 +110,13 @@ def _cell(r: dict) -> str:
 
 def not_rezeroed(a, runs: Path, r: int) -> dict:
     """The first policy in the re-attached fitting with the calibration's zero offset (no re-measure); cached."""
-    path = runs / f"not-rezeroed-r{r}.json"
+    path = runs / f"not-rezeroed-r{r}-{a.train_steps}.json"
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config, with_overrides
     from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
-    cfg = with_overrides(load_config(runs / "train" / "config.json"), {"env.reattach_seed": r})
-    res = evaluate_checkpoint(cfg, latest_checkpoint(runs / "train"), limit_steps=a.limit_steps)
+    cfg = with_overrides(load_config(runs / f"train-{a.train_steps}" / "config.json"), {"env.reattach_seed": r})
+    res = evaluate_checkpoint(cfg, latest_checkpoint(runs / f"train-{a.train_steps}"), limit_steps=a.limit_steps)
     out = {"mean": res["mean"], "std": res["std"], "zero_offset_deg": cfg.env.zero_offset_deg}
     path.write_text(json.dumps(out) + "\n")
     return out
@@ -121,13 +124,13 @@ def not_rezeroed(a, runs: Path, r: int) -> dict:
 
 def first_training(a, runs: Path) -> dict:
     """The first training's final checkpoint on its own fitting, scored as finetune scores its two; cached."""
-    path = runs / "first-eval.json"
+    path = runs / f"first-eval-{a.train_steps}.json"
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config
     from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
-    res = evaluate_checkpoint(load_config(runs / "train" / "config.json"), latest_checkpoint(runs / "train"),
-                              limit_steps=a.limit_steps)
+    base = runs / f"train-{a.train_steps}"
+    res = evaluate_checkpoint(load_config(base / "config.json"), latest_checkpoint(base), limit_steps=a.limit_steps)
     out = {"mean": res["mean"], "std": res["std"], "trajectories": res["trajectories"]}
     path.write_text(json.dumps(out) + "\n")
     return out
@@ -137,10 +140,10 @@ def collect(a, participants, reattach) -> list[dict]:
     rows = []
     for p, r in zip(participants, reattach):
         runs = Path(a.out) / "runs" / f"table2-{p}"
-        summary = json.loads((runs / "train" / "summary.json").read_text())
+        summary = json.loads((runs / f"train-{a.train_steps}" / "summary.json").read_text())
         first = first_training(a, runs)
         stale = not_rezeroed(a, runs, r)
-        ft = json.loads((runs / f"finetune-r{r}" / "finetune.json").read_text())
+        ft = json.loads((runs / f"finetune-r{r}-{a.finetune_steps}" / "finetune.json").read_text())
         prof = json.loads((Path(a.out) / "calibration" / f"table2-{p}.json").read_text())
         rows.append({"participant": p, "reattach_seed": r, "first": first,
                      "first_env_steps": summary["env_steps"], "reattached": ft["before"], "finetuned": ft["after"],
@@ -164,8 +167,8 @@ def format_table(rows: list[dict], command: str, a) -> str:
     lines += ["", "per trajectory (first / re-attached / fine-tuned):"]
     for r in rows:
         names = [t["name"] for t in r["reattached"]["trajectories"]]
-        cells = [f"{n} {f_['mse']:.1f}/{a_['mse']:.1f}/{b_['mse']:.1f}" for n, f_, a_, b_ in
-                 zip(names, r["first"]["trajectories"], r["reattached"]["trajectories"], r["finetuned"]["trajectories"])]
+        trio = zip(names, r["first"]["trajectories"], r["reattached"]["trajectories"], r["finetuned"]["trajectories"])
+        cells = [f"{n} {f_['mse']:.1f}/{a_['mse']:.1f}/{b_['mse']:.1f}" for n, f_, a_, b_ in trio]
         lines.append(f"- {r['participant']}: {', '.join(cells)}; zero offset re-measured "
                      f"{r['zero_offset_deg']:+.2f} deg; calibrated reach {r['reachable_range_deg'][0]:.1f}.."
                      f"{r['reachable_range_deg'][1]:.1f} deg; env steps {r['first_env_steps']} + "
@@ -183,10 +186,12 @@ def main() -> None:
     ap.add_argument("--participants", nargs="+", default=["p1", "p2", "p3"])
     ap.add_argument("--train-steps", type=int, default=36000, help="first training budget (paper: <= 36000)")
     ap.add_argument("--finetune-steps", type=int, default=9000, help="fine-tuning budget (paper: <= 9000)")
-    ap.add_argument("--reattach", type=int, nargs="+", default=[1], help="re-attachment seed (one, or one per participant)")
+    ap.add_argument("--reattach", type=int, nargs="+", default=[1],
+                    help="re-attachment seed (one, or one per participant)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--preset", default="finger", help="first-training preset (finger+tiny or finger+debug for a smoke run)")
-    ap.add_argument("--finetune-preset", default="finetune", help="fine-tuning preset (finetune+tiny or finetune+debug for a smoke run)")
+    ap.add_argument("--preset", default="finger", help="first-training preset (finger+tiny or finger+debug: smoke)")
+    ap.add_argument("--finetune-preset", default="finetune",
+                    help="fine-tuning preset (finetune+tiny or finetune+debug: smoke)")
     ap.add_argument("--max-kpa", type=float, default=None, help="calibration pressure limit [the config's]")
     ap.add_argument("--limit-steps", type=int, default=None, help="cut the fine-tune evaluations to N rows (smoke)")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="config override for the first training")
