@@ -98,6 +98,8 @@ class TrainConfig:
     keep_checkpoints: int = 3
     replay_capacity: int = 1_000_000   # steps
     chunk_len: int = 100               # replay files hold at most this many steps
+    recent_fraction: float = 0.0       # share of each batch sampled from chunks collected in this run rather than
+                                       # those linked from a base run (fine-tuning: the new fitting); 0 = uniform
     snapshot_every_s: float = 5.0      # learner publishes a policy snapshot this often
     ratio_floor: float = 0.0           # threaded runtime: below this many updates per env step the collector
                                        # holds (vented) between episodes until the learner catches up; 0 = never
@@ -124,7 +126,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "env.preset": "finger", "env.participant": "p1",
         "task.angle_min_deg": 0.0, "task.angle_max_deg": 40.0, "train.steps": 36000,
     },
-    "finetune": {"train.steps": 9000, "train.prefill_steps": 0},
+    "finetune": {"train.steps": 9000, "train.prefill_steps": 0, "train.recent_fraction": 0.5},
     "tiny": {                          # mechanics only (tests of loops, files, threads): seconds, learns nothing
         "model.deter": 16, "model.stoch_groups": 4, "model.stoch_classes": 4,
         "model.hidden": 16, "model.layers": 1, "ac.hidden": 16, "ac.layers": 1,
@@ -237,6 +239,7 @@ def validate(cfg: Config) -> None:
         ("model.deter", cfg.model.deter >= 1, "must be >= 1"),
         ("model.kl_balance", 0 <= cfg.model.kl_balance <= 1, "must be in [0, 1]"),
         ("ac.horizon", cfg.ac.horizon >= 1, "must be >= 1"),
+        ("train.recent_fraction", 0 <= cfg.train.recent_fraction <= 1, "must be in [0, 1]"),
         ("ac.lam", 0 <= cfg.ac.lam <= 1, "must be in [0, 1]"),
         ("ac.discount", 0 < cfg.ac.discount <= 1, "must be in (0, 1]"),
         ("train.batch", cfg.train.batch >= 1, "must be >= 1"),

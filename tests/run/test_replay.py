@@ -6,7 +6,7 @@ import threading
 import numpy as np
 import pytest
 
-from tracker_lite.run.replay import KEYS, ChunkWriter, Replay
+from tracker_lite.run.replay import BASE_LIST, KEYS, ChunkWriter, Replay, mark_base_chunks
 
 
 def chunk(T, start=0, first=True, last=True, episode=0.0):
@@ -118,3 +118,58 @@ def test_concurrent_add_and_sample(tmp_path):
         t.join(30)
     assert not errors
     assert r.steps == 31 * 20
+
+
+def _seeded_from_base(tmp_path, n_old=30, n_new=3):
+    """A run dir whose replay has n_old chunks listed as base chunks (episodes 0..) and n_new of its own (100..)."""
+    base = Replay(tmp_path / "base", seed=0)
+    old = [base.add(chunk(20, episode=e)) for e in range(n_old)]
+    new_dir = tmp_path / "new"
+    new_dir.mkdir()
+    for p in old:
+        (new_dir / p.name).write_bytes(p.read_bytes())
+    mark_base_chunks(new_dir, [p.name for p in old])
+    own = Replay(new_dir, seed=0)
+    for e in range(n_new):
+        own.add(chunk(20, episode=100 + e))
+    return new_dir
+
+
+def _recent_share(r, rows=4000):
+    b = r.sample(rows, 10)
+    return float(np.mean(b["obs"][:, 0, 0] >= 100_000))
+
+
+@pytest.mark.parametrize("fraction", [0.25, 0.5, 0.9])
+def test_recent_fraction_holds_across_a_reload(tmp_path, fraction):
+    new_dir = _seeded_from_base(tmp_path)
+    r = Replay(new_dir, seed=3, recent_fraction=fraction)     # a resume: the new chunks come from disk too
+    assert r.recent_steps == 3 * 20 and r.steps == 33 * 20
+    share = _recent_share(r)
+    assert abs(share - fraction) < 4 * np.sqrt(fraction * (1 - fraction) / 4000)   # ~4 sigma
+    b = r.sample(64, 10)                                       # windows still well formed
+    assert (np.diff(b["obs"][..., 0], axis=1) == 1).all() and b["is_first"][:, 0].all()
+
+
+def test_recent_fraction_zero_is_the_uniform_draw(tmp_path):
+    new_dir = _seeded_from_base(tmp_path)
+    marked = Replay(new_dir, seed=5)
+    assert marked.recent_steps == 3 * 20
+    share = _recent_share(marked)
+    assert abs(share - 3 / 33) < 0.03                          # uniform over chunks: 3 of 33 are new
+    marked = Replay(new_dir, seed=7, recent_fraction=0.0)
+    (new_dir / BASE_LIST).unlink()
+    plain = Replay(new_dir, seed=7)
+    assert plain.recent_steps == plain.steps
+    a, b = marked.sample(32, 10), plain.sample(32, 10)
+    for k in KEYS:                                             # same seed, same draws as without any marking
+        np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_recent_fraction_falls_back_to_uniform_without_both_groups(tmp_path):
+    r = Replay(tmp_path, seed=0, recent_fraction=0.5)         # nothing marked: every chunk is recent
+    for e in range(4):
+        r.add(chunk(20, episode=e))
+    assert r.sample(8, 10)["obs"].shape == (8, 10, 4)
+    with pytest.raises(ValueError, match="recent_fraction"):
+        Replay(tmp_path, recent_fraction=1.5)

@@ -85,6 +85,9 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     assert len(list((new / "episodes").glob("*.npz"))) > len(list((base / "episodes").glob("*.npz")))
     cfg = json.loads((new / "config.json").read_text())
     assert cfg["env"]["reattach_seed"] == 3 and cfg["env"]["user"] == "alice" and cfg["train"]["steps"] == 1200
+    assert cfg["train"]["recent_fraction"] == 0.5                  # the finetune preset's knob reaches the run
+    listed = set(json.loads((new / "episodes" / "base-chunks.json").read_text())["chunks"])
+    assert listed == {p.name for p in (base / "episodes").glob("*.npz")}  # base chunks marked, the new ones not
     after = _state(root)
     changed = {k for k in after if before.get(k) != after[k]}
     gone = set(before) - set(after)

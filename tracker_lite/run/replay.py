@@ -12,9 +12,17 @@ the chunk being collected. Per step t (DreamerV2's convention, DESIGN.md section
     is_first[t], is_last[t]
 
 Thread-safe: the collector adds while the learner samples.
+
+Recent vs earlier chunks (fine-tuning): a run seeded with another run's episodes lists their file
+names in `episodes/base-chunks.json` (written by `mark_base_chunks`); every other chunk, whether
+added by this process or loaded at start-up after a resume, is "recent" (collected in this run).
+With `recent_fraction` f > 0 each batch row comes from the recent chunks with probability f and
+from the listed earlier ones otherwise (uniform over chunks within each group; uniform over all
+when either group has no eligible chunk). f = 0 (the default) samples exactly as before.
 """
 from __future__ import annotations
 
+import json
 import os
 import threading
 import time
@@ -24,8 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..files import DamagedFileError, atomic_save_npz, load_npz
+from ..files import DamagedFileError, atomic_save_npz, atomic_write_json, load_npz
 
+BASE_LIST = "base-chunks.json"     # in the episodes dir: file names of chunks linked from an earlier run
 KEYS = ("obs", "action", "reward", "target", "tau", "tau_prev", "is_first", "is_last")
 
 
@@ -45,6 +54,25 @@ def validate_chunk(data: dict[str, np.ndarray], where: str = "chunk") -> int:
     return length
 
 
+def mark_base_chunks(directory: Path, names: list[str]) -> Path:
+    """Record (atomically) that these chunk files in `directory` come from an earlier run."""
+    return atomic_write_json(Path(directory) / BASE_LIST, {"chunks": sorted(str(n) for n in names)})
+
+
+def load_base_chunks(directory: Path) -> set[str]:
+    """File names listed by `mark_base_chunks` (empty when the run was not seeded from another)."""
+    path = Path(directory) / BASE_LIST
+    if not path.is_file():
+        return set()
+    try:
+        names = json.loads(path.read_text(encoding="utf-8"))["chunks"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: damaged list of base chunks ({e}); delete it to treat every chunk as recent") from None
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ValueError(f"{path}: 'chunks' must be a list of file names; delete it to treat every chunk as recent")
+    return set(names)
+
+
 @dataclass
 class Replay:
     """Episode chunks on disk under `directory`, mirrored in memory up to `capacity` steps."""
@@ -52,6 +80,7 @@ class Replay:
     directory: Path
     capacity: int = 1_000_000
     seed: int = 0
+    recent_fraction: float = 0.0       # share of each batch drawn from recent chunks (module doc); 0 = uniform
     chunks: list[dict[str, np.ndarray]] = field(default_factory=list, init=False)
     skipped: list[str] = field(default_factory=list, init=False)
     total_added: int = field(default=0, init=False)
@@ -59,6 +88,10 @@ class Replay:
     def __post_init__(self) -> None:
         self.directory = Path(self.directory)
         self.directory.mkdir(parents=True, exist_ok=True)
+        if not 0.0 <= float(self.recent_fraction) <= 1.0:
+            raise ValueError(f"recent_fraction={self.recent_fraction}: must be in [0, 1] (train.recent_fraction)")
+        self._recent: list[bool] = []          # parallel to self.chunks: collected in this run?
+        self._base_names = load_base_chunks(self.directory)
         self._lock = threading.Lock()
         self._rng = np.random.default_rng(self.seed)
         self._steps = 0
@@ -73,7 +106,7 @@ class Replay:
             except (DamagedFileError, ValueError) as e:
                 self.skipped.append(f"{path.name}: {e}")
                 continue
-            self._append(data)
+            self._append(data, recent=path.name not in self._base_names)
 
     def add(self, data: dict[str, np.ndarray]) -> Path:
         """Write one chunk atomically, then make it sampleable. Returns the file written."""
@@ -82,15 +115,17 @@ class Replay:
         name = f"{time.strftime('%Y%m%dT%H%M%S')}-{time.time_ns() % 10**9:09d}-{uuid.uuid4().hex[:6]}-{length}.npz"
         path = atomic_save_npz(self.directory / name, data)
         with self._lock:
-            self._append(data)
+            self._append(data, recent=True)
             self.total_added += length
         return path
 
-    def _append(self, data: dict[str, np.ndarray]) -> None:
+    def _append(self, data: dict[str, np.ndarray], recent: bool) -> None:
         self.chunks.append(data)
+        self._recent.append(bool(recent))
         self._steps += len(data["obs"])
         while self._steps > self.capacity and len(self.chunks) > 1:
             old = self.chunks.pop(0)
+            self._recent.pop(0)
             self._steps -= len(old["obs"])
 
     # -- sampling ------------------------------------------------------------------
@@ -98,21 +133,30 @@ class Replay:
     def steps(self) -> int:
         return self._steps
 
+    @property
+    def recent_steps(self) -> int:
+        """Steps held in memory from chunks collected in this run (not listed as base chunks)."""
+        with self._lock:
+            return sum(len(c["obs"]) for c, r in zip(self.chunks, self._recent) if r)
+
     def num_windows(self, seq_len: int) -> int:
         with self._lock:
             return sum(max(0, len(c["obs"]) - seq_len + 1) for c in self.chunks)
 
     def sample(self, batch: int, seq_len: int, rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
-        """Uniform (B, T) windows, each inside one chunk, with is_first forced at the window start."""
+        """(B, T) windows, each inside one chunk, with is_first forced at the window start.
+
+        Chunks are picked uniformly, or with `recent_fraction` of the rows from recent chunks (module doc).
+        """
         rng = rng or self._rng
         with self._lock:
             eligible = [c for c in self.chunks if len(c["obs"]) >= seq_len]
             if not eligible:
                 raise ValueError(f"replay holds no chunk of at least {seq_len} steps yet ({self._steps} steps)")
-            picks = rng.integers(0, len(eligible), size=batch)
+            picked = self._pick(eligible, [r for c, r in zip(self.chunks, self._recent) if len(c["obs"]) >= seq_len],
+                                batch, rng)
             out = {k: [] for k in KEYS}
-            for i in picks:
-                c = eligible[i]
+            for c in picked:
                 start = int(rng.integers(0, len(c["obs"]) - seq_len + 1))
                 for k in KEYS:
                     out[k].append(c[k][start:start + seq_len])
@@ -120,6 +164,18 @@ class Replay:
         batch_data["is_first"] = batch_data["is_first"].copy()
         batch_data["is_first"][:, 0] = True
         return batch_data
+
+    def _pick(self, eligible: list, recent: list[bool], batch: int, rng: np.random.Generator) -> list:
+        """`batch` chunks: uniform, or each row recent with probability recent_fraction (lock held)."""
+        f = float(self.recent_fraction)
+        new = [c for c, r in zip(eligible, recent) if r]
+        old = [c for c, r in zip(eligible, recent) if not r]
+        if f <= 0.0 or not new or not old:
+            return [eligible[i] for i in rng.integers(0, len(eligible), size=batch)]   # the uniform draw, unchanged
+        from_new = rng.random(batch) < f                                              # (B,)
+        i_new = rng.integers(0, len(new), size=batch)
+        i_old = rng.integers(0, len(old), size=batch)
+        return [new[a] if take else old[b] for take, a, b in zip(from_new, i_new, i_old)]
 
     def episodes_on_disk(self) -> list[Path]:
         return sorted(self.directory.glob("*.npz"))

@@ -117,7 +117,7 @@ class Runtime:
             self.device = _innermost_with(self.safety, "latencies_s")
         self.tracking = TrackingEnv(self.safety, cfg.task)
         n, m = int(self.safety.n_joints), int(self.safety.n_muscles)
-        self.replay = Replay(self.run_dir / "episodes", tc.replay_capacity, tc.seed)
+        self.replay = Replay(self.run_dir / "episodes", tc.replay_capacity, tc.seed, tc.recent_fraction)
         self.agent = Agent(cfg, self.trajs, n, m, seed=tc.seed)
         self.template = Agent(cfg, None, n, m, seed=tc.seed)
         self.ckpts = Checkpoints(self.run_dir, tc.keep_checkpoints)

@@ -127,7 +127,7 @@ def train(cfg: Config, run_dir: Path, resume: bool = False, port: str | None = N
     env = factory.make_env_for(cfg, port=port, seed=seed)
     n, m = int(env.n_joints), int(env.n_muscles)
     tracking = TrackingEnv(env, cfg.task)
-    replay = Replay(run_dir / "episodes", tc.replay_capacity, seed)
+    replay = Replay(run_dir / "episodes", tc.replay_capacity, seed, tc.recent_fraction)
     for s in replay.skipped:
         log(f"replay: skipped damaged file {s}")
     agent = Agent(cfg, trajs, n, m, seed=seed)

@@ -20,8 +20,9 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from ..config import Config, ConfigError, load_config, make_config, with_overrides
+from ..config import PRESETS, Config, ConfigError, load_config, make_config, with_overrides
 from ..files import atomic_write_json
+from ..run.replay import mark_base_chunks
 from .calibrate import measure_zero_offset
 from .profile import (MAX_ZERO_OFFSET_DEG, Profile, ProfileError, inside, load_profile, now_iso, save_profile)
 from .ranges import apply_profile
@@ -70,8 +71,21 @@ def seed_run(base: Path, new: Path) -> dict:
     episodes = sorted((base / "episodes").glob("*.npz"))
     for ep in episodes:
         _link_or_copy(ep, new / "episodes" / ep.name)
+    mark_base_chunks(new / "episodes", [ep.name for ep in episodes])   # earlier fitting: see train.recent_fraction
     meta = json.loads(ckpt.with_suffix(".json").read_text(encoding="utf-8"))
     return {"checkpoint": ckpt.name, "env_steps": int(meta["env_steps"]), "episodes_linked": len(episodes)}
+
+
+FINETUNE_KNOBS = ("train.recent_fraction", "model.lr", "ac.actor_lr", "ac.critic_lr")
+
+
+def preset_knobs(preset: str) -> dict:
+    """The fine-tune knobs (FINETUNE_KNOBS) that the preset's parts set; everything else stays the base run's."""
+    make_config(preset)                                   # validates the preset names
+    merged: dict = {}
+    for name in (p for p in preset.split("+") if p):
+        merged.update({k: v for k, v in PRESETS[name].items() if k in FINETUNE_KNOBS})
+    return merged
 
 
 def finetune_config(base_cfg: Config, profile: Profile, preset: str, steps: int | None, base_steps: int,
@@ -87,6 +101,7 @@ def finetune_config(base_cfg: Config, profile: Profile, preset: str, steps: int 
                           "recalibrate with that --max-kpa or train afresh with `tracker-lite train --user`")
     over = {"env.zero_offset_deg": zero_offset, "train.steps": base_steps + budget,
             "env.reattach_seed": -1 if reattach is None else int(reattach)}
+    over.update(preset_knobs(preset))
     if participant is not None:
         over["env.participant"] = participant
     return with_overrides(cfg, over), budget
