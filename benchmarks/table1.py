@@ -78,7 +78,6 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("runs/table1"))
     a = ap.parse_args()
     command = "OPENBLAS_NUM_THREADS=1 python " + " ".join(sys.argv)
-    cfg = make_config(a.preset, parse_set(a.sets))
     methods = {"Tracker": []}
     if a.ablation:
         methods["DreamerV2 (target in obs)"] = ["model.condition_on_tau=false"]

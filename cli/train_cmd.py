@@ -1,7 +1,6 @@
 """Commands: train (Tracker on the simulator or the rig)."""
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 

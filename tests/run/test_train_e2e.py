@@ -9,7 +9,7 @@ from click.testing import CliRunner
 from tracker_lite.cli import main
 from tracker_lite.config import make_config
 from tracker_lite.model.agent import Agent
-from tracker_lite.run.policy import PolicyController, policy_from_run
+from tracker_lite.run.policy import policy_from_run
 from tracker_lite.run.train_loop import evaluate_policy
 
 

@@ -1,5 +1,4 @@
 """Trajectory CSV: round trip, velocities, resampling, and every rejection rule with row, column and reason."""
-import warnings
 
 import numpy as np
 import pytest

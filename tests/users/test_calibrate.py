@@ -27,7 +27,7 @@ def test_cli_calibration_finds_the_true_range(dirs, participant):
     assert prof.p_limit_kpa == [300.0, 300.0] and prof.device_ceiling_kpa == 500.0
     assert prof.rig["participant"] == participant and all(h > 0.5 for h in prof.hysteresis_deg)
     assert (dirs[0] / f"u{participant}-ramps.svg").read_text().startswith("<svg")
-    assert f"reachable range" in res.stdout and f"{lo:.2f}" in res.stdout
+    assert "reachable range" in res.stdout and f"{lo:.2f}" in res.stdout
 
 
 @pytest.mark.parametrize("seed", [1, 4])

@@ -24,7 +24,7 @@ import numpy as np
 from ..envs.safety import SafeStateError, sigterm_as_interrupt
 from ..envs.spaces import Box
 from . import protocol as P
-from .serial_link import Down, LinkError, Received, SerialLink
+from .serial_link import Down, LinkError, SerialLink
 
 TTL_MS = 250                 # PROTOCOL.md 4: about 2.5 periods
 STALE_PERIODS = 3            # no valid TELEM for 3 periods -> safe state

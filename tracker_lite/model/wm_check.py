@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Config
 from . import world_model as WM
 
 HORIZONS = (1, 10, 50)
