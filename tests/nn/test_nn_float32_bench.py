@@ -8,7 +8,7 @@ from tracker_lite.nn.layers import mlp_backward, mlp_forward, mlp_init
 from tracker_lite.nn.tree import flatten, tree_astype
 
 
-def _close(a32, a64, tol=2e-4):
+def assert_close(a32, a64, tol=2e-4):
     assert a32.dtype == np.float32
     assert np.linalg.norm(a32 - a64) <= tol * max(np.linalg.norm(a64), 1e-6)
 
@@ -20,29 +20,29 @@ def test_float32_paths_match_float64():
     x64 = rng.standard_normal((4, 5, 6))
     y32, c32 = mlp_forward(p32, x64.astype(np.float32))
     y64, c64 = mlp_forward(p64, x64)
-    _close(y32, y64)
+    assert_close(y32, y64)
     dy = rng.standard_normal(y64.shape)
     dx32, g32 = mlp_backward(p32, c32, dy.astype(np.float32))
     dx64, g64 = mlp_backward(p64, c64, dy)
-    _close(dx32, dx64)
+    assert_close(dx32, dx64)
     for k, v in flatten(g32).items():
-        _close(v, flatten(g64)[k])
+        assert_close(v, flatten(g64)[k])
     q32 = gru_init(rng, 6, 16)
     q64 = tree_astype(q32, np.float64)
     h0 = rng.standard_normal((4, 16))
     hs32, k32 = gru_sequence_forward(q32, x64.astype(np.float32), h0.astype(np.float32))
     hs64, k64 = gru_sequence_forward(q64, x64, h0)
-    _close(hs32, hs64)
+    assert_close(hs32, hs64)
     dhs = rng.standard_normal(hs64.shape)
     r32 = gru_sequence_backward(q32, k32, dhs.astype(np.float32))
     r64 = gru_sequence_backward(q64, k64, dhs)
-    _close(r32[0], r64[0])
-    _close(r32[1], r64[1])
+    assert_close(r32[0], r64[0])
+    assert_close(r32[1], r64[1])
     raw = rng.standard_normal((8, 4))
     u = rng.random((8, 2))
     a32, _ = D.actor_dist_forward(raw.astype(np.float32), u)
     a64, _ = D.actor_dist_forward(raw, u)
-    _close(a32, a64, 1e-6)
+    assert_close(a32, a64, 1e-6)
 
 
 def test_bench_kernels_rows():

@@ -64,7 +64,7 @@ def test_round_trip(dirs, good_profile):
     assert not list(dirs[0].glob(".*.tmp"))          # atomic write left no temp file
 
 
-def _refused(d, *words):
+def assert_refused(d, *words):
     with pytest.raises(ProfileError) as e:
         validate(d, "calibration/alice.json")
     for w in words:
@@ -75,7 +75,7 @@ def _refused(d, *words):
 def test_missing_field_refused(key, good_profile):
     d = good_profile()
     del d[key]
-    _refused(d, "missing field", repr(key))
+    assert_refused(d, "missing field", repr(key))
 
 
 NUMERIC = ["rest_angle_deg", "zero_offset_deg", "device_ceiling_kpa", ("reachable_range_deg", 0),
@@ -96,7 +96,7 @@ def _set(d, key, v):
 def test_non_finite_field_refused(key, bad, good_profile):
     d = good_profile()
     name = _set(d, key, bad)
-    _refused(d, repr(name), "not finite")
+    assert_refused(d, repr(name), "not finite")
 
 
 @pytest.mark.parametrize("key", NUMERIC)
@@ -104,7 +104,7 @@ def test_non_finite_field_refused(key, bad, good_profile):
 def test_non_numeric_field_refused(key, bad, good_profile):
     d = good_profile()
     name = _set(d, key, bad)
-    _refused(d, repr(name), "must be a number")
+    assert_refused(d, repr(name), "must be a number")
 
 
 @pytest.mark.parametrize("rng, word", [([-60.0, 40.0], "anatomical"), ([0.0, 130.0], "anatomical"),
@@ -113,7 +113,7 @@ def test_range_outside_norms_refused(rng, word, good_profile):
     d = good_profile()
     d["reachable_range_deg"] = rng
     d["rest_angle_deg"] = sum(rng) / 2
-    _refused(d, "'reachable_range_deg'", word)
+    assert_refused(d, "'reachable_range_deg'", word)
 
 
 @pytest.mark.parametrize("limits, ceiling", [([300.0, 600.0], 500.0), ([450.0, 300.0], 400.0), ([0.0, 300.0], 500.0),
@@ -121,7 +121,7 @@ def test_range_outside_norms_refused(rng, word, good_profile):
 def test_limit_above_ceiling_refused(limits, ceiling, good_profile):
     d = good_profile()
     d["p_limit_kpa"], d["device_ceiling_kpa"] = limits, ceiling
-    _refused(d, "'p_limit_kpa[", "ceiling")
+    assert_refused(d, "'p_limit_kpa[", "ceiling")
 
 
 def test_other_bad_fields_refused(good_profile):
@@ -143,13 +143,13 @@ def test_other_bad_fields_refused(good_profile):
 def test_bad_measurement_refused(good_profile):
     d = good_profile()
     d["measured"]["ramps"][0]["up"]["angle_deg"] = [1.0, math.nan, 2.0]
-    _refused(d, "measured.ramps[0].up.angle_deg[1]", "not finite")
+    assert_refused(d, "measured.ramps[0].up.angle_deg[1]", "not finite")
     d = good_profile()
     d["measured"]["ramps"][0]["down"]["angle_deg"] = [1.0]
-    _refused(d, "measured.ramps[0].down", "equal-length")
+    assert_refused(d, "measured.ramps[0].down", "equal-length")
     d = good_profile()
     d["rig"]["gain"] = math.inf
-    _refused(d, "'rig.gain'", "not finite")
+    assert_refused(d, "'rig.gain'", "not finite")
 
 
 def test_bad_files_refused_on_load(dirs, good_profile):

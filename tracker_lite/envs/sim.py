@@ -191,6 +191,9 @@ def _make_rhs(P: SimParams):
     lo, hi = EPS_MIN, EPS_MAX
 
     def rhs(th, om, zf, ze, Af, Fcf, Ae, Fce, tq):
+        # The two muscle blocks below are written out rather than shared through a helper on
+        # purpose: this runs 400 times per control step, and a Python call per muscle costs
+        # about a third of the 2 ms step budget.
         d = th - thn
         # flexor: strain, static force, Dahl element, tension
         eps = e0f + cf * d
