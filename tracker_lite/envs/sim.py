@@ -192,8 +192,8 @@ def _make_rhs(P: SimParams):
 
     def rhs(th, om, zf, ze, Af, Fcf, Ae, Fce, tq):
         # The two muscle blocks below are written out rather than shared through a helper on
-        # purpose: this runs 400 times per control step, and a Python call per muscle costs
-        # about a third of the 2 ms step budget.
+        # purpose: this runs 400 times per control step (RK4, 100 substeps), and two extra
+        # Python calls per evaluation would add to the 2 ms step budget for no change in maths.
         d = th - thn
         # flexor: strain, static force, Dahl element, tension
         eps = e0f + cf * d
