@@ -42,6 +42,15 @@ import time
 from pathlib import Path
 
 
+def finetune_dir(a, runs: Path, reattach: int) -> Path:
+    """The fine-tune run's folder, named by its seed, budget and evaluation passes (x1 is left unnamed)."""
+    return runs / (f"finetune-r{reattach}-{a.finetune_steps}" + (f"-x{a.eval_repeats}" if a.eval_repeats != 1 else ""))
+
+
+def _x(a) -> str:
+    return f"-x{a.eval_repeats}" if a.eval_repeats != 1 else ""
+
+
 def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]]:
     """(stage, marker file that says it is done, command) for one participant."""
     user = f"table2-{p}"
@@ -53,14 +62,15 @@ def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]
         cal += ["--max-kpa", str(a.max_kpa)]
     train = cli + ["train", "--user", user, "--preset", a.preset, "--steps", str(a.train_steps),
                    "--seed", str(a.seed), "--run-dir", str(runs / f"train-{a.train_steps}")] + sets
-    base, new = runs / f"train-{a.train_steps}", runs / f"finetune-r{reattach}-{a.finetune_steps}"
+    base, new = runs / f"train-{a.train_steps}", finetune_dir(a, runs, reattach)
     ft = cli + ["finetune", "--user", user, "--preset", a.finetune_preset, "--steps", str(a.finetune_steps),
-                "--reattach", str(reattach), "--base", str(base), "--run-dir", str(new)]
+                "--reattach", str(reattach), "--base", str(base), "--run-dir", str(new),
+                "--eval-repeats", str(a.eval_repeats)]
     if a.limit_steps is not None:
         ft += ["--limit-steps", str(a.limit_steps)]
     return [("calibrate", Path(a.out) / "calibration" / f"{user}.json", cal),
             ("train", runs / f"train-{a.train_steps}" / "summary.json", train),
-            ("finetune", runs / f"finetune-r{reattach}-{a.finetune_steps}" / "finetune.json", ft)]
+            ("finetune", new / "finetune.json", ft)]
 
 
 def run_chains(chains: dict[str, list], parallel: int, env: dict) -> dict[str, float]:
@@ -110,13 +120,14 @@ def _cell(r: dict) -> str:
 
 def not_rezeroed(a, runs: Path, r: int) -> dict:
     """The first policy in the re-attached fitting with the calibration's zero offset (no re-measure); cached."""
-    path = runs / f"not-rezeroed-r{r}-{a.train_steps}.json"
+    path = runs / f"not-rezeroed-r{r}-{a.train_steps}{_x(a)}.json"
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config, with_overrides
     from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
     cfg = with_overrides(load_config(runs / f"train-{a.train_steps}" / "config.json"), {"env.reattach_seed": r})
-    res = evaluate_checkpoint(cfg, latest_checkpoint(runs / f"train-{a.train_steps}"), limit_steps=a.limit_steps)
+    res = evaluate_checkpoint(cfg, latest_checkpoint(runs / f"train-{a.train_steps}"), limit_steps=a.limit_steps,
+                              repeats=a.eval_repeats)
     out = {"mean": res["mean"], "std": res["std"], "zero_offset_deg": cfg.env.zero_offset_deg}
     path.write_text(json.dumps(out) + "\n")
     return out
@@ -124,14 +135,39 @@ def not_rezeroed(a, runs: Path, r: int) -> dict:
 
 def first_training(a, runs: Path) -> dict:
     """The first training's final checkpoint on its own fitting, scored as finetune scores its two; cached."""
-    path = runs / f"first-eval-{a.train_steps}.json"
+    path = runs / f"first-eval-{a.train_steps}{_x(a)}.json"
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config
     from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
     base = runs / f"train-{a.train_steps}"
-    res = evaluate_checkpoint(load_config(base / "config.json"), latest_checkpoint(base), limit_steps=a.limit_steps)
-    out = {"mean": res["mean"], "std": res["std"], "trajectories": res["trajectories"]}
+    res = evaluate_checkpoint(load_config(base / "config.json"), latest_checkpoint(base), limit_steps=a.limit_steps,
+                              repeats=a.eval_repeats)
+    out = {k: res[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in res}
+    path.write_text(json.dumps(out) + "\n")
+    return out
+
+
+def pid_reference(a, runs: Path, r: int) -> dict:
+    """The shipped PID on the user's suite in the first fitting and in the re-fitting (re-zeroed); cached.
+
+    A fixed controller's score says what the re-fitting itself does to the task: a re-fitting that costs
+    the PID a lot (a muscle that now saturates below the targets) leaves fine-tuning a harder task than
+    the first training had, whatever the learner does.
+    """
+    path = runs / f"pid-r{r}-{a.train_steps}-{a.finetune_steps}{_x(a)}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    import numpy as np
+    from tracker_lite.config import load_config
+    from tracker_lite.run.evaluate import evaluate_suite
+    from tracker_lite.users.finetune import REPEAT_SEED_STRIDE
+    out = {}
+    for key, run in (("first", runs / f"train-{a.train_steps}"), ("refit", finetune_dir(a, runs, r))):
+        cfg = load_config(run / "config.json")
+        means = [evaluate_suite(cfg, "pid", "finger", seed=cfg.train.seed + REPEAT_SEED_STRIDE * k,
+                                limit_steps=a.limit_steps)["mean"] for k in range(a.eval_repeats)]
+        out[key] = float(np.mean(means))
     path.write_text(json.dumps(out) + "\n")
     return out
 
@@ -143,11 +179,11 @@ def collect(a, participants, reattach) -> list[dict]:
         summary = json.loads((runs / f"train-{a.train_steps}" / "summary.json").read_text())
         first = first_training(a, runs)
         stale = not_rezeroed(a, runs, r)
-        ft = json.loads((runs / f"finetune-r{r}-{a.finetune_steps}" / "finetune.json").read_text())
+        ft = json.loads((finetune_dir(a, runs, r) / "finetune.json").read_text())
         prof = json.loads((Path(a.out) / "calibration" / f"table2-{p}.json").read_text())
         rows.append({"participant": p, "reattach_seed": r, "first": first,
                      "first_env_steps": summary["env_steps"], "reattached": ft["before"], "finetuned": ft["after"],
-                     "reattached_not_rezeroed": stale,
+                     "reattached_not_rezeroed": stale, "pid": pid_reference(a, runs, r),
                      "finetune_env_steps": ft["finetune_env_steps"], "zero_offset_deg": ft["zero_offset_deg"],
                      "reachable_range_deg": prof["reachable_range_deg"],
                      "ok": ft["after"]["mean"] < ft["before"]["mean"] and ft["after"]["mean"] <= 1.1 * first["mean"]})
@@ -158,12 +194,13 @@ def format_table(rows: list[dict], command: str, a) -> str:
     lines = ["Table II on the finger simulator: finger-suite MSE [deg^2], mean +/- std over its 4 trajectories "
              "(ddof 0)", "",
              "| participant | after first training | after re-attachment | after fine-tuning | fine-tuning below "
-             "re-attached and within 10 % of first | (re-attached, zero offset not re-measured) |",
-             "|---|---|---|---|---|---|"]
+             "re-attached and within 10 % of first | (re-attached, zero offset not re-measured) | "
+             "(shipped PID: first fitting / re-fitting) |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['participant']} (reattach seed {r['reattach_seed']}) | {_cell(r['first'])} | "
                      f"{_cell(r['reattached'])} | {_cell(r['finetuned'])} | {'yes' if r['ok'] else 'NO'} | "
-                     f"{_cell(r['reattached_not_rezeroed'])} |")
+                     f"{_cell(r['reattached_not_rezeroed'])} | {r['pid']['first']:.1f} / {r['pid']['refit']:.1f} |")
     lines += ["", "per trajectory (first / re-attached / fine-tuned):"]
     for r in rows:
         names = [t["name"] for t in r["reattached"]["trajectories"]]
@@ -174,7 +211,8 @@ def format_table(rows: list[dict], command: str, a) -> str:
                      f"{r['reachable_range_deg'][1]:.1f} deg; env steps {r['first_env_steps']} + "
                      f"{r['finetune_env_steps']}")
     lines += ["", f"presets: first training {a.preset}, fine-tuning {a.finetune_preset}; seed {a.seed}; "
-              f"train steps {a.train_steps}, fine-tune steps {a.finetune_steps}"
+              f"train steps {a.train_steps}, fine-tune steps {a.finetune_steps}; each cell the mean of "
+              f"{a.eval_repeats} pass(es) over the suite"
               + (f"; evaluation cut to {a.limit_steps} rows" if a.limit_steps else ""), "",
               f"command: {command}"]
     return "\n".join(lines)
@@ -196,6 +234,8 @@ def main() -> None:
     ap.add_argument("--limit-steps", type=int, default=None, help="cut the fine-tune evaluations to N rows (smoke)")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="config override for the first training")
     ap.add_argument("--jobs", type=int, default=1, help="participants trained at the same time")
+    ap.add_argument("--eval-repeats", type=int, default=3,
+                    help="passes over the suite per cell; each trajectory's MSE is their mean (evaluation noise)")
     a = ap.parse_args()
     if len(a.reattach) not in (1, len(a.participants)):
         ap.error("--reattach takes one seed or one per participant")

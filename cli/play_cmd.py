@@ -11,7 +11,7 @@ import click
 from tracker_lite.config import ConfigError, make_config, parse_set, save_config
 
 from .app import config_options, main, port_option, runs_root, sim_options
-from .users_cmd import user_option, user_play_setup
+from .users_cmd import user_eval_config, user_option, user_play_setup, user_policy_run
 
 
 def _status(msg: str) -> None:
@@ -130,7 +130,8 @@ def suite_config_options(fn):
 @click.option("--only", multiple=True, metavar="NAME", help="Evaluate only these trajectories (repeatable).")
 @click.option("--limit-steps", default=None, type=click.IntRange(min=2), help="Cut every trajectory to N rows.")
 @click.option("--json", "as_json", is_flag=True, help="Print the results as JSON instead of a table.")
-def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed, only, limit_steps, as_json):
+@user_option(help="Calibrated user: their limits, zero offset and range (the suite clipped to it), their latest policy.")
+def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed, only, limit_steps, as_json, user):
     """Evaluate a controller on a suite: per-trajectory MSE (deg^2) and mean +/- std.
 
     With --world-model RUN, check RUN's world model instead (the paper's section VI-C): roll
@@ -143,6 +144,7 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
       tracker-lite eval --suite manip                       # the latest trained policy
       tracker-lite eval --suite manip --controller pid
       tracker-lite eval --suite finger --controller pid --set env.participant=p2 --json
+      tracker-lite eval --suite finger --user alice         # alice's latest policy, her range and limits
       tracker-lite eval --world-model runs/train-20261213-080000
     """
     if world_model:
@@ -158,6 +160,11 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
         raise click.UsageError("give --suite manip|finger (or --world-model RUN)")
     from tracker_lite.run.evaluate import evaluate_suite, format_table
     from tracker_lite.task.trajectory import TrajectoryError
+    if user is not None:
+        cfg = user_eval_config(cfg, user)
+        if controller == "policy" and from_run is None and run_dir is None:
+            from_run = str(user_policy_run(user))
+            _status(f"user {user}: policy from {from_run}")
     try:
         res = evaluate_suite(cfg, controller, suite, seed=seed, run_dir=run_dir, port=port, only=only,
                              limit_steps=limit_steps, controller_run_dir=from_run or run_dir)

@@ -71,13 +71,19 @@ def user_policy_run(user: str) -> Path:
     return found
 
 
-def user_play_setup(cfg, user: str, controller: str, from_run, run_dir):
-    """play --user: (cfg, from_run, run_dir) using the user's profile, latest policy and runs/NAME/."""
+def user_eval_config(cfg, user: str):
+    """`cfg` with the user's profile applied; an explicit --participant / --reattach wins over the profile's."""
     cfg = config_for_user(cfg, user)
     over = click.get_current_context().meta.get("sim_overrides") or {}
-    if over:                                       # an explicit --participant / --reattach wins over the profile's
+    if over:
         from tracker_lite.config import with_overrides
         cfg = with_overrides(cfg, over)
+    return cfg
+
+
+def user_play_setup(cfg, user: str, controller: str, from_run, run_dir):
+    """play --user: (cfg, from_run, run_dir) using the user's profile, latest policy and runs/NAME/."""
+    cfg = user_eval_config(cfg, user)
     if controller == "policy" and from_run is None:
         from_run = str(user_policy_run(user))
         _status(f"user {user}: policy from {from_run}")
@@ -222,7 +228,10 @@ def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg,
 @click.option("--run-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="New run directory [default: runs/NAME/finetune-<time>].")
 @click.option("--limit-steps", type=click.IntRange(min=2), default=None, help="Cut evaluation trajectories to N rows.")
-def finetune(user, port, minutes, steps, base, preset, participant, reattach, run_dir, limit_steps):
+@click.option("--eval-repeats", type=click.IntRange(min=1), default=None,
+              help="Passes over the evaluation suite before and after; each trajectory's MSE is their mean "
+                   "[default: 3 on the simulator, 1 on the rig].")
+def finetune(user, port, minutes, steps, base, preset, participant, reattach, run_dir, limit_steps, eval_repeats):
     """Fine-tune a user's policy after the glove was taken off and put on again.
 
     Re-measures the sensor zero offset (a short vented rest), resumes the user's latest policy,
@@ -242,7 +251,7 @@ def finetune(user, port, minutes, steps, base, preset, participant, reattach, ru
     try:
         rec = run_finetune(user, preset=preset, steps=steps, minutes=minutes, base=base, port=port,
                            participant=participant, reattach=reattach, run_dir=run_dir,
-                           eval_limit_steps=limit_steps, log=_status)
+                           eval_limit_steps=limit_steps, eval_repeats=eval_repeats, log=_status)
     except (ConfigError, ProfileError, UserNameError, FileNotFoundError, FileExistsError, ValueError,
             RuntimeError) as e:
         raise click.ClickException(str(e)) from None

@@ -19,6 +19,10 @@ def test_table2_smoke(tmp_path):
     rec = json.loads((out / "table2.json").read_text())
     (row,) = rec["rows"]
     assert row["first_env_steps"] == 300 and row["finetune_env_steps"] == 100
+    assert set(row["pid"]) == {"first", "refit"} and all(v > 0 for v in row["pid"].values())
+    assert "shipped PID: first fitting / re-fitting" in res.stdout and "mean of 3 pass(es)" in res.stdout
+    assert len(row["first"]["repeat_means"]) == 3 and len(row["finetuned"]["repeat_means"]) == 3
+    assert (out / "runs" / "table2-p2" / "finetune-r3-100-x3" / "finetune.json").is_file()
     assert (out / "calibration" / "table2-p2.json").is_file() and (out / "table2.md").read_text().startswith("Table II")
     # a second call reuses every finished stage and prints the same table
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path,

@@ -100,6 +100,42 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     assert before[str(ckpt.relative_to(root))] == after[str(ckpt.relative_to(root))]
     res = run(["play", SLOW, "--preset", "finger", "--user", "alice", "--reattach", "3"])
     assert res.exit_code == 0 and f"runs/alice/{new.name}" in res.output, res.output
+    # on the simulator each figure is the mean of 3 passes over the suite, and the passes are kept
+    assert rec["eval_repeats"] == 3
+    for key in ("before", "after"):
+        assert len(rec[key]["repeat_means"]) == 3
+        for t in rec[key]["trajectories"]:
+            assert len(t["mse_repeats"]) == 3 and abs(t["mse"] - np.mean(t["mse_repeats"])) < 1e-9
+        assert abs(rec[key]["mean"] - np.mean([t["mse"] for t in rec[key]["trajectories"]])) < 1e-9
+
+
+def test_repeated_evaluation_is_deterministic_and_its_first_pass_is_the_single_one(world, monkeypatch):
+    from tracker_lite.config import load_config
+    from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
+    root, _ = world
+    monkeypatch.setenv("TRACKER_LITE_CALIBRATION_DIR", str(root / "calibration"))
+    (base,) = list((root / "runs" / "bob").glob("train-*"))
+    cfg, ckpt = load_config(base / "config.json"), latest_checkpoint(base)
+    one = evaluate_checkpoint(cfg, ckpt, limit_steps=40)
+    two = evaluate_checkpoint(cfg, ckpt, limit_steps=40, repeats=2)
+    assert two["repeat_means"][0] == one["mean"] and "repeat_means" not in one
+    assert two["repeat_means"][1] != one["mean"]                       # the second pass draws other noise
+    assert evaluate_checkpoint(cfg, ckpt, limit_steps=40, repeats=2)["mean"] == two["mean"]
+    with pytest.raises(ValueError, match="repeats"):
+        evaluate_checkpoint(cfg, ckpt, repeats=0)
+
+
+def test_eval_user_uses_their_policy_range_and_limit(world):
+    root, run = world
+    res = run(["eval", "--suite", "finger", "--user", "bob", "--limit-steps", "30", "--json"])
+    assert res.exit_code == 0, res.output
+    assert "user bob: limit 300 kPa" in res.output and "policy from" in res.output and "runs/bob/" in res.output
+    rec = json.loads(res.stdout[res.stdout.index("{"):])
+    assert rec["participant"] == "p2" and len(rec["trajectories"]) == 4
+    res = run(["eval", "--suite", "finger", "--user", "bob", "--controller", "pid", "--limit-steps", "30"])
+    assert res.exit_code == 0 and "policy from" not in res.output, res.output
+    res = run(["eval", "--suite", "finger", "--user", "../etc"])
+    assert res.exit_code == 2 and "user" in res.output.lower()
 
 
 def test_finetune_refusals(world):

@@ -107,28 +107,50 @@ def finetune_config(base_cfg: Config, profile: Profile, preset: str, steps: int 
     return with_overrides(cfg, over), budget
 
 
+REPEAT_SEED_STRIDE = 100          # repeat k runs trajectory i with simulator seed base + 100 k + i
+
+
 def evaluate_checkpoint(cfg: Config, ckpt: Path, out: Path | None = None, limit_steps: int | None = None,
-                        port: str | None = None) -> dict:
+                        port: str | None = None, repeats: int = 1) -> dict:
     """A checkpoint's policy on the user's suite (finger suite clipped to their range), on the sim or the rig.
 
     The agent is restored fresh (its acting noise seeded from the checkpoint), so the same checkpoint
-    always scores the same on the simulator: before and after are measured the same way.
+    always scores the same on the simulator: before and after are measured the same way. With
+    `repeats` > 1 the suite is run that many times (other sensor-noise and acting-noise draws) and each
+    trajectory's MSE is the mean over the repeats; `repeat_means` keeps each pass's suite mean, so the
+    evaluation noise is visible beside the figure.
     """
+    import numpy as np
     from ..model.agent import Agent
     from ..run.evaluate import evaluate_suite
     from ..run.policy import PolicyController
     from ..run.train_loop import training_trajectories
+    if repeats < 1:
+        raise ValueError(f"repeats {repeats}: must be >= 1")
     agent = Agent(cfg, training_trajectories(cfg, cfg.train.seed), 1, 2, seed=cfg.train.seed)
     agent.restore(ckpt)
     suite = "finger" if cfg.env.preset == "finger" else "manip"
     make = lambda c, run_dir=None, env=None: PolicyController(agent, cfg.env.p_limit_kpa)   # noqa: E731
-    return evaluate_suite(cfg, make, suite, seed=cfg.train.seed, run_dir=out, port=port, limit_steps=limit_steps)
+    passes = [evaluate_suite(cfg, make, suite, seed=cfg.train.seed + REPEAT_SEED_STRIDE * k,
+                             run_dir=out if k == 0 else None, port=port, limit_steps=limit_steps)
+              for k in range(repeats)]
+    if repeats == 1:
+        return passes[0]
+    rows = []
+    for i, row in enumerate(passes[0]["trajectories"]):
+        per = np.array([p["trajectories"][i]["mse"] for p in passes])          # (repeats,)
+        rows.append(dict(row, mse=float(per.mean()), rmse=float(np.sqrt(per.mean())),
+                         max_error=max(p["trajectories"][i]["max_error"] for p in passes),
+                         mse_repeats=[float(x) for x in per]))
+    mses = np.array([r["mse"] for r in rows])                                    # (n_trajectories,)
+    return dict(passes[0], trajectories=rows, mean=float(mses.mean()), std=float(mses.std()), repeats=repeats,
+                repeat_means=[float(p["mean"]) for p in passes])
 
 
 def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, minutes: float | None = None,
              base: Path | None = None, port: str | None = None, participant: str | None = None,
              reattach: int | None = None, run_dir: Path | None = None, eval_limit_steps: int | None = None,
-             log: Callable[[str], None] = print) -> dict:
+             eval_repeats: int | None = None, log: Callable[[str], None] = print) -> dict:
     """Re-zero, resume the user's policy in a new run, train, and return before/after MSEs (see module doc)."""
     from ..envs.factory import make_env_for
     from ..run.train_loop import train
@@ -174,7 +196,9 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     log(f"fine-tuning {base} -> {new}: {budget} env steps after {base_steps} ({seeded['episodes_linked']} replay files kept)")
 
     # 3. before, train, after
-    before = evaluate_checkpoint(cfg, new / "checkpoints" / seeded["checkpoint"], new / "before", eval_limit_steps, port)
+    repeats = (1 if port is not None else 3) if eval_repeats is None else int(eval_repeats)
+    before = evaluate_checkpoint(cfg, new / "checkpoints" / seeded["checkpoint"], new / "before", eval_limit_steps, port,
+                                 repeats)
     log(f"before fine-tuning: MSE {before['mean']:.2f} +/- {before['std']:.2f} deg^2")
     if port is None:
         summary = train(cfg, new, resume=True, minutes=minutes, log=log, eval_limit_steps=eval_limit_steps)
@@ -182,11 +206,12 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
         from ..run.runtime import train_threaded
         summary = train_threaded(cfg, new, resume=True, port=port, minutes=minutes, log=log,
                                  eval_limit_steps=eval_limit_steps)
-    after = evaluate_checkpoint(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port)
+    after = evaluate_checkpoint(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port, repeats)
     record = {"user": user, "base_run": str(base), "run_dir": str(new), "base_env_steps": base_steps,
               "finetune_env_steps": summary["env_steps"] - base_steps, "zero_offset_deg": profile.zero_offset_deg,
               "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,
-              "before": {"mean": before["mean"], "std": before["std"], "trajectories": before["trajectories"]},
-              "after": {"mean": after["mean"], "std": after["std"], "trajectories": after["trajectories"]}}
+              "eval_repeats": repeats,
+              "before": {k: before[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in before},
+              "after": {k: after[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in after}}
     atomic_write_json(new / "finetune.json", record)
     return record
