@@ -1,7 +1,7 @@
 """The paper's Table II on the finger simulator: first training, after re-attachment, after fine-tuning.
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py --out runs/table2 \\
-        --train-steps 36000 --finetune-steps 9000 --seed 0 --reattach 1 --jobs 3
+        --train-steps 36000 --finetune-steps 9000 --seed 0 --reattach auto --jobs 3
 
 For each simulated participant (p1, p2, p3) it runs the product's own workflow, one CLI process
 per stage, each stage's output kept in OUT (a finished stage is reused, so an interrupted table
@@ -23,12 +23,14 @@ Run folders are named by their budgets, so a run at other budgets never reuses t
 seeds, the commands and the check "fine-tuning below the re-attached
 MSE and within 10 % of the first" go to stdout and OUT/table2.md (and OUT/table2.json).
 
-Re-attachment seed: one mount draw (muscle_sim.md section 6) for every participant. The default is
-the first seed whose re-fitting keeps the flexor's reach above the 40 deg targets for all three
-participants: seed 0 shrinks it to 33-38 deg (no controller can reach the targets then), seed 1
-keeps it (45-54 deg), moves the glove's zero by -2.3 deg and changes strap tightness, moment arms
-and friction enough to hurt a trained policy even after the zero offset is re-measured. Seed 3
-(zero +5.3 deg) is a milder re-fitting once re-zeroed.
+Re-attachment seed: one mount draw (muscle_sim.md section 6) for every participant. `--reattach auto`
+(the default) calibrates everyone first and takes the first seed from 1 up whose re-fitting keeps the
+task feasible: re-zeroed the way `finetune` does, the shipped PID must score within 25 % of its
+first-fitting MSE for every participant (`pick_reattach`; the scores of every seed tried go to
+OUT/reattach-auto.json). Seed 1 fails it: at p2's 300 kPa limit the re-fitted flexor saturates below
+the suite's 35-37 deg plateaus (PID 2.9 -> 8.6 deg^2), so no controller could come back within 10 %;
+seed 2 shrinks every reach; seed 3 passes (zero offsets move by +3.9 to +4.9 deg). The table also
+prints the shipped PID on both fittings, so a reader sees what the re-fitting does to the task itself.
 """
 from __future__ import annotations
 
@@ -172,6 +174,54 @@ def pid_reference(a, runs: Path, r: int) -> dict:
     return out
 
 
+FEASIBLE_PID_RATIO = 1.25      # a re-fitting may cost the shipped PID at most 25 % to count as feasible
+
+
+def _pid_score(cfg, limit_steps) -> float:
+    from tracker_lite.run.evaluate import evaluate_suite
+    return float(evaluate_suite(cfg, "pid", "finger", seed=cfg.train.seed, limit_steps=limit_steps)["mean"])
+
+
+def pick_reattach(a, out: Path, first: int = 1, last: int = 30) -> int:
+    """The first re-attachment seed whose re-fitting keeps the task feasible for every participant; cached.
+
+    Feasible: with the zero offset re-measured the way `finetune` does, the shipped PID scores at most
+    FEASIBLE_PID_RATIO x its first-fitting MSE on that participant's suite. A re-fitting that leaves a
+    muscle saturating below the targets at the user's limit (seed 1 for p2: PID 2.9 -> 8.6 deg^2) asks
+    fine-tuning for an accuracy no controller can reach, which is not what Table II measures.
+    """
+    path = out / f"reattach-auto{'-lim%d' % a.limit_steps if a.limit_steps else ''}.json"
+    if path.is_file():
+        return int(json.loads(path.read_text())["seed"])
+    from tracker_lite.config import make_config, with_overrides
+    from tracker_lite.envs.factory import make_env_for
+    from tracker_lite.users.calibrate import measure_zero_offset
+    from tracker_lite.users.profile import load_profile
+    from tracker_lite.users.ranges import apply_profile
+    base = make_config(a.preset)
+    profiles = {p: load_profile(f"table2-{p}") for p in a.participants}
+    firsts = {p: _pid_score(apply_profile(base, prof), a.limit_steps) for p, prof in profiles.items()}
+    tried = []
+    for seed in range(first, last + 1):
+        row = {"seed": seed, "pid": {}}
+        for p, prof in profiles.items():
+            raw = with_overrides(base, {"env.participant": p, "env.reattach_seed": seed})
+            z = measure_zero_offset(make_env_for(raw, seed=raw.train.seed), prof.rest_angle_deg)["zero_offset_deg"]
+            cfg = with_overrides(apply_profile(base, prof), {"env.reattach_seed": seed, "env.zero_offset_deg": z})
+            row["pid"][p] = _pid_score(cfg, a.limit_steps)
+        tried.append(row)
+        ok = all(row["pid"][p] <= FEASIBLE_PID_RATIO * firsts[p] for p in profiles)
+        print(f"re-attachment seed {seed}: shipped PID " + ", ".join(
+            f"{p} {firsts[p]:.1f} -> {row['pid'][p]:.1f}" for p in profiles) + (" (feasible)" if ok else ""),
+            file=sys.stderr, flush=True)
+        if ok:
+            path.write_text(json.dumps({"seed": seed, "first_fitting_pid": firsts, "tried": tried,
+                                        "rule": f"PID MSE on the re-fitting <= {FEASIBLE_PID_RATIO} x first fitting"},
+                                       indent=2) + "\n")
+            return seed
+    raise SystemExit(f"table2: no re-attachment seed in {first}..{last} keeps the task feasible; give --reattach")
+
+
 def collect(a, participants, reattach) -> list[dict]:
     rows = []
     for p, r in zip(participants, reattach):
@@ -224,8 +274,9 @@ def main() -> None:
     ap.add_argument("--participants", nargs="+", default=["p1", "p2", "p3"])
     ap.add_argument("--train-steps", type=int, default=36000, help="first training budget (paper: <= 36000)")
     ap.add_argument("--finetune-steps", type=int, default=9000, help="fine-tuning budget (paper: <= 9000)")
-    ap.add_argument("--reattach", type=int, nargs="+", default=[1],
-                    help="re-attachment seed (one, or one per participant)")
+    ap.add_argument("--reattach", nargs="+", default=["auto"],
+                    help="re-attachment seed (one, or one per participant), or 'auto': the first seed whose "
+                         "re-fitting keeps the task feasible for all (see pick_reattach)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--preset", default="finger", help="first-training preset (finger+tiny or finger+debug: smoke)")
     ap.add_argument("--finetune-preset", default="finetune",
@@ -239,17 +290,22 @@ def main() -> None:
     a = ap.parse_args()
     if len(a.reattach) not in (1, len(a.participants)):
         ap.error("--reattach takes one seed or one per participant")
+    if a.reattach != ["auto"] and not all(x.lstrip("-").isdigit() for x in a.reattach):
+        ap.error(f"--reattach {' '.join(a.reattach)}: give integer seeds or 'auto'")
     if a.train_steps > 36000 or a.finetune_steps > 9000:
         print("note: budgets above the paper's (36000 / 9000 steps)", file=sys.stderr)
-    reattach = a.reattach * len(a.participants) if len(a.reattach) == 1 else a.reattach
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", TRACKER_LITE_CALIBRATION_DIR=str(out / "calibration"),
                TRACKER_LITE_RUNS=str(out / "runs"))
-    chains = {p: stage_commands(p, a, r) for p, r in zip(a.participants, reattach)}
-    walls = run_chains(chains, max(1, a.jobs), env)
     os.environ.update(TRACKER_LITE_CALIBRATION_DIR=env["TRACKER_LITE_CALIBRATION_DIR"],
                       TRACKER_LITE_RUNS=env["TRACKER_LITE_RUNS"], OPENBLAS_NUM_THREADS="1")
+    if a.reattach == ["auto"]:                       # calibrate everyone first, then choose the re-fitting
+        run_chains({p: stage_commands(p, a, 0)[:1] for p in a.participants}, max(1, a.jobs), env)
+        a.reattach = [pick_reattach(a, out)]
+    reattach = [int(x) for x in a.reattach] * (len(a.participants) if len(a.reattach) == 1 else 1)
+    chains = {p: stage_commands(p, a, r) for p, r in zip(a.participants, reattach)}
+    walls = run_chains(chains, max(1, a.jobs), env)
     rows = collect(a, a.participants, reattach)
     command = "OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py " + shlex.join(sys.argv[1:])
     text = format_table(rows, command, a)

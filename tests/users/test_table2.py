@@ -11,7 +11,7 @@ def test_table2_smoke(tmp_path):
     out = tmp_path / "t2"
     cmd = [sys.executable, str(ROOT / "benchmarks" / "table2.py"), "--out", str(out), "--participants", "p2",
            "--preset", "finger+tiny", "--finetune-preset", "finetune+tiny", "--train-steps", "300",
-           "--finetune-steps", "100", "--limit-steps", "40", "--reattach", "3"]
+           "--finetune-steps", "100", "--limit-steps", "40"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path,
                          env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})
     assert res.returncode == 0, res.stderr[-2000:]
@@ -23,6 +23,11 @@ def test_table2_smoke(tmp_path):
     assert "shipped PID: first fitting / re-fitting" in res.stdout and "mean of 3 pass(es)" in res.stdout
     assert len(row["first"]["repeat_means"]) == 3 and len(row["finetuned"]["repeat_means"]) == 3
     assert (out / "runs" / "table2-p2" / "finetune-r3-100-x3" / "finetune.json").is_file()
+    # --reattach auto: seeds 1 and 2 fail the feasibility rule for p2 (the PID loses > 25 %), 3 passes
+    pick = json.loads((out / "reattach-auto-lim40.json").read_text())
+    assert pick["seed"] == 3 and [t["seed"] for t in pick["tried"]] == [1, 2, 3]
+    first = pick["first_fitting_pid"]["p2"]
+    assert all(t["pid"]["p2"] > 1.25 * first for t in pick["tried"][:2]) and pick["tried"][2]["pid"]["p2"] <= 1.25 * first
     assert (out / "calibration" / "table2-p2.json").is_file() and (out / "table2.md").read_text().startswith("Table II")
     # a second call reuses every finished stage and prints the same table
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path,
