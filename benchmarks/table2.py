@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shlex
 import subprocess
 import sys
@@ -45,8 +46,10 @@ from pathlib import Path
 
 
 def finetune_dir(a, runs: Path, reattach: int) -> Path:
-    """The fine-tune run's folder, named by its seed, budget and evaluation passes (x1 is left unnamed)."""
-    return runs / (f"finetune-r{reattach}-{a.finetune_steps}" + (f"-x{a.eval_repeats}" if a.eval_repeats != 1 else ""))
+    """The fine-tune run's folder, named by its seed, budget, evaluation passes (x1 is left unnamed) and knobs."""
+    knobs = "".join("-" + re.sub(r"[^A-Za-z0-9.]+", "_", x.split(".", 1)[-1]) for x in a.finetune_sets)
+    return runs / (f"finetune-r{reattach}-{a.finetune_steps}" + (f"-x{a.eval_repeats}" if a.eval_repeats != 1 else "")
+                   + knobs)
 
 
 def _x(a) -> str:
@@ -67,7 +70,7 @@ def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]
     base, new = runs / f"train-{a.train_steps}", finetune_dir(a, runs, reattach)
     ft = cli + ["finetune", "--user", user, "--preset", a.finetune_preset, "--steps", str(a.finetune_steps),
                 "--reattach", str(reattach), "--base", str(base), "--run-dir", str(new),
-                "--eval-repeats", str(a.eval_repeats)]
+                "--eval-repeats", str(a.eval_repeats)] + [x for k in a.finetune_sets for x in ("--set", k)]
     if a.limit_steps is not None:
         ft += ["--limit-steps", str(a.limit_steps)]
     return [("calibrate", Path(a.out) / "calibration" / f"{user}.json", cal),
@@ -261,7 +264,8 @@ def format_table(rows: list[dict], command: str, a) -> str:
                      f"{r['reachable_range_deg'][1]:.1f} deg; env steps {r['first_env_steps']} + "
                      f"{r['finetune_env_steps']}")
     lines += ["", f"presets: first training {a.preset}, fine-tuning {a.finetune_preset}; seed {a.seed}; "
-              f"train steps {a.train_steps}, fine-tune steps {a.finetune_steps}; each cell the mean of "
+              f"train steps {a.train_steps}, fine-tune steps {a.finetune_steps}"
+              + (f" with {', '.join(a.finetune_sets)}" if a.finetune_sets else "") + "; each cell the mean of "
               f"{a.eval_repeats} pass(es) over the suite"
               + (f"; evaluation cut to {a.limit_steps} rows" if a.limit_steps else ""), "",
               f"command: {command}"]
@@ -284,6 +288,8 @@ def main() -> None:
     ap.add_argument("--max-kpa", type=float, default=None, help="calibration pressure limit [the config's]")
     ap.add_argument("--limit-steps", type=int, default=None, help="cut the fine-tune evaluations to N rows (smoke)")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="config override for the first training")
+    ap.add_argument("--finetune-set", dest="finetune_sets", action="append", default=[],
+                    help="fine-tune knob override (finetune --set), e.g. ac.actor_ema=0.003")
     ap.add_argument("--jobs", type=int, default=1, help="participants trained at the same time")
     ap.add_argument("--eval-repeats", type=int, default=3,
                     help="passes over the suite per cell; each trajectory's MSE is their mean (evaluation noise)")

@@ -231,7 +231,11 @@ def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg,
 @click.option("--eval-repeats", type=click.IntRange(min=1), default=None,
               help="Passes over the evaluation suite before and after; each trajectory's MSE is their mean "
                    "[default: 3 on the simulator, 1 on the rig].")
-def finetune(user, port, minutes, steps, base, preset, participant, reattach, run_dir, limit_steps, eval_repeats):
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
+              help="Override a fine-tune knob (train.recent_fraction, model.lr, ac.actor_lr, ac.critic_lr, "
+                   "ac.actor_ema); the rest is the base run's.")
+def finetune(user, port, minutes, steps, base, preset, participant, reattach, run_dir, limit_steps, eval_repeats,
+             sets):
     """Fine-tune a user's policy after the glove was taken off and put on again.
 
     Re-measures the sensor zero offset (a short vented rest), resumes the user's latest policy,
@@ -249,9 +253,15 @@ def finetune(user, port, minutes, steps, base, preset, participant, reattach, ru
     if minutes is not None and steps is not None:
         raise click.UsageError("give --minutes or --steps, not both")
     try:
+        from tracker_lite.config import parse_set
+        from tracker_lite.users.finetune import check_knobs
+        knobs = check_knobs(parse_set(sets))
+    except ConfigError as e:
+        raise click.BadParameter(str(e), param_hint="--set") from None
+    try:
         rec = run_finetune(user, preset=preset, steps=steps, minutes=minutes, base=base, port=port,
                            participant=participant, reattach=reattach, run_dir=run_dir,
-                           eval_limit_steps=limit_steps, eval_repeats=eval_repeats, log=_status)
+                           eval_limit_steps=limit_steps, eval_repeats=eval_repeats, overrides=knobs, log=_status)
     except (ConfigError, ProfileError, UserNameError, FileNotFoundError, FileExistsError, ValueError,
             RuntimeError) as e:
         raise click.ClickException(str(e)) from None

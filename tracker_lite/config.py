@@ -77,6 +77,8 @@ class ActorCriticConfig:
     clip: float = 100.0
     entropy: float = 1e-4
     slow_critic_every: int = 100       # hard copy of the critic every N updates
+    actor_ema: float = 0.0             # > 0: the deployed (evaluated, snapshotted) policy is an exponential
+                                       # average of the actor with this rate per update; 0: the actor itself
     start_states: int = 64             # random subset of posterior start states (0: all B*T); sized for the
                                        # one-core learner budget (tracker-lite bench)
     hidden: int = 64
@@ -239,6 +241,7 @@ def validate(cfg: Config) -> None:
         ("model.deter", cfg.model.deter >= 1, "must be >= 1"),
         ("model.kl_balance", 0 <= cfg.model.kl_balance <= 1, "must be in [0, 1]"),
         ("ac.horizon", cfg.ac.horizon >= 1, "must be >= 1"),
+        ("ac.actor_ema", 0 <= cfg.ac.actor_ema < 1, "must be in [0, 1)"),
         ("train.recent_fraction", 0 <= cfg.train.recent_fraction <= 1, "must be in [0, 1]"),
         ("ac.lam", 0 <= cfg.ac.lam <= 1, "must be in [0, 1]"),
         ("ac.discount", 0 < cfg.ac.discount <= 1, "must be in (0, 1]"),

@@ -77,3 +77,41 @@ def test_action_mapping_is_affine_and_safe():
     np.testing.assert_allclose(action_to_kpa(np.array([-1.0, 0.0, 1.0]), 300.0), [0.0, 150.0, 300.0])
     assert np.all(action_to_kpa(np.array([np.nan, np.inf, -np.inf, 7.0]), 300.0) == [0.0, 0.0, 0.0, 300.0])
     np.testing.assert_allclose(kpa_to_action(action_to_kpa(np.array([-0.5, 0.25]), 200.0), 200.0), [-0.5, 0.25], atol=1e-6)
+
+
+def test_averaged_actor_is_the_deployed_policy_and_survives_checkpoints(tmp_path):
+    rate = 0.25
+    cfg = make_config("tiny", {"ac.actor_ema": rate})
+    a = Agent(cfg, seed=0)
+    before = {k: v.copy() for k, v in flatten(a.actor).items()}
+    a.train(fake_batch(np.random.default_rng(3), 4, cfg.train.seq_len))
+    after, avg = flatten(a.actor), flatten(a.actor_avg)
+    for k in before:                                  # one step of avg <- avg + rate (actor - avg) from avg = actor
+        np.testing.assert_allclose(avg[k], before[k] + rate * (after[k] - before[k]), rtol=1e-5, atol=1e-7)
+    assert any(not np.array_equal(avg[k], after[k]) for k in avg)
+    # evaluation acts with the average, exploration with the actor; the snapshot carries the average
+    obs, tau = np.zeros((1, 4), np.float32), np.zeros((1, 6), np.float32)
+    ref = Agent(make_config("tiny"), seed=0)
+    ref.load({**{f"wm/{k}": v for k, v in flatten(a.wm).items()}, **{f"actor/{k}": v for k, v in avg.items()}})
+    ref.rng, a.rng = np.random.default_rng(9), np.random.default_rng(9)
+    np.testing.assert_array_equal(a.act(a.init_state(1), obs, tau)[1], ref.act(ref.init_state(1), obs, tau)[1])
+    snap = a.snapshot()
+    for k, v in avg.items():
+        np.testing.assert_array_equal(snap[f"actor/{k}"], v)
+    # checkpoints keep it; a checkpoint without one (a run that did not average) starts it at the actor
+    a.save(tmp_path / "c.npz")
+    b = Agent(cfg, seed=5)
+    b.restore(tmp_path / "c.npz")
+    for k, v in avg.items():
+        np.testing.assert_array_equal(flatten(b.actor_avg)[k], v)
+    plain = Agent(make_config("tiny"), seed=0)
+    plain.train(fake_batch(np.random.default_rng(4), 4, cfg.train.seq_len))
+    plain.save(tmp_path / "plain.npz")
+    assert plain.actor_avg is None
+    c = Agent(cfg, seed=1)
+    c.restore(tmp_path / "plain.npz")
+    for k, v in flatten(plain.actor).items():
+        np.testing.assert_array_equal(flatten(c.actor_avg)[k], v)
+    d = Agent(make_config("tiny"), seed=1)            # and a run without averaging ignores a saved average
+    d.restore(tmp_path / "c.npz")
+    assert d.actor_avg is None

@@ -71,7 +71,8 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     root, run = world
     before = _state(root)
     (base,) = list((root / "runs" / "alice").glob("train-*"))
-    res = run(["finetune", "--user", "alice", "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60"])
+    res = run(["finetune", "--user", "alice", "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60",
+               "--set", "ac.actor_ema=0.05"])
     assert res.exit_code == 0, res.output
     assert "resumed at 600 env steps" in res.output and "zero offset re-measured" in res.output
     m = re.search(r"MSE before fine-tuning ([\d.]+) \+/- [\d.]+ deg\^2, after ([\d.]+) \+/-", res.stdout)
@@ -86,6 +87,7 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     cfg = json.loads((new / "config.json").read_text())
     assert cfg["env"]["reattach_seed"] == 3 and cfg["env"]["user"] == "alice" and cfg["train"]["steps"] == 1200
     assert cfg["train"]["recent_fraction"] == 0.5                  # the finetune preset's knob reaches the run
+    assert cfg["ac"]["actor_ema"] == 0.05 and rec["knobs"]["ac.actor_ema"] == 0.05     # and so does --set
     listed = set(json.loads((new / "episodes" / "base-chunks.json").read_text())["chunks"])
     assert listed == {p.name for p in (base / "episodes").glob("*.npz")}  # base chunks marked, the new ones not
     after = _state(root)
@@ -140,6 +142,10 @@ def test_eval_user_uses_their_policy_range_and_limit(world):
 
 def test_finetune_refusals(world):
     root, run = world
+    before = _state(root)
+    res = run(["finetune", "--user", "alice", "--set", "model.deter=8"])
+    assert res.exit_code == 2 and "only train.recent_fraction" in res.output and "model.deter" in res.output
+    assert _state(root) == before                                   # refused before anything was written
     res = run(["finetune", "--user", "carol"])
     assert res.exit_code == 1 and "calibrate --user carol" in res.output
     res = run(["calibrate", "--user", "dave", "--participant", "p3", "--yes"])

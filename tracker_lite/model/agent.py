@@ -50,6 +50,7 @@ class Agent:
         self.actor = AC.init_actor(init_rng, self.d, cfg)
         self.critic = AC.init_critic(init_rng, self.d, cfg)
         self.slow_critic = tree_copy(self.critic)
+        self.actor_avg = tree_copy(self.actor) if cfg.ac.actor_ema > 0 else None   # the deployed policy, if averaged
         self.opt = {"wm": adam_init(self.wm), "actor": adam_init(self.actor), "critic": adam_init(self.critic)}
         self.updates = 0
         self.tau_bank = TauBank(train_trajectories, cfg) if train_trajectories else None
@@ -62,8 +63,8 @@ class Agent:
     def act(self, carry: dict, obs: np.ndarray, tau: np.ndarray, explore: bool = False):
         """One control step: raw obs (B, obs) and raw tau (B, tau) -> (carry, action (B, act) in [-1, 1]).
 
-        explore=True samples the action; False takes the mean of the actor's truncated normal
-        (evaluation). DreamerV2 evaluates with the mode clip(tanh(m)), but a wide distribution
+        explore=True samples the action from the actor; False takes the mean of the deployed policy's
+        truncated normal (evaluation; the averaged actor when `ac.actor_ema` > 0). DreamerV2 evaluates with the mode clip(tanh(m)), but a wide distribution
         pressed against a bound puts its mode on the bound while its samples act well inside:
         on the simulator the mode scored about 3x worse MSE than the mean. The latent is
         sampled from the posterior in both cases (DreamerV2's eval_state_mean=False).
@@ -73,7 +74,8 @@ class Agent:
         uniform = self.rng.random((B, self.d.groups)).astype(np.float32)   # latents sampled, as DreamerV2 acts
         h, z = WM.obs_step(self.wm, self.d, carry["h"], carry["z"], carry["a"], o, carry["first"],
                            uniform, self.cfg.model.unimix)
-        raw = mlp_forward(self.actor, np.concatenate([z, h, t], axis=-1))[0]
+        policy = self.actor if explore or self.actor_avg is None else self.actor_avg
+        raw = mlp_forward(policy, np.concatenate([z, h, t], axis=-1))[0]
         if explore:
             a = D.actor_dist_forward(raw, D.actor_noise(self.rng, (B, self.d.act)).astype(np.float32))[0]
         else:
@@ -133,17 +135,26 @@ class Agent:
         a_grads = AC.actor_backward(self.wm, d, self.actor, self.slow_critic, cfg, img, cache)
         ac = cfg.ac
         a_norm = adam_update(self.actor, a_grads, self.opt["actor"], ac.actor_lr, ac.eps, ac.clip)["grad_norm"]
+        if self.actor_avg is not None:
+            self._average_actor(ac.actor_ema)
         c_loss, c_grads = AC.critic_loss_and_grads(self.critic, img)
         c_norm = adam_update(self.critic, c_grads, self.opt["critic"], ac.critic_lr, ac.eps, ac.clip)["grad_norm"]
         return {"actor/loss": a_loss, "actor/grad_norm": a_norm, "actor/entropy": float(img.entropy.mean()),
                 "critic/loss": c_loss, "critic/grad_norm": c_norm, "img/reward": float(img.rewards.mean()),
                 "img/return": float(img.returns.mean()), "img/value": float(img.values.mean())}
 
+    def _average_actor(self, rate: float) -> None:
+        """avg <- avg + rate * (actor - avg), in place, leaf by leaf."""
+        avg, cur = flatten(self.actor_avg), flatten(self.actor)
+        for k, v in avg.items():
+            v += np.float32(rate) * (cur[k] - v)
+
     # ------------------------------------------------------------------ snapshots and checkpoints
     def snapshot(self) -> dict[str, np.ndarray]:
-        """Flat dict of what acting needs (world model and actor), copied."""
+        """Flat dict of what acting needs (world model and the deployed policy), copied."""
         flat = {f"wm/{k}": v.copy() for k, v in flatten(self.wm).items()}
-        flat.update({f"actor/{k}": v.copy() for k, v in flatten(self.actor).items()})
+        deployed = self.actor if self.actor_avg is None else self.actor_avg
+        flat.update({f"actor/{k}": v.copy() for k, v in flatten(deployed).items()})
         return flat
 
     def load(self, params: dict[str, np.ndarray]) -> None:
@@ -157,6 +168,8 @@ class Agent:
                 if v.shape != mine[k].shape:
                     raise ValueError(f"snapshot {name}/{k}: shape {v.shape}, agent has {mine[k].shape}")
             setattr(self, name, unflatten({k: np.array(v, np.float32) for k, v in theirs.items()}))
+        if self.actor_avg is not None:           # a snapshot carries the deployed policy: act with it either way
+            self.actor_avg = tree_copy(self.actor)
 
     def state_tree(self) -> dict:
         """The trained parameters, one subtree per optimiser."""
@@ -169,6 +182,8 @@ class Agent:
         extra = {f"t_{k}": np.asarray(s["t"], np.int64) for k, s in self.opt.items()}
         extra["updates"] = np.asarray(self.updates, np.int64)
         extra.update({f"slow_critic/{k}": v for k, v in flatten(self.slow_critic).items()})
+        if self.actor_avg is not None:
+            extra.update({f"actor_avg/{k}": v for k, v in flatten(self.actor_avg).items()})
         save_params(path, self.state_tree(), opt_state=opt, extra=extra)
         return Path(path)
 
@@ -182,6 +197,15 @@ class Agent:
         if set(slow) != set(flatten(self.critic)):
             raise ValueError(f"{path}: slow critic keys do not match the critic's")
         self.slow_critic = unflatten({k: np.array(v, np.float32) for k, v in slow.items()})
+        avg = {k[len("actor_avg/"):]: v for k, v in extra.items() if k.startswith("actor_avg/")}
+        if avg and set(avg) != set(flatten(self.actor)):
+            raise ValueError(f"{path}: averaged actor keys do not match the actor's")
+        if self.cfg.ac.actor_ema <= 0:
+            self.actor_avg = None
+        elif avg:
+            self.actor_avg = unflatten({k: np.array(v, np.float32) for k, v in avg.items()})
+        else:                                    # a checkpoint from a run without averaging: start at its actor
+            self.actor_avg = tree_copy(self.actor)
         self.opt = {k: {"m": opt["m"][k], "v": opt["v"][k], "t": int(extra[f"t_{k}"])} for k in ("wm", "actor", "critic")}
         self.updates = int(extra["updates"])
         self.rng = np.random.default_rng([self.updates, 7])

@@ -76,7 +76,7 @@ def seed_run(base: Path, new: Path) -> dict:
     return {"checkpoint": ckpt.name, "env_steps": int(meta["env_steps"]), "episodes_linked": len(episodes)}
 
 
-FINETUNE_KNOBS = ("train.recent_fraction", "model.lr", "ac.actor_lr", "ac.critic_lr")
+FINETUNE_KNOBS = ("train.recent_fraction", "model.lr", "ac.actor_lr", "ac.critic_lr", "ac.actor_ema")
 
 
 def preset_knobs(preset: str) -> dict:
@@ -88,8 +88,18 @@ def preset_knobs(preset: str) -> dict:
     return merged
 
 
+def check_knobs(overrides: dict) -> dict:
+    """Fine-tune overrides may set only FINETUNE_KNOBS: the rest (model sizes, task, limits) is the base run's."""
+    bad = sorted(set(overrides) - set(FINETUNE_KNOBS))
+    if bad:
+        raise ConfigError(f"finetune --set {bad[0]}: fine-tuning keeps the base run's config; only "
+                          f"{', '.join(FINETUNE_KNOBS)} may be set (train afresh to change the rest)")
+    return dict(overrides)
+
+
 def finetune_config(base_cfg: Config, profile: Profile, preset: str, steps: int | None, base_steps: int,
-                    participant: str | None, reattach: int | None, zero_offset: float) -> tuple[Config, int]:
+                    participant: str | None, reattach: int | None, zero_offset: float,
+                    overrides: dict | None = None) -> tuple[Config, int]:
     """The base run's config (model, task, seed) for this user with the new offset and `steps` more env steps."""
     budget = int(steps) if steps is not None else make_config(preset).train.steps
     if budget < 1:
@@ -102,6 +112,7 @@ def finetune_config(base_cfg: Config, profile: Profile, preset: str, steps: int 
     over = {"env.zero_offset_deg": zero_offset, "train.steps": base_steps + budget,
             "env.reattach_seed": -1 if reattach is None else int(reattach)}
     over.update(preset_knobs(preset))
+    over.update(check_knobs(overrides or {}))
     if participant is not None:
         over["env.participant"] = participant
     return with_overrides(cfg, over), budget
@@ -150,7 +161,8 @@ def evaluate_checkpoint(cfg: Config, ckpt: Path, out: Path | None = None, limit_
 def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, minutes: float | None = None,
              base: Path | None = None, port: str | None = None, participant: str | None = None,
              reattach: int | None = None, run_dir: Path | None = None, eval_limit_steps: int | None = None,
-             eval_repeats: int | None = None, log: Callable[[str], None] = print) -> dict:
+             eval_repeats: int | None = None, overrides: dict | None = None,
+             log: Callable[[str], None] = print) -> dict:
     """Re-zero, resume the user's policy in a new run, train, and return before/after MSEs (see module doc)."""
     from ..envs.factory import make_env_for
     from ..run.train_loop import train
@@ -165,7 +177,7 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     base_steps = int(json.loads(latest_checkpoint(base).with_suffix(".json").read_text())["env_steps"])
 
     # 1. re-measure the zero offset on the raw sensor (no user frame) in the current fitting
-    probe, _ = finetune_config(base_cfg, profile, preset, steps, base_steps, participant, reattach, 0.0)
+    probe, _ = finetune_config(base_cfg, profile, preset, steps, base_steps, participant, reattach, 0.0, overrides)
     raw = with_overrides(probe, {"env.user": "", "env.zero_offset_deg": 0.0})
     env = make_env_for(raw, port=port, seed=raw.train.seed)
     try:
@@ -181,7 +193,7 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     log(f"zero offset re-measured: {z['zero_offset_deg']:+.2f} deg (was {profile.zero_offset_deg:+.2f} deg; "
         f"vented rest reads {z['reading_deg']:.2f} deg)")
     cfg, budget = finetune_config(base_cfg, profile, preset, steps, base_steps, participant, reattach,
-                                  z["zero_offset_deg"])
+                                  z["zero_offset_deg"], overrides)
 
     # 2. the new run, seeded with the base's checkpoint and replay
     new = Path(run_dir) if run_dir is not None else user_runs_dir(user) / f"finetune-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
@@ -210,7 +222,7 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     record = {"user": user, "base_run": str(base), "run_dir": str(new), "base_env_steps": base_steps,
               "finetune_env_steps": summary["env_steps"] - base_steps, "zero_offset_deg": profile.zero_offset_deg,
               "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,
-              "eval_repeats": repeats,
+              "eval_repeats": repeats, "knobs": {k: getattr(getattr(cfg, k.split(".")[0]), k.split(".")[1]) for k in FINETUNE_KNOBS},
               "before": {k: before[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in before},
               "after": {k: after[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in after}}
     atomic_write_json(new / "finetune.json", record)
