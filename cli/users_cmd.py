@@ -48,6 +48,10 @@ def config_for_user(cfg, user: str):
         cfg = apply_profile(cfg, profile)
     except ConfigError as e:
         raise click.ClickException(str(e)) from None
+    lims = [float(x) for x in profile.p_limit_kpa]
+    if max(lims) - min(lims) > 1e-9:
+        _status(f"user {user}: muscle limits flexor {lims[0]:g} / extensor {lims[1]:g} kPa; the smaller, "
+                f"{min(lims):g} kPa, applies to both (commands, the safety wrapper and ARM)")
     _status(f"user {user}: limit {cfg.env.p_limit_kpa:g} kPa, zero offset {cfg.env.zero_offset_deg:+.2f} deg, "
             f"targets {cfg.task.angle_min_deg:.1f}..{cfg.task.angle_max_deg:.1f} deg "
             f"(reachable {profile.reachable_range_deg[0]:.1f}..{profile.reachable_range_deg[1]:.1f} deg)")

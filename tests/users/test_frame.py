@@ -98,3 +98,16 @@ def test_rig_hard_range_covers_the_calibrated_reach(dirs, good_profile):
     d["reachable_range_deg"], d["rest_angle_deg"] = [5.0, 30.0], 10.0
     save_profile(validate(d))
     assert hard_range("alice", (7.0, 28.0)) == (-3.0, 38.0)    # the target range +- 10 deg is wider here
+
+
+def test_unequal_muscle_limits_say_the_smaller_applies_to_both(dirs, good_profile):
+    from click.testing import CliRunner
+    from tracker_lite.cli import main
+    d = good_profile("erin")
+    d["p_limit_kpa"] = [280.0, 220.0]
+    save_profile(validate(d))
+    res = CliRunner().invoke(main, ["eval", "--suite", "finger", "--user", "erin", "--controller", "pid",
+                                    "--limit-steps", "20", "--json"])
+    assert res.exit_code == 0, res.output
+    assert "flexor 280 / extensor 220 kPa; the smaller, 220 kPa, applies to both" in res.output
+    assert "user erin: limit 220 kPa" in res.output
