@@ -237,6 +237,7 @@ def collect(a, participants, reattach) -> list[dict]:
         rows.append({"participant": p, "reattach_seed": r, "first": first,
                      "first_env_steps": summary["env_steps"], "reattached": ft["before"], "finetuned": ft["after"],
                      "reattached_not_rezeroed": stale, "pid": pid_reference(a, runs, r),
+                     "finetuned_last_actor": ft.get("after_last_actor"),
                      "finetune_env_steps": ft["finetune_env_steps"], "zero_offset_deg": ft["zero_offset_deg"],
                      "reachable_range_deg": prof["reachable_range_deg"],
                      "ok": ft["after"]["mean"] < ft["before"]["mean"] and ft["after"]["mean"] <= 1.1 * first["mean"]})
@@ -250,10 +251,15 @@ def format_table(rows: list[dict], command: str, a) -> str:
              "re-attached and within 10 % of first | (re-attached, zero offset not re-measured) | "
              "(shipped PID: first fitting / re-fitting) |",
              "|---|---|---|---|---|---|---|"]
+    last = any(r.get("finetuned_last_actor") for r in rows)
+    if last:                                   # the deployed policy is an average: show the last actor too
+        lines[2] += " (fine-tuned, the last actor instead of its average) |"
+        lines[3] += "---|"
     for r in rows:
         lines.append(f"| {r['participant']} (reattach seed {r['reattach_seed']}) | {_cell(r['first'])} | "
                      f"{_cell(r['reattached'])} | {_cell(r['finetuned'])} | {'yes' if r['ok'] else 'NO'} | "
-                     f"{_cell(r['reattached_not_rezeroed'])} | {r['pid']['first']:.1f} / {r['pid']['refit']:.1f} |")
+                     f"{_cell(r['reattached_not_rezeroed'])} | {r['pid']['first']:.1f} / {r['pid']['refit']:.1f} |"
+                     + (f" {_cell(r['finetuned_last_actor'])} |" if r.get("finetuned_last_actor") else (" - |" if last else "")))
     lines += ["", "per trajectory (first / re-attached / fine-tuned):"]
     for r in rows:
         names = [t["name"] for t in r["reattached"]["trajectories"]]

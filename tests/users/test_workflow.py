@@ -88,6 +88,8 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     assert cfg["env"]["reattach_seed"] == 3 and cfg["env"]["user"] == "alice" and cfg["train"]["steps"] == 1200
     assert cfg["train"]["recent_fraction"] == 0.5                  # the finetune preset's knob reaches the run
     assert cfg["ac"]["actor_ema"] == 0.05 and rec["knobs"]["ac.actor_ema"] == 0.05     # and so does --set
+    assert rec["after_last_actor"]["mean"] != rec["after"]["mean"]         # the average and the last actor differ
+    assert "with the averaged actor (ac.actor_ema 0.05)" in res.output
     listed = set(json.loads((new / "episodes" / "base-chunks.json").read_text())["chunks"])
     assert listed == {p.name for p in (base / "episodes").glob("*.npz")}  # base chunks marked, the new ones not
     after = _state(root)

@@ -219,11 +219,19 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
         summary = train_threaded(cfg, new, resume=True, port=port, minutes=minutes, log=log,
                                  eval_limit_steps=eval_limit_steps)
     after = evaluate_checkpoint(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port, repeats)
+    online = None
+    if cfg.ac.actor_ema > 0 and port is None:         # for the record: the last actor itself, not its average
+        online = evaluate_checkpoint(with_overrides(cfg, {"ac.actor_ema": 0.0}), latest_checkpoint(new), None,
+                                     eval_limit_steps, None, repeats)
+        log(f"after fine-tuning: MSE {after['mean']:.2f} +/- {after['std']:.2f} deg^2 with the averaged actor "
+            f"(ac.actor_ema {cfg.ac.actor_ema:g}), {online['mean']:.2f} +/- {online['std']:.2f} with the last actor")
     record = {"user": user, "base_run": str(base), "run_dir": str(new), "base_env_steps": base_steps,
               "finetune_env_steps": summary["env_steps"] - base_steps, "zero_offset_deg": profile.zero_offset_deg,
               "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,
               "eval_repeats": repeats, "knobs": {k: getattr(getattr(cfg, k.split(".")[0]), k.split(".")[1]) for k in FINETUNE_KNOBS},
               "before": {k: before[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in before},
               "after": {k: after[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in after}}
+    if online is not None:
+        record["after_last_actor"] = {k: online[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in online}
     atomic_write_json(new / "finetune.json", record)
     return record
