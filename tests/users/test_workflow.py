@@ -161,3 +161,29 @@ def test_finetune_refusals(world):
     assert res.exit_code == 2
     res = run(["train", "--user", "alice"])                 # default preset: the manipulator, not alice's finger
     assert res.exit_code == 1 and "--preset finger" in res.output
+
+
+def test_finetune_with_the_debug_preset_resumes_and_changes_only_that_users_files(world):
+    """The issue's test as written: the debug preset (full-size model, a short run that learns)."""
+    root, run = world
+    res = run(["calibrate", "--user", "carol", "--participant", "p3", "--yes"])
+    assert res.exit_code == 0, res.output
+    res = run(["train", "--user", "carol", "--preset", "finger+debug", "--steps", "1000"])
+    assert res.exit_code == 0, res.output
+    (base,) = list((root / "runs" / "carol").glob("train-*"))
+    before = _state(root)
+    res = run(["finetune", "--user", "carol", "--preset", "finetune+debug", "--steps", "200", "--reattach", "3",
+               "--limit-steps", "40", "--eval-repeats", "1"])
+    assert res.exit_code == 0, res.output
+    assert "resumed at 1000 env steps" in res.output and "zero offset re-measured" in res.output
+    (new,) = list((root / "runs" / "carol").glob("finetune-*"))
+    rec = json.loads((new / "finetune.json").read_text())
+    assert rec["base_env_steps"] == 1000 and rec["finetune_env_steps"] == 200 and rec["eval_repeats"] == 1
+    assert (new / "checkpoints" / "ckpt-00001200.npz").is_file()
+    cfg = json.loads((new / "config.json").read_text())
+    assert cfg["model"]["deter"] == json.loads((base / "config.json").read_text())["model"]["deter"] == 64
+    after = _state(root)
+    assert not set(before) - set(after)
+    changed = {k for k in after if before.get(k) != after[k]}
+    allowed = lambda k: k == "calibration/carol.json" or k.startswith(f"runs/carol/{new.name}/")   # noqa: E731
+    assert changed and all(allowed(k) for k in changed), sorted(k for k in changed if not allowed(k))
