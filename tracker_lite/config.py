@@ -102,6 +102,8 @@ class TrainConfig:
     chunk_len: int = 100               # replay files hold at most this many steps
     recent_fraction: float = 0.0       # share of each batch sampled from chunks collected in this run rather than
                                        # those linked from a base run (fine-tuning: the new fitting); 0 = uniform
+    lr_final_fraction: float = 1.0     # all three learning rates fall linearly from x1 at lr_decay_start to this
+    lr_decay_start: int = 0            # fraction at train.steps (env steps); 1.0 = constant (the paper)
     snapshot_every_s: float = 5.0      # learner publishes a policy snapshot this often
     ratio_floor: float = 0.0           # threaded runtime: below this many updates per env step the collector
                                        # holds (vented) between episodes until the learner catches up; 0 = never
@@ -244,6 +246,9 @@ def validate(cfg: Config) -> None:
         ("ac.horizon", cfg.ac.horizon >= 1, "must be >= 1"),
         ("ac.actor_ema", 0 <= cfg.ac.actor_ema < 1, "must be in [0, 1)"),
         ("train.recent_fraction", 0 <= cfg.train.recent_fraction <= 1, "must be in [0, 1]"),
+        ("train.lr_final_fraction", 0 <= cfg.train.lr_final_fraction <= 1, "must be in [0, 1]"),
+        ("train.lr_decay_start", 0 <= cfg.train.lr_decay_start <= max(cfg.train.steps, 0),
+         "must be in [0, train.steps]"),
         ("ac.lam", 0 <= cfg.ac.lam <= 1, "must be in [0, 1]"),
         ("ac.discount", 0 < cfg.ac.discount <= 1, "must be in (0, 1]"),
         ("train.batch", cfg.train.batch >= 1, "must be >= 1"),

@@ -53,6 +53,7 @@ class Agent:
         self.actor_avg = tree_copy(self.actor) if cfg.ac.actor_ema > 0 else None   # the deployed policy, if averaged
         self.opt = {"wm": adam_init(self.wm), "actor": adam_init(self.actor), "critic": adam_init(self.critic)}
         self.updates = 0
+        self.lr_scale = 1.0                     # multiplies all three learning rates (run.schedules.lr_scale)
         self.tau_bank = TauBank(train_trajectories, cfg) if train_trajectories else None
 
     # ------------------------------------------------------------------ acting
@@ -111,7 +112,8 @@ class Agent:
         _, metrics, cache = WM.loss_forward(self.wm, d, cfg, data, uniform)
         grads = WM.loss_backward(self.wm, d, cfg, cache)
         m = cfg.model
-        metrics["wm/grad_norm"] = adam_update(self.wm, grads, self.opt["wm"], m.lr, m.eps, m.clip, m.weight_decay)["grad_norm"]
+        metrics["wm/grad_norm"] = adam_update(self.wm, grads, self.opt["wm"], m.lr * self.lr_scale, m.eps, m.clip,
+                                               m.weight_decay)["grad_norm"]
         hs, zs = cache[-2], cache[-1]                                     # posterior states (B, T, ...)
         return metrics, (hs.reshape(B * T, -1), zs.reshape(B * T, -1), data["tau"].reshape(B * T, -1))
 
@@ -134,11 +136,11 @@ class Agent:
         a_loss = AC.actor_loss(img, cfg)
         a_grads = AC.actor_backward(self.wm, d, self.actor, self.slow_critic, cfg, img, cache)
         ac = cfg.ac
-        a_norm = adam_update(self.actor, a_grads, self.opt["actor"], ac.actor_lr, ac.eps, ac.clip)["grad_norm"]
+        a_norm = adam_update(self.actor, a_grads, self.opt["actor"], ac.actor_lr * self.lr_scale, ac.eps, ac.clip)["grad_norm"]
         if self.actor_avg is not None:
             self._average_actor(ac.actor_ema)
         c_loss, c_grads = AC.critic_loss_and_grads(self.critic, img)
-        c_norm = adam_update(self.critic, c_grads, self.opt["critic"], ac.critic_lr, ac.eps, ac.clip)["grad_norm"]
+        c_norm = adam_update(self.critic, c_grads, self.opt["critic"], ac.critic_lr * self.lr_scale, ac.eps, ac.clip)["grad_norm"]
         return {"actor/loss": a_loss, "actor/grad_norm": a_norm, "actor/entropy": float(img.entropy.mean()),
                 "critic/loss": c_loss, "critic/grad_norm": c_norm, "img/reward": float(img.rewards.mean()),
                 "img/return": float(img.returns.mean()), "img/value": float(img.values.mean())}

@@ -26,7 +26,7 @@ from ..model.agent import Agent
 from .collector import Handoff, Shared
 from .policy import SNAPSHOT, save_snapshot
 from .replay import Replay
-from .schedules import Clock, Every, Ratio
+from .schedules import Clock, Every, Ratio, lr_scale
 from .train_loop import Checkpoints, Progress, evaluate_policy
 
 
@@ -71,6 +71,7 @@ class Learner(threading.Thread):
                     sh.stop.wait(0.005)
                     self.idle_s += (time.perf_counter() - t0) if has_data else 0.0
                     continue
+                self.agent.lr_scale = lr_scale(tc, steps)
                 self.last_metrics = self.agent.train(self.replay.sample(tc.batch, tc.seq_len))
                 sh.updates = self.agent.updates
                 if self.agent.updates == 1 or publish():

@@ -49,3 +49,12 @@ class Ratio:
     def over_cap(self, steps: int, updates: int) -> bool:
         """True when the learner is ahead of the ratio (the async learner then waits)."""
         return updates >= self.ratio * max(0, steps - self.offset)
+
+
+def lr_scale(train_cfg, env_steps: int) -> float:
+    """Learning-rate multiplier at `env_steps`: 1 until lr_decay_start, then linear to lr_final_fraction at steps."""
+    f, start, end = float(train_cfg.lr_final_fraction), int(train_cfg.lr_decay_start), int(train_cfg.steps)
+    if f >= 1.0 or env_steps <= start or end <= start:
+        return 1.0
+    progress = min(1.0, (env_steps - start) / (end - start))
+    return 1.0 - (1.0 - f) * progress

@@ -26,7 +26,7 @@ from ..task.reward import reward as task_reward
 from .explore import NoisyController, RandomPressures
 from .policy import SNAPSHOT, PolicyController, save_snapshot
 from .replay import ChunkWriter, Replay
-from .schedules import Every, Ratio
+from .schedules import Every, Ratio, lr_scale
 
 TRAIN_SET_SIZE = 200
 
@@ -177,6 +177,7 @@ def train(cfg: Config, run_dir: Path, resume: bool = False, port: str | None = N
                 for _ in range(due):
                     if replay.num_windows(tc.seq_len) == 0:
                         break
+                    agent.lr_scale = lr_scale(tc, progress.env_steps)
                     last_metrics = agent.train(replay.sample(tc.batch, tc.seq_len))
                 if evals(progress.env_steps) and agent.updates > 0:
                     res = evaluate_policy(cfg, agent, None, seed, eval_limit_steps)

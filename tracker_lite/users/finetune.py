@@ -76,7 +76,8 @@ def seed_run(base: Path, new: Path) -> dict:
     return {"checkpoint": ckpt.name, "env_steps": int(meta["env_steps"]), "episodes_linked": len(episodes)}
 
 
-FINETUNE_KNOBS = ("train.recent_fraction", "model.lr", "ac.actor_lr", "ac.critic_lr", "ac.actor_ema")
+FINETUNE_KNOBS = ("train.recent_fraction", "model.lr", "ac.actor_lr", "ac.critic_lr", "ac.actor_ema",
+                  "train.lr_final_fraction")
 
 
 def preset_knobs(preset: str) -> dict:
@@ -110,6 +111,7 @@ def finetune_config(base_cfg: Config, profile: Profile, preset: str, steps: int 
                           f"the base run's {base_cfg.env.p_limit_kpa:g} kPa, which scales the policy's actions; "
                           "recalibrate with that --max-kpa or train afresh with `tracker-lite train --user`")
     over = {"env.zero_offset_deg": zero_offset, "train.steps": base_steps + budget,
+            "train.lr_decay_start": base_steps,             # a learning-rate decay spans the fine-tune only
             "env.reattach_seed": -1 if reattach is None else int(reattach)}
     over.update(preset_knobs(preset))
     over.update(check_knobs(overrides or {}))

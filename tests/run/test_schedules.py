@@ -1,0 +1,41 @@
+"""Schedules: Every, Ratio and the learning-rate decay."""
+import numpy as np
+import pytest
+
+from tracker_lite.config import ConfigError, make_config
+from tracker_lite.model.agent import Agent
+from tracker_lite.nn.tree import flatten
+from tracker_lite.run.schedules import Every, lr_scale
+
+
+def test_every_fires_once_per_multiple():
+    e = Every(100, start=250)
+    assert [s for s in range(250, 600, 10) if e(s)] == [300, 400, 500]
+    assert not any(Every(0)(s) for s in range(10))
+
+
+def test_lr_scale_is_constant_by_default_and_linear_over_the_decay_span():
+    tc = make_config("default").train
+    assert all(lr_scale(tc, s) == 1.0 for s in (0, 1000, tc.steps, 10 * tc.steps))
+    tc = make_config("default", {"train.steps": 45000, "train.lr_decay_start": 36000,
+                                 "train.lr_final_fraction": 0.1}).train
+    assert lr_scale(tc, 0) == lr_scale(tc, 36000) == 1.0
+    assert lr_scale(tc, 40500) == pytest.approx(0.55) and lr_scale(tc, 45000) == pytest.approx(0.1)
+    assert lr_scale(tc, 90000) == pytest.approx(0.1)
+    xs = [lr_scale(tc, s) for s in range(36000, 45001, 500)]
+    assert all(a >= b for a, b in zip(xs, xs[1:]))
+    with pytest.raises(ConfigError, match="lr_final_fraction"):
+        make_config("default", {"train.lr_final_fraction": 1.5})
+
+
+def test_agent_updates_scale_with_lr_scale():
+    from tests.model.test_agent import fake_batch
+    cfg = make_config("tiny")
+    frozen = Agent(cfg, seed=0)
+    frozen.lr_scale = 0.0
+    before = {k: v.copy() for k, v in flatten(frozen.state_tree()).items()}
+    frozen.train(fake_batch(np.random.default_rng(0), 4, cfg.train.seq_len))
+    assert all(np.array_equal(v, flatten(frozen.state_tree())[k]) for k, v in before.items())
+    moving = Agent(cfg, seed=0)
+    moving.train(fake_batch(np.random.default_rng(0), 4, cfg.train.seq_len))
+    assert any(not np.array_equal(v, flatten(moving.state_tree())[k]) for k, v in before.items())
