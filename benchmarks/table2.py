@@ -96,7 +96,7 @@ def run_chains(chains: dict[str, list], parallel: int, env: dict) -> dict[str, f
                 del pending[p]
                 continue
             name, marker, cmd = stages.pop(0)
-            log_path = Path(env["TRACKER_LITE_RUNS"]).parent / "logs" / f"{p}-{name}.log"
+            log_path = Path(env["TRACKER_LITE_RUNS"]).parent / "logs" / f"{p}-{marker.parent.name}.log"   # one per run
             log_path.parent.mkdir(parents=True, exist_ok=True)
             log = open(log_path, "w")
             print(f"{p}: start {name}: {shlex.join(cmd)}", file=sys.stderr, flush=True)
