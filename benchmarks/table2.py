@@ -45,11 +45,26 @@ import time
 from pathlib import Path
 
 
+KNOB_TAGS = {"train.recent_fraction": "rf", "ac.actor_ema": "ema", "train.lr_final_fraction": "lrf",
+             "model.lr": "wmlr", "ac.actor_lr": "alr", "ac.critic_lr": "clr"}
+
+
+def finetune_knobs(a) -> dict:
+    """The fine-tune knobs this table sets: the fine-tune preset's, then --finetune-set."""
+    from tracker_lite.config import parse_set
+    from tracker_lite.users.finetune import check_knobs, preset_knobs
+    knobs = preset_knobs(a.finetune_preset)
+    knobs.update({k: float(v) for k, v in check_knobs(parse_set(a.finetune_sets)).items()})
+    return knobs
+
+
 def finetune_dir(a, runs: Path, reattach: int) -> Path:
-    """The fine-tune run's folder, named by its seed, budget, evaluation passes (x1 is left unnamed) and knobs."""
-    knobs = "".join("-" + re.sub(r"[^A-Za-z0-9.]+", "_", x.split(".", 1)[-1]) for x in a.finetune_sets)
+    """The fine-tune run's folder, named by its seed, budget, evaluation passes (x1 is left unnamed) and the
+    values of its knobs, so a table with other knobs (a changed preset included) never reuses it."""
+    knobs = finetune_knobs(a)
+    tag = "".join(f"-{KNOB_TAGS.get(k, re.sub(r'[^A-Za-z0-9]+', '_', k))}{float(knobs[k]):g}" for k in sorted(knobs))
     return runs / (f"finetune-r{reattach}-{a.finetune_steps}" + (f"-x{a.eval_repeats}" if a.eval_repeats != 1 else "")
-                   + knobs)
+                   + tag)
 
 
 def _x(a) -> str:
