@@ -10,16 +10,19 @@ can be completed):
   2. `tracker-lite train --user table2-<p> --preset finger --steps N1`     -> OUT/runs/table2-<p>/train-N1/
      ("after first training": its final checkpoint on the user's finger suite, scored in-process the
       way finetune scores its two: a freshly restored agent, so the same checkpoint scores the same)
-  3. `tracker-lite finetune --user table2-<p> --reattach R --steps N2`     -> OUT/runs/table2-<p>/finetune-r<R>-N2/
+  3. `tracker-lite finetune --user table2-<p> --reattach R --steps N2`     -> OUT/runs/table2-<p>/finetune-r<R>-N2-x3-<knobs>/
      ("after re-attachment": the base policy in the new fitting, after the zero-offset re-measure;
       "after fine-tuning": the same evaluation after N2 more env steps)
   4. in-process, for reference: the base policy in the new fitting with the calibration's zero
-     offset, i.e. what re-attachment costs when the zero offset is not re-measured.
-Each cell is the finger suite's MSE (deg^2) mean +/- std over its four trajectories (ddof 0).
+     offset, i.e. what re-attachment costs when the zero offset is not re-measured; and the shipped
+     PID on both fittings (what the re-fitting does to the task itself).
+Each cell is the finger suite's MSE (deg^2) mean +/- std over its four trajectories (ddof 0), each
+trajectory's MSE the mean of --eval-repeats passes (default 3).
 The paper's budgets are N1 <= 36,000 steps (60 min) and N2 <= 9,000 steps (15 min); smaller
 budgets and the small presets make a smoke run: `--preset finger+tiny --finetune-preset finetune+tiny`
 (mechanics only, seconds) or `finger+debug` / `finetune+debug` (a small model that learns, minutes).
-Run folders are named by their budgets, so a run at other budgets never reuses them. The table, the
+Run folders are named by their budgets (and fine-tune folders by their passes and knob values:
+the fine-tune preset's, then --finetune-set), so a run with other settings never reuses them. The table, the
 seeds, the commands and the check "fine-tuning below the re-attached
 MSE and within 10 % of the first" go to stdout and OUT/table2.md (and OUT/table2.json).
 
