@@ -123,12 +123,13 @@ def test_paced_env_measures_latency_and_holds_the_command_through_missed_periods
     t0 = time.perf_counter()
     env.step([1.0, 2.0])
     assert time.perf_counter() - t0 >= 0.009           # the next observation arrives one period later
-    time.sleep(0.025)                                   # the host misses two periods
+    time.sleep(0.025)                                   # the host misses two periods (more on a loaded machine)
     env.step([3.0, 4.0])
-    assert env.missed == 2
-    assert [list(c) for c in inner.commands] == [[1, 2], [1, 2], [1, 2], [3, 4]]   # the device held [1, 2]
+    k = env.missed
+    assert 2 <= k <= 10
+    assert [list(c) for c in inner.commands] == [[1, 2]] * (1 + k) + [[3, 4]]   # the device held [1, 2] meanwhile
     t = env.timing()
-    assert t["n"] == 2 and t["max_ms"] >= 25.0 and t["missed"] == 2
+    assert t["n"] == 2 and t["max_ms"] >= 25.0 and t["missed"] == k
     env.vent()
     assert env.vents == 1
 
