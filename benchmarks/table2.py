@@ -66,11 +66,11 @@ def finetune_dir(a, runs: Path, reattach: int) -> Path:
     values of its knobs, so a table with other knobs (a changed preset included) never reuses it."""
     knobs = finetune_knobs(a)
     tag = "".join(f"-{KNOB_TAGS.get(k, re.sub(r'[^A-Za-z0-9]+', '_', k))}{float(knobs[k]):g}" for k in sorted(knobs))
-    return runs / (f"finetune-r{reattach}-{a.finetune_steps}" + (f"-x{a.eval_repeats}" if a.eval_repeats != 1 else "")
-                   + tag)
+    return runs / f"finetune-r{reattach}-{a.finetune_steps}{_x(a)}{tag}"
 
 
 def _x(a) -> str:
+    """The folder and cache suffix of the evaluation passes (none for one)."""
     return f"-x{a.eval_repeats}" if a.eval_repeats != 1 else ""
 
 
@@ -181,16 +181,9 @@ def pid_reference(a, runs: Path, r: int) -> dict:
     path = runs / f"pid-r{r}-{a.train_steps}-{a.finetune_steps}{_x(a)}.json"
     if path.is_file():
         return json.loads(path.read_text())
-    import numpy as np
     from tracker_lite.config import load_config
-    from tracker_lite.run.evaluate import evaluate_suite
-    from tracker_lite.users.finetune import REPEAT_SEED_STRIDE
-    out = {}
-    for key, run in (("first", runs / f"train-{a.train_steps}"), ("refit", finetune_dir(a, runs, r))):
-        cfg = load_config(run / "config.json")
-        means = [evaluate_suite(cfg, "pid", "finger", seed=cfg.train.seed + REPEAT_SEED_STRIDE * k,
-                                limit_steps=a.limit_steps)["mean"] for k in range(a.eval_repeats)]
-        out[key] = float(np.mean(means))
+    out = {key: _pid_score(load_config(run / "config.json"), a.limit_steps, a.eval_repeats)
+           for key, run in (("first", runs / f"train-{a.train_steps}"), ("refit", finetune_dir(a, runs, r)))}
     path.write_text(json.dumps(out) + "\n")
     return out
 
@@ -198,9 +191,13 @@ def pid_reference(a, runs: Path, r: int) -> dict:
 FEASIBLE_PID_RATIO = 1.25      # a re-fitting may cost the shipped PID at most 25 % to count as feasible
 
 
-def _pid_score(cfg, limit_steps) -> float:
+def _pid_score(cfg, limit_steps, repeats: int = 1) -> float:
+    """The shipped PID's finger-suite mean MSE, averaged over `repeats` passes (finetune's seeds)."""
     from tracker_lite.run.evaluate import evaluate_suite
-    return float(evaluate_suite(cfg, "pid", "finger", seed=cfg.train.seed, limit_steps=limit_steps)["mean"])
+    from tracker_lite.users.finetune import REPEAT_SEED_STRIDE
+    means = [evaluate_suite(cfg, "pid", "finger", seed=cfg.train.seed + REPEAT_SEED_STRIDE * k,
+                            limit_steps=limit_steps)["mean"] for k in range(repeats)]
+    return float(sum(means) / len(means))
 
 
 def pick_reattach(a, out: Path, first: int = 1, last: int = 30) -> int:

@@ -160,6 +160,11 @@ def evaluate_checkpoint(cfg: Config, ckpt: Path, out: Path | None = None, limit_
                 repeat_means=[float(p["mean"]) for p in passes])
 
 
+def _scores(res: dict) -> dict:
+    """What finetune.json keeps of an evaluation: the figures, per trajectory, and each pass's mean."""
+    return {k: res[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in res}
+
+
 def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, minutes: float | None = None,
              base: Path | None = None, port: str | None = None, participant: str | None = None,
              reattach: int | None = None, run_dir: Path | None = None, eval_limit_steps: int | None = None,
@@ -230,10 +235,10 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     record = {"user": user, "base_run": str(base), "run_dir": str(new), "base_env_steps": base_steps,
               "finetune_env_steps": summary["env_steps"] - base_steps, "zero_offset_deg": profile.zero_offset_deg,
               "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,
-              "eval_repeats": repeats, "knobs": {k: getattr(getattr(cfg, k.split(".")[0]), k.split(".")[1]) for k in FINETUNE_KNOBS},
-              "before": {k: before[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in before},
-              "after": {k: after[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in after}}
+              "eval_repeats": repeats,
+              "knobs": {k: getattr(getattr(cfg, k.split(".")[0]), k.split(".")[1]) for k in FINETUNE_KNOBS},
+              "before": _scores(before), "after": _scores(after)}
     if online is not None:
-        record["after_last_actor"] = {k: online[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in online}
+        record["after_last_actor"] = _scores(online)
     atomic_write_json(new / "finetune.json", record)
     return record
