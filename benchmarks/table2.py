@@ -49,16 +49,18 @@ from pathlib import Path
 
 
 KNOB_TAGS = {"train.recent_fraction": "rf", "ac.actor_ema": "ema", "train.lr_final_fraction": "lrf",
-             "model.lr": "wmlr", "ac.actor_lr": "alr", "ac.critic_lr": "clr"}
+             "model.lr": "wmlr", "ac.actor_lr": "alr", "ac.critic_lr": "clr", "ac.start_recent": "sr"}
 
 
 def finetune_knobs(a) -> dict:
     """The fine-tune knobs this table sets: the fine-tune preset's, then --finetune-set."""
     from tracker_lite.config import parse_set
     from tracker_lite.users.finetune import check_knobs, preset_knobs
+    from tracker_lite.config import make_config, with_overrides
     knobs = preset_knobs(a.finetune_preset)
-    knobs.update({k: float(v) for k, v in check_knobs(parse_set(a.finetune_sets)).items()})
-    return knobs
+    knobs.update(check_knobs(parse_set(a.finetune_sets)))
+    typed = with_overrides(make_config("default"), knobs)            # "true" -> True, "0.5" -> 0.5
+    return {k: float(getattr(getattr(typed, k.split(".")[0]), k.split(".")[1])) for k in knobs}
 
 
 def finetune_dir(a, runs: Path, reattach: int) -> Path:

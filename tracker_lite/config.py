@@ -81,6 +81,8 @@ class ActorCriticConfig:
                                        # average of the actor with this rate per update; 0: the actor itself
     start_states: int = 64             # random subset of posterior start states (0: all B*T); sized for the
                                        # one-core learner budget (tracker-lite bench)
+    start_recent: bool = False         # start imagination only from batch rows of this run's fitting (rows from
+                                       # a base run's replay still train the world model); fine-tuning
     hidden: int = 64
     layers: int = 2
 

@@ -115,3 +115,36 @@ def test_averaged_actor_is_the_deployed_policy_and_survives_checkpoints(tmp_path
     d = Agent(make_config("tiny"), seed=1)            # and a run without averaging ignores a saved average
     d.restore(tmp_path / "c.npz")
     assert d.actor_avg is None
+
+
+@pytest.mark.parametrize("start_recent", [True, False])
+def test_start_recent_keeps_imagination_to_this_fittings_rows(monkeypatch, start_recent):
+    """ac.start_recent: imagination starts only from rows marked recent; the world model sees every row."""
+    from tracker_lite.model import agent as agent_mod
+    cfg = make_config("tiny", {"ac.start_recent": start_recent, "ac.start_states": 0})
+    a = Agent(cfg, seed=0)
+    B, T = 4, cfg.train.seq_len
+    batch = fake_batch(np.random.default_rng(5), B, T)
+    batch["recent"] = np.array([False, True, False, True])
+    seen = {}
+    orig_wm, orig_img = a.train_world_model, agent_mod.AC.imagine_forward
+
+    def wm_spy(b):
+        out = orig_wm(b)
+        seen["wm_rows"], seen["h_all"] = b["obs"].shape[0], out[1][0].copy()     # (B*T, deter)
+        return out
+
+    def img_spy(wm, d, actor, slow, cfg_, h, z, *rest):
+        seen["h_start"] = h.copy()                                                # (n, deter)
+        return orig_img(wm, d, actor, slow, cfg_, h, z, *rest)
+
+    monkeypatch.setattr(a, "train_world_model", wm_spy)
+    monkeypatch.setattr(agent_mod.AC, "imagine_forward", img_spy)
+    a.train(batch)
+    assert seen["wm_rows"] == B
+    rows = np.repeat(np.arange(B), T)                                             # row of each B*T state
+    expect = seen["h_all"][np.isin(rows, [1, 3])] if start_recent else seen["h_all"]
+    np.testing.assert_array_equal(np.sort(seen["h_start"], axis=0), np.sort(expect, axis=0))
+    batch["recent"][:] = False                      # no row of this fitting in the batch: all rows, not none
+    a.train(batch)
+    assert seen["h_start"].shape[0] == B * T

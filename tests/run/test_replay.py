@@ -173,3 +173,15 @@ def test_recent_fraction_falls_back_to_uniform_without_both_groups(tmp_path):
     assert r.sample(8, 10)["obs"].shape == (8, 10, 4)
     with pytest.raises(ValueError, match="recent_fraction"):
         Replay(tmp_path, recent_fraction=1.5)
+
+
+def test_sample_says_which_rows_are_recent(tmp_path):
+    new_dir = _seeded_from_base(tmp_path)
+    r = Replay(new_dir, seed=2, recent_fraction=0.5)
+    b = r.sample(256, 10)
+    assert b["recent"].shape == (256,) and b["recent"].dtype == bool
+    np.testing.assert_array_equal(b["recent"], b["obs"][:, 0, 0] >= 100_000)   # episodes 100.. are this run's
+    assert 0 < b["recent"].sum() < 256
+    plain = Replay(tmp_path / "plain", seed=0)                 # a first training: every row is its own
+    plain.add(chunk(20, episode=0))
+    assert plain.sample(4, 10)["recent"].all()

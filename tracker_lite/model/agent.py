@@ -89,7 +89,7 @@ class Agent:
         """One update from a replay batch (raw units, (B, T, ...)): world model, then actor, then critic."""
         t0 = time.perf_counter()
         metrics, (hs, zs, tau) = self.train_world_model(batch)
-        metrics.update(self._train_actor_critic(hs, zs, tau))
+        metrics.update(self._train_actor_critic(hs, zs, tau, self._start_mask(batch, hs.shape[0])))
         self.updates += 1
         if self.updates % self.cfg.ac.slow_critic_every == 1 or self.cfg.ac.slow_critic_every == 1:
             self.slow_critic = tree_copy(self.critic)
@@ -117,8 +117,21 @@ class Agent:
         hs, zs = cache[-2], cache[-1]                                     # posterior states (B, T, ...)
         return metrics, (hs.reshape(B * T, -1), zs.reshape(B * T, -1), data["tau"].reshape(B * T, -1))
 
-    def _train_actor_critic(self, h: np.ndarray, z: np.ndarray, tau_batch: np.ndarray) -> dict:
+    def _start_mask(self, batch: dict, N: int) -> np.ndarray | None:
+        """(B*T,) start states allowed by ac.start_recent, or None (all): rows of batch["recent"], if any."""
+        recent = batch.get("recent")
+        if not self.cfg.ac.start_recent or recent is None:
+            return None
+        recent = np.asarray(recent, bool)                                 # (B,)
+        if not recent.any() or recent.all():
+            return None
+        return np.repeat(recent, N // recent.shape[0])                    # (B*T,), rows are B-major
+
+    def _train_actor_critic(self, h: np.ndarray, z: np.ndarray, tau_batch: np.ndarray,
+                            allowed: np.ndarray | None = None) -> dict:
         cfg, d = self.cfg, self.d
+        if allowed is not None:                                           # keep to this fitting's states
+            h, z, tau_batch = h[allowed], z[allowed], tau_batch[allowed]
         N = h.shape[0]
         n = cfg.ac.start_states if 0 < cfg.ac.start_states < N else N
         idx = self.rng.choice(N, size=n, replace=False) if n < N else np.arange(N)

@@ -147,14 +147,15 @@ class Replay:
         """(B, T) windows, each inside one chunk, with is_first forced at the window start.
 
         Chunks are picked uniformly, or with `recent_fraction` of the rows from recent chunks (module doc).
+        `recent` (B,) says which rows come from recent chunks (actor-critic start states may keep to those).
         """
         rng = rng or self._rng
         with self._lock:
-            eligible = [c for c in self.chunks if len(c["obs"]) >= seq_len]
-            if not eligible:
+            pairs = [(c, r) for c, r in zip(self.chunks, self._recent) if len(c["obs"]) >= seq_len]
+            if not pairs:
                 raise ValueError(f"replay holds no chunk of at least {seq_len} steps yet ({self._steps} steps)")
-            picked = self._pick(eligible, [r for c, r in zip(self.chunks, self._recent) if len(c["obs"]) >= seq_len],
-                                batch, rng)
+            picked = self._pick([c for c, _ in pairs], [r for _, r in pairs], batch, rng)
+            is_recent = {id(c): r for c, r in pairs}
             out = {k: [] for k in KEYS}
             for c in picked:
                 start = int(rng.integers(0, len(c["obs"]) - seq_len + 1))
@@ -163,6 +164,7 @@ class Replay:
         batch_data = {k: np.stack(v) for k, v in out.items()}       # (B, T, ...)
         batch_data["is_first"] = batch_data["is_first"].copy()
         batch_data["is_first"][:, 0] = True
+        batch_data["recent"] = np.array([is_recent[id(c)] for c in picked], bool)   # (B,) row from this run?
         return batch_data
 
     def _pick(self, eligible: list, recent: list[bool], batch: int, rng: np.random.Generator) -> list:
