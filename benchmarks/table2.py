@@ -220,15 +220,19 @@ def pick_reattach(a, out: Path, first: int = 1, last: int = 30) -> int:
     from tracker_lite.users.ranges import apply_profile
     base = make_config(a.preset)
     profiles = {p: load_profile(f"table2-{p}") for p in a.participants}
-    firsts = {p: _pid_score(apply_profile(base, prof), a.limit_steps) for p, prof in profiles.items()}
+
+    def rezeroed(p, prof, seed):       # the fitting `seed` (-1: the first), zeroed by a vented rest as finetune does
+        raw = with_overrides(base, {"env.participant": p, "env.reattach_seed": seed})
+        z = measure_zero_offset(make_env_for(raw, seed=raw.train.seed), prof.rest_angle_deg)["zero_offset_deg"]
+        return with_overrides(apply_profile(base, prof), {"env.reattach_seed": seed, "env.zero_offset_deg": z})
+
+    # the first fitting is re-zeroed too: a fine-tune since the calibration has overwritten the profile's offset
+    firsts = {p: _pid_score(rezeroed(p, prof, -1), a.limit_steps) for p, prof in profiles.items()}
     tried = []
     for seed in range(first, last + 1):
         row = {"seed": seed, "pid": {}}
         for p, prof in profiles.items():
-            raw = with_overrides(base, {"env.participant": p, "env.reattach_seed": seed})
-            z = measure_zero_offset(make_env_for(raw, seed=raw.train.seed), prof.rest_angle_deg)["zero_offset_deg"]
-            cfg = with_overrides(apply_profile(base, prof), {"env.reattach_seed": seed, "env.zero_offset_deg": z})
-            row["pid"][p] = _pid_score(cfg, a.limit_steps)
+            row["pid"][p] = _pid_score(rezeroed(p, prof, seed), a.limit_steps)
         tried.append(row)
         ok = all(row["pid"][p] <= FEASIBLE_PID_RATIO * firsts[p] for p in profiles)
         print(f"re-attachment seed {seed}: shipped PID " + ", ".join(
