@@ -149,6 +149,9 @@ def test_finetune_refusals(world):
     res = run(["finetune", "--user", "alice", "--set", "model.deter=8"])
     assert res.exit_code == 2 and "only train.recent_fraction" in res.output and "model.deter" in res.output
     assert _state(root) == before                                   # refused before anything was written
+    from tracker_lite.users.finetune import FINETUNE_KNOBS
+    helptext = " ".join(run(["finetune", "--help"]).output.split())
+    assert all(k in helptext for k in FINETUNE_KNOBS)               # --help names every knob --set accepts
     res = run(["finetune", "--user", "carol"])
     assert res.exit_code == 1 and "calibrate --user carol" in res.output
     res = run(["calibrate", "--user", "dave", "--participant", "p3", "--yes"])
