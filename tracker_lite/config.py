@@ -133,8 +133,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "task.angle_min_deg": 0.0, "task.angle_max_deg": 40.0, "train.steps": 36000,
     },
     "finetune": {"train.steps": 9000, "train.prefill_steps": 0, "train.recent_fraction": 0.5,
-                 "ac.actor_ema": 0.003,     # deploy an average of the actor, and let the learning rates
-                 "train.lr_final_fraction": 0.0},   # fall to 0 over the fine-tune: docs/results.md, Table II
+                 "ac.actor_ema": 0.003,     # deploy an average of the actor, let the learning rates fall to 0
+                 "train.lr_final_fraction": 0.0,    # over the fine-tune, and dream only from the new fitting's
+                 "ac.start_recent": True},          # states (the world model keeps both): docs/results.md, Table II
     "tiny": {                          # mechanics only (tests of loops, files, threads): seconds, learns nothing
         "model.deter": 16, "model.stoch_groups": 4, "model.stoch_classes": 4,
         "model.hidden": 16, "model.layers": 1, "ac.hidden": 16, "ac.layers": 1,

@@ -22,7 +22,7 @@ def test_table2_smoke(tmp_path):
     assert set(row["pid"]) == {"first", "refit"} and all(v > 0 for v in row["pid"].values())
     assert "shipped PID: first fitting / re-fitting" in res.stdout and "mean of 3 pass(es)" in res.stdout
     assert len(row["first"]["repeat_means"]) == 3 and len(row["finetuned"]["repeat_means"]) == 3
-    assert (out / "runs" / "table2-p2" / "finetune-r3-100-x3-ema0.003-lrf0-rf0.5" / "finetune.json").is_file()
+    assert (out / "runs" / "table2-p2" / "finetune-r3-100-x3-ema0.003-sr1-lrf0-rf0.5" / "finetune.json").is_file()
     # the finetune preset deploys the averaged actor; the last actor is scored beside it
     assert row["finetuned_last_actor"]["mean"] > 0 and "the last actor instead of its average" in res.stdout
     # --reattach auto: seeds 1 and 2 fail the feasibility rule for p2 (the PID loses > 25 %), 3 passes
