@@ -265,6 +265,12 @@ def collect(a, participants, reattach) -> list[dict]:
     return rows
 
 
+def recovered(row: dict) -> float | None:
+    """(re-attached - fine-tuned) / (re-attached - first): 1 = the first training's MSE again; None if nothing was lost."""
+    first, before, after = row["first"]["mean"], row["reattached"]["mean"], row["finetuned"]["mean"]
+    return None if before <= first else (before - after) / (before - first)
+
+
 def format_table(rows: list[dict], command: str, a) -> str:
     lines = ["Table II on the finger simulator: finger-suite MSE [deg^2], mean +/- std over its 4 trajectories "
              "(ddof 0)", "",
@@ -281,6 +287,10 @@ def format_table(rows: list[dict], command: str, a) -> str:
                      f"{_cell(r['reattached'])} | {_cell(r['finetuned'])} | {'yes' if r['ok'] else 'NO'} | "
                      f"{_cell(r['reattached_not_rezeroed'])} | {r['pid']['first']:.1f} / {r['pid']['refit']:.1f} |"
                      + (f" {_cell(r['finetuned_last_actor'])} |" if r.get("finetuned_last_actor") else (" - |" if last else "")))
+    shares = ", ".join(f"{r['participant']} " + ("-" if recovered(r) is None else f"{100 * recovered(r):.0f} %")
+                       for r in rows)
+    lines += ["", f"target met for {sum(r['ok'] for r in rows)} of {len(rows)}; share of the re-attachment loss "
+                  f"that fine-tuning recovered (100 % = back to the first training): {shares}"]
     lines += ["", "per trajectory (first / re-attached / fine-tuned):"]
     for r in rows:
         names = [t["name"] for t in r["reattached"]["trajectories"]]

@@ -21,6 +21,7 @@ def test_table2_smoke(tmp_path):
     assert row["first_env_steps"] == 300 and row["finetune_env_steps"] == 100
     assert set(row["pid"]) == {"first", "refit"} and all(v > 0 for v in row["pid"].values())
     assert "shipped PID: first fitting / re-fitting" in res.stdout and "mean of 3 pass(es)" in res.stdout
+    assert f"target met for {int(row['ok'])} of 1" in res.stdout
     assert len(row["first"]["repeat_means"]) == 3 and len(row["finetuned"]["repeat_means"]) == 3
     assert (out / "runs" / "table2-p2" / "finetune-r3-100-x3-ema0.003-sr1-lrf0-rf0.5" / "finetune.json").is_file()
     # the finetune preset deploys the averaged actor; the last actor is scored beside it
@@ -35,3 +36,18 @@ def test_table2_smoke(tmp_path):
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path,
                            env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})
     assert again.returncode == 0 and "reused" in again.stderr and again.stdout == res.stdout
+
+
+def test_recovered_share():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import table2
+    finally:
+        sys.path.pop(0)
+    row = lambda first, before, after: {"first": {"mean": first}, "reattached": {"mean": before},
+                                        "finetuned": {"mean": after}}
+    assert table2.recovered(row(1.0, 3.0, 1.0)) == 1.0          # back to the first training
+    assert table2.recovered(row(1.0, 3.0, 2.0)) == 0.5
+    assert table2.recovered(row(1.0, 3.0, 0.5)) == 1.25         # below the first
+    assert table2.recovered(row(1.0, 3.0, 3.5)) == -0.25        # worse than before fine-tuning
+    assert table2.recovered(row(2.0, 1.5, 1.0)) is None         # the re-fitting lost nothing
