@@ -52,6 +52,12 @@ KNOB_TAGS = {"train.recent_fraction": "rf", "ac.actor_ema": "ema", "train.lr_fin
              "model.lr": "wmlr", "ac.actor_lr": "alr", "ac.critic_lr": "clr", "ac.start_recent": "sr"}
 
 
+def atomic_write_text(path: Path, text: str) -> None:
+    """Caches and tables are written atomically, so an interrupted table never leaves a torn file to reuse."""
+    from tracker_lite.files import atomic_write_text as write
+    write(path, text)
+
+
 def finetune_knobs(a) -> dict:
     """The fine-tune knobs this table sets: the fine-tune preset's, then --finetune-set."""
     from tracker_lite.config import parse_set
@@ -154,7 +160,7 @@ def not_rezeroed(a, runs: Path, r: int) -> dict:
     res = evaluate_checkpoint(cfg, latest_checkpoint(runs / f"train-{a.train_steps}"), limit_steps=a.limit_steps,
                               repeats=a.eval_repeats)
     out = {"mean": res["mean"], "std": res["std"], "zero_offset_deg": cfg.env.zero_offset_deg}
-    path.write_text(json.dumps(out) + "\n")
+    atomic_write_text(path, json.dumps(out) + "\n")
     return out
 
 
@@ -169,7 +175,7 @@ def first_training(a, runs: Path) -> dict:
     res = evaluate_checkpoint(load_config(base / "config.json"), latest_checkpoint(base), limit_steps=a.limit_steps,
                               repeats=a.eval_repeats)
     out = {k: res[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in res}
-    path.write_text(json.dumps(out) + "\n")
+    atomic_write_text(path, json.dumps(out) + "\n")
     return out
 
 
@@ -186,7 +192,7 @@ def pid_reference(a, runs: Path, r: int) -> dict:
     from tracker_lite.config import load_config
     out = {key: _pid_score(load_config(run / "config.json"), a.limit_steps, a.eval_repeats)
            for key, run in (("first", runs / f"train-{a.train_steps}"), ("refit", finetune_dir(a, runs, r)))}
-    path.write_text(json.dumps(out) + "\n")
+    atomic_write_text(path, json.dumps(out) + "\n")
     return out
 
 
@@ -239,9 +245,9 @@ def pick_reattach(a, out: Path, first: int = 1, last: int = 30) -> int:
             f"{p} {firsts[p]:.1f} -> {row['pid'][p]:.1f}" for p in profiles) + (" (feasible)" if ok else ""),
             file=sys.stderr, flush=True)
         if ok:
-            path.write_text(json.dumps({"seed": seed, "first_fitting_pid": firsts, "tried": tried,
-                                        "rule": f"PID MSE on the re-fitting <= {FEASIBLE_PID_RATIO} x first fitting"},
-                                       indent=2) + "\n")
+            atomic_write_text(path, json.dumps({"seed": seed, "first_fitting_pid": firsts, "tried": tried,
+                                                "rule": f"PID MSE on the re-fitting <= {FEASIBLE_PID_RATIO} x first "
+                                                        "fitting"}, indent=2) + "\n")
             return seed
     raise SystemExit(f"table2: no re-attachment seed in {first}..{last} keeps the task feasible; give --reattach")
 
@@ -352,9 +358,8 @@ def main() -> None:
     rows = collect(a, a.participants, reattach)
     command = "OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py " + shlex.join(sys.argv[1:])
     text = format_table(rows, command, a)
-    (out / "table2.md").write_text(text + "\n", encoding="utf-8")
-    (out / "table2.json").write_text(json.dumps({"rows": rows, "command": command, "wall_s": walls}, indent=2) + "\n",
-                                     encoding="utf-8")
+    atomic_write_text(out / "table2.md", text + "\n")
+    atomic_write_text(out / "table2.json", json.dumps({"rows": rows, "command": command, "wall_s": walls}, indent=2) + "\n")
     print(text)
 
 
