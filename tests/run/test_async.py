@@ -36,7 +36,9 @@ def metrics(run_dir):
 
 
 def test_collector_and_learner_run_together_and_stop_cleanly(tmp_path):
-    cfg = debug_cfg()
+    # 800 steps after the prefill: 1.6 s of paced control, so >= 3 snapshots at 0.1 s apart have room to
+    # happen even on a loaded machine (500 steps left 0.6 s and failed once under 10 busy processes)
+    cfg = debug_cfg(**{"train.steps": 1000})
     rt = Runtime(cfg, tmp_path, speed=SPEED, eval_limit_steps=10, log=lambda m: None)
     summary = rt.run()
 
