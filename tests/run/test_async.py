@@ -77,7 +77,8 @@ def test_stop_mid_episode_vents_and_keeps_the_partial_chunk(tmp_path):
 
 def test_train_ratio_cap_holds(tmp_path):
     cap = 0.02
-    cfg = debug_cfg(**{"train.train_ratio": cap, "train.steps": 700})
+    floor = 0.75 * cap        # the floor holds each episode until the learner has caught up, so the run cannot
+    cfg = debug_cfg(**{"train.train_ratio": cap, "train.ratio_floor": floor, "train.steps": 700})   # starve it
     rt = Runtime(cfg, tmp_path, speed=SPEED, eval_limit_steps=10, log=lambda m: None)
     summary = rt.run()
     pre = cfg.train.prefill_steps
@@ -88,7 +89,8 @@ def test_train_ratio_cap_holds(tmp_path):
             checked += 1
     assert checked >= 3
     assert summary["updates"] <= cap * (summary["env_steps"] - pre) + 1
-    assert summary["updates"] >= 0.5 * cap * (summary["env_steps"] - pre), "the learner never reached the cap"
+    ep = cfg.env.episode_steps                  # between the floor and the cap: the cap is what limits it
+    assert summary["updates"] >= floor * (summary["env_steps"] - ep - pre), "the learner stayed below the floor"
 
 
 def test_ratio_floor_holds_the_next_episode_until_the_learner_catches_up(tmp_path):
