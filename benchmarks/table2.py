@@ -60,13 +60,12 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 def finetune_knobs(a) -> dict:
     """The fine-tune knobs this table sets: the fine-tune preset's, then --finetune-set."""
-    from tracker_lite.config import parse_set
+    from tracker_lite.config import config_value, make_config, parse_set, with_overrides
     from tracker_lite.users.finetune import check_knobs, preset_knobs
-    from tracker_lite.config import make_config, with_overrides
     knobs = preset_knobs(a.finetune_preset)
     knobs.update(check_knobs(parse_set(a.finetune_sets)))
     typed = with_overrides(make_config("default"), knobs)            # "true" -> True, "0.5" -> 0.5
-    return {k: float(getattr(getattr(typed, k.split(".")[0]), k.split(".")[1])) for k in knobs}
+    return {k: float(config_value(typed, k)) for k in knobs}
 
 
 def finetune_dir(a, runs: Path, reattach: int) -> Path:

@@ -187,6 +187,12 @@ def _coerce(key: str, raw: Any, typ: type) -> Any:
     return raw
 
 
+def config_value(cfg: Config, key: str) -> Any:
+    """The value of a dotted key (`"ac.actor_ema"`) in `cfg`."""
+    sec, name = key.split(".", 1)
+    return getattr(getattr(cfg, sec), name)
+
+
 def with_overrides(cfg: Config, overrides: Mapping[str, Any]) -> Config:
     """Return `cfg` with dotted overrides (`"model.deter": "64"`) applied and type-checked."""
     sections = {f.name: f for f in dataclasses.fields(Config) if f.name != "preset"}

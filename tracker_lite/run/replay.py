@@ -154,26 +154,25 @@ class Replay:
             pairs = [(c, r) for c, r in zip(self.chunks, self._recent) if len(c["obs"]) >= seq_len]
             if not pairs:
                 raise ValueError(f"replay holds no chunk of at least {seq_len} steps yet ({self._steps} steps)")
-            picked = self._pick([c for c, _ in pairs], [r for _, r in pairs], batch, rng)
-            is_recent = {id(c): r for c, r in pairs}
+            picked = self._pick(pairs, batch, rng)
             out = {k: [] for k in KEYS}
-            for c in picked:
+            for c, _ in picked:
                 start = int(rng.integers(0, len(c["obs"]) - seq_len + 1))
                 for k in KEYS:
                     out[k].append(c[k][start:start + seq_len])
         batch_data = {k: np.stack(v) for k, v in out.items()}       # (B, T, ...)
         batch_data["is_first"] = batch_data["is_first"].copy()
         batch_data["is_first"][:, 0] = True
-        batch_data["recent"] = np.array([is_recent[id(c)] for c in picked], bool)   # (B,) row from this run?
+        batch_data["recent"] = np.array([r for _, r in picked], bool)   # (B,) row from this run?
         return batch_data
 
-    def _pick(self, eligible: list, recent: list[bool], batch: int, rng: np.random.Generator) -> list:
-        """`batch` chunks: uniform, or each row recent with probability recent_fraction (lock held)."""
+    def _pick(self, pairs: list, batch: int, rng: np.random.Generator) -> list:
+        """`batch` (chunk, recent) pairs: uniform, or each row recent with probability recent_fraction (lock held)."""
         f = float(self.recent_fraction)
-        new = [c for c, r in zip(eligible, recent) if r]
-        old = [c for c, r in zip(eligible, recent) if not r]
+        new = [pr for pr in pairs if pr[1]]
+        old = [pr for pr in pairs if not pr[1]]
         if f <= 0.0 or not new or not old:
-            return [eligible[i] for i in rng.integers(0, len(eligible), size=batch)]   # the uniform draw, unchanged
+            return [pairs[i] for i in rng.integers(0, len(pairs), size=batch)]   # the uniform draw, unchanged
         from_new = rng.random(batch) < f                                              # (B,)
         i_new = rng.integers(0, len(new), size=batch)
         i_old = rng.integers(0, len(old), size=batch)

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from ..config import PRESETS, Config, ConfigError, load_config, make_config, with_overrides
+from ..config import PRESETS, Config, ConfigError, config_value, load_config, make_config, with_overrides
 from ..files import atomic_write_json
 from ..run.replay import mark_base_chunks
 from .calibrate import measure_zero_offset
@@ -236,7 +236,7 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
               "finetune_env_steps": summary["env_steps"] - base_steps, "zero_offset_deg": profile.zero_offset_deg,
               "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,
               "eval_repeats": repeats,
-              "knobs": {k: getattr(getattr(cfg, k.split(".")[0]), k.split(".")[1]) for k in FINETUNE_KNOBS},
+              "knobs": {k: config_value(cfg, k) for k in FINETUNE_KNOBS},
               "before": _scores(before), "after": _scores(after)}
     if online is not None:
         record["after_last_actor"] = _scores(online)
