@@ -77,8 +77,19 @@ def finetune_dir(a, runs: Path, reattach: int) -> Path:
 
 
 def _x(a) -> str:
-    """The folder and cache suffix of the evaluation passes (none for one)."""
+    """The fine-tune folder's suffix of its evaluation passes (none for one)."""
     return f"-x{a.eval_repeats}" if a.eval_repeats != 1 else ""
+
+
+def score_repeats(a) -> int:
+    """Passes over the suite per cell of the table: --score-repeats, else the fine-tune stage's own."""
+    return a.score_repeats if a.score_repeats is not None else a.eval_repeats
+
+
+def _xs(a) -> str:
+    """The cache suffix of the table's scoring passes (none for one)."""
+    n = score_repeats(a)
+    return f"-x{n}" if n != 1 else ""
 
 
 def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]]:
@@ -150,14 +161,14 @@ def _cell(r: dict) -> str:
 
 def not_rezeroed(a, runs: Path, r: int) -> dict:
     """The first policy in the re-attached fitting with the calibration's zero offset (no re-measure); cached."""
-    path = runs / f"not-rezeroed-r{r}-{a.train_steps}{_x(a)}.json"
+    path = runs / f"not-rezeroed-r{r}-{a.train_steps}{_xs(a)}.json"
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config, with_overrides
     from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
     cfg = with_overrides(load_config(runs / f"train-{a.train_steps}" / "config.json"), {"env.reattach_seed": r})
     res = evaluate_checkpoint(cfg, latest_checkpoint(runs / f"train-{a.train_steps}"), limit_steps=a.limit_steps,
-                              repeats=a.eval_repeats)
+                              repeats=score_repeats(a))
     out = {"mean": res["mean"], "std": res["std"], "zero_offset_deg": cfg.env.zero_offset_deg}
     atomic_write_text(path, json.dumps(out) + "\n")
     return out
@@ -165,14 +176,14 @@ def not_rezeroed(a, runs: Path, r: int) -> dict:
 
 def first_training(a, runs: Path) -> dict:
     """The first training's final checkpoint on its own fitting, scored as finetune scores its two; cached."""
-    path = runs / f"first-eval-{a.train_steps}{_x(a)}.json"
+    path = runs / f"first-eval-{a.train_steps}{_xs(a)}.json"
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config
     from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
     base = runs / f"train-{a.train_steps}"
     res = evaluate_checkpoint(load_config(base / "config.json"), latest_checkpoint(base), limit_steps=a.limit_steps,
-                              repeats=a.eval_repeats)
+                              repeats=score_repeats(a))
     out = {k: res[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in res}
     atomic_write_text(path, json.dumps(out) + "\n")
     return out
@@ -185,12 +196,43 @@ def pid_reference(a, runs: Path, r: int) -> dict:
     the PID a lot (a muscle that now saturates below the targets) leaves fine-tuning a harder task than
     the first training had, whatever the learner does.
     """
-    path = runs / f"pid-r{r}-{a.train_steps}-{a.finetune_steps}{_x(a)}.json"
+    path = runs / f"pid-r{r}-{a.train_steps}-{a.finetune_steps}{_xs(a)}.json"
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config
-    out = {key: _pid_score(load_config(run / "config.json"), a.limit_steps, a.eval_repeats)
+    out = {key: _pid_score(load_config(run / "config.json"), a.limit_steps, score_repeats(a))
            for key, run in (("first", runs / f"train-{a.train_steps}"), ("refit", finetune_dir(a, runs, r)))}
+    atomic_write_text(path, json.dumps(out) + "\n")
+    return out
+
+
+def finetune_scores(a, runs: Path, r: int) -> dict:
+    """The fine-tune stage's before / after (and last-actor) scores: its own finetune.json, or re-scored.
+
+    With --score-repeats other than the stage's --eval-repeats, the same two checkpoints (the base run's
+    final one and the fine-tune's last) are scored again in-process with that many passes, in the
+    fine-tune run's own config (its re-measured zero offset, its fitting), exactly as `finetune` scores
+    them; cached in the fine-tune folder as scores-x<N>.json.
+    """
+    new = finetune_dir(a, runs, r)
+    ft = json.loads((new / "finetune.json").read_text())
+    own = {"before": ft["before"], "after": ft["after"], "after_last_actor": ft.get("after_last_actor")}
+    n = score_repeats(a)
+    if n == ft.get("eval_repeats", a.eval_repeats):
+        return own
+    path = new / f"scores{_xs(a)}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    from tracker_lite.config import load_config, with_overrides
+    from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
+    cfg = load_config(new / "config.json")
+    base_ckpt = Path(ft["base_run"]) / "checkpoints" / f"ckpt-{int(ft['base_env_steps']):08d}.npz"
+    keep = ("mean", "std", "trajectories", "repeat_means")
+    score = lambda c, ckpt: {k: v for k, v in evaluate_checkpoint(c, ckpt, limit_steps=a.limit_steps,   # noqa: E731
+                                                                  repeats=n).items() if k in keep}
+    out = {"before": score(cfg, base_ckpt), "after": score(cfg, latest_checkpoint(new)), "after_last_actor": None}
+    if cfg.ac.actor_ema > 0:
+        out["after_last_actor"] = score(with_overrides(cfg, {"ac.actor_ema": 0.0}), latest_checkpoint(new))
     atomic_write_text(path, json.dumps(out) + "\n")
     return out
 
@@ -259,14 +301,15 @@ def collect(a, participants, reattach) -> list[dict]:
         first = first_training(a, runs)
         stale = not_rezeroed(a, runs, r)
         ft = json.loads((finetune_dir(a, runs, r) / "finetune.json").read_text())
+        sc = finetune_scores(a, runs, r)
         prof = json.loads((Path(a.out) / "calibration" / f"table2-{p}.json").read_text())
         rows.append({"participant": p, "reattach_seed": r, "first": first,
-                     "first_env_steps": summary["env_steps"], "reattached": ft["before"], "finetuned": ft["after"],
+                     "first_env_steps": summary["env_steps"], "reattached": sc["before"], "finetuned": sc["after"],
                      "reattached_not_rezeroed": stale, "pid": pid_reference(a, runs, r),
-                     "finetuned_last_actor": ft.get("after_last_actor"),
+                     "finetuned_last_actor": sc.get("after_last_actor"),
                      "finetune_env_steps": ft["finetune_env_steps"], "zero_offset_deg": ft["zero_offset_deg"],
                      "reachable_range_deg": prof["reachable_range_deg"],
-                     "ok": ft["after"]["mean"] < ft["before"]["mean"] and ft["after"]["mean"] <= 1.1 * first["mean"]})
+                     "ok": sc["after"]["mean"] < sc["before"]["mean"] and sc["after"]["mean"] <= 1.1 * first["mean"]})
     return rows
 
 
@@ -274,6 +317,26 @@ def recovered(row: dict) -> float | None:
     """(re-attached - fine-tuned) / (re-attached - first): 1 = the first training's MSE again; None if nothing was lost."""
     first, before, after = row["first"]["mean"], row["reattached"]["mean"], row["finetuned"]["mean"]
     return None if before <= first else (before - after) / (before - first)
+
+
+def ratio_noise(row: dict) -> tuple[float, float | None]:
+    """(fine-tuned / first, its standard error from the passes' spread), None without repeated passes.
+
+    Each cell is the mean of its passes' suite means, so its standard error is their std (ddof 1) / sqrt(n);
+    the ratio's follows to first order: ratio * sqrt((se_a / a)^2 + (se_f / f)^2).
+    """
+    import math
+    first, after = row["first"], row["finetuned"]
+    ratio = after["mean"] / first["mean"]
+    rel = []
+    for cell in (first, after):
+        reps = cell.get("repeat_means") or []
+        if len(reps) < 2:
+            return ratio, None
+        m = sum(reps) / len(reps)
+        sd = math.sqrt(sum((x - m) ** 2 for x in reps) / (len(reps) - 1))
+        rel.append(sd / math.sqrt(len(reps)) / cell["mean"])
+    return ratio, ratio * math.sqrt(sum(x * x for x in rel))
 
 
 def format_table(rows: list[dict], command: str, a) -> str:
@@ -296,6 +359,9 @@ def format_table(rows: list[dict], command: str, a) -> str:
                        for r in rows)
     lines += ["", f"target met for {sum(r['ok'] for r in rows)} of {len(rows)}; share of the re-attachment loss "
                   f"that fine-tuning recovered (100 % = back to the first training): {shares}"]
+    noise = [(r["participant"], *ratio_noise(r)) for r in rows]
+    lines += ["", "fine-tuned / first (the target: <= 1.10), +/- its standard error from the passes' spread: "
+              + ", ".join(f"{p} {q:.2f}" + ("" if se is None else f" +/- {se:.2f}") for p, q, se in noise)]
     lines += ["", "per trajectory (first / re-attached / fine-tuned):"]
     for r in rows:
         names = [t["name"] for t in r["reattached"]["trajectories"]]
@@ -308,7 +374,7 @@ def format_table(rows: list[dict], command: str, a) -> str:
     lines += ["", f"presets: first training {a.preset}, fine-tuning {a.finetune_preset}; seed {a.seed}; "
               f"train steps {a.train_steps}, fine-tune steps {a.finetune_steps}"
               + (f" with {', '.join(a.finetune_sets)}" if a.finetune_sets else "") + "; each cell the mean of "
-              f"{a.eval_repeats} pass(es) over the suite"
+              f"{score_repeats(a)} pass(es) over the suite"
               + (f"; evaluation cut to {a.limit_steps} rows" if a.limit_steps else ""), "",
               f"command: {command}"]
     return "\n".join(lines)
@@ -335,7 +401,12 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=1, help="participants trained at the same time")
     ap.add_argument("--eval-repeats", type=int, default=3,
                     help="passes over the suite per cell; each trajectory's MSE is their mean (evaluation noise)")
+    ap.add_argument("--score-repeats", type=int, default=None,
+                    help="passes per cell of the table [--eval-repeats]: other than the fine-tune stage's, the same "
+                         "checkpoints are scored again in-process with this many (a sharper figure, no retraining)")
     a = ap.parse_args()
+    if min(a.eval_repeats, a.score_repeats or 1) < 1:
+        ap.error("--eval-repeats and --score-repeats must be >= 1")
     if len(a.reattach) not in (1, len(a.participants)):
         ap.error("--reattach takes one seed or one per participant")
     if a.reattach != ["auto"] and not all(x.lstrip("-").isdigit() for x in a.reattach):

@@ -1,4 +1,5 @@
 """benchmarks/table2.py runs its whole chain at smoke size and prints the table with its command."""
+import argparse
 import json
 import subprocess
 import sys
@@ -7,7 +8,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_table2_smoke(tmp_path):
+def _table2():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import table2
+    finally:
+        sys.path.pop(0)
+    return table2
+
+
+def test_table2_smoke(tmp_path, monkeypatch):
     out = tmp_path / "t2"
     cmd = [sys.executable, str(ROOT / "benchmarks" / "table2.py"), "--out", str(out), "--participants", "p2",
            "--preset", "finger+tiny", "--finetune-preset", "finetune+tiny", "--train-steps", "300",
@@ -36,14 +46,29 @@ def test_table2_smoke(tmp_path):
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path,
                            env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})
     assert again.returncode == 0 and "reused" in again.stderr and again.stdout == res.stdout
+    assert "fine-tuned / first (the target: <= 1.10)" in res.stdout
+    # --score-repeats scores the same checkpoints again with more passes, without retraining
+    more = subprocess.run(cmd + ["--score-repeats", "4"], capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                          env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})
+    assert more.returncode == 0, more.stderr[-2000:]
+    assert "start" not in more.stderr and "mean of 4 pass(es)" in more.stdout
+    (row4,) = json.loads((out / "table2.json").read_text())["rows"]
+    assert all(len(row4[k]["repeat_means"]) == 4 for k in ("first", "reattached", "finetuned", "finetuned_last_actor"))
+    # ... scored exactly as the fine-tune stage scores them: with its 3 passes, re-scoring gives its own figures
+    t2 = _table2()
+    monkeypatch.setenv("TRACKER_LITE_CALIBRATION_DIR", str(out / "calibration"))
+    ft_dir = out / "runs" / "table2-p2" / "finetune-r3-100-x3-ema0.003-sr1-lrf0-rf0.5"
+    rec = json.loads((ft_dir / "finetune.json").read_text())
+    (ft_dir / "finetune.json").write_text(json.dumps(dict(rec, eval_repeats=1)))        # pretend it scored once
+    a = argparse.Namespace(out=str(out), train_steps=300, finetune_steps=100, eval_repeats=3, score_repeats=None,
+                           limit_steps=40, finetune_preset="finetune+tiny", finetune_sets=[])
+    again3 = t2.finetune_scores(a, out / "runs" / "table2-p2", 3)
+    for key in ("before", "after", "after_last_actor"):
+        assert again3[key]["repeat_means"] == rec[key]["repeat_means"]
 
 
 def test_recovered_share():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import table2
-    finally:
-        sys.path.pop(0)
+    table2 = _table2()
     row = lambda first, before, after: {"first": {"mean": first}, "reattached": {"mean": before},
                                         "finetuned": {"mean": after}}
     assert table2.recovered(row(1.0, 3.0, 1.0)) == 1.0          # back to the first training
@@ -51,3 +76,12 @@ def test_recovered_share():
     assert table2.recovered(row(1.0, 3.0, 0.5)) == 1.25         # below the first
     assert table2.recovered(row(1.0, 3.0, 3.5)) == -0.25        # worse than before fine-tuning
     assert table2.recovered(row(2.0, 1.5, 1.0)) is None         # the re-fitting lost nothing
+
+
+def test_ratio_noise():
+    table2 = _table2()
+    row = {"first": {"mean": 2.0, "repeat_means": [1.9, 2.1]}, "finetuned": {"mean": 2.2, "repeat_means": [2.2, 2.2]}}
+    ratio, se = table2.ratio_noise(row)
+    # first: sd 0.1414, se 0.1, relative 0.05; fine-tuned: no spread -> ratio's se 1.1 * 0.05
+    assert abs(ratio - 1.1) < 1e-12 and abs(se - 0.055) < 1e-9
+    assert table2.ratio_noise({"first": {"mean": 2.0}, "finetuned": {"mean": 1.0}}) == (0.5, None)
