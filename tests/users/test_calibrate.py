@@ -9,7 +9,7 @@ from tracker_lite.cli import main
 from tracker_lite.config import make_config
 from tracker_lite.envs import make_env
 from tracker_lite.envs.safety import SafetyWrapper
-from tracker_lite.users.calibrate import CalibrationError, Procedure, build_profile, run_procedure
+from tracker_lite.users.calibrate import CalibrationError, Procedure, build_profile, measure_zero_offset, run_procedure
 from tracker_lite.users.profile import load_profile, validate
 
 
@@ -49,12 +49,14 @@ class DriftingFinger:
     n_joints, n_muscles, period_s, p_limit_kpa = 1, 2, 0.1, 300.0
     angle_range_deg = (0.0, 40.0)
 
-    def __init__(self, drift_dps=0.05, rest=20.0, kf=0.1, ke=0.08):
+    def __init__(self, drift_dps=0.05, rest=20.0, kf=0.1, ke=0.08, drift_survives_reset=True):
         self.drift, self.rest, self.kf, self.ke = drift_dps, rest, kf, ke
+        self.survives, self.t = drift_survives_reset, 0.0
 
-    def reset(self, seed=None, options=None):
-        self.t = 0.0
-        return self._obs(np.zeros(2)), {"t_s": 0.0}
+    def reset(self, seed=None, options=None):          # a real glove's drift goes on; the simulator's IMU bias restarts
+        if not self.survives:
+            self.t = 0.0
+        return self._obs(np.zeros(2)), {"t_s": self.t}
 
     def _obs(self, p):
         angle = self.rest + self.kf * p[0] - self.ke * p[1]
@@ -71,10 +73,23 @@ def test_drift_is_corrected_by_the_rests():
     lo, hi = rec["ramps"][1]["top_angle_deg"], rec["ramps"][0]["top_angle_deg"]
     assert abs(lo - (20.0 - 24.0)) < 0.2 and abs(hi - (20.0 + 30.0)) < 0.2, (lo, hi)
     assert rec["drift_deg"] > 2.0                   # it did drift, and the record says by how much
-    assert abs(rec["zero_offset_deg"] - rec["drift_deg"]) < 1e-9
+    # the offset is the closing re-zero's, read as finetune reads it: the drift by then (it went on after the ramps)
+    closing = rec["closing_rest"]
+    assert closing["t_s"] > rec["rests"][-1]["t_s"] and abs(rec["zero_offset_deg"] - 0.05 * (closing["t_s"] - rec["rests"][0]["t_s"])) < 0.05
+    assert rec["zero_offset_deg"] > rec["offset_after_ramps_deg"] > 2.0
     up = rec["ramps"][0]["up"]
     assert np.allclose(up["angle_deg"], 20.0 + 0.1 * np.array(up["command_kpa"]), atol=0.2)
     assert rec["ramps"][0]["hysteresis_deg"] < 0.2  # this finger has none
+
+
+def test_zero_offset_is_the_reading_finetune_would_take():
+    """A sensor whose drift restarts at each reset (the simulator's IMU bias): the offset for the episodes to come is
+    the post-reset one, ~0, not the drift reached by the end of the ramps."""
+    env = DriftingFinger(drift_dps=0.05, drift_survives_reset=False)
+    rec = run_procedure(env, Procedure(300.0))
+    assert rec["offset_after_ramps_deg"] > 2.0 and abs(rec["zero_offset_deg"]) < 0.5
+    assert rec["zero_offset_deg"] == measure_zero_offset(DriftingFinger(0.05, drift_survives_reset=False),
+                                                         rec["rest_angle_deg"])["zero_offset_deg"]
 
 
 def test_operator_rest_reading_sets_the_zero_offset():

@@ -9,6 +9,11 @@
    (the gap between the up and down ramps at equal pressure is the hysteresis); vent and rest.
 3. The rests before and after each ramp also track a drifting sensor (IMU gloves): readings are
    corrected by the rest reading interpolated linearly in time.
+4. A closing re-zero: the env is reset and the vented rest read exactly as `finetune` re-measures it
+   (`measure_zero_offset`); the profile's zero offset is that reading - the resting angle. One
+   definition of the offset in both places: the rest after the extensor ramp still carries the ramp's
+   hysteresis (and, on the simulator, an IMU bias that each reset clears), and taking it as the offset
+   shifted the first training's frame by up to 0.5 deg against every later re-zero.
 The reachable range is [extensor's top angle, flexor's top angle]. Nothing is written here;
 `build_profile` turns the record into a `Profile` that `save_profile` validates and writes.
 """
@@ -177,7 +182,11 @@ def run_procedure(env, proc: Procedure, log: Callable[[str], None] = lambda m: N
         ramps.append({"muscle": rec["muscle"], "top_command_kpa": rec["p_top"], "top_angle_deg": top,
                       "stopped_at_limit": rec["stopped"], "hysteresis_deg": _hysteresis(up, down),
                       "up": up, "down": down})
-    return {"rest_angle_deg": run.rest_ref, "zero_offset_deg": run.bias(),
+    closing = measure_zero_offset(env, run.rest_ref)
+    log(f"closing vented rest after a reset (as finetune re-measures it): reading {closing['reading_deg']:.2f} deg, "
+        f"zero offset {closing['zero_offset_deg']:+.2f} deg")
+    return {"rest_angle_deg": run.rest_ref, "zero_offset_deg": closing["zero_offset_deg"], "closing_rest": closing,
+            "offset_after_ramps_deg": run.bias(),
             "rest_reference": "operator" if proc.rest_deg is not None else "first vented rest",
             "rests": run.rests, "drift_deg": run.rests[-1]["reading_deg"] - run.rests[0]["reading_deg"],
             "stop_range_deg": list(proc.stop_range_deg), "ramps": ramps, "period_s": run.period,
@@ -197,7 +206,8 @@ def build_profile(user: str, record: dict, rig: dict, device_ceiling_kpa: float)
         device_ceiling_kpa=float(device_ceiling_kpa),
         hysteresis_deg=[float(flex["hysteresis_deg"]), float(ext["hysteresis_deg"])],
         measured={k: record[k] for k in ("rest_reference", "rests", "drift_deg", "stop_range_deg", "ramps",
-                                         "period_s", "procedure")})
+                                         "period_s", "procedure", "closing_rest", "offset_after_ramps_deg")
+                  if k in record})
 
 
 def measure_zero_offset(env, rest_angle_deg: float, settle_steps: int = 30, samples: int = 20) -> dict:
@@ -217,8 +227,8 @@ def summary_lines(profile: Profile) -> list[str]:
     lines = [f"user {profile.user}: calibrated {profile.created_at} on {profile.rig.get('kind')} "
              f"({', '.join(f'{k}={v}' for k, v in sorted(profile.rig.items()) if k != 'kind' and v is not None)})",
              f"  resting angle        {profile.rest_angle_deg:7.2f} deg ({m.get('rest_reference', '?')})",
-             f"  sensor zero offset   {profile.zero_offset_deg:7.2f} deg (drift over the calibration "
-             f"{m.get('drift_deg', float('nan')):.2f} deg)",
+             f"  sensor zero offset   {profile.zero_offset_deg:7.2f} deg (a vented rest after a reset; drift over "
+             f"the calibration {m.get('drift_deg', float('nan')):.2f} deg)",
              f"  reachable range      {lo:7.2f} .. {hi:.2f} deg under actuation",
              f"  pressure limit       flexor {profile.p_limit_kpa[0]:g} kPa, extensor {profile.p_limit_kpa[1]:g} kPa "
              f"(device ceiling {profile.device_ceiling_kpa:g} kPa)",
