@@ -52,8 +52,11 @@ def test_elu_values():
 
 
 @SETTINGS
-@given(lead=lead_shapes, n=st.integers(2, 6), seed=st.integers(0, 2**16))
+@given(lead=lead_shapes, n=st.integers(3, 6), seed=st.integers(0, 2**16))
 def test_layernorm_gradients(lead, n, seed):
+    # n >= 3: at n = 2 the normalised output is +/- sqrt(var / (var + eps)) whatever x is, so the x-gradient
+    # is only the eps term (~1e-4) and central differences' round-off (~3e-10) sits at the 1e-6 tolerance
+    # (CI drew lead=(), n=2, seed=17617: rel error 1.39e-6 on a correct gradient)
     rng = np.random.default_rng(seed)
     p = tree_astype(layernorm_init(n), np.float64)
     p["g"] += 0.5 * rng.standard_normal(n)
@@ -114,3 +117,15 @@ def test_dense_rejects_wrong_input_width():
         assert "5" in str(e) and "3" in str(e)
     else:
         raise AssertionError("a (4, 5) input to a 3-input layer must be refused")
+
+
+def test_layernorm_gradient_at_width_2_is_right_to_round_off():
+    """The width-2 case CI once drew: the analytic x-gradient agrees with central differences to round-off."""
+    rng = np.random.default_rng(17617)
+    p = {"g": np.array([1.4951308, 0.70682717]), "b": np.array([0.51807771, 1.1411558])}
+    x = np.array([-2.71946988, 0.34702561])
+    y, cache = layernorm_forward(p, x)
+    w = rng.standard_normal(y.shape)
+    dx, _ = layernorm_backward(p, cache, w)
+    errs = check_grads(lambda: np.sum(w * layernorm_forward(p, x)[0]), {"x": x}, {"x": dx}, tol=1e-4)
+    assert errs["x"] < 1e-4 and np.linalg.norm(dx) < 1e-3      # tiny, and right to round-off
