@@ -101,9 +101,11 @@ def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]
     cal = cli + ["calibrate", "--user", user, "--participant", p, "--yes", "--seed", str(a.seed)]
     if a.max_kpa is not None:
         cal += ["--max-kpa", str(a.max_kpa)]
-    train = cli + ["train", "--user", user, "--preset", a.preset, "--steps", str(a.train_steps),
-                   "--seed", str(a.seed), "--run-dir", str(runs / f"train-{a.train_steps}")] + sets
     base, new = runs / f"train-{a.train_steps}", finetune_dir(a, runs, reattach)
+    train = cli + ["train", "--user", user, "--preset", a.preset, "--steps", str(a.train_steps),
+                   "--seed", str(a.seed), "--run-dir", str(base)] + sets
+    if interrupted_training(base):             # a killed first training goes on from its last checkpoint
+        train = cli + ["train", "--run-dir", str(base), "--resume"]
     ft = cli + ["finetune", "--user", user, "--preset", a.finetune_preset, "--steps", str(a.finetune_steps),
                 "--reattach", str(reattach), "--base", str(base), "--run-dir", str(new),
                 "--eval-repeats", str(a.eval_repeats)] + [x for k in a.finetune_sets for x in ("--set", k)]
@@ -112,6 +114,27 @@ def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]
     return [("calibrate", Path(a.out) / "calibration" / f"{user}.json", cal),
             ("train", runs / f"train-{a.train_steps}" / "summary.json", train),
             ("finetune", new / "finetune.json", ft)]
+
+
+def interrupted_training(run: Path) -> bool:
+    """A first training that was stopped: a config and a checkpoint, but no summary.json."""
+    return (run / "config.json").is_file() and not (run / "summary.json").is_file() and \
+        any((run / "checkpoints").glob("ckpt-*.json"))
+
+
+def clear_interrupted_finetune(new: Path) -> bool:
+    """Remove a fine-tune folder left without finetune.json (a stopped stage), so the stage can run again.
+
+    `finetune` refuses a non-empty folder; this one is the table's own output, and its replay files are
+    hard links to (or copies of) the base run's, which stays untouched.
+    """
+    import shutil
+    if new.is_dir() and not (new / "finetune.json").is_file() and any(new.iterdir()):
+        print(f"table2: {new} was left by a stopped fine-tune (no finetune.json): removing it to run it again",
+              file=sys.stderr, flush=True)
+        shutil.rmtree(new)
+        return True
+    return False
 
 
 def run_chains(chains: dict[str, list], parallel: int, env: dict) -> dict[str, float]:
@@ -132,6 +155,8 @@ def run_chains(chains: dict[str, list], parallel: int, env: dict) -> dict[str, f
                 del pending[p]
                 continue
             name, marker, cmd = stages.pop(0)
+            if name == "finetune":
+                clear_interrupted_finetune(marker.parent)
             log_path = Path(env["TRACKER_LITE_RUNS"]).parent / "logs" / f"{p}-{marker.parent.name}.log"   # one per run
             log_path.parent.mkdir(parents=True, exist_ok=True)
             log = open(log_path, "w")

@@ -85,3 +85,29 @@ def test_ratio_noise():
     # first: sd 0.1414, se 0.1, relative 0.05; fine-tuned: no spread -> ratio's se 1.1 * 0.05
     assert abs(ratio - 1.1) < 1e-12 and abs(se - 0.055) < 1e-9
     assert table2.ratio_noise({"first": {"mean": 2.0}, "finetuned": {"mean": 1.0}}) == (0.5, None)
+
+
+def test_a_stopped_stage_is_taken_up_again(tmp_path):
+    """A killed first training resumes from its checkpoint; a killed fine-tune's folder is cleared and re-run."""
+    t2 = _table2()
+    a = argparse.Namespace(out=str(tmp_path), train_steps=300, finetune_steps=100, eval_repeats=3, score_repeats=None,
+                           limit_steps=None, finetune_preset="finetune+tiny", finetune_sets=[], sets=[], seed=0,
+                           preset="finger+tiny", max_kpa=None)
+    runs = tmp_path / "runs" / "table2-p2"
+    base = runs / "train-300"
+    (base / "checkpoints").mkdir(parents=True)
+    (base / "config.json").write_text("{}")
+    stages = dict((name, cmd) for name, _, cmd in t2.stage_commands("p2", a, 3))
+    assert "--resume" not in stages["train"]                     # no checkpoint yet: a fresh start
+    (base / "checkpoints" / "ckpt-00000200.json").write_text("{}")
+    stages = dict((name, cmd) for name, _, cmd in t2.stage_commands("p2", a, 3))
+    assert stages["train"][-3:] == ["--run-dir", str(base), "--resume"]
+    (base / "summary.json").write_text("{}")                     # finished: its marker is there, nothing to resume
+    assert "--resume" not in dict((n, c) for n, _, c in t2.stage_commands("p2", a, 3))["train"]
+    new = t2.finetune_dir(a, runs, 3)
+    (new / "episodes").mkdir(parents=True)
+    (new / "episodes" / "x.npz").write_bytes(b"")
+    assert t2.clear_interrupted_finetune(new) and not new.exists()
+    new.mkdir(parents=True)
+    (new / "finetune.json").write_text("{}")                     # a finished one is never touched
+    assert not t2.clear_interrupted_finetune(new) and (new / "finetune.json").is_file()
