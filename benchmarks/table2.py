@@ -73,23 +73,17 @@ def finetune_dir(a, runs: Path, reattach: int) -> Path:
     values of its knobs, so a table with other knobs (a changed preset included) never reuses it."""
     knobs = finetune_knobs(a)
     tag = "".join(f"-{KNOB_TAGS.get(k, re.sub(r'[^A-Za-z0-9]+', '_', k))}{float(knobs[k]):g}" for k in sorted(knobs))
-    return runs / f"finetune-r{reattach}-{a.finetune_steps}{_x(a)}{tag}"
+    return runs / f"finetune-r{reattach}-{a.finetune_steps}{_x(a.eval_repeats)}{tag}"
 
 
-def _x(a) -> str:
-    """The fine-tune folder's suffix of its evaluation passes (none for one)."""
-    return f"-x{a.eval_repeats}" if a.eval_repeats != 1 else ""
+def _x(passes: int) -> str:
+    """The folder or cache suffix of a number of evaluation passes (none for one)."""
+    return f"-x{passes}" if passes != 1 else ""
 
 
 def score_repeats(a) -> int:
     """Passes over the suite per cell of the table: --score-repeats, else the fine-tune stage's own."""
     return a.score_repeats if a.score_repeats is not None else a.eval_repeats
-
-
-def _xs(a) -> str:
-    """The cache suffix of the table's scoring passes (none for one)."""
-    n = score_repeats(a)
-    return f"-x{n}" if n != 1 else ""
 
 
 def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]]:
@@ -186,7 +180,7 @@ def _cell(r: dict) -> str:
 
 def not_rezeroed(a, runs: Path, r: int) -> dict:
     """The first policy in the re-attached fitting with the calibration's zero offset (no re-measure); cached."""
-    path = runs / f"not-rezeroed-r{r}-{a.train_steps}{_xs(a)}.json"
+    path = runs / f"not-rezeroed-r{r}-{a.train_steps}{_x(score_repeats(a))}.json"
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config, with_overrides
@@ -201,15 +195,15 @@ def not_rezeroed(a, runs: Path, r: int) -> dict:
 
 def first_training(a, runs: Path) -> dict:
     """The first training's final checkpoint on its own fitting, scored as finetune scores its two; cached."""
-    path = runs / f"first-eval-{a.train_steps}{_xs(a)}.json"
+    path = runs / f"first-eval-{a.train_steps}{_x(score_repeats(a))}.json"
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config
-    from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
+    from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint, score_record
     base = runs / f"train-{a.train_steps}"
     res = evaluate_checkpoint(load_config(base / "config.json"), latest_checkpoint(base), limit_steps=a.limit_steps,
                               repeats=score_repeats(a))
-    out = {k: res[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in res}
+    out = score_record(res)
     atomic_write_text(path, json.dumps(out) + "\n")
     return out
 
@@ -221,7 +215,7 @@ def pid_reference(a, runs: Path, r: int) -> dict:
     the PID a lot (a muscle that now saturates below the targets) leaves fine-tuning a harder task than
     the first training had, whatever the learner does.
     """
-    path = runs / f"pid-r{r}-{a.train_steps}-{a.finetune_steps}{_xs(a)}.json"
+    path = runs / f"pid-r{r}-{a.train_steps}-{a.finetune_steps}{_x(score_repeats(a))}.json"
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config
@@ -231,30 +225,28 @@ def pid_reference(a, runs: Path, r: int) -> dict:
     return out
 
 
-def finetune_scores(a, runs: Path, r: int) -> dict:
+def finetune_scores(a, runs: Path, r: int, ft: dict) -> dict:
     """The fine-tune stage's before / after (and last-actor) scores: its own finetune.json, or re-scored.
 
     With --score-repeats other than the stage's --eval-repeats, the same two checkpoints (the base run's
     final one and the fine-tune's last) are scored again in-process with that many passes, in the
     fine-tune run's own config (its re-measured zero offset, its fitting), exactly as `finetune` scores
-    them; cached in the fine-tune folder as scores-x<N>.json.
+    them; cached in the fine-tune folder as scores-x<N>.json. `ft` is the stage's finetune.json.
     """
     new = finetune_dir(a, runs, r)
-    ft = json.loads((new / "finetune.json").read_text())
     own = {"before": ft["before"], "after": ft["after"], "after_last_actor": ft.get("after_last_actor")}
     n = score_repeats(a)
     if n == ft.get("eval_repeats", a.eval_repeats):
         return own
-    path = new / f"scores{_xs(a)}.json"
+    path = new / f"scores{_x(score_repeats(a))}.json"
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config, with_overrides
-    from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
+    from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint, score_record
     cfg = load_config(new / "config.json")
     base_ckpt = Path(ft["base_run"]) / "checkpoints" / f"ckpt-{int(ft['base_env_steps']):08d}.npz"
-    keep = ("mean", "std", "trajectories", "repeat_means")
-    score = lambda c, ckpt: {k: v for k, v in evaluate_checkpoint(c, ckpt, limit_steps=a.limit_steps,   # noqa: E731
-                                                                  repeats=n).items() if k in keep}
+    score = lambda c, ckpt: score_record(evaluate_checkpoint(c, ckpt, limit_steps=a.limit_steps,   # noqa: E731
+                                                             repeats=n))
     out = {"before": score(cfg, base_ckpt), "after": score(cfg, latest_checkpoint(new)), "after_last_actor": None}
     if cfg.ac.actor_ema > 0:
         out["after_last_actor"] = score(with_overrides(cfg, {"ac.actor_ema": 0.0}), latest_checkpoint(new))
@@ -326,7 +318,7 @@ def collect(a, participants, reattach) -> list[dict]:
         first = first_training(a, runs)
         stale = not_rezeroed(a, runs, r)
         ft = json.loads((finetune_dir(a, runs, r) / "finetune.json").read_text())
-        sc = finetune_scores(a, runs, r)
+        sc = finetune_scores(a, runs, r, ft)
         prof = json.loads((Path(a.out) / "calibration" / f"table2-{p}.json").read_text())
         rows.append({"participant": p, "reattach_seed": r, "first": first,
                      "first_env_steps": summary["env_steps"], "reattached": sc["before"], "finetuned": sc["after"],

@@ -62,7 +62,7 @@ def test_table2_smoke(tmp_path, monkeypatch):
     (ft_dir / "finetune.json").write_text(json.dumps(dict(rec, eval_repeats=1)))        # pretend it scored once
     a = argparse.Namespace(out=str(out), train_steps=300, finetune_steps=100, eval_repeats=3, score_repeats=None,
                            limit_steps=40, finetune_preset="finetune+tiny", finetune_sets=[])
-    again3 = t2.finetune_scores(a, out / "runs" / "table2-p2", 3)
+    again3 = t2.finetune_scores(a, out / "runs" / "table2-p2", 3, json.loads((ft_dir / "finetune.json").read_text()))
     for key in ("before", "after", "after_last_actor"):
         assert again3[key]["repeat_means"] == rec[key]["repeat_means"]
 

@@ -206,8 +206,7 @@ def build_profile(user: str, record: dict, rig: dict, device_ceiling_kpa: float)
         device_ceiling_kpa=float(device_ceiling_kpa),
         hysteresis_deg=[float(flex["hysteresis_deg"]), float(ext["hysteresis_deg"])],
         measured={k: record[k] for k in ("rest_reference", "rests", "drift_deg", "stop_range_deg", "ramps",
-                                         "period_s", "procedure", "closing_rest", "offset_after_ramps_deg")
-                  if k in record})
+                                         "period_s", "procedure", "closing_rest", "offset_after_ramps_deg")})
 
 
 def measure_zero_offset(env, rest_angle_deg: float, settle_steps: int = 30, samples: int = 20) -> dict:

@@ -160,7 +160,7 @@ def evaluate_checkpoint(cfg: Config, ckpt: Path, out: Path | None = None, limit_
                 repeat_means=[float(p["mean"]) for p in passes])
 
 
-def _scores(res: dict) -> dict:
+def score_record(res: dict) -> dict:
     """What finetune.json keeps of an evaluation: the figures, per trajectory, and each pass's mean."""
     return {k: res[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in res}
 
@@ -237,8 +237,8 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
               "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,
               "eval_repeats": repeats,
               "knobs": {k: config_value(cfg, k) for k in FINETUNE_KNOBS},
-              "before": _scores(before), "after": _scores(after)}
+              "before": score_record(before), "after": score_record(after)}
     if online is not None:
-        record["after_last_actor"] = _scores(online)
+        record["after_last_actor"] = score_record(online)
     atomic_write_json(new / "finetune.json", record)
     return record
