@@ -104,8 +104,9 @@ class TrainConfig:
     chunk_len: int = 100               # replay files hold at most this many steps
     recent_fraction: float = 0.0       # share of each batch sampled from chunks collected in this run rather than
                                        # those linked from a base run (fine-tuning: the new fitting); 0 = uniform
-    lr_final_fraction: float = 1.0     # all three learning rates fall linearly from x1 at lr_decay_start to this
-    lr_decay_start: int = 0            # fraction at train.steps (env steps); 1.0 = constant (the paper)
+    lr_final_fraction: float = 1.0     # all three learning rates fall linearly from x1 to this fraction over the
+    lr_decay_steps: int = 0            # last lr_decay_steps env steps of train.steps (all of them if fewer);
+                                       # 1.0 or 0 steps = constant (the paper)
     snapshot_every_s: float = 5.0      # learner publishes a policy snapshot this often
     ratio_floor: float = 0.0           # threaded runtime: below this many updates per env step the collector
                                        # holds (vented) between episodes until the learner catches up; 0 = never
@@ -257,8 +258,7 @@ def validate(cfg: Config) -> None:
         ("ac.actor_ema", 0 <= cfg.ac.actor_ema < 1, "must be in [0, 1)"),
         ("train.recent_fraction", 0 <= cfg.train.recent_fraction <= 1, "must be in [0, 1]"),
         ("train.lr_final_fraction", 0 <= cfg.train.lr_final_fraction <= 1, "must be in [0, 1]"),
-        ("train.lr_decay_start", 0 <= cfg.train.lr_decay_start <= max(cfg.train.steps, 0),
-         "must be in [0, train.steps]"),
+        ("train.lr_decay_steps", cfg.train.lr_decay_steps >= 0, "must be >= 0"),
         ("ac.lam", 0 <= cfg.ac.lam <= 1, "must be in [0, 1]"),
         ("ac.discount", 0 < cfg.ac.discount <= 1, "must be in (0, 1]"),
         ("train.batch", cfg.train.batch >= 1, "must be >= 1"),
@@ -289,6 +289,12 @@ def from_dict(d: Mapping[str, Any]) -> Config:
             raise ConfigError(f"config section {sec!r} must be a mapping")
         for k, v in kv.items():
             flat[f"{sec}.{k}"] = v
+    if "train.lr_decay_start" in flat:             # runs written before session 5: a decay from an absolute step
+        start = flat.pop("train.lr_decay_start")
+        steps = flat.get("train.steps", TrainConfig.steps)
+        constant = flat.get("train.lr_final_fraction", TrainConfig.lr_final_fraction) >= 1
+        if isinstance(start, int) and isinstance(steps, int):
+            flat.setdefault("train.lr_decay_steps", 0 if constant else max(0, steps - start))
     cfg = with_overrides(Config(), flat)
     return dataclasses.replace(cfg, preset=str(d.get("preset", "default")))
 

@@ -17,7 +17,7 @@ def test_every_fires_once_per_multiple():
 def test_lr_scale_is_constant_by_default_and_linear_over_the_decay_span():
     tc = make_config("default").train
     assert all(lr_scale(tc, s) == 1.0 for s in (0, 1000, tc.steps, 10 * tc.steps))
-    tc = make_config("default", {"train.steps": 45000, "train.lr_decay_start": 36000,
+    tc = make_config("default", {"train.steps": 45000, "train.lr_decay_steps": 9000,
                                  "train.lr_final_fraction": 0.1}).train
     assert lr_scale(tc, 0) == lr_scale(tc, 36000) == 1.0
     assert lr_scale(tc, 40500) == pytest.approx(0.55) and lr_scale(tc, 45000) == pytest.approx(0.1)
@@ -39,3 +39,23 @@ def test_agent_updates_scale_with_lr_scale():
     moving = Agent(cfg, seed=0)
     moving.train(fake_batch(np.random.default_rng(0), 4, cfg.train.seq_len))
     assert any(not np.array_equal(v, flatten(moving.state_tree())[k]) for k, v in before.items())
+
+
+def test_lr_decay_spans_the_last_steps_of_any_budget():
+    tc = make_config("default", {"train.steps": 2000, "train.lr_decay_steps": 9000,
+                                 "train.lr_final_fraction": 0.0}).train
+    assert lr_scale(tc, 0) == 1.0 and lr_scale(tc, 1000) == pytest.approx(0.5) and lr_scale(tc, 2000) == 0.0
+    tc = make_config("default", {"train.steps": 36000, "train.lr_decay_steps": 0,
+                                 "train.lr_final_fraction": 0.0}).train
+    assert lr_scale(tc, 36000) == 1.0                              # no span: constant
+    with pytest.raises(ConfigError, match="lr_decay_steps"):
+        make_config("default", {"train.lr_decay_steps": -1})
+
+
+def test_a_config_from_before_lr_decay_steps_keeps_its_schedule():
+    from tracker_lite.config import from_dict, to_dict
+    d = to_dict(make_config("default", {"train.steps": 45000, "train.lr_final_fraction": 0.0}))
+    del d["train"]["lr_decay_steps"]
+    d["train"]["lr_decay_start"] = 36000                           # a fine-tune run's config.json of session 4
+    tc = from_dict(d).train
+    assert tc.lr_decay_steps == 9000 and lr_scale(tc, 36000) == 1.0 and lr_scale(tc, 40500) == pytest.approx(0.5)

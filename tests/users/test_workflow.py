@@ -86,7 +86,7 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     assert len(list((new / "episodes").glob("*.npz"))) > len(list((base / "episodes").glob("*.npz")))
     cfg = json.loads((new / "config.json").read_text())
     assert cfg["env"]["reattach_seed"] == 3 and cfg["env"]["user"] == "alice" and cfg["train"]["steps"] == 1200
-    assert cfg["train"]["lr_decay_start"] == 600                  # a learning-rate decay would span the fine-tune only
+    assert cfg["train"]["lr_decay_steps"] == 600                  # a learning-rate decay would span the fine-tune only
     assert cfg["train"]["recent_fraction"] == 0.5                  # the finetune preset's knob reaches the run
     assert cfg["ac"]["actor_ema"] == 0.05 and rec["knobs"]["ac.actor_ema"] == 0.05     # and so does --set
     assert rec["after_last_actor"]["mean"] != rec["after"]["mean"]         # the average and the last actor differ

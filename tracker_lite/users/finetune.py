@@ -111,7 +111,7 @@ def finetune_config(base_cfg: Config, profile: Profile, preset: str, steps: int 
                           f"the base run's {base_cfg.env.p_limit_kpa:g} kPa, which scales the policy's actions; "
                           "recalibrate with that --max-kpa or train afresh with `tracker-lite train --user`")
     over = {"env.zero_offset_deg": zero_offset, "train.steps": base_steps + budget,
-            "train.lr_decay_start": base_steps,             # a learning-rate decay spans the fine-tune only
+            "train.lr_decay_steps": budget,                 # a learning-rate decay spans the fine-tune only
             "env.reattach_seed": -1 if reattach is None else int(reattach)}
     over.update(preset_knobs(preset))
     over.update(check_knobs(overrides or {}))
