@@ -132,6 +132,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     "finger": {
         "env.preset": "finger", "env.participant": "p1",
         "task.angle_min_deg": 0.0, "task.angle_max_deg": 40.0, "train.steps": 36000,
+        "ac.actor_ema": 0.003,         # a steady end: deploy an average of the actor and let the learning rates
+        "train.lr_decay_steps": 9000,  # fall to 0 over the last 9,000 steps (the paper: constant), so the run
+        "train.lr_final_fraction": 0.0,   # ends at its level, not on an oscillation's draw: docs/results.md, Table II
     },
     "finetune": {"train.steps": 9000, "train.prefill_steps": 0, "train.recent_fraction": 0.5,
                  "ac.actor_ema": 0.003,     # deploy an average of the actor, let the learning rates fall to 0
