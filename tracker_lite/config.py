@@ -296,8 +296,10 @@ def from_dict(d: Mapping[str, Any]) -> Config:
         start = flat.pop("train.lr_decay_start")
         steps = flat.get("train.steps", TrainConfig.steps)
         constant = flat.get("train.lr_final_fraction", TrainConfig.lr_final_fraction) >= 1
-        if isinstance(start, int) and isinstance(steps, int):
-            flat.setdefault("train.lr_decay_steps", 0 if constant else max(0, steps - start))
+        if not (isinstance(start, int) and isinstance(steps, int)):
+            raise ConfigError(f"train.lr_decay_start={start!r}: expected an integer (a config written before "
+                              "train.lr_decay_steps)")
+        flat.setdefault("train.lr_decay_steps", 0 if constant else max(0, steps - start))
     cfg = with_overrides(Config(), flat)
     return dataclasses.replace(cfg, preset=str(d.get("preset", "default")))
 

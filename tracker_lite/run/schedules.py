@@ -55,7 +55,7 @@ def lr_scale(train_cfg, env_steps: int) -> float:
     """Learning-rate multiplier at `env_steps`: 1, then linear to lr_final_fraction over the last lr_decay_steps."""
     f, end, span = float(train_cfg.lr_final_fraction), int(train_cfg.steps), int(train_cfg.lr_decay_steps)
     start = max(0, end - span)
-    if f >= 1.0 or span <= 0 or env_steps <= start or end <= start:
+    if f >= 1.0 or env_steps <= start or end <= start:        # span <= 0 gives start == end: constant
         return 1.0
     progress = min(1.0, (env_steps - start) / (end - start))
     return 1.0 - (1.0 - f) * progress
