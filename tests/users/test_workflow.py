@@ -191,3 +191,13 @@ def test_finetune_with_the_debug_preset_resumes_and_changes_only_that_users_file
     changed = {k for k in after if before.get(k) != after[k]}
     allowed = lambda k: k == "calibration/carol.json" or k.startswith(f"runs/carol/{new.name}/")   # noqa: E731
     assert changed and all(allowed(k) for k in changed), sorted(k for k in changed if not allowed(k))
+
+
+def test_eval_world_model_of_a_user_run_prints_the_reward_check(world):
+    root, run = world
+    (train,) = list((root / "runs" / "alice").glob("train-*"))
+    res = run(["eval", "--world-model", str(train)])
+    assert res.exit_code == 0, res.output
+    assert "world model (prior only)" in res.stdout and "tracking offset, angle - target [deg]:" in res.stdout
+    assert re.search(r"reward head's optimum angle error \[deg\]: [+-]\d+\.\d\d", res.stdout), res.stdout
+    assert (train / "world_model_open_loop.svg").is_file()

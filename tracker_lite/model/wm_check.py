@@ -4,6 +4,12 @@ Filter the posterior over a short warm-up of a held-out episode, then roll the p
 given the actions actually taken and compare the decoded angle with the measured one. Two
 baselines on the same windows: holding the last measured angle, and a linear ARX model fitted
 by least squares to the training data.
+
+A second check looks at where the policy's tracking offset comes from (docs/results.md, Table II):
+on episodes the run's own policy drives, the reward head's error against the true reward is
+regressed on the angle error, which gives the angle error at which the *head's* tracking term
+peaks. A policy trained in imagination settles where its head says the optimum is, so an offset
+in the head shows up as the same offset in the tracking (measured beside it).
 """
 from __future__ import annotations
 
@@ -12,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import world_model as WM
+from ..nn.layers import mlp_forward
 
 HORIZONS = (1, 10, 50)
 
@@ -107,6 +114,55 @@ def world_model_report(agent, train_eps: list[dict], test_eps: list[dict], warmu
                                                              "arx": arx[0, :, 0].tolist()}}
 
 
+def head_optimum(err_deg: np.ndarray, r_hat: np.ndarray, r: np.ndarray, alpha: float) -> np.ndarray:
+    """Angle error (deg) per joint at which the reward head's tracking term peaks.
+
+    The true tracking term is -sum_i (e_i / alpha)^2. If the head is that term shifted by e*_i,
+    -sum_i ((e_i - e*_i) / alpha)^2 (+ terms that do not depend on e), then
+    r_hat - r = c0 + sum_i (2 e*_i / alpha^2) e_i: a least-squares fit of the residual on the
+    errors gives e*_i = c_i alpha^2 / 2. err_deg (N, n), r_hat and r (N,).
+    """
+    e = np.asarray(err_deg, np.float64)
+    e = e[:, None] if e.ndim == 1 else e
+    r_hat, r = np.asarray(r_hat, np.float64), np.asarray(r, np.float64)
+    if not e.shape[0] == r_hat.shape[0] == r.shape[0] or e.shape[0] < e.shape[1] + 2:
+        raise ValueError(f"head_optimum needs N > n + 1 matching rows, got errors {e.shape}, "
+                         f"r_hat {r_hat.shape} and r {r.shape}")
+    res = r_hat - r
+    X = np.concatenate([np.ones((e.shape[0], 1)), e], axis=1)                 # (N, 1 + n)
+    coef, *_ = np.linalg.lstsq(X, res, rcond=None)
+    return coef[1:] * alpha ** 2 / 2.0                                         # (n,)
+
+
+def reward_report(agent, episodes: list[dict], skip: int = 10, seed: int = 0) -> dict:
+    """On `episodes` (replay format, with "target"): the tracking offset, the head's optimum, the angle code.
+
+    Posterior states are filtered over each whole episode; the first `skip` steps are left out.
+    Angles in deg, per joint: tracking_bias = mean(angle - target); head_optimum (head_optimum());
+    angle_code = decoded posterior angle - measured angle (bias and RMSE); reward_rmse of the head.
+    """
+    cfg, d, n = agent.cfg, agent.d, agent.n_joints
+    T = min(len(ep["obs"]) for ep in episodes)
+    if T <= skip + n + 2:
+        raise ValueError(f"episodes of {T} steps are too short for the reward check (skip {skip})")
+    raw = {k: np.stack([ep[k][:T] for ep in episodes]) for k in ("obs", "action", "is_first", "reward", "tau", "tau_prev")}
+    target = np.stack([ep["target"][:T, :n] for ep in episodes])                # (B, T, n)
+    b = WM.prepare_batch(raw, cfg, n)
+    uniform = np.random.default_rng(seed).random((b["obs"].shape[0], T, d.groups)).astype(np.float32)
+    hs, zs, *_ = WM.observe_forward(agent.wm, d, b["obs"], b["action"], b["is_first"], uniform, cfg.model.unimix)
+    feat = np.concatenate([zs, hs], axis=-1)                                    # (B, T, feat)
+    r_hat = mlp_forward(agent.wm["rew"], np.concatenate([feat, b["tau_prev"]], axis=-1))[0][..., 0]  # (B, T)
+    angle = raw["obs"][..., :n]                                                 # (B, T, n)
+    code = mlp_forward(agent.wm["dec"], feat)[0][..., :n] * cfg.task.angle_scale_deg - angle
+    err = (angle - target)[:, skip:].reshape(-1, n)                             # (N, n)
+    res = (r_hat - b["reward"])[:, skip:].ravel()
+    code = code[:, skip:].reshape(-1, n)
+    opt = head_optimum(err, r_hat[:, skip:].ravel(), b["reward"][:, skip:].ravel(), cfg.task.alpha)
+    return {"steps": int(err.shape[0]), "tracking_bias_deg": err.mean(0).tolist(), "head_optimum_deg": opt.tolist(),
+            "angle_code_bias_deg": code.mean(0).tolist(), "angle_code_rmse_deg": np.sqrt((code ** 2).mean(0)).tolist(),
+            "reward_rmse": float(np.sqrt(np.mean(res ** 2)))}
+
+
 def format_report(rep: dict) -> str:
     hs = sorted(rep["model"])
     lines = ["| open-loop angle RMSE [deg] | " + " | ".join(f"{k} step{'s' if k > 1 else ''}" for k in hs) + " |",
@@ -114,7 +170,16 @@ def format_report(rep: dict) -> str:
     for name in ("model", "hold", "arx"):
         label = {"model": "world model (prior only)", "hold": "hold last angle", "arx": "linear ARX (least squares)"}[name]
         lines.append(f"| {label} | " + " | ".join(f"{rep[name][k]:.2f}" for k in hs) + " |")
-    return "\n".join(lines) + f"\n({rep['windows']} windows of held-out episodes)"
+    text = "\n".join(lines) + f"\n({rep['windows']} windows of held-out episodes)"
+    if "reward" in rep:
+        r = rep["reward"]
+        f = lambda xs: ", ".join(f"{x:+.2f}" for x in xs)      # noqa: E731
+        text += (f"\nOn {r['steps']} steps the policy drives (its acting noise on):"
+                 f"\n  tracking offset, angle - target [deg]: {f(r['tracking_bias_deg'])}"
+                 f"\n  reward head's optimum angle error [deg]: {f(r['head_optimum_deg'])}"
+                 f"\n  posterior angle code, decoded - measured [deg]: bias {f(r['angle_code_bias_deg'])},"
+                 f" RMSE {', '.join(f'{x:.2f}' for x in r['angle_code_rmse_deg'])}")
+    return text
 
 
 def write_svg(rep: dict, path: Path) -> Path:
@@ -135,9 +200,10 @@ def write_svg(rep: dict, path: Path) -> Path:
 
 def check_run(run_dir: Path, seed: int = 1234, test_steps: int = 2000) -> dict:
     """The world-model check of a trained run: held-out episodes collected fresh on the simulator
-    with the run's config; the ARX baseline is fitted to the run's own replay."""
+    with the run's config; the ARX baseline is fitted to the run's own replay. `rep["reward"]` is
+    reward_report() on further episodes driven by the run's policy."""
     from ..run.collect import collect_episodes
-    from ..run.policy import policy_from_run
+    from ..run.policy import PolicyController, policy_from_run
     from ..run.replay import Replay
     agent, cfg = policy_from_run(Path(run_dir))
     replay = Replay(Path(run_dir) / "episodes", capacity=10**9)
@@ -145,5 +211,8 @@ def check_run(run_dir: Path, seed: int = 1234, test_steps: int = 2000) -> dict:
         raise ValueError(f"{run_dir}: no replay episodes to fit the ARX baseline on")
     test_eps = collect_episodes(cfg, test_steps, seed)
     rep = world_model_report(agent, replay.chunks, test_eps)
+    driven = collect_episodes(cfg, test_steps, seed + 1,
+                              behaviour_for=lambda ep: PolicyController(agent, cfg.env.p_limit_kpa, explore=True))
+    rep["reward"] = reward_report(agent, driven)
     write_svg(rep, Path(run_dir) / "world_model_open_loop.svg")
     return rep
