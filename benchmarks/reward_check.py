@@ -1,0 +1,55 @@
+"""The reward check of `tracker-lite eval --world-model` over every run of a Table II folder.
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/reward_check.py --out /tmp/t2_steady
+
+For each participant's first training and fine-tunes in OUT/runs/table2-<p>/, it drives the run's
+own policy (acting noise on) for --steps env steps in the run's own fitting and prints, as a table:
+the tracking offset (mean angle - target), the angle error at which the run's reward head puts
+its optimum, the posterior's angle code (decoded - measured) and the head's reward RMSE
+(tracker_lite.model.wm_check.reward_report). A policy learnt in imagination goes where its head
+says the optimum is, so the first two columns should agree; their square is the part of the
+MSE that the offset costs (docs/results.md, Table II).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tracker_lite.model.wm_check import reward_report        # noqa: E402
+from tracker_lite.run.collect import collect_episodes        # noqa: E402
+from tracker_lite.run.policy import PolicyController, policy_from_run   # noqa: E402
+
+
+def runs_of(out: Path, participant: str) -> list[Path]:
+    root = out / "runs" / f"table2-{participant}"
+    found = sorted(p for p in root.glob("train-*") if p.is_dir()) + sorted(p for p in root.glob("finetune-*") if p.is_dir())
+    return [p for p in found if (p / "snapshot.npz").is_file() and (p / "summary.json").is_file()]   # finished runs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, required=True, help="a benchmarks/table2.py output folder")
+    ap.add_argument("--participants", nargs="+", default=["p1", "p2", "p3"])
+    ap.add_argument("--steps", type=int, default=3000, help="policy-driven env steps per run")
+    ap.add_argument("--seed", type=int, default=1235, help="simulator seed of those episodes")
+    a = ap.parse_args()
+    if not (a.out / "runs").is_dir():
+        sys.exit(f"{a.out}: no runs/ folder; give the --out of a benchmarks/table2.py run")
+    os.environ.update(TRACKER_LITE_CALIBRATION_DIR=str(a.out / "calibration"), OPENBLAS_NUM_THREADS="1")  # its users' profiles
+    print("| run | tracking offset [deg] | head's optimum [deg] | angle code bias / RMSE [deg] | head's reward RMSE |")
+    print("|---|---|---|---|---|")
+    for p in a.participants:
+        for run in runs_of(a.out, p):
+            agent, cfg = policy_from_run(run)
+            eps = collect_episodes(cfg, a.steps, a.seed, behaviour_for=lambda ep: PolicyController(agent, cfg.env.p_limit_kpa, explore=True))
+            r = reward_report(agent, eps)
+            print(f"| {p} {run.name} | {r['tracking_bias_deg'][0]:+.2f} | {r['head_optimum_deg'][0]:+.2f} | "
+                  f"{r['angle_code_bias_deg'][0]:+.2f} / {r['angle_code_rmse_deg'][0]:.2f} | {r['reward_rmse']:.1e} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
