@@ -1,6 +1,7 @@
 """benchmarks/table2.py runs its whole chain at smoke size and prints the table with its command."""
 import argparse
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -65,6 +66,14 @@ def test_table2_smoke(tmp_path, monkeypatch):
     again3 = t2.finetune_scores(a, out / "runs" / "table2-p2", 3, json.loads((ft_dir / "finetune.json").read_text()))
     for key in ("before", "after", "after_last_actor"):
         assert again3[key]["repeat_means"] == rec[key]["repeat_means"]
+    # benchmarks/reward_check.py reads the same folder: one row per finished run, its figures printed
+    check = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "reward_check.py"), "--out", str(out),
+                            "--participants", "p2", "--steps", "300"], capture_output=True, text=True, timeout=300,
+                           cwd=tmp_path, env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})
+    assert check.returncode == 0, check.stderr[-2000:]
+    rows = [line for line in check.stdout.splitlines() if line.startswith("| p2 ")]
+    assert [r.split()[2] for r in rows] == ["train-300", "finetune-r3-100-x3-ema0.003-sr1-lrf0-rf0.5"], check.stdout
+    assert all(re.search(r"\| [+-]\d+\.\d\d \| [+-]\d+\.\d\d \| [+-]\d+\.\d\d / \d+\.\d\d \|", r) for r in rows), rows
 
 
 def test_recovered_share():
