@@ -137,7 +137,10 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
     With --world-model RUN, check RUN's world model instead (the paper's section VI-C): roll
     the prior forward under the actions actually taken on held-out simulator episodes and
     compare the predicted angle with the measured one, against holding the last angle and a
-    linear ARX model; writes RUN/world_model_open_loop.svg.
+    linear ARX model; writes RUN/world_model_open_loop.svg. Then, on episodes RUN's policy drives,
+    its tracking offset (angle - target) beside the angle error at which its reward head puts the
+    optimum: a policy learnt in imagination goes where its head says, so an offset that both show
+    is the world model's, not the actor's.
 
     \b
     Examples:
