@@ -8,7 +8,10 @@ the tracking offset (mean angle - target), the angle error at which the run's re
 its optimum, the posterior's angle code (decoded - measured) and the head's reward RMSE
 (tracker_lite.model.wm_check.reward_report). A policy learnt in imagination goes where its head
 says the optimum is, so the first two columns should agree; their square is the part of the
-MSE that the offset costs (docs/results.md, Table II).
+MSE that the offset costs (docs/results.md, Table II). For a fine-tune it also drives the
+fine-tuned policy in the *first* fitting (the base run's env: no re-attachment, its zero offset)
+and prints the head's optimum there: a head that splits the difference between the two fittings
+has optima of opposite sign in them.
 """
 from __future__ import annotations
 
@@ -19,6 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tracker_lite.config import load_config                  # noqa: E402
 from tracker_lite.model.wm_check import reward_report        # noqa: E402
 from tracker_lite.run.collect import collect_episodes        # noqa: E402
 from tracker_lite.run.policy import PolicyController, policy_from_run   # noqa: E402
@@ -40,15 +44,27 @@ def main() -> None:
     if not (a.out / "runs").is_dir():
         sys.exit(f"{a.out}: no runs/ folder; give the --out of a benchmarks/table2.py run")
     os.environ.update(TRACKER_LITE_CALIBRATION_DIR=str(a.out / "calibration"), OPENBLAS_NUM_THREADS="1")  # its users' profiles
-    print("| run | tracking offset [deg] | head's optimum [deg] | angle code bias / RMSE [deg] | head's reward RMSE |")
-    print("|---|---|---|---|---|")
+    print("| run | tracking offset [deg] | head's optimum [deg] | angle code bias / RMSE [deg] | head's reward RMSE "
+          "| fine-tune: head's optimum in the first fitting [deg] |")
+    print("|---|---|---|---|---|---|")
     for p in a.participants:
-        for run in runs_of(a.out, p):
-            agent, cfg = policy_from_run(run)
-            eps = collect_episodes(cfg, a.steps, a.seed, behaviour_for=lambda ep: PolicyController(agent, cfg.env.p_limit_kpa, explore=True))
-            r = reward_report(agent, eps)
+        runs = runs_of(a.out, p)
+        base = next((r for r in runs if r.name.startswith("train-")), None)
+        for run in runs:
+            r = check(run, None, a)
+            old = ""
+            if run.name.startswith("finetune-") and base is not None:
+                old = f"{check(run, load_config(base / 'config.json'), a)['head_optimum_deg'][0]:+.2f}"
             print(f"| {p} {run.name} | {r['tracking_bias_deg'][0]:+.2f} | {r['head_optimum_deg'][0]:+.2f} | "
-                  f"{r['angle_code_bias_deg'][0]:+.2f} / {r['angle_code_rmse_deg'][0]:.2f} | {r['reward_rmse']:.1e} |", flush=True)
+                  f"{r['angle_code_bias_deg'][0]:+.2f} / {r['angle_code_rmse_deg'][0]:.2f} | {r['reward_rmse']:.1e} | {old} |",
+                  flush=True)
+
+
+def check(run: Path, env_of, a) -> dict:
+    """reward_report of `run`'s policy driving it (acting noise on) in its own fitting, or in `env_of`'s."""
+    agent, cfg = policy_from_run(run, env_of)
+    eps = collect_episodes(cfg, a.steps, a.seed, behaviour_for=lambda ep: PolicyController(agent, cfg.env.p_limit_kpa, explore=True))
+    return reward_report(agent, eps)
 
 
 if __name__ == "__main__":

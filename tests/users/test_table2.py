@@ -74,6 +74,7 @@ def test_table2_smoke(tmp_path, monkeypatch):
     rows = [line for line in check.stdout.splitlines() if line.startswith("| p2 ")]
     assert [r.split()[2] for r in rows] == ["train-300", "finetune-r3-100-x3-ema0.003-sr1-lrf0-rf0.5"], check.stdout
     assert all(re.search(r"\| [+-]\d+\.\d\d \| [+-]\d+\.\d\d \| [+-]\d+\.\d\d / \d+\.\d\d \|", r) for r in rows), rows
+    assert re.search(r"\| [+-]\d+\.\d\d \|$", rows[1]) and rows[0].endswith("|  |"), rows   # first fitting: fine-tunes only
 
 
 def test_recovered_share():
