@@ -23,9 +23,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tracker_lite.config import load_config                  # noqa: E402
-from tracker_lite.model.wm_check import reward_report        # noqa: E402
-from tracker_lite.run.collect import collect_episodes        # noqa: E402
-from tracker_lite.run.policy import PolicyController, policy_from_run   # noqa: E402
+from tracker_lite.model.wm_check import policy_episodes, reward_report   # noqa: E402
+from tracker_lite.run.policy import policy_from_run          # noqa: E402
 
 
 def runs_of(out: Path, participant: str) -> list[Path]:
@@ -63,8 +62,7 @@ def main() -> None:
 def check(run: Path, env_of, a) -> dict:
     """reward_report of `run`'s policy driving it (acting noise on) in its own fitting, or in `env_of`'s."""
     agent, cfg = policy_from_run(run, env_of)
-    eps = collect_episodes(cfg, a.steps, a.seed, behaviour_for=lambda ep: PolicyController(agent, cfg.env.p_limit_kpa, explore=True))
-    return reward_report(agent, eps)
+    return reward_report(agent, policy_episodes(agent, cfg, a.steps, a.seed))
 
 
 if __name__ == "__main__":

@@ -155,12 +155,20 @@ def reward_report(agent, episodes: list[dict], skip: int = 10, seed: int = 0) ->
     angle = raw["obs"][..., :n]                                                 # (B, T, n)
     code = mlp_forward(agent.wm["dec"], feat)[0][..., :n] * cfg.task.angle_scale_deg - angle
     err = (angle - target)[:, skip:].reshape(-1, n)                             # (N, n)
-    res = (r_hat - b["reward"])[:, skip:].ravel()
+    r_hat, r = r_hat[:, skip:].ravel(), b["reward"][:, skip:].ravel()           # (N,)
     code = code[:, skip:].reshape(-1, n)
-    opt = head_optimum(err, r_hat[:, skip:].ravel(), b["reward"][:, skip:].ravel(), cfg.task.alpha)
+    opt = head_optimum(err, r_hat, r, cfg.task.alpha)
     return {"steps": int(err.shape[0]), "tracking_bias_deg": err.mean(0).tolist(), "head_optimum_deg": opt.tolist(),
             "angle_code_bias_deg": code.mean(0).tolist(), "angle_code_rmse_deg": np.sqrt((code ** 2).mean(0)).tolist(),
-            "reward_rmse": float(np.sqrt(np.mean(res ** 2)))}
+            "reward_rmse": float(np.sqrt(np.mean((r_hat - r) ** 2)))}
+
+
+def policy_episodes(agent, cfg, n_steps: int, seed: int) -> list[dict]:
+    """Episodes (replay format) that `agent`'s policy drives, acting noise on, in `cfg`'s env: reward_report's input."""
+    from ..run.collect import collect_episodes
+    from ..run.policy import PolicyController
+    return collect_episodes(cfg, n_steps, seed,
+                            behaviour_for=lambda ep: PolicyController(agent, cfg.env.p_limit_kpa, explore=True))
 
 
 def format_report(rep: dict) -> str:
@@ -203,7 +211,7 @@ def check_run(run_dir: Path, seed: int = 1234, test_steps: int = 2000) -> dict:
     with the run's config; the ARX baseline is fitted to the run's own replay. `rep["reward"]` is
     reward_report() on further episodes driven by the run's policy."""
     from ..run.collect import collect_episodes
-    from ..run.policy import PolicyController, policy_from_run
+    from ..run.policy import policy_from_run
     from ..run.replay import Replay
     agent, cfg = policy_from_run(Path(run_dir))
     replay = Replay(Path(run_dir) / "episodes", capacity=10**9)
@@ -211,8 +219,6 @@ def check_run(run_dir: Path, seed: int = 1234, test_steps: int = 2000) -> dict:
         raise ValueError(f"{run_dir}: no replay episodes to fit the ARX baseline on")
     test_eps = collect_episodes(cfg, test_steps, seed)
     rep = world_model_report(agent, replay.chunks, test_eps)
-    driven = collect_episodes(cfg, test_steps, seed + 1,
-                              behaviour_for=lambda ep: PolicyController(agent, cfg.env.p_limit_kpa, explore=True))
-    rep["reward"] = reward_report(agent, driven)
+    rep["reward"] = reward_report(agent, policy_episodes(agent, cfg, test_steps, seed + 1))
     write_svg(rep, Path(run_dir) / "world_model_open_loop.svg")
     return rep
