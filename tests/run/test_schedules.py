@@ -5,13 +5,30 @@ import pytest
 from tracker_lite.config import ConfigError, make_config
 from tracker_lite.model.agent import Agent
 from tracker_lite.nn.tree import flatten
-from tracker_lite.run.schedules import Every, lr_scale
+from tracker_lite.run.schedules import Every, Ratio, lr_scale
 
 
 def test_every_fires_once_per_multiple():
     e = Every(100, start=250)
     assert [s for s in range(250, 600, 10) if e(s)] == [300, 400, 500]
     assert not any(Every(0)(s) for s in range(10))
+
+
+def test_ratio_counts_from_prefill_and_from_a_resume():
+    fresh = Ratio(0.5, offset=1000)
+    assert fresh.due(999, 0) == 0 and fresh.due(1000, 0) == 0 and fresh.due(1010, 0) == 5
+    assert fresh.due(36000, 17500) == 0 and fresh.over_cap(36000, 17500) and not fresh.over_cap(36002, 17500)
+    # resumed during prefill: the same schedule as a fresh run
+    assert Ratio(0.5, 1000, start_steps=400, start_updates=0).due(1010, 0) == 5
+    # resumed at 36,000 steps with 17,500 updates at the same ratio: the schedule goes on unchanged
+    same = Ratio(0.5, 1000, start_steps=36000, start_updates=17500)
+    assert [same.due(s, 17500) for s in (36000, 36001, 36002, 36010)] == [fresh.due(s, 17500) for s in (36000, 36001, 36002, 36010)]
+    # a fine-tune at another ratio: no burst of updates "owed" for the base run's steps, then 1 per step
+    faster = Ratio(1.0, 1000, start_steps=36000, start_updates=17500)
+    assert faster.due(36000, 17500) == 0 and faster.due(36001, 17500) == 1
+    assert faster.due(45000, 17500) == 9000 and faster.over_cap(45000, 26500)
+    slower = Ratio(0.1, 1000, start_steps=36000, start_updates=17500)
+    assert slower.due(36005, 17500) == 0 and slower.due(36010, 17500) == 1
 
 
 def test_lr_scale_is_constant_by_default_and_linear_over_the_decay_span():

@@ -72,7 +72,7 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     before = _state(root)
     (base,) = list((root / "runs" / "alice").glob("train-*"))
     res = run(["finetune", "--user", "alice", "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60",
-               "--set", "ac.actor_ema=0.05"])
+               "--set", "ac.actor_ema=0.05", "--set", "train.train_ratio=0.2"])
     assert res.exit_code == 0, res.output
     assert "resumed at 600 env steps" in res.output and "zero offset re-measured" in res.output
     m = re.search(r"MSE before fine-tuning ([\d.]+) \+/- [\d.]+ deg\^2, after ([\d.]+) \+/-", res.stdout)
@@ -89,6 +89,9 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     assert cfg["train"]["lr_decay_steps"] == 600                  # a learning-rate decay would span the fine-tune only
     assert cfg["train"]["recent_fraction"] == 0.5                  # the finetune preset's knob reaches the run
     assert cfg["ac"]["actor_ema"] == 0.05 and rec["knobs"]["ac.actor_ema"] == 0.05     # and so does --set
+    # the fine-tune's own ratio (tiny: 0.1 in the base run) counts from the resume: 0.2 x 600 more updates
+    base_updates = json.loads((base / "summary.json").read_text())["updates"]
+    assert json.loads((new / "summary.json").read_text())["updates"] == base_updates + 120
     assert rec["after_last_actor"]["mean"] != rec["after"]["mean"]         # the average and the last actor differ
     assert "with the averaged actor (ac.actor_ema 0.05)" in res.output
     listed = set(json.loads((new / "episodes" / "base-chunks.json").read_text())["chunks"])

@@ -36,14 +36,15 @@ class Learner(threading.Thread):
     def __init__(self, cfg: Config, agent: Agent, acting_template: Agent, replay: Replay, shared: Shared,
                  handoff: Handoff, ckpts: Checkpoints, progress: Progress, run_dir: Path,
                  write_metrics: Callable[[dict], None], log: Callable[[str], None],
-                 eval_limit_steps: int | None = None) -> None:
+                 eval_limit_steps: int | None = None, ratio_start_steps: int | None = None) -> None:
         super().__init__(name="learner", daemon=True)
         self.cfg, self.agent, self.template, self.replay = cfg, agent, acting_template, replay
         self.shared, self.handoff, self.ckpts, self.progress = shared, handoff, ckpts, progress
         self.run_dir, self.write_metrics, self.log = Path(run_dir), write_metrics, log
         self.eval_limit_steps = eval_limit_steps
         tc = cfg.train
-        self.ratio = Ratio(tc.train_ratio, offset=tc.prefill_steps)
+        start = progress.env_steps if ratio_start_steps is None else ratio_start_steps   # a resume: its checkpoint
+        self.ratio = Ratio(tc.train_ratio, tc.prefill_steps, start, agent.updates)
         self.last_metrics: dict = {}
         self.idle_s = 0.0                      # time spent waiting once there was data (cap reached)
         self.t_data = float("nan")             # monotonic time training could start (prefill done)

@@ -36,19 +36,28 @@ class Clock:
 
 
 class Ratio:
-    """How many updates are due so that updates / (steps - offset) tracks `ratio` (floor and cap)."""
+    """How many updates are due so that updates / (steps - offset) tracks `ratio` (floor and cap).
 
-    def __init__(self, ratio: float, offset: int = 0) -> None:
+    A resumed run counts from where it resumed (`start_steps`, `start_updates`), so a fine-tune may set
+    another ratio than its base run's without the base run's steps making updates due at once. A fresh run
+    (start_steps <= offset) counts from the end of prefill, as before.
+    """
+
+    def __init__(self, ratio: float, offset: int = 0, start_steps: int = 0, start_updates: int = 0) -> None:
         self.ratio, self.offset = float(ratio), int(offset)
+        self.start_steps, self.start_updates = max(int(start_steps), self.offset), int(start_updates)
+
+    def target(self, steps: int) -> float:
+        """Updates that should be done after `steps` env steps."""
+        return self.start_updates + self.ratio * max(0, steps - self.start_steps)
 
     def due(self, steps: int, updates: int) -> int:
         """Updates to run now (>= 0) for `steps` env steps with `updates` done."""
-        target = int(self.ratio * max(0, steps - self.offset))
-        return max(0, target - updates)
+        return max(0, int(self.target(steps)) - updates)
 
     def over_cap(self, steps: int, updates: int) -> bool:
         """True when the learner is ahead of the ratio (the async learner then waits)."""
-        return updates >= self.ratio * max(0, steps - self.offset)
+        return updates >= self.target(steps)
 
 
 def lr_scale(train_cfg, env_steps: int) -> float:

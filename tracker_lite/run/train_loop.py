@@ -141,7 +141,7 @@ def train(cfg: Config, run_dir: Path, resume: bool = False, port: str | None = N
                 f"in {len(replay.chunks)} chunks")
         else:
             log("no checkpoint to resume from: starting fresh (replay kept)")
-    ratio = Ratio(tc.train_ratio, offset=tc.prefill_steps)
+    ratio = Ratio(tc.train_ratio, tc.prefill_steps, progress.env_steps, agent.updates)   # counted from a resume
     evals, saves, prints = Every(tc.eval_every, progress.env_steps), Every(tc.checkpoint_every, progress.env_steps), Every(max(50, tc.steps // 100), progress.env_steps)
     t_start, steps_start = time.monotonic(), progress.env_steps
     deadline = None if minutes is None else t_start + 60 * minutes
