@@ -98,7 +98,7 @@ def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]
         cal += ["--max-kpa", str(a.max_kpa)]
     base, new = runs / f"train-{a.train_steps}", finetune_dir(a, runs, reattach)
     train = cli + ["train", "--user", user, "--preset", a.preset, "--steps", str(a.train_steps),
-                   "--seed", str(a.seed), "--run-dir", str(base)] + sets
+                   "--seed", str(a.seed), "--run-dir", str(base), "--reattach", "-1"] + sets   # the first fitting
     if interrupted_training(base):             # a killed first training goes on from its last checkpoint
         train = cli + ["train", "--run-dir", str(base), "--resume"]
     ft = cli + ["finetune", "--user", user, "--preset", a.finetune_preset, "--steps", str(a.finetune_steps),
@@ -109,6 +109,25 @@ def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]
     return [("calibrate", Path(a.out) / "calibration" / f"{user}.json", cal),
             ("train", runs / f"train-{a.train_steps}" / "summary.json", train),
             ("finetune", new / "finetune.json", ft)]
+
+
+def check_first_fitting(out: Path, participants, train_steps: int) -> None:
+    """Refuse a first training on a profile a fine-tune has re-zeroed: its offset is another fitting's.
+
+    (Session 5 copied such profiles into a new table folder: its seed-0 first trainings ran in frames shifted by
+    0.8-4.2 deg, docs/results.md Table II.) New profiles also record the fitting (`train --reattach -1` refuses
+    them); this also catches profiles written before they did.
+    """
+    for p in participants:
+        user = f"table2-{p}"
+        prof, done = out / "calibration" / f"{user}.json", out / "runs" / user / f"train-{train_steps}" / "summary.json"
+        if done.is_file() or not prof.is_file():
+            continue
+        events = [h.get("event") for h in json.loads(prof.read_text(encoding="utf-8")).get("history", [])]
+        if "finetune re-zero" in events:
+            raise SystemExit(f"table2: {prof} was re-zeroed by a fine-tune, so its zero offset belongs to a re-fitting, "
+                             f"not to the first fitting that {user}'s first training needs; delete it (table2 "
+                             f"calibrates afresh) or use a new --out")
 
 
 def interrupted_training(run: Path) -> bool:
@@ -441,6 +460,7 @@ def main() -> None:
         run_chains({p: stage_commands(p, a, 0)[:1] for p in a.participants}, max(1, a.jobs), env)
         a.reattach = [pick_reattach(a, out)]
     reattach = [int(x) for x in a.reattach] * (len(a.participants) if len(a.reattach) == 1 else 1)
+    check_first_fitting(out, a.participants, a.train_steps)
     chains = {p: stage_commands(p, a, r) for p, r in zip(a.participants, reattach)}
     walls = run_chains(chains, max(1, a.jobs), env)
     rows = collect(a, a.participants, reattach)

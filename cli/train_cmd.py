@@ -9,7 +9,7 @@ import click
 from tracker_lite.config import ConfigError, with_overrides
 
 from .app import config_options, main, port_option, runs_root
-from .users_cmd import config_for_user, user_option, user_runs
+from .users_cmd import check_user_fitting, config_for_user, user_option, user_runs
 
 
 @main.command()
@@ -70,6 +70,8 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
         cfg = with_overrides(cfg, over)
     except ConfigError as e:
         raise click.BadParameter(str(e)) from None
+    if user is not None and not resume and port is None:
+        check_user_fitting(cfg, user)          # the profile's zero offset belongs to the simulated fitting
     if run_dir is None:
         run_dir = (user_runs(user) if user else runs_root()) / f"train-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
     click.echo(f"training {cfg.preset} preset ({cfg.env.preset}, participant {cfg.env.participant}) for "

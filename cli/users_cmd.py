@@ -82,7 +82,18 @@ def user_eval_config(cfg, user: str):
     if over:
         from tracker_lite.config import with_overrides
         cfg = with_overrides(cfg, over)
+    check_user_fitting(cfg, user)
     return cfg
+
+
+def check_user_fitting(cfg, user: str) -> None:
+    """On the simulator, the run's fitting must be the one the profile's zero offset was measured in."""
+    from tracker_lite.config import ConfigError
+    from tracker_lite.users.ranges import check_fitting
+    try:
+        check_fitting(cfg, load_user_profile(user))
+    except ConfigError as e:
+        raise click.ClickException(str(e)) from None
 
 
 def user_play_setup(cfg, user: str, controller: str, from_run, run_dir):

@@ -8,7 +8,7 @@ from tracker_lite.run.evaluate import evaluate_suite
 from tracker_lite.task.trajectory import from_angles
 from tracker_lite.users.frame import UserFrame
 from tracker_lite.users.profile import save_profile, validate
-from tracker_lite.users.ranges import apply_profile, clip_trajectory
+from tracker_lite.users.ranges import apply_profile, check_fitting, clip_trajectory
 
 
 def test_apply_profile_sets_limits_offset_range_participant(good_profile):
@@ -30,6 +30,26 @@ def test_apply_profile_refusals(good_profile):
     d["reachable_range_deg"], d["rest_angle_deg"] = [30.0, 38.0], 35.0
     with pytest.raises(ConfigError, match="leaves only"):
         apply_profile(make_config("finger"), validate(d))
+
+
+def test_the_profiles_fitting_is_the_default_and_another_is_refused(good_profile):
+    """A zero offset belongs to one fitting of the glove: on the simulator, runs default to that fitting."""
+    prof = validate(good_profile())                                            # calibrated in the first fitting
+    cfg = apply_profile(make_config("finger"), prof)
+    assert cfg.env.reattach_seed == -1
+    check_fitting(cfg, prof)
+    with pytest.raises(ConfigError, match=r"re-fitting 4.*--reattach 4"):
+        check_fitting(with_overrides(cfg, {"env.reattach_seed": 4}), prof)
+    d = good_profile()
+    d["rig"]["reattach_seed"] = 3                                              # re-zeroed by a fine-tune in fitting 3
+    prof = validate(d)
+    cfg = apply_profile(make_config("finger"), prof)
+    assert cfg.env.reattach_seed == 3
+    check_fitting(cfg, prof)
+    with pytest.raises(ConfigError, match=r"measured in re-fitting 3.*simulates the first fitting.*calibrate"):
+        check_fitting(with_overrides(cfg, {"env.reattach_seed": -1}), prof)
+    d["rig"] = {"kind": "rig", "port": "/dev/ttyACM0"}                        # a real glove: no simulated fitting
+    check_fitting(with_overrides(make_config("finger"), {"env.reattach_seed": 5}), validate(d))
 
 
 def test_user_frame_subtracts_the_offset_and_reports_ranges(dirs, good_profile):

@@ -108,6 +108,18 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     assert before[str(ckpt.relative_to(root))] == after[str(ckpt.relative_to(root))]
     res = run(["play", SLOW, "--preset", "finger", "--user", "alice", "--reattach", "3"])
     assert res.exit_code == 0 and f"runs/alice/{new.name}" in res.output, res.output
+    # the re-measured offset belongs to re-fitting 3: that is the simulated fitting from now on
+    assert prof["rig"]["reattach_seed"] == 3 and prof["history"][-1]["reattach_seed"] == 3
+    res = run(["play", SLOW, "--preset", "finger", "--user", "alice", "--controller", "pid"])
+    assert res.exit_code == 0, res.output
+    play_cfg = json.loads((sorted((root / "runs" / "alice").glob("play-*"))[-1] / "config.json").read_text())
+    assert play_cfg["env"]["reattach_seed"] == 3
+    kept = _state(root)
+    for cmd in (["play", SLOW, "--preset", "finger", "--user", "alice", "--reattach", "5"],
+                ["train", "--user", "alice", "--preset", "finger+tiny", "--reattach", "-1"]):
+        res = run(cmd)
+        assert res.exit_code == 1 and "measured in re-fitting 3" in res.output, res.output
+        assert _state(root) == kept                                 # refused before anything was written
     # on the simulator each figure is the mean of 3 passes over the suite, and the passes are kept
     assert rec["eval_repeats"] == 3
     for key in ("before", "after"):

@@ -21,8 +21,35 @@ def target_range(profile: Profile, task_range: tuple[float, float]) -> tuple[flo
     return float(lo), float(hi)
 
 
+def profile_fitting(profile: Profile) -> int | None:
+    """On the simulator: the fitting (env.reattach_seed, -1 the first) the profile's zero offset was measured in."""
+    rig = profile.rig
+    if rig.get("kind") != "simulator" or rig.get("reattach_seed") is None:
+        return None
+    return int(rig["reattach_seed"])
+
+
+def check_fitting(cfg: Config, profile: Profile) -> None:
+    """Refuse a simulated fitting other than the one the profile's zero offset belongs to.
+
+    A zero offset is a property of one fitting of the glove: in another one it shifts every angle the policy sees
+    (by degrees after a re-fitting), so the run would train or score in a frame that is not the finger's.
+    """
+    fit = profile_fitting(profile)
+    if fit is None or fit == cfg.env.reattach_seed:
+        return
+    name = lambda f: "the first fitting" if f < 0 else f"re-fitting {f}"   # noqa: E731
+    raise ConfigError(f"user {profile.user!r}: the profile's zero offset ({profile.zero_offset_deg:+.2f} deg) was "
+                      f"measured in {name(fit)} of the simulated glove, but this run simulates "
+                      f"{name(cfg.env.reattach_seed)}, where that offset is wrong; drop --reattach (the profile's "
+                      f"fitting is the default), or re-measure the offset in that fitting with "
+                      f"`tracker-lite finetune --user {profile.user} --reattach {cfg.env.reattach_seed}`"
+                      + (" (the first fitting: `tracker-lite calibrate` again)" if cfg.env.reattach_seed < 0 else ""))
+
+
 def apply_profile(cfg: Config, profile: Profile) -> Config:
-    """`cfg` for this user: pressure limit, zero offset, target range; on the simulator, the profile's participant."""
+    """`cfg` for this user: pressure limit, zero offset, target range; on the simulator, the profile's participant
+    and the fitting its zero offset was measured in (`profile_fitting`)."""
     lo, hi = target_range(profile, (cfg.task.angle_min_deg, cfg.task.angle_max_deg))
     over = {"env.user": profile.user, "env.zero_offset_deg": float(profile.zero_offset_deg),
             "env.p_limit_kpa": profile.p_limit, "task.angle_min_deg": lo, "task.angle_max_deg": hi}
@@ -33,6 +60,8 @@ def apply_profile(cfg: Config, profile: Profile) -> Config:
                               f"uses {cfg.env.preset!r}: pass --preset {rig['preset']} (e.g. {rig['preset']}+debug)")
         if rig.get("participant"):
             over["env.participant"] = str(rig["participant"])
+        if profile_fitting(profile) is not None:
+            over["env.reattach_seed"] = profile_fitting(profile)
     return with_overrides(cfg, over)
 
 
