@@ -208,12 +208,12 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
         raise FileExistsError(f"{new}: exists and is not empty; choose another --run-dir")
     seeded = seed_run(base, new)
     profile.zero_offset_deg = float(z["zero_offset_deg"])
-    if port is None and profile.rig.get("kind") == "simulator":
-        profile.rig = {**profile.rig, "reattach_seed": int(cfg.env.reattach_seed)}   # the offset's fitting (ranges.py)
+    simulated = port is None and profile.rig.get("kind") == "simulator"
+    fitting = {"reattach_seed": int(cfg.env.reattach_seed)} if simulated else {}    # the offset's fitting (ranges.py)
+    profile.rig = {**profile.rig, **fitting}
     profile.updated_at = now_iso()
     profile.history.append({"at": profile.updated_at, "event": "finetune re-zero", "run": new.name,
-                            "zero_offset_deg": profile.zero_offset_deg, "reading_deg": z["reading_deg"],
-                            **({"reattach_seed": profile.rig["reattach_seed"]} if "reattach_seed" in profile.rig else {})})
+                            "zero_offset_deg": profile.zero_offset_deg, "reading_deg": z["reading_deg"], **fitting})
     save_profile(profile)
     log(f"fine-tuning {base} -> {new}: {budget} env steps after {base_steps} ({seeded['episodes_linked']} replay files kept)")
 
