@@ -13,7 +13,8 @@ def test_calibration_over_the_emulated_rig():
     cfg = make_config("finger", {"env.participant": "p2", "env.p_limit_kpa": 300.0})
     plant = make_plant(cfg.env, 0)
     true_lo, true_hi = plant.env.reachable_range_deg(300.0)          # the simulator inside the emulator
-    emu = Emulator(plant, speed=5.0, seed=0, p_ceiling_kpa=400.0).start()
+    emu = Emulator(plant, speed=5.0, seed=0, p_ceiling_kpa=400.0,     # watchdog 300 ms of wall time, not 60:
+                   watchdog_ms=1500).start()                        # a calibration test, not a scheduling one
     try:
         rig = open_rig_env(emu.path, cfg, angle_range_deg=(-30.0, 90.0), safe_range_deg=(-35.0, 95.0),
                            log=lambda m: None)
