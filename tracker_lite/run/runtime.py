@@ -122,7 +122,6 @@ class Runtime:
         self.template = Agent(cfg, None, n, m, seed=tc.seed)
         self.ckpts = Checkpoints(self.run_dir, tc.keep_checkpoints)
         self.progress = Progress()
-        self.ratio_start_steps = 0           # env steps at which agent.updates were counted (a resume: its checkpoint)
         if self.resume:
             self._recover(removed, cut)
         elif self.replay.chunks:
@@ -138,7 +137,7 @@ class Runtime:
                                    self.trajs, rng, log, auto_rearm=self.port is None)
         self.learner = Learner(cfg, self.agent, self.template, self.replay, self.shared, self.handoff, self.ckpts,
                                self.progress, self.run_dir, self.metrics, log, self.eval_limit_steps,
-                               ratio_start_steps=self.ratio_start_steps)
+                               ratio_start_steps=self.recovered.get("checkpoint_env_steps") or 0)   # updates counted there
 
     def _recover(self, removed: list[str], metrics_cut: bool) -> None:
         """Restore the newest checkpoint; count the replay; say what was recovered."""
@@ -150,7 +149,6 @@ class Runtime:
                "checkpoint_env_steps": None, "updates": 0}
         if restored is not None:
             self.progress = restored
-            self.ratio_start_steps = restored.env_steps
             rec.update(checkpoint_env_steps=restored.env_steps, updates=self.agent.updates)
         # steps collected after the last checkpoint are in the replay: they count
         self.progress.env_steps = max(self.progress.env_steps, in_replay)

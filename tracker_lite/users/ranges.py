@@ -60,8 +60,9 @@ def apply_profile(cfg: Config, profile: Profile) -> Config:
                               f"uses {cfg.env.preset!r}: pass --preset {rig['preset']} (e.g. {rig['preset']}+debug)")
         if rig.get("participant"):
             over["env.participant"] = str(rig["participant"])
-        if profile_fitting(profile) is not None:
-            over["env.reattach_seed"] = profile_fitting(profile)
+        fit = profile_fitting(profile)
+        if fit is not None:
+            over["env.reattach_seed"] = fit
     return with_overrides(cfg, over)
 
 
