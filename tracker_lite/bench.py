@@ -40,8 +40,8 @@ def bench_model(cfg: Config, updates: int = 5, steps: int = 300) -> dict:
     post: list = []
     agent.train(batch)                                                   # warm-up
     wm_ms = _median_ms(lambda: post.append(agent.train_world_model(batch)[1]), updates)
-    h, z, tau = post[-1]
-    ac_ms = _median_ms(lambda: agent._train_actor_critic(h, z, tau), updates)
+    h, z, tau, ctx = post[-1]
+    ac_ms = _median_ms(lambda: agent._train_actor_critic(h, z, tau, None, ctx), updates)
     carry = [agent.init_state(1)]
     obs, tau1 = batch["obs"][:1, 0], batch["tau"][:1, 0]
 

@@ -60,6 +60,9 @@ class ModelConfig:
     unimix: float = 0.0                # uniform mixing of latent probabilities
     condition_on_tau: bool = True      # Tracker; False = the paper's ablation: plain DreamerV2 with tau_t
                                        # appended to the observation, reward/actor/critic unconditioned
+    fitting_input: bool = False        # a 0/1 input to the transition: 1 on this run's own chunks (and when
+                                       # acting), 0 on a base run's (the earlier fitting). Fine-tuning: both
+                                       # fittings' data teach one model; its weights start at 0 (world_model.py)
     lr: float = 4e-4                   # paper: world-model learning rate
     eps: float = 1e-5
     clip: float = 100.0                # global-norm gradient clip

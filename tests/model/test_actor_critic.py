@@ -29,10 +29,11 @@ def test_lambda_return_backward_matches_finite_differences():
     assert rel_error(dv, numerical_grad(f, v)) < 1e-8
 
 
-def tiny(entropy=1e-2, horizon=3):
+def tiny(entropy=1e-2, horizon=3, fitting=False):
     cfg = make_config("default", {"model.deter": 4, "model.stoch_groups": 2, "model.stoch_classes": 3,
                                   "model.hidden": 4, "model.layers": 1, "task.lookahead": 1,
-                                  "ac.hidden": 5, "ac.layers": 1, "ac.horizon": horizon, "ac.entropy": entropy})
+                                  "ac.hidden": 5, "ac.layers": 1, "ac.horizon": horizon, "ac.entropy": entropy,
+                                  "model.fitting_input": fitting})
     d = WM.Dims.from_config(cfg)
     rng = np.random.default_rng(3)
     wm = tree_astype(WM.init_params(rng, d), np.float64)
@@ -46,6 +47,8 @@ def tiny(entropy=1e-2, horizon=3):
     inputs = dict(h0=rng.normal(size=(N, d.deter)), z0=np.eye(3)[rng.integers(0, 3, (N, 2))].reshape(N, 6),
                   taus=rng.normal(size=(N, H + 1, d.tau)), noise=rng.uniform(0.05, 0.95, size=(N, H, d.act)),
                   uniform=rng.random((N, H, d.groups)))
+    if fitting:
+        inputs["ctx"] = np.array([[0.0], [1.0], [1.0]])                   # (N, ctx) the start states' fittings
     return cfg, d, wm, actor, critic, inputs
 
 
@@ -65,9 +68,9 @@ class FrozenActorInput:
         return self.orig(p, x)
 
 
-@pytest.mark.parametrize("entropy", [0.0, 0.05])
-def test_actor_gradient_through_imagination_matches_finite_differences(frozen_st, monkeypatch, entropy):
-    cfg, d, wm, actor, critic, x = tiny(entropy)
+@pytest.mark.parametrize("entropy,fitting", [(0.0, False), (0.05, False), (0.05, True)])
+def test_actor_gradient_through_imagination_matches_finite_differences(frozen_st, monkeypatch, entropy, fitting):
+    cfg, d, wm, actor, critic, x = tiny(entropy, fitting=fitting)
     frozen_in = FrozenActorInput(actor, AC.mlp_forward)
     monkeypatch.setattr(AC, "mlp_forward", frozen_in)
     img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)

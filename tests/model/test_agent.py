@@ -148,3 +148,42 @@ def test_start_recent_keeps_imagination_to_this_fittings_rows(monkeypatch, start
     batch["recent"][:] = False                      # no row of this fitting in the batch: all rows, not none
     a.train(batch)
     assert seen["h_start"].shape[0] == B * T
+
+
+def test_a_widened_checkpoint_acts_as_its_base_and_then_learns_the_fitting(tmp_path):
+    """Fine-tuning with model.fitting_input: the base checkpoint gets c's row of W_in at zero (and zero Adam
+    moments), so the policy acts as the base's did; training on both fittings' rows then moves that row."""
+    from tracker_lite.model.agent import widen_fitting_input
+    base = Agent(make_config("tiny"), seed=0)
+    base.train(fake_batch(np.random.default_rng(1), 4, base.cfg.train.seq_len))
+    base.save(tmp_path / "c.npz")
+    cfg = make_config("tiny", {"model.fitting_input": True})
+    with pytest.raises(ValueError, match="fitting_input"):
+        widen_fitting_input(tmp_path / "c.npz", base.d)
+    ft = Agent(cfg, seed=0)
+    with pytest.raises(Exception, match="img_in"):
+        ft.restore(tmp_path / "c.npz")                       # the base's shapes: refused until widened
+    widen_fitting_input(tmp_path / "c.npz", ft.d)
+    ft.restore(tmp_path / "c.npz")
+    row = ft.d.stoch + ft.d.act
+    assert ft.wm["img_in"]["w"].shape == (row + 1, ft.d.hidden) and not ft.wm["img_in"]["w"][row].any()
+    assert not ft.opt["wm"]["m"]["img_in"]["w"][row].any() and ft.updates == base.updates
+    np.testing.assert_array_equal(ft.wm["img_in"]["w"][:row], base.wm["img_in"]["w"])
+    rng = np.random.default_rng(2)
+    obs, tau = rng.normal(size=(1, 4)).astype(np.float32) * 10, rng.normal(size=(1, 6)).astype(np.float32)
+    ca, cb = base.init_state(1), ft.init_state(1)
+    base.rng, ft.rng = np.random.default_rng(3), np.random.default_rng(3)
+    for _ in range(5):
+        ca, a_base = base.act(ca, obs, tau)
+        cb, a_ft = ft.act(cb, obs, tau)
+        np.testing.assert_allclose(a_ft, a_base, atol=1e-6)
+    batch = fake_batch(np.random.default_rng(4), 4, cfg.train.seq_len)
+    batch["recent"] = np.array([False, True, False, True])
+    ft.train(batch)
+    assert np.abs(ft.wm["img_in"]["w"][row]).max() > 0
+    ft.save(tmp_path / "c2.npz")
+    widen_fitting_input(tmp_path / "c2.npz", ft.d)          # a fine-tune of a fine-tune: c marks the newest fitting
+    again = Agent(cfg, seed=0)
+    again.restore(tmp_path / "c2.npz")
+    assert not again.wm["img_in"]["w"][row].any() and not again.opt["wm"]["v"]["img_in"]["w"][row].any()
+    np.testing.assert_array_equal(again.wm["img_in"]["w"][:row], ft.wm["img_in"]["w"][:row])

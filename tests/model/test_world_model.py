@@ -27,15 +27,18 @@ def tiny_batch(rng, d, B=2, T=4):
     }
 
 
-@pytest.mark.parametrize("free_nats", [0.0, 100.0])
-def test_world_model_loss_gradient_matches_finite_differences(frozen_st, free_nats):
-    cfg = tiny_cfg(**{"model.free_nats": free_nats})
+@pytest.mark.parametrize("free_nats,fitting", [(0.0, False), (100.0, False), (0.0, True)])
+def test_world_model_loss_gradient_matches_finite_differences(frozen_st, free_nats, fitting):
+    cfg = tiny_cfg(**{"model.free_nats": free_nats, "model.fitting_input": fitting})
     d = WM.Dims.from_config(cfg)
+    assert d.ctx == int(fitting)
     rng = np.random.default_rng(0)
     p = tree_astype(WM.init_params(rng, d), np.float64)
     for v in flatten(p).values():                      # non-zero biases and gains, so every path is exercised
         v += rng.normal(scale=0.3, size=v.shape)
     batch = tiny_batch(rng, d)
+    if fitting:                                        # one sequence of each fitting: (B, 1)
+        batch["ctx"] = WM.fitting_context(d.ctx, np.array([False, True]), 2).astype(np.float64)
     uniform = rng.random((2, 4, d.groups))
     loss, _, cache = WM.loss_forward(p, d, cfg, batch, uniform)
     grads = WM.loss_backward(p, d, cfg, cache)
@@ -54,6 +57,34 @@ def test_world_model_loss_gradient_matches_finite_differences(frozen_st, free_na
         assert errs < 1e-6, f"{key}: relative error {errs:.3g}"
         checked.add(sub)
     assert checked == {"enc", "img_in", "gru", "prior", "post", "dec", "rew"}
+    if fitting:                                        # the fitting input's row of W_in is trained
+        assert np.abs(grads["img_in"]["w"][d.stoch + d.act]).max() > 1e-6
+
+
+def test_the_fitting_input_changes_only_the_sequences_it_marks():
+    """c enters the transition: with c's weights at zero both fittings' sequences are modelled alike; with
+    weights, a sequence with c = 1 filters to other states, and c is checked against the model's dims."""
+    cfg = tiny_cfg(**{"model.fitting_input": True})
+    d = WM.Dims.from_config(cfg)
+    rng = np.random.default_rng(1)
+    p = WM.init_params(rng, d)
+    batch = {k: np.asarray(v, np.float32) for k, v in tiny_batch(rng, d).items()}
+    batch["is_first"] = batch["is_first"].astype(bool)
+    batch["obs"][1], batch["action"][1], batch["is_first"][1] = batch["obs"][0], batch["action"][0], batch["is_first"][0]
+    u = np.repeat(rng.random((1, 4, d.groups)).astype(np.float32), 2, axis=0)   # the same draws for both rows
+    ctx = WM.fitting_context(d.ctx, np.array([False, True]), 2)                   # (2, 1)
+    p["img_in"]["w"][d.stoch + d.act] = 0.0
+    hs = WM.observe_forward(p, d, batch["obs"], batch["action"], batch["is_first"], u, ctx=ctx)[0]
+    np.testing.assert_allclose(hs[0], hs[1], atol=1e-6)
+    p["img_in"]["w"][d.stoch + d.act] = 0.5
+    hs = WM.observe_forward(p, d, batch["obs"], batch["action"], batch["is_first"], u, ctx=ctx)[0]
+    assert np.abs(hs[0] - hs[1]).min() > 0
+    with pytest.raises(ValueError, match="fitting_input"):
+        WM.observe_forward(p, d, batch["obs"], batch["action"], batch["is_first"], u)
+    prepared = WM.prepare_batch({"obs": np.zeros((3, 4, 4)), "action": np.zeros((3, 4, 2)), "is_first": np.zeros((3, 4)),
+                                 "reward": np.zeros((3, 4)), "tau": np.zeros((3, 4, d.tau)),
+                                 "tau_prev": np.zeros((3, 4, d.tau)), "recent": np.array([True, False, True])}, cfg)
+    np.testing.assert_array_equal(prepared["ctx"], [[1.0], [0.0], [1.0]])      # replay's "recent" is c
 
 
 def test_wrong_backward_is_caught(frozen_st, monkeypatch):

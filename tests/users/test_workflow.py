@@ -216,3 +216,32 @@ def test_eval_world_model_of_a_user_run_prints_the_reward_check(world):
     assert "world model (prior only)" in res.stdout and "tracking offset, angle - target [deg]:" in res.stdout
     assert re.search(r"reward head's optimum angle error \[deg\]: [+-]\d+\.\d\d", res.stdout), res.stdout
     assert (train / "world_model_open_loop.svg").is_file()
+
+
+def test_finetune_with_the_fitting_input(world):
+    """--set model.fitting_input=true: the base checkpoint is widened in the new run only, before scores as the
+    base's policy, and the fine-tune trains c's weights; the base run's files are untouched."""
+    root, run = world
+    res = run(["calibrate", "--user", "erin", "--participant", "p3", "--yes"])
+    assert res.exit_code == 0, res.output
+    res = run(["train", "--user", "erin", "--preset", "finger+tiny"])
+    assert res.exit_code == 0, res.output
+    (base,) = list((root / "runs" / "erin").glob("train-*"))
+    before = _state(root)
+    res = run(["finetune", "--user", "erin", "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60",
+               "--eval-repeats", "1", "--set", "model.fitting_input=true"])
+    assert res.exit_code == 0, res.output
+    (new,) = list((root / "runs" / "erin").glob("finetune-*"))
+    rec = json.loads((new / "finetune.json").read_text())
+    assert rec["knobs"]["model.fitting_input"] is True
+    assert json.loads((new / "config.json").read_text())["model"]["fitting_input"] is True
+    w_base = load_npz(base / "checkpoints" / "ckpt-00000600.npz")["params/wm/img_in/w"]
+    w_seed = load_npz(new / "checkpoints" / "ckpt-00000600.npz")["params/wm/img_in/w"]
+    w_end = load_npz(new / "checkpoints" / "ckpt-00001200.npz")["params/wm/img_in/w"]
+    assert w_seed.shape[0] == w_base.shape[0] + 1 and not w_seed[-1].any()
+    np.testing.assert_array_equal(w_seed[:-1], w_base)
+    assert np.abs(w_end[-1]).max() > 0                              # c's row learnt from both fittings' rows
+    res = run(["eval", "--suite", "finger", "--user", "erin", "--limit-steps", "40"])
+    assert res.exit_code == 0, res.output                           # the fine-tuned run plays with its c
+    changed = {k for k, v in _state(root).items() if before.get(k) != v}
+    assert not any(k.startswith(f"runs/erin/{base.name}/") for k in changed)

@@ -84,11 +84,13 @@ class Imagined:
 
 
 def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Config,
-                    h0: np.ndarray, z0: np.ndarray, taus: np.ndarray, noise: np.ndarray, uniform: np.ndarray):
+                    h0: np.ndarray, z0: np.ndarray, taus: np.ndarray, noise: np.ndarray, uniform: np.ndarray,
+                    ctx: np.ndarray | None = None):
     """Roll the prior H steps with actions from the actor; returns (Imagined, cache).
 
     h0 (N, deter), z0 (N, stoch) start states; taus (N, H+1, tau) normalised; noise (N, H, act)
-    for the actor's reparameterised samples; uniform (N, H, G) for the prior samples.
+    for the actor's reparameterised samples; uniform (N, H, G) for the prior samples; ctx (N, ctx)
+    the start states' fitting input (model.fitting_input), held over the horizon, None without it.
     """
     N = h0.shape[0]
     H = noise.shape[1]
@@ -103,7 +105,7 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
     for k in range(H):
         raw, c_act = mlp_forward(actor, np.concatenate([feats[:, k], taus[:, k]], axis=-1))  # sg(s_k): no grad to s_k
         a, c_dist = D.actor_dist_forward(raw, noise[:, k])
-        h, c_tr = transition_forward(wm, h, z, a)
+        h, c_tr = transition_forward(wm, h, z, a, ctx)
         z, _, c_pr = prior_sample_forward(wm, h, uniform[:, k], d, cfg.model.unimix)
         feats[:, k + 1] = np.concatenate([z, h], axis=-1)
         raws[:, k], actions[:, k] = raw, a
@@ -143,7 +145,7 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
         dz = dfeat[:, k + 1, :d.stoch] + dz_next
         dh = dfeat[:, k + 1, d.stoch:] + dh_next
         dh = dh + prior_sample_backward(wm, c_pr, dz, d, None)
-        dh_next, dz_next, da = transition_backward(wm, c_tr, dh, None, d.stoch)
+        dh_next, dz_next, da = transition_backward(wm, c_tr, dh, None, d.stoch, d.act)
         draw = D.actor_dist_backward(c_dist, da) + draw_ent[:, k]
         _, g = mlp_backward(actor, c_act, draw, need_dx=False)
         tree_add_(grads, g)

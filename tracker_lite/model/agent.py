@@ -37,6 +37,30 @@ def kpa_to_action(p_kpa: np.ndarray, p_limit_kpa: float) -> np.ndarray:
     return (np.clip(np.asarray(p_kpa, np.float64) / p_limit_kpa, 0.0, 1.0) * 2.0 - 1.0).astype(np.float32)
 
 
+def widen_fitting_input(path: Path, d: WM.Dims) -> None:
+    """Give a checkpoint a fitting input (model.fitting_input) whose weights are zero, in place, atomically.
+
+    Fine-tuning starts here: the base run's transition weights W_in (stoch + act [+ 1], hidden) get a
+    zero row for c (or have theirs zeroed, when the base had one: c now marks this new fitting), with
+    zero Adam moments. With c's row at zero the model computes what the base's did, for c = 0 or 1.
+    """
+    if d.ctx != 1:
+        raise ValueError(f"widen_fitting_input: the agent's dims have ctx={d.ctx}; set model.fitting_input")
+    params, opt, extra = load_params(path)
+    trees = [params["wm"]] + ([] if opt is None else [opt["m"]["wm"], opt["v"]["wm"]])
+    n_in = d.stoch + d.act
+    for tree in trees:
+        w = tree["img_in"]["w"]                                            # (n_in [+ 1], hidden)
+        if w.shape == (n_in, d.hidden):
+            tree["img_in"]["w"] = np.concatenate([w, np.zeros((1, d.hidden), w.dtype)], axis=0)
+        elif w.shape == (n_in + 1, d.hidden):
+            w[n_in:] = 0.0
+        else:
+            raise ValueError(f"{path}: wm/img_in/w has shape {w.shape}; this model needs ({n_in}[+1], {d.hidden}) "
+                             "(a checkpoint of another model size)")
+    save_params(path, params, opt_state=opt, extra=extra)
+
+
 class Agent:
     """Tracker: RSSM world model with tau-conditioned reward, actor and critic on (h, z, tau)."""
 
@@ -88,8 +112,8 @@ class Agent:
     def train(self, batch: dict) -> dict:
         """One update from a replay batch (raw units, (B, T, ...)): world model, then actor, then critic."""
         t0 = time.perf_counter()
-        metrics, (hs, zs, tau) = self.train_world_model(batch)
-        metrics.update(self._train_actor_critic(hs, zs, tau, self._start_mask(batch, hs.shape[0])))
+        metrics, (hs, zs, tau, ctx) = self.train_world_model(batch)
+        metrics.update(self._train_actor_critic(hs, zs, tau, self._start_mask(batch, hs.shape[0]), ctx))
         self.updates += 1
         if self.updates % self.cfg.ac.slow_critic_every == 1 or self.cfg.ac.slow_critic_every == 1:
             self.slow_critic = tree_copy(self.critic)
@@ -104,7 +128,7 @@ class Agent:
         return metrics
 
     def train_world_model(self, batch: dict):
-        """One world-model step; returns (metrics, flattened posterior states (h, z) and their tau)."""
+        """One world-model step; returns (metrics, flattened posterior states (h, z), their tau and fitting input)."""
         cfg, d = self.cfg, self.d
         data = WM.prepare_batch(batch, cfg, self.n_joints)
         B, T = data["obs"].shape[:2]
@@ -115,7 +139,8 @@ class Agent:
         metrics["wm/grad_norm"] = adam_update(self.wm, grads, self.opt["wm"], m.lr * self.lr_scale, m.eps, m.clip,
                                                m.weight_decay)["grad_norm"]
         hs, zs = cache[-2], cache[-1]                                     # posterior states (B, T, ...)
-        return metrics, (hs.reshape(B * T, -1), zs.reshape(B * T, -1), data["tau"].reshape(B * T, -1))
+        ctx = None if data["ctx"] is None else np.repeat(data["ctx"], T, axis=0)   # (B*T, ctx), rows B-major
+        return metrics, (hs.reshape(B * T, -1), zs.reshape(B * T, -1), data["tau"].reshape(B * T, -1), ctx)
 
     def _start_mask(self, batch: dict, N: int) -> np.ndarray | None:
         """(B*T,) start states allowed by ac.start_recent, or None (all): rows of batch["recent"], if any."""
@@ -128,10 +153,11 @@ class Agent:
         return np.repeat(recent, N // recent.shape[0])                    # (B*T,), rows are B-major
 
     def _train_actor_critic(self, h: np.ndarray, z: np.ndarray, tau_batch: np.ndarray,
-                            allowed: np.ndarray | None = None) -> dict:
+                            allowed: np.ndarray | None = None, ctx: np.ndarray | None = None) -> dict:
         cfg, d = self.cfg, self.d
         if allowed is not None:                                           # keep to this fitting's states
             h, z, tau_batch = h[allowed], z[allowed], tau_batch[allowed]
+            ctx = None if ctx is None else ctx[allowed]
         N = h.shape[0]
         n = cfg.ac.start_states if 0 < cfg.ac.start_states < N else N
         idx = self.rng.choice(N, size=n, replace=False) if n < N else np.arange(N)
@@ -145,7 +171,7 @@ class Agent:
         noise = D.actor_noise(self.rng, (n, H, d.act)).astype(np.float32)
         uniform = self.rng.random((n, H, d.groups)).astype(np.float32)
         img, cache = AC.imagine_forward(self.wm, d, self.actor, self.slow_critic, cfg,
-                                        h[idx], z[idx], taus, noise, uniform)
+                                        h[idx], z[idx], taus, noise, uniform, None if ctx is None else ctx[idx])
         a_loss = AC.actor_loss(img, cfg)
         a_grads = AC.actor_backward(self.wm, d, self.actor, self.slow_critic, cfg, img, cache)
         ac = cfg.ac

@@ -6,7 +6,7 @@ needs, and the whole loss is checked against finite differences in the tests.
 Per step t of a (B, T) batch (replay convention, see `tracker_lite.run.replay`):
 
     e_t      = enc(o_t)                                  encoder MLP, then ELU
-    x_t      = ELU(W_in [z_{t-1}; a_{t-1}])               a_{t-1} is replay's action[t]
+    x_t      = ELU(W_in [z_{t-1}; a_{t-1}; c])            a_{t-1} is replay's action[t]; c the fitting input
     h_t      = GRU(x_t, h_{t-1})                          DreamerV2's layer-norm GRU
     prior_t  = prior(h_t)            p(z_t | h_t)         logits (G, K)
     post_t   = post([h_t; e_t])      q(z_t | h_t, e_t)
@@ -16,6 +16,12 @@ Per step t of a (B, T) batch (replay convention, see `tracker_lite.run.replay`):
 
 is_first_t resets (h, z, a) to zero before the step. No discount head: the task has no
 terminal states, and a time limit is not a terminal.
+
+The fitting input c (model.fitting_input; absent by default) is 1 on the sequences of this run's
+own chunks and when acting, 0 on those linked from a base run. A fine-tune after the glove was
+re-fitted then trains one model on both fittings' data, with c saying which fitting a sequence
+comes from; the rows of W_in that c feeds start at zero on every fine-tune (`widen_fitting_input`),
+so the base run's model is where the fine-tune starts.
 
 Loss (mean over B*T): KL balancing with free nats + s_o * 1/2 |o - o^|^2 + s_r * 1/2 (r - r^)^2.
 """
@@ -36,7 +42,7 @@ from ..nn.tree import tree_add_, zeros_like
 
 @dataclass(frozen=True)
 class Dims:
-    """Sizes of every part; `obs` = 2n + m, `act` = m, `tau` = 2 l n."""
+    """Sizes of every part; `obs` = 2n + m, `act` = m, `tau` = 2 l n, `ctx` = 1 with the fitting input."""
 
     obs: int
     act: int
@@ -46,6 +52,7 @@ class Dims:
     classes: int
     hidden: int
     layers: int
+    ctx: int = 0
 
     @property
     def stoch(self) -> int:
@@ -63,7 +70,7 @@ class Dims:
         obs, tau = (2 * n_joints + n_muscles, n_tau) if m.condition_on_tau else (2 * n_joints + n_muscles + n_tau, 0)
         return Dims(obs=obs, act=n_muscles, tau=tau,
                     deter=m.deter, groups=m.stoch_groups, classes=m.stoch_classes,
-                    hidden=m.hidden, layers=m.layers)
+                    hidden=m.hidden, layers=m.layers, ctx=1 if m.fitting_input else 0)
 
 
 # ----------------------------------------------------------------------------- preprocessing
@@ -90,7 +97,7 @@ def init_params(rng: np.random.Generator, d: Dims) -> dict:
     """All world-model parameters as one tree (one Adam)."""
     return {
         "enc": mlp_init(rng, d.obs, d.hidden, max(d.layers - 1, 0), d.hidden),
-        "img_in": dense_init(rng, d.stoch + d.act, d.hidden),
+        "img_in": dense_init(rng, d.stoch + d.act + d.ctx, d.hidden),
         "gru": gru_init(rng, d.hidden, d.deter),
         "prior": mlp_init(rng, d.deter, d.hidden, 1, d.stoch),
         "post": mlp_init(rng, d.deter + d.hidden, d.hidden, 1, d.stoch),
@@ -106,15 +113,17 @@ def initial_state(batch: int, d: Dims, dtype=np.float32) -> tuple[np.ndarray, np
 
 # ----------------------------------------------------------------------------- transition
 
-def transition_forward(p: dict, h_prev: np.ndarray, z_prev: np.ndarray, a: np.ndarray):
-    """h_t = GRU(ELU(W_in [z_{t-1}; a_{t-1}]), h_{t-1}); (B, deter)."""
-    u, c_in = dense_forward(p["img_in"], np.concatenate([z_prev, a], axis=-1))   # (B, hidden)
+def transition_forward(p: dict, h_prev: np.ndarray, z_prev: np.ndarray, a: np.ndarray,
+                       ctx: np.ndarray | None = None):
+    """h_t = GRU(ELU(W_in [z_{t-1}; a_{t-1}; c]), h_{t-1}); (B, deter). ctx (B, ctx) or None (no fitting input)."""
+    parts = [z_prev, a] if ctx is None else [z_prev, a, ctx]
+    u, c_in = dense_forward(p["img_in"], np.concatenate(parts, axis=-1))        # (B, hidden)
     x, c_elu = elu_forward(u)
     h, c_gru = gru_forward(p["gru"], x, h_prev)
     return h, (c_in, c_elu, c_gru)
 
 
-def transition_backward(p: dict, cache, dh: np.ndarray, grads: dict | None, stoch: int):
+def transition_backward(p: dict, cache, dh: np.ndarray, grads: dict | None, stoch: int, act: int):
     """Back through the GRU and input layer; returns (dh_prev, dz_prev, da), accumulates into grads."""
     c_in, c_elu, c_gru = cache
     need = grads is not None
@@ -124,7 +133,7 @@ def transition_backward(p: dict, cache, dh: np.ndarray, grads: dict | None, stoc
     if grads is not None:
         tree_add_(grads["gru"], g_gru)
         tree_add_(grads["img_in"], g_in)
-    return dh_prev, dza[..., :stoch], dza[..., stoch:]
+    return dh_prev, dza[..., :stoch], dza[..., stoch:stoch + act]       # (the fitting input gets no gradient)
 
 
 def onehot_mode(logits: np.ndarray) -> np.ndarray:
@@ -159,17 +168,30 @@ def _check(name: str, x: np.ndarray, shape: tuple) -> None:
         raise ValueError(f"{name}: expected shape {shape}, got {x.shape}")
 
 
+def fitting_context(n_ctx: int, own: np.ndarray | None, batch: int) -> np.ndarray | None:
+    """The fitting input (B, n_ctx): 1 where `own` (rows of this run's own fitting; None: all); None if n_ctx is 0."""
+    if n_ctx == 0:
+        return None
+    own = np.ones(batch, bool) if own is None else np.asarray(own, bool)
+    return np.repeat(own.astype(np.float32)[:, None], n_ctx, axis=1)
+
+
 def observe_forward(p: dict, d: Dims, obs: np.ndarray, action: np.ndarray, is_first: np.ndarray,
-                    uniform: np.ndarray, unimix: float = 0.0):
+                    uniform: np.ndarray, unimix: float = 0.0, ctx: np.ndarray | None = None):
     """Posterior filtering over (B, T): returns hs (B,T,deter), zs (B,T,stoch), post/prior logits, cache.
 
-    obs (B, T, obs) normalised; action (B, T, act) = a_{t-1}; is_first (B, T); uniform (B, T, G).
+    obs (B, T, obs) normalised; action (B, T, act) = a_{t-1}; is_first (B, T); uniform (B, T, G);
+    ctx (B, ctx) the fitting input of each sequence (`fitting_context`), None without it.
     """
     B, T = obs.shape[:2]
     _check("obs", obs, (B, T, d.obs))
     _check("action", action, (B, T, d.act))
     _check("is_first", is_first, (B, T))
     _check("uniform", uniform, (B, T, d.groups))
+    if (ctx is None) != (d.ctx == 0) or (ctx is not None and ctx.shape != (B, d.ctx)):
+        raise ValueError(f"ctx: expected {'None' if d.ctx == 0 else (B, d.ctx)}, got "
+                         f"{None if ctx is None else ctx.shape} (model.fitting_input)")
+    ctx = None if ctx is None else np.asarray(ctx, obs.dtype)
     e_pre, c_enc = mlp_forward(p["enc"], obs)                           # (B, T, hidden)
     e, c_enc_elu = elu_forward(e_pre)
     h, z = initial_state(B, d, obs.dtype)
@@ -179,7 +201,7 @@ def observe_forward(p: dict, d: Dims, obs: np.ndarray, action: np.ndarray, is_fi
     steps = []
     for t in range(T):
         keep = (1.0 - is_first[:, t].astype(obs.dtype))[:, None]        # (B, 1)
-        h, c_tr = transition_forward(p, h * keep, z * keep, action[:, t] * keep)
+        h, c_tr = transition_forward(p, h * keep, z * keep, action[:, t] * keep, ctx)
         logits, c_post = mlp_forward(p["post"], np.concatenate([h, e[:, t]], axis=-1))
         logits = logits.reshape(B, d.groups, d.classes)
         z3, _, c_st = D.onehot_sample_forward(logits, uniform[:, t], unimix)
@@ -212,7 +234,7 @@ def observe_backward(p: dict, d: Dims, cache, dhs: np.ndarray, dzs: np.ndarray,
         tree_add_(grads["post"], g)
         de[:, t] = dhe[:, d.deter:]
         dh = dhs[:, t] + dhe[:, :d.deter] + dh_next
-        dh_prev, dz_prev, _ = transition_backward(p, c_tr, dh, grads, d.stoch)
+        dh_prev, dz_prev, _ = transition_backward(p, c_tr, dh, grads, d.stoch, d.act)
         dh_next, dz_next = dh_prev * keep, dz_prev * keep               # a reset cuts the gradient
     de_pre = elu_backward(c_enc_elu, de)
     _, g = mlp_backward(p["enc"], c_enc, de_pre, need_dx=False)
@@ -224,14 +246,16 @@ def observe_backward(p: dict, d: Dims, cache, dhs: np.ndarray, dzs: np.ndarray,
 def loss_forward(p: dict, d: Dims, cfg: Config, batch: dict, uniform: np.ndarray):
     """World-model loss on a preprocessed batch; returns (loss, metrics, cache).
 
-    batch: obs (B,T,obs), action (B,T,act), is_first (B,T), reward (B,T), tau_prev (B,T,tau), all normalised.
+    batch: obs (B,T,obs), action (B,T,act), is_first (B,T), reward (B,T), tau_prev (B,T,tau), all normalised;
+    with the fitting input also ctx (B, ctx).
     """
     m = cfg.model
     obs, tau_prev = batch["obs"], batch["tau_prev"]
     B, T = obs.shape[:2]
     _check("tau_prev", tau_prev, (B, T, d.tau))
     _check("reward", batch["reward"], (B, T))
-    hs, zs, post, prior, c_obs = observe_forward(p, d, obs, batch["action"], batch["is_first"], uniform, m.unimix)
+    hs, zs, post, prior, c_obs = observe_forward(p, d, obs, batch["action"], batch["is_first"], uniform, m.unimix,
+                                                 batch.get("ctx"))
     feat = np.concatenate([zs, hs], axis=-1)                            # (B, T, feat)
     dec, c_dec = mlp_forward(p["dec"], feat)
     dec_loss, c_dl = D.gauss_nll_forward(dec, obs)
@@ -274,10 +298,12 @@ def model_inputs(obs: np.ndarray, tau: np.ndarray, cfg: Config, n_joints: int = 
 
 
 def prepare_batch(batch: dict, cfg: Config, n_joints: int = 1) -> dict:
-    """Replay batch (raw units) -> model inputs (normalised float32)."""
+    """Replay batch (raw units) -> model inputs (normalised float32); `recent` (B,) is the fitting input."""
     obs, tau = model_inputs(batch["obs"], batch["tau"], cfg, n_joints)
     tau_prev = preprocess_tau(batch["tau_prev"], cfg, n_joints)
+    own = batch.get("recent")                                             # (B,) row of this run's fitting?
     return {
+        "ctx": fitting_context(1 if cfg.model.fitting_input else 0, own, obs.shape[0]),   # (B, ctx) or None
         "obs": obs,
         "action": np.asarray(batch["action"], np.float32),
         "is_first": np.asarray(batch["is_first"], bool),
@@ -293,12 +319,13 @@ def obs_step(p: dict, d: Dims, h: np.ndarray, z: np.ndarray, a_prev: np.ndarray,
              is_first: np.ndarray, uniform: np.ndarray | None, unimix: float = 0.0):
     """One filtering step for the policy at run time: (h, z) after seeing normalised obs (B, obs).
 
-    uniform=None takes the posterior's mode instead of a sample (deterministic evaluation).
+    uniform=None takes the posterior's mode instead of a sample (deterministic evaluation). A policy
+    acts in its own run's fitting: the fitting input, if any, is 1.
     """
     B = obs.shape[0]
     keep = (1.0 - np.asarray(is_first, obs.dtype))[:, None]
     e, _ = elu_forward(mlp_forward(p["enc"], obs)[0])
-    h, _ = transition_forward(p, h * keep, z * keep, a_prev * keep)
+    h, _ = transition_forward(p, h * keep, z * keep, a_prev * keep, fitting_context(d.ctx, None, B))
     logits = mlp_forward(p["post"], np.concatenate([h, e], axis=-1))[0].reshape(B, d.groups, d.classes)
     if uniform is None:
         z = onehot_mode(logits).reshape(B, d.stoch)
@@ -312,12 +339,14 @@ def open_loop(p: dict, d: Dims, h: np.ndarray, z: np.ndarray, actions: np.ndarra
     """Prior-only rollout under given actions (B, H, act); returns decoded obs (B, H, obs).
 
     actions[:, k] is the action applied after state k; output k is the prediction of o_{k+1}.
-    rng=None uses the prior's mode at every step (the paper's world-model check).
+    rng=None uses the prior's mode at every step (the paper's world-model check). The fitting input,
+    if any, is 1 (this run's fitting).
     """
     B, H = actions.shape[:2]
     out = np.empty((B, H, d.obs), np.float32)
+    ctx = fitting_context(d.ctx, None, B)
     for k in range(H):
-        h, _ = transition_forward(p, h, z, actions[:, k])
+        h, _ = transition_forward(p, h, z, actions[:, k], ctx)
         logits = mlp_forward(p["prior"], h)[0].reshape(B, d.groups, d.classes)
         if rng is None:
             z = onehot_mode(logits).reshape(B, d.stoch)

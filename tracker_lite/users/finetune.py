@@ -77,7 +77,7 @@ def seed_run(base: Path, new: Path) -> dict:
 
 
 FINETUNE_KNOBS = ("train.recent_fraction", "model.lr", "ac.actor_lr", "ac.critic_lr", "ac.actor_ema",
-                  "train.lr_final_fraction", "ac.start_recent", "train.train_ratio")
+                  "train.lr_final_fraction", "ac.start_recent", "train.train_ratio", "model.fitting_input")
 
 
 def preset_knobs(preset: str) -> dict:
@@ -207,6 +207,10 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     if new.exists() and any(new.iterdir()):
         raise FileExistsError(f"{new}: exists and is not empty; choose another --run-dir")
     seeded = seed_run(base, new)
+    if cfg.model.fitting_input:                      # the new fitting's input starts at zero: see world_model.py
+        from ..model.agent import widen_fitting_input
+        from ..model.world_model import Dims
+        widen_fitting_input(new / "checkpoints" / seeded["checkpoint"], Dims.from_config(cfg))
     profile.zero_offset_deg = float(z["zero_offset_deg"])
     simulated = port is None and profile.rig.get("kind") == "simulator"
     fitting = {"reattach_seed": int(cfg.env.reattach_seed)} if simulated else {}    # the offset's fitting (ranges.py)
