@@ -29,6 +29,17 @@ def world(tmp_path_factory):
     return root, run
 
 
+def _calibrate_and_train(world, user: str, participant: str, *train_args: str) -> Path:
+    """Calibrate `user` as the simulated `participant` and train once; returns the run folder."""
+    root, run = world
+    res = run(["calibrate", "--user", user, "--participant", participant, "--yes"])
+    assert res.exit_code == 0, res.output
+    res = run(["train", "--user", user, *train_args])
+    assert res.exit_code == 0, res.output
+    (base,) = list((root / "runs" / user).glob("train-*"))
+    return base
+
+
 def _state(root: Path) -> dict:
     return {str(p.relative_to(root)): (p.stat().st_mtime_ns, hashlib.sha256(p.read_bytes()).hexdigest())
             for p in root.rglob("*") if p.is_file()}
@@ -185,11 +196,7 @@ def test_finetune_refusals(world):
 def test_finetune_with_the_debug_preset_resumes_and_changes_only_that_users_files(world):
     """The issue's test as written: the debug preset (full-size model, a short run that learns)."""
     root, run = world
-    res = run(["calibrate", "--user", "carol", "--participant", "p3", "--yes"])
-    assert res.exit_code == 0, res.output
-    res = run(["train", "--user", "carol", "--preset", "finger+debug", "--steps", "1000"])
-    assert res.exit_code == 0, res.output
-    (base,) = list((root / "runs" / "carol").glob("train-*"))
+    base = _calibrate_and_train(world, "carol", "p3", "--preset", "finger+debug", "--steps", "1000")
     before = _state(root)
     res = run(["finetune", "--user", "carol", "--preset", "finetune+debug", "--steps", "200", "--reattach", "3",
                "--limit-steps", "40", "--eval-repeats", "1"])
@@ -222,11 +229,7 @@ def test_finetune_with_the_fitting_input(world):
     """--set model.fitting_input=true: the base checkpoint is widened in the new run only, before scores as the
     base's policy, and the fine-tune trains c's weights; the base run's files are untouched."""
     root, run = world
-    res = run(["calibrate", "--user", "erin", "--participant", "p3", "--yes"])
-    assert res.exit_code == 0, res.output
-    res = run(["train", "--user", "erin", "--preset", "finger+tiny"])
-    assert res.exit_code == 0, res.output
-    (base,) = list((root / "runs" / "erin").glob("train-*"))
+    base = _calibrate_and_train(world, "erin", "p3", "--preset", "finger+tiny")
     before = _state(root)
     res = run(["finetune", "--user", "erin", "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60",
                "--eval-repeats", "1", "--set", "model.fitting_input=true"])
