@@ -63,6 +63,8 @@ class ModelConfig:
     fitting_input: bool = False        # a 0/1 input to the transition: 1 on this run's own chunks (and when
                                        # acting), 0 on a base run's (the earlier fitting). Fine-tuning: both
                                        # fittings' data teach one model; its weights start at 0 (world_model.py)
+    fitting_gain: bool = False         # with fitting_input: also c * a_{t-1} as an input, the new fitting's own
+                                       # action weights (a re-fitting changes the muscles' moment arms)
     lr: float = 4e-4                   # paper: world-model learning rate
     eps: float = 1e-5
     clip: float = 100.0                # global-norm gradient clip
@@ -260,6 +262,8 @@ def validate(cfg: Config) -> None:
         ("task.angle_max_deg", cfg.task.angle_max_deg > cfg.task.angle_min_deg, "must exceed task.angle_min_deg"),
         ("model.deter", cfg.model.deter >= 1, "must be >= 1"),
         ("model.kl_balance", 0 <= cfg.model.kl_balance <= 1, "must be in [0, 1]"),
+        ("model.fitting_gain", cfg.model.fitting_input or not cfg.model.fitting_gain,
+         "needs model.fitting_input=true (it gates the action by that input)"),
         ("ac.horizon", cfg.ac.horizon >= 1, "must be >= 1"),
         ("ac.actor_ema", 0 <= cfg.ac.actor_ema < 1, "must be in [0, 1)"),
         ("train.recent_fraction", 0 <= cfg.train.recent_fraction <= 1, "must be in [0, 1]"),

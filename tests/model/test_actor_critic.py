@@ -29,11 +29,11 @@ def test_lambda_return_backward_matches_finite_differences():
     assert rel_error(dv, numerical_grad(f, v)) < 1e-8
 
 
-def tiny(entropy=1e-2, horizon=3, fitting=False):
+def tiny(entropy=1e-2, horizon=3, fitting=False, gain=False):
     cfg = make_config("default", {"model.deter": 4, "model.stoch_groups": 2, "model.stoch_classes": 3,
                                   "model.hidden": 4, "model.layers": 1, "task.lookahead": 1,
                                   "ac.hidden": 5, "ac.layers": 1, "ac.horizon": horizon, "ac.entropy": entropy,
-                                  "model.fitting_input": fitting})
+                                  "model.fitting_input": fitting, "model.fitting_gain": gain})
     d = WM.Dims.from_config(cfg)
     rng = np.random.default_rng(3)
     wm = tree_astype(WM.init_params(rng, d), np.float64)
@@ -68,9 +68,10 @@ class FrozenActorInput:
         return self.orig(p, x)
 
 
-@pytest.mark.parametrize("entropy,fitting", [(0.0, False), (0.05, False), (0.05, True)])
-def test_actor_gradient_through_imagination_matches_finite_differences(frozen_st, monkeypatch, entropy, fitting):
-    cfg, d, wm, actor, critic, x = tiny(entropy, fitting=fitting)
+@pytest.mark.parametrize("entropy,fitting,gain", [(0.0, False, False), (0.05, False, False), (0.05, True, False),
+                                                  (0.05, True, True)])
+def test_actor_gradient_through_imagination_matches_finite_differences(frozen_st, monkeypatch, entropy, fitting, gain):
+    cfg, d, wm, actor, critic, x = tiny(entropy, fitting=fitting, gain=gain)
     frozen_in = FrozenActorInput(actor, AC.mlp_forward)
     monkeypatch.setattr(AC, "mlp_forward", frozen_in)
     img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)

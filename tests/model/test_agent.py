@@ -150,14 +150,16 @@ def test_start_recent_keeps_imagination_to_this_fittings_rows(monkeypatch, start
     assert seen["h_start"].shape[0] == B * T
 
 
-def test_a_widened_checkpoint_acts_as_its_base_and_then_learns_the_fitting(tmp_path):
-    """Fine-tuning with model.fitting_input: the base checkpoint gets c's row of W_in at zero (and zero Adam
-    moments), so the policy acts as the base's did; training on both fittings' rows then moves that row."""
+@pytest.mark.parametrize("gain", [False, True])
+def test_a_widened_checkpoint_acts_as_its_base_and_then_learns_the_fitting(tmp_path, gain):
+    """Fine-tuning with model.fitting_input: the base checkpoint gets c's row of W_in at zero (and, with
+    model.fitting_gain, the rows of c * a; zero Adam moments), so the policy acts as the base's did;
+    training on both fittings' rows then moves those rows."""
     from tracker_lite.model.agent import widen_fitting_input
     base = Agent(make_config("tiny"), seed=0)
     base.train(fake_batch(np.random.default_rng(1), 4, base.cfg.train.seq_len))
     base.save(tmp_path / "c.npz")
-    cfg = make_config("tiny", {"model.fitting_input": True})
+    cfg = make_config("tiny", {"model.fitting_input": True, "model.fitting_gain": gain})
     with pytest.raises(ValueError, match="fitting_input"):
         widen_fitting_input(tmp_path / "c.npz", base.d)
     ft = Agent(cfg, seed=0)
@@ -166,8 +168,8 @@ def test_a_widened_checkpoint_acts_as_its_base_and_then_learns_the_fitting(tmp_p
     widen_fitting_input(tmp_path / "c.npz", ft.d)
     ft.restore(tmp_path / "c.npz")
     row = ft.d.stoch + ft.d.act
-    assert ft.wm["img_in"]["w"].shape == (row + 1, ft.d.hidden) and not ft.wm["img_in"]["w"][row].any()
-    assert not ft.opt["wm"]["m"]["img_in"]["w"][row].any() and ft.updates == base.updates
+    assert ft.wm["img_in"]["w"].shape == (row + 1 + 2 * gain, ft.d.hidden) and not ft.wm["img_in"]["w"][row:].any()
+    assert not ft.opt["wm"]["m"]["img_in"]["w"][row:].any() and ft.updates == base.updates
     np.testing.assert_array_equal(ft.wm["img_in"]["w"][:row], base.wm["img_in"]["w"])
     rng = np.random.default_rng(2)
     obs, tau = rng.normal(size=(1, 4)).astype(np.float32) * 10, rng.normal(size=(1, 6)).astype(np.float32)
@@ -180,10 +182,10 @@ def test_a_widened_checkpoint_acts_as_its_base_and_then_learns_the_fitting(tmp_p
     batch = fake_batch(np.random.default_rng(4), 4, cfg.train.seq_len)
     batch["recent"] = np.array([False, True, False, True])
     ft.train(batch)
-    assert np.abs(ft.wm["img_in"]["w"][row]).max() > 0
+    assert np.abs(ft.wm["img_in"]["w"][row:]).max(axis=1).min() > 0
     ft.save(tmp_path / "c2.npz")
     widen_fitting_input(tmp_path / "c2.npz", ft.d)          # a fine-tune of a fine-tune: c marks the newest fitting
     again = Agent(cfg, seed=0)
     again.restore(tmp_path / "c2.npz")
-    assert not again.wm["img_in"]["w"][row].any() and not again.opt["wm"]["v"]["img_in"]["w"][row].any()
+    assert not again.wm["img_in"]["w"][row:].any() and not again.opt["wm"]["v"]["img_in"]["w"][row:].any()
     np.testing.assert_array_equal(again.wm["img_in"]["w"][:row], ft.wm["img_in"]["w"][:row])

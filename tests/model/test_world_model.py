@@ -27,11 +27,12 @@ def tiny_batch(rng, d, B=2, T=4):
     }
 
 
-@pytest.mark.parametrize("free_nats,fitting", [(0.0, False), (100.0, False), (0.0, True)])
-def test_world_model_loss_gradient_matches_finite_differences(frozen_st, free_nats, fitting):
-    cfg = tiny_cfg(**{"model.free_nats": free_nats, "model.fitting_input": fitting})
+@pytest.mark.parametrize("free_nats,fitting,gain", [(0.0, False, False), (100.0, False, False), (0.0, True, False),
+                                                    (0.0, True, True)])
+def test_world_model_loss_gradient_matches_finite_differences(frozen_st, free_nats, fitting, gain):
+    cfg = tiny_cfg(**{"model.free_nats": free_nats, "model.fitting_input": fitting, "model.fitting_gain": gain})
     d = WM.Dims.from_config(cfg)
-    assert d.ctx == int(fitting)
+    assert d.ctx == int(fitting) and d.ctx_act == (d.act if gain else 0)
     rng = np.random.default_rng(0)
     p = tree_astype(WM.init_params(rng, d), np.float64)
     for v in flatten(p).values():                      # non-zero biases and gains, so every path is exercised
@@ -57,8 +58,8 @@ def test_world_model_loss_gradient_matches_finite_differences(frozen_st, free_na
         assert errs < 1e-6, f"{key}: relative error {errs:.3g}"
         checked.add(sub)
     assert checked == {"enc", "img_in", "gru", "prior", "post", "dec", "rew"}
-    if fitting:                                        # the fitting input's row of W_in is trained
-        assert np.abs(grads["img_in"]["w"][d.stoch + d.act]).max() > 1e-6
+    if fitting:                                        # the fitting input's rows of W_in are trained
+        assert np.abs(grads["img_in"]["w"][d.stoch + d.act:]).max(axis=1).min() > 1e-6
 
 
 def test_the_fitting_input_changes_only_the_sequences_it_marks():
@@ -81,6 +82,16 @@ def test_the_fitting_input_changes_only_the_sequences_it_marks():
     assert np.abs(hs[0] - hs[1]).min() > 0
     with pytest.raises(ValueError, match="fitting_input"):
         WM.observe_forward(p, d, batch["obs"], batch["action"], batch["is_first"], u)
+    gated = WM.Dims.from_config(tiny_cfg(**{"model.fitting_input": True, "model.fitting_gain": True}))
+    pg = WM.init_params(rng, gated)                                               # c * a: one more row per muscle
+    pg["img_in"]["w"][gated.stoch + gated.act:] = 0.0
+    hs = WM.observe_forward(pg, gated, batch["obs"], batch["action"], batch["is_first"], u, ctx=ctx)[0]
+    np.testing.assert_allclose(hs[0], hs[1], atol=1e-6)
+    pg["img_in"]["w"][-gated.act:] = 0.5                                          # the gated action's rows alone
+    hs = WM.observe_forward(pg, gated, batch["obs"], batch["action"], batch["is_first"], u, ctx=ctx)[0]
+    assert np.abs(hs[0] - hs[1]).max() > 1e-3
+    with pytest.raises(ValueError, match="fitting_gain"):
+        tiny_cfg(**{"model.fitting_gain": True})
     prepared = WM.prepare_batch({"obs": np.zeros((3, 4, 4)), "action": np.zeros((3, 4, 2)), "is_first": np.zeros((3, 4)),
                                  "reward": np.zeros((3, 4)), "tau": np.zeros((3, 4, d.tau)),
                                  "tau_prev": np.zeros((3, 4, d.tau)), "recent": np.array([True, False, True])}, cfg)

@@ -40,24 +40,25 @@ def kpa_to_action(p_kpa: np.ndarray, p_limit_kpa: float) -> np.ndarray:
 def widen_fitting_input(path: Path, d: WM.Dims) -> None:
     """Give a checkpoint a fitting input (model.fitting_input) whose weights are zero, in place, atomically.
 
-    Fine-tuning starts here: the base run's transition weights W_in (stoch + act [+ 1], hidden) get a
-    zero row for c (or have theirs zeroed, when the base had one: c now marks this new fitting), with
-    zero Adam moments. With c's row at zero the model computes what the base's did, for c = 0 or 1.
+    Fine-tuning starts here: the base run's transition weights W_in (stoch + act [+ 1 [+ act]], hidden)
+    get zero rows for c (and for c * a with model.fitting_gain), or have theirs zeroed, when the base had
+    them: c now marks this new fitting. Their Adam moments are zero too. With those rows at zero the
+    model computes what the base's did, for c = 0 or 1.
     """
     if d.ctx != 1:
         raise ValueError(f"widen_fitting_input: the agent's dims have ctx={d.ctx}; set model.fitting_input")
     params, opt, extra = load_params(path)
     trees = [params["wm"]] + ([] if opt is None else [opt["m"]["wm"], opt["v"]["wm"]])
-    n_in = d.stoch + d.act
+    n_in, n_all = d.stoch + d.act, d.stoch + d.act + d.ctx + d.ctx_act
     for tree in trees:
-        w = tree["img_in"]["w"]                                            # (n_in [+ 1], hidden)
-        if w.shape == (n_in, d.hidden):
-            tree["img_in"]["w"] = np.concatenate([w, np.zeros((1, d.hidden), w.dtype)], axis=0)
-        elif w.shape == (n_in + 1, d.hidden):
-            w[n_in:] = 0.0
-        else:
-            raise ValueError(f"{path}: wm/img_in/w has shape {w.shape}; this model needs ({n_in}[+1], {d.hidden}) "
-                             "(a checkpoint of another model size)")
+        w = tree["img_in"]["w"]                                            # (n_in [+ 1 [+ act]], hidden)
+        if w.shape[1] != d.hidden or not n_in <= w.shape[0] <= n_in + 1 + d.act:
+            raise ValueError(f"{path}: wm/img_in/w has shape {w.shape}; this model needs ({n_in}[+1[+{d.act}]], "
+                             f"{d.hidden}) (a checkpoint of another model size)")
+        w = w[:n_all]                                                      # a gated base, fine-tuned without the gate
+        w = np.concatenate([w, np.zeros((n_all - w.shape[0], d.hidden), w.dtype)], axis=0)
+        w[n_in:] = 0.0
+        tree["img_in"]["w"] = w
     save_params(path, params, opt_state=opt, extra=extra)
 
 

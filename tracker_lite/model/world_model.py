@@ -42,7 +42,8 @@ from ..nn.tree import tree_add_, zeros_like
 
 @dataclass(frozen=True)
 class Dims:
-    """Sizes of every part; `obs` = 2n + m, `act` = m, `tau` = 2 l n, `ctx` = 1 with the fitting input."""
+    """Sizes of every part; `obs` = 2n + m, `act` = m, `tau` = 2 l n, `ctx` = 1 with the fitting input,
+    `ctx_act` = m when the fitting input also gates the action (model.fitting_gain: c * a_{t-1})."""
 
     obs: int
     act: int
@@ -53,6 +54,7 @@ class Dims:
     hidden: int
     layers: int
     ctx: int = 0
+    ctx_act: int = 0
 
     @property
     def stoch(self) -> int:
@@ -70,7 +72,8 @@ class Dims:
         obs, tau = (2 * n_joints + n_muscles, n_tau) if m.condition_on_tau else (2 * n_joints + n_muscles + n_tau, 0)
         return Dims(obs=obs, act=n_muscles, tau=tau,
                     deter=m.deter, groups=m.stoch_groups, classes=m.stoch_classes,
-                    hidden=m.hidden, layers=m.layers, ctx=1 if m.fitting_input else 0)
+                    hidden=m.hidden, layers=m.layers, ctx=1 if m.fitting_input else 0,
+                    ctx_act=n_muscles if m.fitting_input and m.fitting_gain else 0)
 
 
 # ----------------------------------------------------------------------------- preprocessing
@@ -97,7 +100,7 @@ def init_params(rng: np.random.Generator, d: Dims) -> dict:
     """All world-model parameters as one tree (one Adam)."""
     return {
         "enc": mlp_init(rng, d.obs, d.hidden, max(d.layers - 1, 0), d.hidden),
-        "img_in": dense_init(rng, d.stoch + d.act + d.ctx, d.hidden),
+        "img_in": dense_init(rng, d.stoch + d.act + d.ctx + d.ctx_act, d.hidden),
         "gru": gru_init(rng, d.hidden, d.deter),
         "prior": mlp_init(rng, d.deter, d.hidden, 1, d.stoch),
         "post": mlp_init(rng, d.deter + d.hidden, d.hidden, 1, d.stoch),
@@ -115,17 +118,26 @@ def initial_state(batch: int, d: Dims, dtype=np.float32) -> tuple[np.ndarray, np
 
 def transition_forward(p: dict, h_prev: np.ndarray, z_prev: np.ndarray, a: np.ndarray,
                        ctx: np.ndarray | None = None):
-    """h_t = GRU(ELU(W_in [z_{t-1}; a_{t-1}; c]), h_{t-1}); (B, deter). ctx (B, ctx) or None (no fitting input)."""
+    """h_t = GRU(ELU(W_in [z_{t-1}; a_{t-1}; c (; c a_{t-1})]), h_{t-1}); (B, deter).
+
+    ctx (B, ctx) or None (no fitting input). The gated action c * a_{t-1} (model.fitting_gain: the
+    new fitting's own action weights) is an input when W_in has rows for it (read off its shape).
+    """
     parts = [z_prev, a] if ctx is None else [z_prev, a, ctx]
+    n_act = a.shape[-1]
+    gate = None
+    if ctx is not None and p["img_in"]["w"].shape[0] == z_prev.shape[-1] + n_act + ctx.shape[-1] + n_act:
+        gate = ctx[..., :1]                                                      # (B, 1)
+        parts.append(gate * a)                                                   # (B, act)
     u, c_in = dense_forward(p["img_in"], np.concatenate(parts, axis=-1))        # (B, hidden)
     x, c_elu = elu_forward(u)
     h, c_gru = gru_forward(p["gru"], x, h_prev)
-    return h, (c_in, c_elu, c_gru)
+    return h, (c_in, c_elu, c_gru, gate)
 
 
 def transition_backward(p: dict, cache, dh: np.ndarray, grads: dict | None, stoch: int, act: int):
     """Back through the GRU and input layer; returns (dh_prev, dz_prev, da), accumulates into grads."""
-    c_in, c_elu, c_gru = cache
+    c_in, c_elu, c_gru, gate = cache
     need = grads is not None
     dx, dh_prev, g_gru = gru_backward(p["gru"], c_gru, dh, need_grads=need)
     du = elu_backward(c_elu, dx)
@@ -133,7 +145,10 @@ def transition_backward(p: dict, cache, dh: np.ndarray, grads: dict | None, stoc
     if grads is not None:
         tree_add_(grads["gru"], g_gru)
         tree_add_(grads["img_in"], g_in)
-    return dh_prev, dza[..., :stoch], dza[..., stoch:stoch + act]       # (the fitting input gets no gradient)
+    da = dza[..., stoch:stoch + act]
+    if gate is not None:                                                         # the gated action's rows
+        da = da + gate * dza[..., -act:]
+    return dh_prev, dza[..., :stoch], da                                         # (the fitting input gets no gradient)
 
 
 def onehot_mode(logits: np.ndarray) -> np.ndarray:
