@@ -44,3 +44,21 @@ def test_reward_report_measures_the_offset_of_the_episodes_it_is_given():
     assert "reward head's optimum angle error" in text and f"{rep['tracking_bias_deg'][0]:+.2f}" in text
     with pytest.raises(ValueError, match="too short"):
         reward_report(agent, eps, skip=T)
+
+
+def test_action_response_branches_share_the_plants_noise_and_have_the_muscles_signs():
+    """Both branches start from deep copies of the env: a vanishing perturbation changes the simulated angle
+    by (almost) nothing, sensor noise included; a real one moves it the way each muscle pulls."""
+    from tracker_lite.model.wm_check import action_response
+    cfg = make_config("finger+tiny")
+    agent = Agent(cfg, seed=0)
+    tiny = action_response(agent, cfg, episodes=1, hold=2, delta=1e-4, every=20)
+    assert tiny["points"] >= 3 and len(tiny["muscles"]) == 2
+    for mu in tiny["muscles"]:
+        assert np.abs(mu["sim"]).max() < 0.05                        # sensor noise alone would be ~0.1-0.5 deg
+        assert np.all(np.isfinite(mu["model"])) and np.isfinite(mu["slope"])
+    big = action_response(agent, cfg, episodes=1, hold=3, delta=0.5, every=20)
+    flexor, extensor = big["muscles"]
+    assert flexor["sim"].mean() > 0.5 and extensor["sim"].mean() < -0.5
+    with pytest.raises(ValueError, match="delta"):
+        action_response(agent, cfg, delta=0.0)

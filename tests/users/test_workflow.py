@@ -225,25 +225,29 @@ def test_eval_world_model_of_a_user_run_prints_the_reward_check(world):
     assert (train / "world_model_open_loop.svg").is_file()
 
 
-def test_finetune_with_the_fitting_input(world):
-    """--set model.fitting_input=true: the base checkpoint is widened in the new run only, before scores as the
-    base's policy, and the fine-tune trains c's weights; the base run's files are untouched."""
+@pytest.mark.parametrize("gain", [False, True])
+def test_finetune_with_the_fitting_input(world, gain):
+    """--set model.fitting_input=true (and model.fitting_gain=true: also c * a): the base checkpoint is widened
+    in the new run only, before scores as the base's policy, and the fine-tune trains c's weights; the base
+    run's files are untouched."""
     root, run = world
     base = _calibrate_and_train(world, "erin", "p3", "--preset", "finger+tiny")
     before = _state(root)
     res = run(["finetune", "--user", "erin", "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60",
-               "--eval-repeats", "1", "--set", "model.fitting_input=true"])
+               "--eval-repeats", "1", "--set", "model.fitting_input=true"]
+              + (["--set", "model.fitting_gain=true"] if gain else []))
     assert res.exit_code == 0, res.output
     (new,) = list((root / "runs" / "erin").glob("finetune-*"))
     rec = json.loads((new / "finetune.json").read_text())
-    assert rec["knobs"]["model.fitting_input"] is True
+    assert rec["knobs"]["model.fitting_input"] is True and rec["knobs"].get("model.fitting_gain", False) is gain
     assert json.loads((new / "config.json").read_text())["model"]["fitting_input"] is True
     w_base = load_npz(base / "checkpoints" / "ckpt-00000600.npz")["params/wm/img_in/w"]
     w_seed = load_npz(new / "checkpoints" / "ckpt-00000600.npz")["params/wm/img_in/w"]
     w_end = load_npz(new / "checkpoints" / "ckpt-00001200.npz")["params/wm/img_in/w"]
-    assert w_seed.shape[0] == w_base.shape[0] + 1 and not w_seed[-1].any()
-    np.testing.assert_array_equal(w_seed[:-1], w_base)
-    assert np.abs(w_end[-1]).max() > 0                              # c's row learnt from both fittings' rows
+    extra = 1 + 2 * gain                                             # c's row (and c * a's, one per muscle)
+    assert w_seed.shape[0] == w_base.shape[0] + extra and not w_seed[-extra:].any()
+    np.testing.assert_array_equal(w_seed[:-extra], w_base)
+    assert np.abs(w_end[-extra:]).max(axis=1).min() > 0             # its rows learnt from both fittings' rows
     res = run(["eval", "--suite", "finger", "--user", "erin", "--limit-steps", "40"])
     assert res.exit_code == 0, res.output                           # the fine-tuned run plays with its c
     changed = {k for k, v in _state(root).items() if before.get(k) != v}
