@@ -231,13 +231,14 @@ def test_finetune_with_the_fitting_input(world, gain):
     in the new run only, before scores as the base's policy, and the fine-tune trains c's weights; the base
     run's files are untouched."""
     root, run = world
-    base = _calibrate_and_train(world, "erin", "p3", "--preset", "finger+tiny")
+    user = "gwen" if gain else "erin"                                # one user per case: the world is shared
+    base = _calibrate_and_train(world, user, "p3", "--preset", "finger+tiny")
     before = _state(root)
-    res = run(["finetune", "--user", "erin", "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60",
+    res = run(["finetune", "--user", user, "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60",
                "--eval-repeats", "1", "--set", "model.fitting_input=true"]
               + (["--set", "model.fitting_gain=true"] if gain else []))
     assert res.exit_code == 0, res.output
-    (new,) = list((root / "runs" / "erin").glob("finetune-*"))
+    (new,) = list((root / "runs" / user).glob("finetune-*"))
     rec = json.loads((new / "finetune.json").read_text())
     assert rec["knobs"]["model.fitting_input"] is True and rec["knobs"].get("model.fitting_gain", False) is gain
     assert json.loads((new / "config.json").read_text())["model"]["fitting_input"] is True
@@ -248,7 +249,7 @@ def test_finetune_with_the_fitting_input(world, gain):
     assert w_seed.shape[0] == w_base.shape[0] + extra and not w_seed[-extra:].any()
     np.testing.assert_array_equal(w_seed[:-extra], w_base)
     assert np.abs(w_end[-extra:]).max(axis=1).min() > 0             # its rows learnt from both fittings' rows
-    res = run(["eval", "--suite", "finger", "--user", "erin", "--limit-steps", "40"])
+    res = run(["eval", "--suite", "finger", "--user", user, "--limit-steps", "40"])
     assert res.exit_code == 0, res.output                           # the fine-tuned run plays with its c
     changed = {k for k, v in _state(root).items() if before.get(k) != v}
-    assert not any(k.startswith(f"runs/erin/{base.name}/") for k in changed)
+    assert not any(k.startswith(f"runs/{user}/{base.name}/") for k in changed)
