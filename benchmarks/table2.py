@@ -42,8 +42,10 @@ import json
 import os
 import re
 import shlex
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -268,7 +270,14 @@ def finetune_scores(a, runs: Path, r: int, ft: dict) -> dict:
     base_ckpt = Path(ft["base_run"]) / "checkpoints" / f"ckpt-{int(ft['base_env_steps']):08d}.npz"
     score = lambda c, ckpt: score_record(evaluate_checkpoint(c, ckpt, limit_steps=a.limit_steps,   # noqa: E731
                                                              repeats=n))
-    out = {"before": score(cfg, base_ckpt), "after": score(cfg, latest_checkpoint(new)), "after_last_actor": None}
+    with tempfile.TemporaryDirectory() as tmp:
+        if cfg.model.fitting_input:            # "before" is the base checkpoint widened as finetune widens its copy
+            from tracker_lite.model.agent import widen_fitting_input
+            from tracker_lite.model.world_model import Dims
+            base_ckpt = Path(shutil.copy(base_ckpt, Path(tmp) / base_ckpt.name))
+            widen_fitting_input(base_ckpt, Dims.from_config(cfg))
+        before = score(cfg, base_ckpt)
+    out = {"before": before, "after": score(cfg, latest_checkpoint(new)), "after_last_actor": None}
     if cfg.ac.actor_ema > 0:
         out["after_last_actor"] = score(with_overrides(cfg, {"ac.actor_ema": 0.0}), latest_checkpoint(new))
     atomic_write_text(path, json.dumps(out) + "\n")

@@ -144,7 +144,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     "finetune": {"train.steps": 9000, "train.prefill_steps": 0, "train.recent_fraction": 0.5,
                  "ac.actor_ema": 0.003,     # deploy an average of the actor, let the learning rates fall to 0
                  "train.lr_final_fraction": 0.0,    # over the fine-tune, and dream only from the new fitting's
-                 "ac.start_recent": True},          # states (the world model keeps both): docs/results.md, Table II
+                 "ac.start_recent": True,           # states (the world model keeps both): docs/results.md, Table II
+                 "model.fitting_input": True,       # tell the model which fitting each sequence comes from, and
+                 "model.fitting_gain": True},       # give the new one its own action weights (session 9, Table II)
     "tiny": {                          # mechanics only (tests of loops, files, threads): seconds, learns nothing
         "model.deter": 16, "model.stoch_groups": 4, "model.stoch_classes": 4,
         "model.hidden": 16, "model.layers": 1, "ac.hidden": 16, "ac.layers": 1,
@@ -263,7 +265,8 @@ def validate(cfg: Config) -> None:
         ("model.deter", cfg.model.deter >= 1, "must be >= 1"),
         ("model.kl_balance", 0 <= cfg.model.kl_balance <= 1, "must be in [0, 1]"),
         ("model.fitting_gain", cfg.model.fitting_input or not cfg.model.fitting_gain,
-         "needs model.fitting_input=true (it gates the action by that input)"),
+         "needs model.fitting_input=true (it gates the action by that input): set both, or also "
+         "--set model.fitting_gain=false"),
         ("ac.horizon", cfg.ac.horizon >= 1, "must be >= 1"),
         ("ac.actor_ema", 0 <= cfg.ac.actor_ema < 1, "must be in [0, 1)"),
         ("train.recent_fraction", 0 <= cfg.train.recent_fraction <= 1, "must be in [0, 1]"),

@@ -34,7 +34,7 @@ def test_table2_smoke(tmp_path, monkeypatch):
     assert "shipped PID: first fitting / re-fitting" in res.stdout and "mean of 3 pass(es)" in res.stdout
     assert f"target met for {int(row['ok'])} of 1" in res.stdout
     assert len(row["first"]["repeat_means"]) == 3 and len(row["finetuned"]["repeat_means"]) == 3
-    assert (out / "runs" / "table2-p2" / "finetune-r3-100-x3-ema0.003-sr1-lrf0-rf0.5-tr0.1" / "finetune.json").is_file()
+    assert (out / "runs" / "table2-p2" / "finetune-r3-100-x3-ema0.003-sr1-fg1-fi1-lrf0-rf0.5-tr0.1" / "finetune.json").is_file()
     # the finetune preset deploys the averaged actor; the last actor is scored beside it
     assert row["finetuned_last_actor"]["mean"] > 0 and "the last actor instead of its average" in res.stdout
     # --reattach auto: seeds 1 and 2 fail the feasibility rule for p2 (the PID loses > 25 %), 3 passes
@@ -58,7 +58,7 @@ def test_table2_smoke(tmp_path, monkeypatch):
     # ... scored exactly as the fine-tune stage scores them: with its 3 passes, re-scoring gives its own figures
     t2 = _table2()
     monkeypatch.setenv("TRACKER_LITE_CALIBRATION_DIR", str(out / "calibration"))
-    ft_dir = out / "runs" / "table2-p2" / "finetune-r3-100-x3-ema0.003-sr1-lrf0-rf0.5-tr0.1"
+    ft_dir = out / "runs" / "table2-p2" / "finetune-r3-100-x3-ema0.003-sr1-fg1-fi1-lrf0-rf0.5-tr0.1"
     rec = json.loads((ft_dir / "finetune.json").read_text())
     (ft_dir / "finetune.json").write_text(json.dumps(dict(rec, eval_repeats=1)))        # pretend it scored once
     a = argparse.Namespace(out=str(out), train_steps=300, finetune_steps=100, eval_repeats=3, score_repeats=None,
@@ -72,7 +72,7 @@ def test_table2_smoke(tmp_path, monkeypatch):
                            cwd=tmp_path, env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})
     assert check.returncode == 0, check.stderr[-2000:]
     rows = [line for line in check.stdout.splitlines() if line.startswith("| p2 ")]
-    assert [r.split()[2] for r in rows] == ["train-300", "finetune-r3-100-x3-ema0.003-sr1-lrf0-rf0.5-tr0.1"], check.stdout
+    assert [r.split()[2] for r in rows] == ["train-300", "finetune-r3-100-x3-ema0.003-sr1-fg1-fi1-lrf0-rf0.5-tr0.1"], check.stdout
     assert all(re.search(r"\| [+-]\d+\.\d\d \| [+-]\d+\.\d\d \| [+-]\d+\.\d\d / \d+\.\d\d \|", r) for r in rows), rows
     assert re.search(r"\| [+-]\d+\.\d\d \|$", rows[1]) and rows[0].endswith("|  |"), rows   # first fitting: fine-tunes only
 

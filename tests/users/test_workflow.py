@@ -235,12 +235,11 @@ def test_finetune_with_the_fitting_input(world, gain):
     base = _calibrate_and_train(world, user, "p3", "--preset", "finger+tiny")
     before = _state(root)
     res = run(["finetune", "--user", user, "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60",
-               "--eval-repeats", "1", "--set", "model.fitting_input=true"]
-              + (["--set", "model.fitting_gain=true"] if gain else []))
+               "--eval-repeats", "1", "--set", "model.fitting_input=true", "--set", f"model.fitting_gain={str(gain).lower()}"])
     assert res.exit_code == 0, res.output
     (new,) = list((root / "runs" / user).glob("finetune-*"))
     rec = json.loads((new / "finetune.json").read_text())
-    assert rec["knobs"]["model.fitting_input"] is True and rec["knobs"].get("model.fitting_gain", False) is gain
+    assert rec["knobs"]["model.fitting_input"] is True and rec["knobs"]["model.fitting_gain"] is gain
     assert json.loads((new / "config.json").read_text())["model"]["fitting_input"] is True
     w_base = load_npz(base / "checkpoints" / "ckpt-00000600.npz")["params/wm/img_in/w"]
     w_seed = load_npz(new / "checkpoints" / "ckpt-00000600.npz")["params/wm/img_in/w"]
