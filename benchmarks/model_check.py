@@ -26,14 +26,9 @@ from tracker_lite.config import load_config                  # noqa: E402
 from tracker_lite.model.wm_check import (action_response, model_rollouts, policy_episodes,   # noqa: E402
                                          rmse_at, windows)
 from tracker_lite.run.policy import policy_from_run          # noqa: E402
+from reward_check import runs_of                              # noqa: E402  (this folder: the same runs)
 
 HORIZONS = (1, 5, 20)
-
-
-def runs_of(out: Path, participant: str, match: str) -> list[Path]:
-    root = out / "runs" / f"table2-{participant}"
-    found = sorted(root.glob("train-*")) + sorted(root.glob(f"finetune-{match}"))
-    return [p for p in found if (p / "snapshot.npz").is_file() and (p / "summary.json").is_file()]   # finished runs
 
 
 def check(run: Path, env_of: Path | None, a) -> str:

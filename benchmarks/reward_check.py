@@ -29,9 +29,10 @@ from tracker_lite.model.wm_check import policy_episodes, reward_report   # noqa:
 from tracker_lite.run.policy import policy_from_run          # noqa: E402
 
 
-def runs_of(out: Path, participant: str) -> list[Path]:
+def runs_of(out: Path, participant: str, match: str = "*") -> list[Path]:
+    """The finished first training and fine-tunes (folder names `finetune-<match>`) of a Table II folder."""
     root = out / "runs" / f"table2-{participant}"
-    found = sorted(p for p in root.glob("train-*") if p.is_dir()) + sorted(p for p in root.glob("finetune-*") if p.is_dir())
+    found = sorted(root.glob("train-*")) + sorted(root.glob(f"finetune-{match}"))
     return [p for p in found if (p / "snapshot.npz").is_file() and (p / "summary.json").is_file()]   # finished runs
 
 

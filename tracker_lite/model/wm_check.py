@@ -202,24 +202,21 @@ def action_response(agent, cfg, episodes: int = 4, hold: int = 3, delta: float =
             a_kpa = ctrl.act(obs, info["tau"])
             if t >= 10 and t % every == 0:
                 a0 = kpa_to_action(a_kpa, lim)                                   # (m,)
-                row_s, row_m = [], []
+                held = np.repeat(a0[None], m + 1, axis=0)                        # row 0: a_t; row 1 + j: muscle j moved
                 for j in range(m):
-                    a1 = a0.copy()
-                    a1[j] += delta if a1[j] + delta <= 1.0 else -delta
-                    sign = float(np.sign(a1[j] - a0[j]))
-                    ends = []
-                    for a in (a0, a1):
-                        branch = copy.deepcopy(tracking)
-                        for _ in range(hold):
-                            o = branch.step(action_to_kpa(a, lim))[0]
-                        ends.append(float(o[0]))
-                    row_s.append(sign * (ends[1] - ends[0]))
-                    acts = np.stack([np.repeat(a[None], hold, 0) for a in (a0, a1)]).astype(np.float32)  # (2, hold, m)
-                    h, z = np.repeat(ctrl.carry["h"], 2, 0), np.repeat(ctrl.carry["z"], 2, 0)
-                    pred = WM.open_loop(agent.wm, agent.d, h, z, acts)[:, -1, 0] * cfg.task.angle_scale_deg   # (2,)
-                    row_m.append(sign * float(pred[1] - pred[0]))
-                sim.append(row_s)
-                model.append(row_m)
+                    held[1 + j, j] += delta if a0[j] + delta <= 1.0 else -delta
+                sign = np.sign(np.diagonal(held[1:]) - a0)                       # (m,)
+                ends = []
+                for a in held:
+                    branch = copy.deepcopy(tracking)
+                    for _ in range(hold):
+                        o = branch.step(action_to_kpa(a, lim))[0]
+                    ends.append(float(o[0]))
+                sim.append(sign * (np.asarray(ends[1:]) - ends[0]))
+                acts = np.repeat(held[:, None], hold, axis=1).astype(np.float32)  # (m + 1, hold, m)
+                h, z = (np.repeat(ctrl.carry[k], m + 1, 0) for k in ("h", "z"))
+                pred = WM.open_loop(agent.wm, agent.d, h, z, acts)[:, -1, 0] * cfg.task.angle_scale_deg   # (m + 1,)
+                model.append(sign * (pred[1:] - pred[0]))
             obs, _, _, truncated, info = tracking.step(a_kpa)
             if truncated:
                 break
