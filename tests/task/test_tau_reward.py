@@ -72,3 +72,38 @@ def test_mse_hand_computed():
     assert mse([1.0, 2.0, 3.0], [1.0, 0.0, 6.0]) == pytest.approx((0 + 4 + 9) / 3)
     with pytest.raises(ValueError):
         mse([1.0], [1.0, 2.0])
+
+
+def test_reward_parts_sum_to_the_mean_reward():
+    from tracker_lite.task.reward import reward_parts
+    rng = np.random.default_rng(0)
+    ang, tgt = rng.normal(20, 5, (50, 1)), rng.normal(20, 5, (50, 1))
+    vel, tvel = rng.normal(0, 10, (50, 1)), rng.normal(0, 10, (50, 1))
+    p = rng.uniform(0, 300, (50, 2))
+    parts = reward_parts(ang, tgt, vel, tvel, p, TASK)
+    assert sum(parts.values()) == pytest.approx(reward(ang, tgt, vel, tvel, p, TASK).mean())
+    assert all(v <= 0 for v in parts.values())
+    # 200 kPa on one muscle costs what a steady 1.6 deg error costs (the docstring's claim)
+    one = reward_parts(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), [[200.0, 0.0]], TASK)
+    err = reward_parts(np.full((1, 1), 1.6), np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), [[0.0, 0.0]], TASK)
+    assert one["effort"] == pytest.approx(err["track"])
+
+
+def test_error_parts_split_offset_noise_and_held_steps():
+    from tracker_lite.task.reward import error_parts
+    rng = np.random.default_rng(1)
+    T = 20000
+    target = np.where(np.arange(T) % 200 < 100, 10.0, 30.0)               # steps: held but at the jumps
+    tvel = np.gradient(target, 0.1)
+    steady = error_parts(target + 0.7, target, tvel)
+    assert steady["offset2"] == pytest.approx(0.49) and steady["fast"] == pytest.approx(0.0)
+    assert steady["held_bias"] == pytest.approx(0.7)
+    noisy = error_parts(target + rng.normal(0, 0.5, T), target, tvel)
+    assert noisy["fast"] == pytest.approx(0.25, rel=0.05) and noisy["offset2"] < 1e-3
+    assert noisy["mse"] == pytest.approx(noisy["held"] + noisy["moving"])
+    assert 0 < noisy["moving"] < 0.05 * noisy["mse"]                     # 2 steps in 100 move
+    lag = np.concatenate([[target[0]], target[:-1]])                      # one step late: error only at jumps
+    late = error_parts(lag, target, tvel)
+    assert late["held"] == pytest.approx(0.0) and late["moving"] == pytest.approx(late["mse"])
+    with pytest.raises(ValueError, match="at least 2"):
+        error_parts([1.0], [1.0], [0.0])

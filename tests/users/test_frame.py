@@ -80,8 +80,11 @@ def test_suite_is_clipped_into_a_narrow_user_range(dirs, good_profile):
     d["reachable_range_deg"], d["rest_angle_deg"] = [8.0, 30.0], 15.0
     save_profile(validate(d))
     cfg = apply_profile(make_config("finger"), validate(d))
-    res = evaluate_suite(cfg, "pid", "finger", limit_steps=40)
+    logs = []
+    res = evaluate_suite(cfg, "pid", "finger", limit_steps=40, logs=logs)
     assert len(res["trajectories"]) == 4 and np.isfinite(res["mean"])
+    assert [g.mse for g in logs] == [r["mse"] for r in res["trajectories"]]        # logs= hands back each episode
+    assert all(g.target_deg.min() >= 8.0 and g.target_deg.max() <= 30.0 for g in logs)
     with pytest.raises(ValueError):       # the same suite is refused (not clipped) by a plain env of that range
         from tracker_lite.task.suites import load_suite
         load_suite("finger", (10.0, 28.0))

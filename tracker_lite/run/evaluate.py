@@ -22,11 +22,12 @@ def _truncate(traj: Trajectory, steps: int | None) -> Trajectory:
 
 def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int = 0, run_dir=None,
                    port: str | None = None, only: tuple[str, ...] = (), limit_steps: int | None = None,
-                   controller_run_dir=None) -> dict:
+                   controller_run_dir=None, logs: list | None = None) -> dict:
     """Run the controller over every trajectory of the suite; returns per-trajectory MSE, mean and std (ddof 0).
 
     `controller_name_or_factory` is a registry name ("pid") or a callable (cfg, run_dir, env) -> Controller.
     With `run_dir`, each episode's CSV log and SVG plot and results.json go to run_dir/eval-<suite>/.
+    With `logs`, each episode's EpisodeLog is appended to it (in the suite's order).
     """
     from ..control import build_controller
     env = factory.make_env_for(cfg, port=port, seed=seed)
@@ -53,6 +54,8 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
         rows = []
         for i, traj in enumerate(trajs):
             log = run_episode(tracking, ctrl, _truncate(traj, limit_steps), seed=seed + i)
+            if logs is not None:
+                logs.append(log)
             rows.append({"name": traj.name, "mse": log.mse, "rmse": log.rmse, "max_error": log.max_error,
                          "steps": log.n_steps, "total_reward": log.total_reward})
             if out_dir is not None:

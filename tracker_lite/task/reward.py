@@ -33,3 +33,40 @@ def mse(angle_deg, target_deg) -> float:
     if a.shape != b.shape or a.size == 0:
         raise ValueError(f"mse needs two equal, non-empty shapes, got {a.shape} and {b.shape}")
     return float(np.mean((a - b) ** 2))
+
+
+def reward_parts(angle_deg, target_deg, vel_dps, target_vel_dps, pressure_kpa, task_cfg) -> dict[str, float]:
+    """The reward's three terms, each a mean per step (negative; they sum to the mean reward).
+
+    Inputs as for `reward`, with a leading time axis: (T, n) angles and velocities, (T, m) pressures.
+    The paper's reward trades tracking against pressure: at alpha = 40 deg and gamma = 50,000 (0.1 kPa),
+    200 kPa on one muscle costs as much as a steady 1.6 deg error, so the reward's optimum is not the
+    least-MSE controller, and a fitting that needs more pressure moves it.
+    """
+    a, t = np.asarray(angle_deg, np.float64), np.asarray(target_deg, np.float64)
+    v, tv = np.asarray(vel_dps, np.float64), np.asarray(target_vel_dps, np.float64)
+    p_wire = np.asarray(pressure_kpa, np.float64) * KPA_TO_WIRE
+    return {"track": float(-(((a - t) / task_cfg.alpha) ** 2).sum(-1).mean()),
+            "wrong_way": float(-((v * tv < 0) / task_cfg.beta).sum(-1).mean()),
+            "effort": float(-((p_wire / task_cfg.gamma) ** 2).sum(-1).mean())}
+
+
+def error_parts(angle_deg, target_deg, target_vel_dps, still_dps: float = 2.0) -> dict[str, float]:
+    """Where an episode's MSE (deg^2) comes from; (T,) or (T, n) angle, target and target velocity.
+
+    - offset2: the squared mean error (a steady offset);
+    - fast: half the mean squared step-to-step change of the error, the part of its variance that is
+      white from step to step (sensor noise, jitter of the commands); a slow offset or lag adds ~0;
+    - held / moving: the MSE's shares from steps where the target is held (|velocity| < still_dps)
+      and where it moves; they sum to the MSE;
+    - held_bias: the mean error (deg) while the target is held, signed (+: past the target).
+    """
+    e = np.asarray(angle_deg, np.float64) - np.asarray(target_deg, np.float64)
+    e = e.reshape(len(e), -1)                                              # (T, n)
+    held = np.abs(np.asarray(target_vel_dps, np.float64)).reshape(e.shape) < still_dps
+    if e.shape[0] < 2:
+        raise ValueError(f"error_parts needs at least 2 steps, got {e.shape[0]}")
+    return {"mse": float(np.mean(e ** 2)), "offset2": float(np.mean(e.mean(0) ** 2)),
+            "fast": float(np.mean(np.diff(e, axis=0) ** 2) / 2),
+            "held": float(np.sum(e[held] ** 2) / e.size), "moving": float(np.sum(e[~held] ** 2) / e.size),
+            "held_bias": float(e[held].mean()) if held.any() else float("nan")}
