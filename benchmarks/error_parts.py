@@ -33,8 +33,6 @@ from tracker_lite.task.reward import error_parts, reward_parts     # noqa: E402
 from tracker_lite.users.finetune import REPEAT_SEED_STRIDE, latest_checkpoint   # noqa: E402
 from reward_check import runs_of                                     # noqa: E402  (this folder: the same runs)
 
-PARTS = ("mse", "offset2", "fast", "held", "moving", "held_bias")
-
 
 def suite_logs(cfg, controller, passes: int) -> list:
     """Every episode of `passes` passes over the user's finger suite, scored the way finetune scores."""
