@@ -15,8 +15,6 @@ policy's MSE is its finetune.json / first-eval figure). Per step, averaged over 
 """
 from __future__ import annotations
 
-import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -31,7 +29,7 @@ from tracker_lite.run.policy import PolicyController                # noqa: E402
 from tracker_lite.run.train_loop import training_trajectories      # noqa: E402
 from tracker_lite.task.reward import error_parts, reward_parts     # noqa: E402
 from tracker_lite.users.finetune import REPEAT_SEED_STRIDE, latest_checkpoint   # noqa: E402
-from reward_check import runs_of                                     # noqa: E402  (this folder: the same runs)
+from reward_check import runs_of, table_parser, use_table           # noqa: E402  (this folder: the same runs)
 
 
 def suite_logs(cfg, controller, passes: int) -> list:
@@ -69,16 +67,11 @@ def row(label: str, s: dict) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, required=True, help="a benchmarks/table2.py output folder")
-    ap.add_argument("--participants", nargs="+", default=["p1", "p2", "p3"])
-    ap.add_argument("--match", default="*", help="glob on the fine-tune folder names after 'finetune-' [*]")
+    ap = table_parser(__doc__)
     ap.add_argument("--passes", type=int, default=3, help="passes over the suite per controller [3, as table2]")
     ap.add_argument("--no-pid", action="store_true", help="skip the PID rows")
     a = ap.parse_args()
-    if not (a.out / "runs").is_dir():
-        sys.exit(f"{a.out}: no runs/ folder; give the --out of a benchmarks/table2.py run")
-    os.environ.update(TRACKER_LITE_CALIBRATION_DIR=str(a.out / "calibration"), OPENBLAS_NUM_THREADS="1")
+    use_table(a.out)
     print("| run (its own fitting) | MSE | offset^2 | fast | held / moving | held bias [deg] | flexor / extensor [kPa] "
           "| reward x 1e3: track / effort / wrong way = total |")
     print("|---|---|---|---|---|---|---|---|")

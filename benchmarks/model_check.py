@@ -15,8 +15,6 @@ model and policy in that fitting: how far the re-fitting moved the plant from wh
 """
 from __future__ import annotations
 
-import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -26,7 +24,7 @@ from tracker_lite.config import load_config                  # noqa: E402
 from tracker_lite.model.wm_check import (action_response, model_rollouts, policy_episodes,   # noqa: E402
                                          rmse_at, windows)
 from tracker_lite.run.policy import policy_from_run          # noqa: E402
-from reward_check import runs_of                              # noqa: E402  (this folder: the same runs)
+from reward_check import runs_of, table_parser, use_table    # noqa: E402  (this folder: the same runs)
 
 HORIZONS = (1, 5, 20)
 
@@ -44,19 +42,14 @@ def check(run: Path, env_of: Path | None, a) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, required=True, help="a benchmarks/table2.py output folder")
-    ap.add_argument("--participants", nargs="+", default=["p1", "p2", "p3"])
-    ap.add_argument("--match", default="*", help="glob on the fine-tune folder names after 'finetune-' [*]")
+    ap = table_parser(__doc__)
     ap.add_argument("--steps", type=int, default=2000, help="policy-driven env steps for the open-loop check")
     ap.add_argument("--episodes", type=int, default=4, help="episodes of the action-response check")
     ap.add_argument("--hold", type=int, default=3, help="steps the (perturbed) action is held")
     ap.add_argument("--delta", type=float, default=0.3, help="perturbation in action units (0.3 = 15 %% of the limit)")
     ap.add_argument("--seed", type=int, default=4321)
     a = ap.parse_args()
-    if not (a.out / "runs").is_dir():
-        sys.exit(f"{a.out}: no runs/ folder; give the --out of a benchmarks/table2.py run")
-    os.environ.update(TRACKER_LITE_CALIBRATION_DIR=str(a.out / "calibration"), OPENBLAS_NUM_THREADS="1")
+    use_table(a.out)
     print(f"| run | open-loop RMSE [deg] at {' / '.join(map(str, HORIZONS))} steps | flexor: slope / err (sim change) "
           f"| extensor: slope / err (sim change) |")
     print("|---|---|---|---|")

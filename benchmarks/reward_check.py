@@ -36,16 +36,29 @@ def runs_of(out: Path, participant: str, match: str = "*") -> list[Path]:
     return [p for p in found if (p / "snapshot.npz").is_file() and (p / "summary.json").is_file()]   # finished runs
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def table_parser(doc: str, match: bool = True) -> argparse.ArgumentParser:
+    """The arguments every Table II diagnostic takes: --out, --participants (and --match)."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True, help="a benchmarks/table2.py output folder")
     ap.add_argument("--participants", nargs="+", default=["p1", "p2", "p3"])
+    if match:
+        ap.add_argument("--match", default="*", help="glob on the fine-tune folder names after 'finetune-' [*]")
+    return ap
+
+
+def use_table(out: Path) -> None:
+    """Refuse a folder that is not a table2 output; point the users' profiles at its calibration/."""
+    if not (out / "runs").is_dir():
+        sys.exit(f"{out}: no runs/ folder; give the --out of a benchmarks/table2.py run")
+    os.environ.update(TRACKER_LITE_CALIBRATION_DIR=str(out / "calibration"), OPENBLAS_NUM_THREADS="1")
+
+
+def main() -> None:
+    ap = table_parser(__doc__, match=False)
     ap.add_argument("--steps", type=int, default=3000, help="policy-driven env steps per run")
     ap.add_argument("--seed", type=int, default=1235, help="simulator seed of those episodes")
     a = ap.parse_args()
-    if not (a.out / "runs").is_dir():
-        sys.exit(f"{a.out}: no runs/ folder; give the --out of a benchmarks/table2.py run")
-    os.environ.update(TRACKER_LITE_CALIBRATION_DIR=str(a.out / "calibration"), OPENBLAS_NUM_THREADS="1")  # its users' profiles
+    use_table(a.out)
     print("| run | tracking offset [deg] | head's optimum [deg] | angle code bias / RMSE [deg] | head's reward RMSE "
           "| fine-tune: head's optimum in the first fitting [deg] |")
     print("|---|---|---|---|---|---|")

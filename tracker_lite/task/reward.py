@@ -13,8 +13,11 @@ import numpy as np
 KPA_TO_WIRE = 10.0                   # 1 kPa = 10 units of 0.1 kPa
 
 
-def reward(angle_deg, target_deg, vel_dps, target_vel_dps, pressure_kpa, task_cfg) -> np.ndarray:
-    """Reward of (..., n) angles/velocities and (..., m) pressures (kPa); returns shape (...)."""
+def reward_terms(angle_deg, target_deg, vel_dps, target_vel_dps, pressure_kpa, task_cfg):
+    """The reward's three costs (>= 0): tracking and wrong-way (..., n) per joint, effort (..., m) per muscle.
+
+    Inputs: (..., n) angles/velocities and (..., m) pressures (kPa).
+    """
     angle_deg, target_deg = np.asarray(angle_deg, np.float64), np.asarray(target_deg, np.float64)
     vel_dps, target_vel_dps = np.asarray(vel_dps, np.float64), np.asarray(target_vel_dps, np.float64)
     p_wire = np.asarray(pressure_kpa, np.float64) * KPA_TO_WIRE
@@ -24,6 +27,12 @@ def reward(angle_deg, target_deg, vel_dps, target_vel_dps, pressure_kpa, task_cf
     track = ((angle_deg - target_deg) / task_cfg.alpha) ** 2                 # (..., n)
     wrong_way = (vel_dps * target_vel_dps < 0).astype(np.float64) / task_cfg.beta
     effort = (p_wire / task_cfg.gamma) ** 2                                 # (..., m)
+    return track, wrong_way, effort
+
+
+def reward(angle_deg, target_deg, vel_dps, target_vel_dps, pressure_kpa, task_cfg) -> np.ndarray:
+    """Reward of (..., n) angles/velocities and (..., m) pressures (kPa); returns shape (...)."""
+    track, wrong_way, effort = reward_terms(angle_deg, target_deg, vel_dps, target_vel_dps, pressure_kpa, task_cfg)
     return -(track + wrong_way).sum(-1) - effort.sum(-1)
 
 
@@ -43,12 +52,9 @@ def reward_parts(angle_deg, target_deg, vel_dps, target_vel_dps, pressure_kpa, t
     200 kPa on one muscle costs as much as a steady 1.6 deg error, so the reward's optimum is not the
     least-MSE controller, and a fitting that needs more pressure moves it.
     """
-    a, t = np.asarray(angle_deg, np.float64), np.asarray(target_deg, np.float64)
-    v, tv = np.asarray(vel_dps, np.float64), np.asarray(target_vel_dps, np.float64)
-    p_wire = np.asarray(pressure_kpa, np.float64) * KPA_TO_WIRE
-    return {"track": float(-(((a - t) / task_cfg.alpha) ** 2).sum(-1).mean()),
-            "wrong_way": float(-((v * tv < 0) / task_cfg.beta).sum(-1).mean()),
-            "effort": float(-((p_wire / task_cfg.gamma) ** 2).sum(-1).mean())}
+    track, wrong_way, effort = reward_terms(angle_deg, target_deg, vel_dps, target_vel_dps, pressure_kpa, task_cfg)
+    return {"track": float(-track.sum(-1).mean()), "wrong_way": float(-wrong_way.sum(-1).mean()),
+            "effort": float(-effort.sum(-1).mean())}
 
 
 def error_parts(angle_deg, target_deg, target_vel_dps, still_dps: float = 2.0) -> dict[str, float]:
@@ -63,9 +69,9 @@ def error_parts(angle_deg, target_deg, target_vel_dps, still_dps: float = 2.0) -
     """
     e = np.asarray(angle_deg, np.float64) - np.asarray(target_deg, np.float64)
     e = e.reshape(len(e), -1)                                              # (T, n)
-    held = np.abs(np.asarray(target_vel_dps, np.float64)).reshape(e.shape) < still_dps
     if e.shape[0] < 2:
         raise ValueError(f"error_parts needs at least 2 steps, got {e.shape[0]}")
+    held = np.abs(np.asarray(target_vel_dps, np.float64)).reshape(e.shape) < still_dps
     return {"mse": float(np.mean(e ** 2)), "offset2": float(np.mean(e.mean(0) ** 2)),
             "fast": float(np.mean(np.diff(e, axis=0) ** 2) / 2),
             "held": float(np.sum(e[held] ** 2) / e.size), "moving": float(np.sum(e[~held] ** 2) / e.size),
