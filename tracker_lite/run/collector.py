@@ -2,7 +2,8 @@
 
 Per control step (observation o_t has just arrived):
     swap in a newer policy snapshot if the learner published one (a reference swap, never a load)
-    a_t = exploratory behaviour (prefill) or the snapshot's actor (explore=True)
+    a_t = exploratory behaviour (prefill) or the snapshot's actor (explore=True; its mean in a
+      train.mean_action_share of the episodes)
     env.step(a_t): the command leaves, then the next observation arrives one period later
     the step's replay row goes into a ChunkWriter; full chunks go to a writer thread
 
@@ -30,7 +31,7 @@ from ..config import Config
 from ..envs.safety import SafeStateError
 from ..model.agent import action_to_kpa, kpa_to_action
 from .replay import ChunkWriter, Replay
-from .train_loop import first_step, prefill_behaviour, step_row
+from .train_loop import MeanActing, first_step, prefill_behaviour, step_row
 
 
 @dataclass
@@ -206,6 +207,7 @@ class Collector(threading.Thread):
         self.trajs, self.rng, self.log, self.auto_rearm = trajectories, rng, log, auto_rearm
         self.n, self.m = int(safety.n_joints), int(safety.n_muscles)
         self.policy = None
+        self.mean_acting = MeanActing(cfg.train.mean_action_share, cfg.train.seed)
         self.scheduling = "not started"
 
     def run(self) -> None:
@@ -257,6 +259,7 @@ class Collector(threading.Thread):
         if behaviour is not None:
             behaviour.reset()
         carry = None if prefill else self.policy.init_state(1)
+        explore = prefill or not self.mean_acting.next_episode()
         traj = self.trajs[int(self.rng.integers(len(self.trajs)))]
         try:
             obs, info = self.tracking.reset(seed=int(self.rng.integers(2**31)), options={"trajectory": traj})
@@ -268,7 +271,7 @@ class Collector(threading.Thread):
         while not truncated and not sh.stop.is_set():
             if behaviour is None:
                 self._swap()
-                carry, a = self.policy.act(carry, obs[None], info["tau"][None], explore=True)
+                carry, a = self.policy.act(carry, obs[None], info["tau"][None], explore=explore)
                 a_kpa = action_to_kpa(a[0], p_lim)
             else:
                 a_kpa = behaviour.act(obs, info["tau"])

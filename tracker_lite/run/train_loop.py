@@ -72,6 +72,20 @@ def prefill_behaviour(cfg: Config, env, episode: int, rng: np.random.Generator):
     return NoisyController(build_controller("pid", cfg, env=env), rng, p_lim, sigma=0.15)
 
 
+class MeanActing:
+    """Which of the agent's training episodes act with the deployed policy's mean (train.mean_action_share).
+
+    Its own random stream, drawn only when the share is above 0, so runs without it are unchanged.
+    """
+
+    def __init__(self, share: float, seed: int) -> None:
+        self.share, self.rng = float(share), np.random.default_rng([seed, 11])
+
+    def next_episode(self) -> bool:
+        """True: this episode acts with the mean action (no acting noise); False: it samples."""
+        return self.share > 0 and bool(self.rng.random() < self.share)
+
+
 def evaluate_policy(cfg: Config, agent: Agent, run_dir: Path | None, seed: int, limit_steps: int | None = None) -> dict:
     """Evaluate the policy's mean action on the preset's suite; returns evaluate_suite's dict."""
     from .evaluate import evaluate_suite
@@ -146,6 +160,7 @@ def train(cfg: Config, run_dir: Path, resume: bool = False, port: str | None = N
     t_start, steps_start = time.monotonic(), progress.env_steps
     deadline = None if minutes is None else t_start + 60 * minutes
     writer = ChunkWriter(replay, tc.chunk_len)
+    mean_acting = MeanActing(tc.mean_action_share, seed)
     last_metrics: dict = {}
     try:
         while progress.env_steps < tc.steps and (deadline is None or time.monotonic() < deadline):
@@ -156,6 +171,7 @@ def train(cfg: Config, run_dir: Path, resume: bool = False, port: str | None = N
             behaviour = prefill_behaviour(cfg, env, progress.episodes, rng) if prefill else None
             if behaviour is not None:
                 behaviour.reset()
+            explore = prefill or not mean_acting.next_episode()
             carry = agent.init_state(1)
             truncated = False
             while not truncated:
@@ -163,7 +179,7 @@ def train(cfg: Config, run_dir: Path, resume: bool = False, port: str | None = N
                 if behaviour is not None:
                     a_kpa = behaviour.act(obs, info["tau"])
                 else:
-                    carry, a = agent.act(carry, obs[None], info["tau"][None], explore=True)
+                    carry, a = agent.act(carry, obs[None], info["tau"][None], explore=explore)
                     a_kpa = action_to_kpa(a[0], cfg.env.p_limit_kpa)
                 obs, r, _, truncated, info = tracking.step(a_kpa)
                 target = np.concatenate([info["target_deg"], info["target_dps"]])

@@ -78,7 +78,7 @@ def seed_run(base: Path, new: Path) -> dict:
 
 FINETUNE_KNOBS = ("train.recent_fraction", "model.lr", "ac.actor_lr", "ac.critic_lr", "ac.actor_ema",
                   "train.lr_final_fraction", "ac.start_recent", "train.train_ratio", "model.fitting_input",
-                  "model.fitting_gain")
+                  "model.fitting_gain", "train.mean_action_share")
 
 
 def preset_knobs(preset: str) -> dict:
