@@ -10,6 +10,9 @@ policy's MSE is its finetune.json / first-eval figure). Per step, averaged over 
   part (the sensor's 0.5 deg white noise alone gives 0.25), the shares while the target is held and
   while it moves, and the mean error while held (signed, deg);
 - the mean measured pressure of each muscle (kPa);
+- for the policy, its world model's angle code: the decoded posterior angle - the measured angle, mean
+  over the policy's steps (deg). The policy steers the angle its model believes to the target, so a
+  bias here shows up, sign flipped, as a tracking offset (docs/results.md, Table II, session 11);
 - the paper's reward, x 1000 per step, split into its tracking, effort and wrong-way terms
   (reward_parts): the learner maximises this, not the MSE, and it prices 200 kPa like a 1.6 deg error.
 """
@@ -24,12 +27,28 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tracker_lite.config import load_config                        # noqa: E402
 from tracker_lite.model.agent import Agent                          # noqa: E402
+from tracker_lite.nn.layers import mlp_forward                      # noqa: E402
 from tracker_lite.run.evaluate import evaluate_suite                # noqa: E402
 from tracker_lite.run.policy import PolicyController                # noqa: E402
 from tracker_lite.run.train_loop import training_trajectories      # noqa: E402
 from tracker_lite.task.reward import error_parts, reward_parts     # noqa: E402
 from tracker_lite.users.finetune import REPEAT_SEED_STRIDE, latest_checkpoint   # noqa: E402
 from reward_check import runs_of, table_parser, use_table           # noqa: E402  (this folder: the same runs)
+
+
+class CodeWatch(PolicyController):
+    """The deployed policy, recording its world model's angle code (decoded - measured angle, deg) per step."""
+
+    def __init__(self, agent: Agent, p_limit_kpa: float, codes: list) -> None:
+        super().__init__(agent, p_limit_kpa)
+        self.codes = codes
+
+    def act(self, obs: np.ndarray, tau_raw: np.ndarray) -> np.ndarray:
+        p = super().act(obs, tau_raw)
+        feat = np.concatenate([self.carry["z"], self.carry["h"]], axis=-1)          # (1, feat): the posterior
+        decoded = mlp_forward(self.agent.wm["dec"], feat)[0][0, 0] * self.agent.cfg.task.angle_scale_deg
+        self.codes.append(float(decoded - obs[0]))
+        return p
 
 
 def suite_logs(cfg, controller, passes: int) -> list:
@@ -60,9 +79,9 @@ def summarise(logs, task_cfg) -> dict:
     return {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
 
 
-def row(label: str, s: dict) -> str:
+def row(label: str, s: dict, code: str = "") -> str:
     return (f"| {label} | {s['mse']:.2f} | {s['offset2']:.2f} | {s['fast']:.2f} | {s['held']:.2f} / {s['moving']:.2f} "
-            f"| {s['held_bias']:+.2f} | {s['p1']:.0f} / {s['p2']:.0f} | {1e3 * s['track']:.2f} / {1e3 * s['effort']:.2f} "
+            f"| {s['held_bias']:+.2f} | {code} | {s['p1']:.0f} / {s['p2']:.0f} | {1e3 * s['track']:.2f} / {1e3 * s['effort']:.2f} "
             f"/ {1e3 * s['wrong_way']:.2f} = {1e3 * s['reward']:.2f} |")
 
 
@@ -72,16 +91,18 @@ def main() -> None:
     ap.add_argument("--no-pid", action="store_true", help="skip the PID rows")
     a = ap.parse_args()
     use_table(a.out)
-    print("| run (its own fitting) | MSE | offset^2 | fast | held / moving | held bias [deg] | flexor / extensor [kPa] "
-          "| reward x 1e3: track / effort / wrong way = total |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| run (its own fitting) | MSE | offset^2 | fast | held / moving | held bias [deg] | angle code [deg] "
+          "| flexor / extensor [kPa] | reward x 1e3: track / effort / wrong way = total |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for p in a.participants:
         for run in runs_of(a.out, p, a.match):
             cfg = load_config(run / "config.json")
             agent = Agent(cfg, training_trajectories(cfg, cfg.train.seed), 1, 2, seed=cfg.train.seed)
             agent.restore(latest_checkpoint(run))          # as finetune's evaluate_checkpoint: the same draws
-            policy = lambda c, run_dir=None, env=None: PolicyController(agent, cfg.env.p_limit_kpa)   # noqa: E731
-            print(row(f"{p} {run.name}", summarise(suite_logs(cfg, policy, a.passes), cfg.task)), flush=True)
+            codes: list = []
+            policy = lambda c, run_dir=None, env=None: CodeWatch(agent, cfg.env.p_limit_kpa, codes)   # noqa: E731
+            s = summarise(suite_logs(cfg, policy, a.passes), cfg.task)
+            print(row(f"{p} {run.name}", s, f"{np.mean(codes):+.2f}"), flush=True)
             if not a.no_pid:
                 print(row(f"{p} {run.name}: PID", summarise(suite_logs(cfg, "pid", a.passes), cfg.task)), flush=True)
 

@@ -50,3 +50,22 @@ def test_train_acts_with_the_mean_in_that_share_of_episodes(tmp_path, monkeypatc
         assert means == len(episodes)
     else:
         assert 0 < means < len(episodes)
+
+
+@pytest.mark.parametrize("share", [0.0, 1.0])
+def test_the_threaded_collector_acts_with_the_mean_too(tmp_path, monkeypatch, share):
+    from tracker_lite.run.runtime import Runtime
+    calls: list[bool] = []
+    real = Agent.act
+
+    def act(self, carry, obs, tau, explore=False):
+        if sys._getframe(1).f_code.co_name == "_episode":   # the collector's acting, not the evaluations'
+            calls.append(explore)
+        return real(self, carry, obs, tau, explore=explore)
+
+    monkeypatch.setattr(Agent, "act", act)
+    over = {"train.steps": 600, "train.snapshot_every_s": 0.1, "train.eval_every": 0, "train.prefill_steps": 200,
+            "train.train_ratio": 0.1, "env.episode_steps": 100, "train.pretrain_updates": 5,
+            "train.mean_action_share": share}
+    Runtime(make_config("tiny", over), tmp_path, speed=50.0, eval_limit_steps=5, log=lambda m: None).run()
+    assert calls and set(calls) == {share == 0.0}
