@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tracker_lite.config import load_config                        # noqa: E402
 from tracker_lite.model.agent import Agent                          # noqa: E402
-from tracker_lite.nn.layers import mlp_forward                      # noqa: E402
+from tracker_lite.model.wm_check import decoded_angle_deg           # noqa: E402
 from tracker_lite.run.evaluate import evaluate_suite                # noqa: E402
 from tracker_lite.run.policy import PolicyController                # noqa: E402
 from tracker_lite.run.train_loop import training_trajectories      # noqa: E402
@@ -47,8 +47,7 @@ class CodeWatch(PolicyController):
     def act(self, obs: np.ndarray, tau_raw: np.ndarray) -> np.ndarray:
         p = super().act(obs, tau_raw)
         feat = np.concatenate([self.carry["z"], self.carry["h"]], axis=-1)          # (1, feat): the posterior
-        decoded = mlp_forward(self.agent.wm["dec"], feat)[0][0, 0] * self.agent.cfg.task.angle_scale_deg
-        self.codes.append(float(decoded - obs[0]))
+        self.codes.append(float(decoded_angle_deg(self.agent, feat)[0, 0] - obs[0]))
         return p
 
 

@@ -140,6 +140,11 @@ def head_optimum(err_deg: np.ndarray, r_hat: np.ndarray, r: np.ndarray, alpha: f
     return coef[1:] * alpha ** 2 / 2.0                                         # (n,)
 
 
+def decoded_angle_deg(agent, feat: np.ndarray) -> np.ndarray:
+    """The decoder's angle (deg) per joint from model features [z; h] (..., feat) -> (..., n_joints)."""
+    return mlp_forward(agent.wm["dec"], feat)[0][..., :agent.n_joints] * agent.cfg.task.angle_scale_deg
+
+
 def reward_report(agent, episodes: list[dict], skip: int = 10, seed: int = 0) -> dict:
     """On `episodes` (replay format, with "target"): the tracking offset, the head's optimum, the angle code.
 
@@ -160,7 +165,7 @@ def reward_report(agent, episodes: list[dict], skip: int = 10, seed: int = 0) ->
     feat = np.concatenate([zs, hs], axis=-1)                                    # (B, T, feat)
     r_hat = mlp_forward(agent.wm["rew"], np.concatenate([feat, b["tau_prev"]], axis=-1))[0][..., 0]  # (B, T)
     angle = raw["obs"][..., :n]                                                 # (B, T, n)
-    code = mlp_forward(agent.wm["dec"], feat)[0][..., :n] * cfg.task.angle_scale_deg - angle
+    code = decoded_angle_deg(agent, feat) - angle
     err = (angle - target)[:, skip:].reshape(-1, n)                             # (N, n)
     r_hat, r = r_hat[:, skip:].ravel(), b["reward"][:, skip:].ravel()           # (N,)
     code = code[:, skip:].reshape(-1, n)
