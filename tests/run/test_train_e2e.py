@@ -46,3 +46,20 @@ def test_resume_continues_from_checkpoint(tmp_path):
     assert "resumed at 300 env steps" in res.output
     assert len(list((run / "episodes").glob("*.npz"))) > n_files
     assert json.loads((run / "summary.json").read_text())["env_steps"] == 450
+
+
+def test_same_seed_same_run_other_seed_another(tmp_path):
+    """Learning results are reproducible from a seed and a command (on one machine and BLAS build)."""
+    def train(name: str, seed: int) -> dict:
+        run = tmp_path / name
+        res = CliRunner().invoke(main, ["train", "--preset", "tiny", "--steps", "300", "--seed", str(seed),
+                                        "--run-dir", str(run)])
+        assert res.exit_code == 0, res.output
+        assert json.loads((run / "summary.json").read_text())["updates"] > 0     # it learned, not only initialised
+        with np.load(run / "snapshot.npz", allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+
+    a, b, c = train("a", 5), train("b", 5), train("c", 6)
+    assert a.keys() == b.keys() == c.keys() and a
+    assert all(np.array_equal(a[k], b[k]) for k in a)               # bit for bit
+    assert not all(np.array_equal(a[k], c[k]) for k in a)
