@@ -8,7 +8,7 @@ import pytest
 
 from tracker_lite.hw import protocol as P
 from tracker_lite.hw.emulator import Emulator, ToyPlant
-from tracker_lite.hw.fault_matrix import BAD_FRAMES, fill_output
+from faults import BAD_FRAMES, fill_output
 from tracker_lite.hw.serial_link import (Down, LinkDownError, NoHelloError, PortBusyError,
                                          PortNotFoundError, Received, SerialLink, WriteTimeoutError)
 

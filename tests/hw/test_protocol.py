@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from tracker_lite.hw import protocol as P
-from tracker_lite.hw.fault_matrix import BAD_FRAMES, GOOD_FRAME
+from faults import BAD_FRAMES, GOOD_FRAME
 
 SHAPE = P.Shape(1, 2)
 MESSAGES = [

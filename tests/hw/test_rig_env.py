@@ -102,7 +102,7 @@ def test_the_real_simulator_behind_the_emulator(emulators, cfg):
 
 @pytest.mark.parametrize("fault", ["bad_frames", "write_timeout"])
 def test_operator_recovery_after_a_link_fault(rig, fault):
-    from tracker_lite.hw.fault_matrix import fill_output
+    from faults import fill_output
     emu, env = rig
     safe = SafetyWrapper(env, log=lambda m: None)
     safe.reset()

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from tracker_lite.hw.fault_matrix import AT, SCENARIOS, STEPS, run_scenario
+from faults import AT, SCENARIOS, STEPS, run_scenario
 
 WORDS = {   # a word the operator's message must contain, per expected reason
     "telemetry_stopped": "no valid TELEM",

@@ -4,7 +4,7 @@ Every scenario arms a fresh emulated rig through `SafetyWrapper(RigEnv)`, drives
 constant policy, injects one fault at step `AT`, and records what happened: the safe-state
 reason, the message, whether the device ended vented, how many transitions the caller kept,
 and the time from injection to the safe state. tests/hw/test_safe_states.py asserts on these
-outcomes; `python -m tracker_lite.hw.fault_matrix` prints them as a table.
+outcomes; `python -m tests.fault_report` prints them as a table. Test code: nothing in tracker_lite imports it.
 """
 from __future__ import annotations
 
@@ -18,11 +18,11 @@ from typing import Callable
 
 import numpy as np
 
-from ..config import make_config
-from ..envs.safety import SafeStateError, SafetyWrapper
-from . import protocol as P
-from .emulator import Emulator, ToyPlant
-from .rig_env import open_rig_env
+from tracker_lite.config import make_config
+from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
+from tracker_lite.hw import protocol as P
+from tracker_lite.hw.emulator import Emulator, ToyPlant
+from tracker_lite.hw.rig_env import open_rig_env
 
 AT = 5          # step at which the fault is injected
 
@@ -170,21 +170,3 @@ def run_scenario(name: str, *, speed: float = 5.0, seed: int = 0, log=None) -> O
         emu.close()
     ms = None if t_safe is None or t_inject is None else (t_safe - t_inject) * 1000.0
     return Outcome(name, reason, message, vented, len(kept), ms, dropped)
-
-
-def main() -> None:
-    """Print the fault matrix as a Markdown table."""
-    print("| fault injected at step 5 | safe state | device vented | transitions kept | ms to safe | "
-          "dropped | message |")
-    print("|---|---|---|---|---|---|---|")
-    for name, spec in SCENARIOS.items():
-        o = run_scenario(name)
-        ok = "ok" if o.reason == spec["expect"] else f"UNEXPECTED (wanted {spec['expect']})"
-        vent = {True: "yes", False: "NO", None: "n/a (device gone)"}[o.vented]
-        ms = "-" if o.ms_to_safe is None or o.reason is None else f"{o.ms_to_safe:.0f}"
-        print(f"| {name} | {o.reason or 'none (ran on)'} {ok} | {vent} | {o.kept} | {ms} | {o.dropped} | "
-              f"{o.message[:110]} |")
-
-
-if __name__ == "__main__":
-    main()
