@@ -173,7 +173,7 @@ class FingerEnv:
         params = apply_mount(self.base_params, mount)
         old = self.sim
         sim = MuscleSim(params, old.rng, check=self._check)
-        sim.th, sim.om, sim.p, sim.z, sim.t = old.th, old.om, list(old.p), list(old.z), old.t
+        sim.th, sim.om, sim.p, sim.z, sim.t, sim.s = old.th, old.om, list(old.p), list(old.z), old.t, old.s
         sim.hist, sim.tremor = old.hist, old.tremor
         self.sim = sim
         self.sensors.params = params

@@ -24,7 +24,7 @@ import numpy as np
 
 RAD = math.pi / 180.0
 PRESETS = ("manip", "finger")
-PARTICIPANTS = ("nominal", "p1", "p2", "p3")
+PARTICIPANTS = ("nominal", "p1", "p2", "p3", "pf")
 
 
 @dataclass(frozen=True)
@@ -81,6 +81,15 @@ class JointParams:
     theta_x: float = 10 * RAD
     tremor_sigma: float = 0.0   # N m, narrow-band tremor torque (process noise), 0 = off
     tremor_hz: float = 10.0
+    # Joint (glove/strap/capsule) stiction: one Maxwell-slip element, a spring of stiffness fric_k
+    # that slips at the break-away torque fric_tau0 + fric_per_pa (p_f + p_e); it grows with muscle
+    # pressure because the inflated muscles press the straps on the skin. 0 = off (the arithmetic
+    # of a friction-free joint is then untouched). A vented rest then lies anywhere in a band
+    # theta_eq +- fric_tau0 / K_j, depending on the direction the joint came from.
+    fric_tau0: float = 0.0      # N m, break-away torque with both muscles vented
+    fric_per_pa: float = 0.0    # N m per Pa of summed muscle pressure
+    fric_k: float = 5.0         # N m/rad, pre-sliding stiffness (elastic motion below break-away)
+    fric_c: float = 0.01        # N m s/rad, bristle damping while stuck (damps the stiff stuck mode)
 
 
 @dataclass(frozen=True)
@@ -195,7 +204,8 @@ def _human_joint(base: SimParams, d: dict[str, float]) -> SimParams:
         j0, inertia=inertia, grav=float(np.clip(j0.grav * s ** 4, *HUMAN_RANGES["grav"])),
         k_j=k_j, theta_r=d["theta_r"], b_j=b_j,
         theta_min=j0.theta_min + d["limit_shift"], theta_max=j0.theta_max + d["limit_shift"],
-        tremor_sigma=d["tremor_sigma"])
+        tremor_sigma=d["tremor_sigma"], fric_tau0=d.get("fric_tau0", 0.0),
+        fric_per_pa=d.get("fric_per_pa", 0.0))
     r = float(np.clip(base.muscles[0].r * s, *HUMAN_RANGES["r"]))
     muscles = tuple(replace(m, r=r) for m in base.muscles)
     d.update(inertia=inertia, b_j=b_j, r=r)
@@ -213,11 +223,15 @@ def _manip_joint(base: SimParams, d: dict[str, float]) -> SimParams:
 
 # Hand-picked participants: p1 a small, stiff hand; p2 a relaxed hand with a low rest angle;
 # p3 a large, well-damped hand (HUMAN). For MANIP they are three rig units.
+# pf (finger only): p1's hand in a glove whose joint sticks: break-away 2.5 mN m vented (a rest band of
+# about +-3.2 deg at its K_j) growing by 3 mN m per 100 kPa of muscle pressure, as the issue-27 rig.
 _NAMED = {
     "finger": {
         "p1": dict(size=0.92, k_j=0.045, theta_r=25 * RAD, zeta=1.2, limit_shift=-5 * RAD, tremor_sigma=0.0),
         "p2": dict(size=1.0, k_j=0.028, theta_r=10 * RAD, zeta=1.6, limit_shift=3 * RAD, tremor_sigma=0.0),
         "p3": dict(size=1.1, k_j=0.038, theta_r=30 * RAD, zeta=1.9, limit_shift=0.0, tremor_sigma=0.0),
+        "pf": dict(size=0.92, k_j=0.045, theta_r=25 * RAD, zeta=1.2, limit_shift=-5 * RAD, tremor_sigma=0.0,
+                   fric_tau0=2.5e-3, fric_per_pa=3e-8),
     },
     "manip": {
         "p1": dict(inertia=1.5e-5, k_j=0.002, grav=1e-3, friction_mult=0.6, stop_shift=1 * RAD),
@@ -229,6 +243,7 @@ _NAMED_UNITS = {  # per-muscle (eta, k, h) multipliers, flexor then extensor
     "p1": ((1.05, 0.95, 1.1), (0.95, 1.02, 0.9)),
     "p2": ((0.9, 1.05, 1.2), (1.0, 1.0, 1.0)),
     "p3": ((1.1, 1.1, 0.85), (0.92, 0.97, 1.15)),
+    "pf": ((1.05, 0.95, 1.1), (0.95, 1.02, 0.9)),
 }
 
 
@@ -274,17 +289,19 @@ def apply_participant(base: SimParams, draw: dict[str, Any]) -> SimParams:
 
 
 def participant_params(preset: str, participant: str = "nominal") -> tuple[SimParams, dict[str, Any]]:
-    """Parameters and the recorded draw for 'nominal', 'p1'..'p3' or 'random<N>'."""
+    """Parameters and the recorded draw for 'nominal', 'p1'..'p3', 'pf' (finger) or 'random<N>'."""
     base = preset_params(preset)
     preset = base.preset
     if participant == "nominal":
         return base, {}
+    if participant in _NAMED["finger"] and participant not in _NAMED[preset]:
+        raise ValueError(f"participant {participant!r} exists on the finger preset only; use --preset finger")
     if participant in _NAMED[preset]:
         draw = dict(_NAMED[preset][participant], units=_NAMED_UNITS[participant])
     else:
         m = re.fullmatch(r"random(\d+)", participant)
         if not m:
-            raise ValueError(f"unknown participant {participant!r}: use nominal, p1, p2, p3 or random<N> "
+            raise ValueError(f"unknown participant {participant!r}: use nominal, p1, p2, p3, pf (finger) or random<N> "
                              "(e.g. random7)")
         draw = draw_participant(preset, streams(int(m.group(1)))[0])
     p = apply_participant(base, draw)

@@ -8,6 +8,8 @@ Model (reference/muscle_sim.md sections 2-4), per muscle i with sign s_i (+1 fle
   tendon     T = (F_s - F_c z - c_v v)_+
   joint      I omega' = sum s r T - K_j (theta - theta_r) - b_j omega - tau_c tanh(omega / omega_s)
                         + G c_g cos(theta + phi0) + stops + end-range stiffening + tremor
+                        - k_s s                          (joint stiction, when fric_tau0 > 0)
+  stiction   s' = omega, except s is held at +-s_max(p) once it reaches it: s_max = (tau0 + c (p_f + p_e)) / k_s
 
 Integration. Within a control period the delayed command is piecewise constant, so the period
 is cut at the delay switch and at the sensor sampling instant, and each piece is split into
@@ -31,6 +33,12 @@ Where this departs from muscle_sim.md, and why:
 - Joint damping exponent q = 1 only (q < 1 is stiff at omega = 0 and optional in the spec).
 - The IMU bias restarts at 0 at every env reset (the host re-zeroes the glove per episode).
 - Pressure sensors read p at the period's end (L_p = 0); the angle sensor has its latency.
+- Joint stiction (not in muscle_sim.md's joint; its Maxwell-slip slot, one element with a bristle
+  damper c_s as in LuGre, which keeps the stiff stuck mode from ringing): while stuck, the element
+  is a spring-damper -k_s s - c_s omega inside the RK4 stages; while slipping (|s| at its limit and
+  moving outward) its torque is the held slip torque. After each substep s is advanced by the
+  joint motion and clipped to the pressure-dependent limit. The stuck mode counts in the RK4
+  stability bound. With fric_tau0 = fric_per_pa = 0 the element is not evaluated at all.
 """
 from __future__ import annotations
 
@@ -101,6 +109,9 @@ def stability_bound(params: SimParams) -> float:
         stiff += g * _muscle_stiffness_max(m, params.p_max)
         stiff += m.r * m.r * friction_force(m, params.p_max) / m.delta   # Dahl pre-sliding
         damp += m.c_v * m.r * m.r
+    if j.fric_tau0 or j.fric_per_pa:          # the stuck stiction element: spring-damper on the joint
+        stiff += j.fric_k
+        damp += j.fric_c
     c, k = abs(damp) / j.inertia, abs(stiff) / j.inertia
     disc = c * c - 4.0 * k
     lam = 0.5 * (c + math.sqrt(disc)) if disc > 0.0 else math.sqrt(k)
@@ -124,6 +135,10 @@ def check_params(params: SimParams) -> None:
         bad.append("joint damping, friction and stiffness must be >= 0")
     if not j.theta_min < j.theta_max:
         bad.append("joints[0].theta_min must be < theta_max")
+    if j.fric_tau0 < 0 or j.fric_per_pa < 0 or not j.fric_k > 0:
+        bad.append("joints[0].fric_tau0 and fric_per_pa must be >= 0 and fric_k > 0")
+    elif j.fric_c < 0:
+        bad.append("joints[0].fric_c must be >= 0")
     for i, m in enumerate(params.muscles):
         for name in ("r", "L0", "r0", "tau_up", "tau_dn", "slew", "delta"):
             if not getattr(m, name) > 0:
@@ -275,6 +290,8 @@ class MuscleSim:
         if me.t_delay != mf.t_delay:
             raise NotImplementedError("both muscles must share one delay t_delay for now")
         self._cache: dict[float, tuple] = {}
+        j = params.joints[0]
+        self._fric = bool(j.fric_tau0 or j.fric_per_pa)
         self.reset()
 
     # ----------------------------------------------------------------------- bookkeeping
@@ -284,6 +301,7 @@ class MuscleSim:
         self.om = 0.0
         self.p = [0.0, 0.0]
         self.z = [0.0, 0.0]
+        self.s = 0.0                                         # stiction element deflection (rad)
         self.t = 0.0
         self.substeps = 0                                    # RK4 substeps taken since reset
         self.hist: deque = deque([(0.0, 0.0)], maxlen=64)   # past commands, newest last
@@ -344,6 +362,10 @@ class MuscleSim:
         w = 2.0 * math.pi * self.params.joints[0].tremor_hz
         t = self.t
         tq = 0.0
+        fric = self._fric
+        if fric:
+            jp = self.params.joints[0]
+            fk, fc, ft0, fpp, s_el = jp.fric_k, jp.fric_c, jp.fric_tau0, jp.fric_per_pa, self.s
         Af1 = kaf * (pf - thf) if pf > thf else 0.0
         Ae1 = kae * (pe - the_) if pe > the_ else 0.0
         for _ in range(n):
@@ -356,13 +378,32 @@ class MuscleSim:
             if tremor:
                 s = w * (t + h2)
                 tq = ta * math.sin(s) + tb * math.cos(s)
-            a1, b1, c1, d1 = rhs(th, om, zf, ze, Af0, fcf0 + hkf * Af0, Ae0, fce0 + hke * Ae0, tq)
-            a2, b2, c2, d2 = rhs(th + h2 * a1, om + h2 * b1, zf + h2 * c1, ze + h2 * d1,
-                                 Afm, fcf0 + hkf * Afm, Aem, fce0 + hke * Aem, tq)
-            a3, b3, c3, d3 = rhs(th + h2 * a2, om + h2 * b2, zf + h2 * c2, ze + h2 * d2,
-                                 Afm, fcf0 + hkf * Afm, Aem, fce0 + hke * Aem, tq)
-            a4, b4, c4, d4 = rhs(th + h * a3, om + h * b3, zf + h * c3, ze + h * d3,
-                                 Af1, fcf0 + hkf * Af1, Ae1, fce0 + hke * Ae1, tq)
+            if fric:
+                tqf = tq - fk * s_el
+                th0 = th
+                s_max0 = (ft0 + fpp * (pf + pe)) / fk - 1e-15
+            if fric and (-s_max0 < s_el < s_max0 or s_el * om < 0.0):
+                # stuck: the element is a spring-damper on the joint, inside the RK4 stages
+                a1, b1, c1, d1 = rhs(th, om, zf, ze, Af0, fcf0 + hkf * Af0, Ae0, fce0 + hke * Ae0,
+                                     tqf - fc * om)
+                x, y = h2 * a1, om + h2 * b1
+                a2, b2, c2, d2 = rhs(th + x, y, zf + h2 * c1, ze + h2 * d1,
+                                     Afm, fcf0 + hkf * Afm, Aem, fce0 + hke * Aem, tqf - fk * x - fc * y)
+                x, y = h2 * a2, om + h2 * b2
+                a3, b3, c3, d3 = rhs(th + x, y, zf + h2 * c2, ze + h2 * d2,
+                                     Afm, fcf0 + hkf * Afm, Aem, fce0 + hke * Aem, tqf - fk * x - fc * y)
+                x, y = h * a3, om + h * b3
+                a4, b4, c4, d4 = rhs(th + x, y, zf + h * c3, ze + h * d3,
+                                     Af1, fcf0 + hkf * Af1, Ae1, fce0 + hke * Ae1, tqf - fk * x - fc * y)
+            else:   # friction-free, or slipping: the element's torque is the held slip torque
+                tqs = tqf if fric else tq
+                a1, b1, c1, d1 = rhs(th, om, zf, ze, Af0, fcf0 + hkf * Af0, Ae0, fce0 + hke * Ae0, tqs)
+                a2, b2, c2, d2 = rhs(th + h2 * a1, om + h2 * b1, zf + h2 * c1, ze + h2 * d1,
+                                     Afm, fcf0 + hkf * Afm, Aem, fce0 + hke * Aem, tqs)
+                a3, b3, c3, d3 = rhs(th + h2 * a2, om + h2 * b2, zf + h2 * c2, ze + h2 * d2,
+                                     Afm, fcf0 + hkf * Afm, Aem, fce0 + hke * Aem, tqs)
+                a4, b4, c4, d4 = rhs(th + h * a3, om + h * b3, zf + h * c3, ze + h * d3,
+                                     Af1, fcf0 + hkf * Af1, Ae1, fce0 + hke * Ae1, tqs)
             th += h6 * (a1 + 2.0 * (a2 + a3) + a4)
             om += h6 * (b1 + 2.0 * (b2 + b3) + b4)
             zf += h6 * (c1 + 2.0 * (c2 + c3) + c4)
@@ -375,8 +416,17 @@ class MuscleSim:
                 ze = 1.0
             elif ze < -1.0:
                 ze = -1.0
+            if fric:                    # the element follows the joint until it slips at +-s_max
+                s_el += th - th0
+                s_max = (ft0 + fpp * (pf1 + pe1)) / fk
+                if s_el > s_max:
+                    s_el = s_max
+                elif s_el < -s_max:
+                    s_el = -s_max
             pf, pe = pf1, pe1
             t += h
+        if fric:
+            self.s = s_el
         self.th, self.om = th, om
         self.p = [pf, pe]
         self.z = [zf, ze]
@@ -450,11 +500,13 @@ class MuscleSim:
         return self.equilibrium(0.0, 0.0)
 
     def energy(self) -> float:
-        """Mechanical energy (J) for vented muscles (p = 0, F_c0 = 0): kinetic + springs + gravity."""
+        """Mechanical energy (J) for vented muscles (p = 0, F_c0 = 0): kinetic + springs + gravity (+ stiction spring)."""
         P = self.params
         j = P.joints[0]
         th = self.th
         e = 0.5 * j.inertia * self.om ** 2 + 0.5 * j.k_j * (th - j.theta_r) ** 2
+        if self._fric:
+            e += 0.5 * j.fric_k * self.s ** 2           # stored in the stiction element
         e -= j.grav * j.c_g * math.sin(th + j.phi0)
         for m in P.muscles:
             eps = m.eps0 + m.sign * m.r * (th - j.theta_n) / m.L0
