@@ -1,8 +1,8 @@
 """`tracker-lite bench`: the figures the issues ask for, measured (never asserted in tests).
 
 For a named preset: model sizes, median world-model update, actor-critic update and policy
-step (observation in, pressures out), one simulator control step per preset, the NumPy kernel
-timings, and the peak resident memory of this process.
+step (observation in, pressures out), one simulator control step per preset, and the peak
+resident memory of this process. The NumPy kernel timings are `python benchmarks/bench_nn.py`.
 """
 from __future__ import annotations
 
@@ -61,13 +61,10 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def run_bench(cfg: Config, kernels: bool = True, updates: int = 5) -> dict:
+def run_bench(cfg: Config, updates: int = 5) -> dict:
     from .envs.sim import bench_step
     out = {"model": bench_model(cfg, updates=updates),
            "simulator": [bench_step(p) for p in ("manip", "finger")]}
-    if kernels:
-        from .nn.bench import bench_kernels
-        out["kernels"] = bench_kernels(verbose=False)
     out["peak_rss_mb"] = peak_rss_mb()
     return out
 
@@ -81,7 +78,5 @@ def format_bench(res: dict) -> str:
              f"  policy step         {m['policy_step_ms']:8.3f} ms (observation in, pressures out)"]
     for s in res["simulator"]:
         lines.append(f"  simulator {s['preset']:6s} step {s['step_ms_median']:.3f} ms CPU = {s['x_realtime']:.0f}x real time")
-    for k in res.get("kernels", []):
-        lines.append("  kernel " + ", ".join(f"{a}={b:.3g}" if isinstance(b, float) else f"{a}={b}" for a, b in k.items()))
     lines.append(f"  peak memory {res['peak_rss_mb']:.0f} MB")
     return "\n".join(lines)

@@ -26,9 +26,9 @@ def test_mlp_and_gru_input_only_backward_match_full_backward():
 
 
 def test_actor_mean_matches_monte_carlo_mean_of_samples():
-    from tracker_lite.nn.distributions import actor_dist_forward, actor_mean, actor_mode
+    from tracker_lite.nn.distributions import actor_dist_forward, actor_mean
     raw = np.array([[-3.0, 0.5, 2.0, -4.0, 3.0, 0.0]])          # mu near -1, mid, near +1
     u = np.random.default_rng(0).random((200000, 3))
     samples = actor_dist_forward(np.repeat(raw, len(u), 0), u)[0]
     np.testing.assert_allclose(actor_mean(raw)[0], samples.mean(0), atol=5e-3)
-    assert actor_mean(raw)[0, 0] > actor_mode(raw)[0, 0] + 0.1     # pressed against -1: the mean moves inside
+    assert actor_mean(raw)[0, 0] > np.tanh(raw[0, 0]) + 0.1       # pressed against -1: the mean moves inside the mode

@@ -66,18 +66,6 @@ def test_onehot_sample_frequencies_follow_probs():
     assert p.min() >= 0.5 / 4 - 1e-12 and s[0, 3] == 1.0
 
 
-@SETTINGS
-@given(K=st.integers(2, 5), eps=st.sampled_from([0.01, 0.2]), seed=seeds)
-def test_unimix_logits_gradient(K, eps, seed):
-    rng = np.random.default_rng(seed)
-    l = rng.standard_normal((2, 3, K))
-    y, c = D.unimix_logits_forward(l, eps)
-    np.testing.assert_allclose(np.exp(y).sum(-1), 1.0, rtol=1e-12)
-    w = rng.standard_normal(y.shape)
-    check_grads(lambda: np.sum(w * D.unimix_logits_forward(l, eps)[0]), {"l": l},
-                {"l": D.unimix_logits_backward(c, w)}, tol=TOL)
-
-
 # ------------------------------------------------------------------ KL
 
 @SETTINGS
@@ -155,20 +143,6 @@ def test_actor_sample_gradient(args):
 
 @SETTINGS
 @given(args=raw_strategy)
-def test_actor_logprob_gradient(args):
-    lead, m, seed, scale = args
-    rng = np.random.default_rng(seed)
-    raw = _raw(rng, lead, m, scale)
-    act = rng.uniform(-0.99, 0.99, lead + (m,))
-    lp, c = D.actor_logprob_forward(raw, act)
-    assert lp.shape == lead
-    w = rng.standard_normal(lp.shape)
-    check_grads(lambda: np.sum(w * D.actor_logprob_forward(raw, act)[0]), {"raw": raw},
-                {"raw": D.actor_logprob_backward(c, w)}, tol=TOL)
-
-
-@SETTINGS
-@given(args=raw_strategy)
 def test_actor_entropy_gradient(args):
     lead, m, seed, scale = args
     rng = np.random.default_rng(seed)
@@ -179,11 +153,20 @@ def test_actor_entropy_gradient(args):
                 {"raw": D.actor_entropy_backward(c, w)}, tol=TOL)
 
 
+def _log_density(raw: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """log pi(a | raw) of one action dim, written from the module's definitions: raw (1, 2), a (n, 1) -> (n,)."""
+    mu, sigma = math.tanh(raw[0, 0]), 2.0 / (1.0 + math.exp(-raw[0, 1] / 2)) + 0.1
+    cdf = lambda x: 0.5 * math.erfc(-x / math.sqrt(2))
+    Z = cdf((1 - mu) / sigma) - cdf((-1 - mu) / sigma)
+    y = (a[:, 0] - mu) / sigma
+    return -0.5 * y * y - 0.5 * math.log(2 * math.pi) - math.log(sigma) - math.log(Z)
+
+
 @pytest.mark.parametrize("raw", [[0.3, -0.5], [2.5, -4.0], [-1.0, 3.0]])
 def test_actor_density_entropy_and_samples_agree(raw):
     raw = np.array([raw])
     xs = np.linspace(-1, 1, 100001)[:, None]
-    lp, _ = D.actor_logprob_forward(np.repeat(raw, len(xs), 0), xs)
+    lp = _log_density(raw, xs)
     dens, dx = np.exp(lp), xs[1, 0] - xs[0, 0]
     trap = lambda f: float((f[1:] + f[:-1]).sum() * dx / 2)
     assert trap(dens) == pytest.approx(1.0, abs=1e-6)
@@ -194,9 +177,8 @@ def test_actor_density_entropy_and_samples_agree(raw):
     assert np.all(np.abs(s) <= 1 - 1e-6)
 
 
-def test_actor_mode_noise_and_dtype():
+def test_actor_noise_and_dtype():
     raw = np.array([[0.5, -0.2, 0.1, 3.0]], np.float32)
-    np.testing.assert_allclose(D.actor_mode(raw), np.tanh(raw[:, :2]))
     u = D.actor_noise(np.random.default_rng(0), (1, 2))
     assert u.shape == (1, 2) and np.all((u >= 0) & (u < 1))
     a, c = D.actor_dist_forward(raw, u)
@@ -210,9 +192,7 @@ def test_actor_extreme_params_are_finite():
     u = np.array([[0.0, 0.5, 0.999999]])
     a, c = D.actor_dist_forward(raw, u)
     ent, ce = D.actor_entropy_forward(raw)
-    lp, cl = D.actor_logprob_forward(raw, a)
-    for arr in (a, D.actor_dist_backward(c, np.ones_like(a)), ent, D.actor_entropy_backward(ce, np.ones(1)),
-                lp, D.actor_logprob_backward(cl, np.ones(1))):
+    for arr in (a, D.actor_dist_backward(c, np.ones_like(a)), ent, D.actor_entropy_backward(ce, np.ones(1))):
         assert np.all(np.isfinite(arr))
 
 

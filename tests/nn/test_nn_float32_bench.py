@@ -1,9 +1,11 @@
 """The float32 hot path agrees with float64, and the kernel bench returns well-formed rows."""
+import sys
+from pathlib import Path
+
 import numpy as np
 
 from tracker_lite.nn import distributions as D
-from tracker_lite.nn.bench import bench_kernels
-from tracker_lite.nn.gru import gru_init, gru_sequence_backward, gru_sequence_forward
+from tracker_lite.nn.gru import gru_backward, gru_forward, gru_init
 from tracker_lite.nn.layers import mlp_backward, mlp_forward, mlp_init
 from tracker_lite.nn.tree import flatten, tree_astype
 
@@ -30,14 +32,17 @@ def test_float32_paths_match_float64():
     q32 = gru_init(rng, 6, 16)
     q64 = tree_astype(q32, np.float64)
     h0 = rng.standard_normal((4, 16))
-    hs32, k32 = gru_sequence_forward(q32, x64.astype(np.float32), h0.astype(np.float32))
-    hs64, k64 = gru_sequence_forward(q64, x64, h0)
-    assert_close(hs32, hs64)
-    dhs = rng.standard_normal(hs64.shape)
-    r32 = gru_sequence_backward(q32, k32, dhs.astype(np.float32))
-    r64 = gru_sequence_backward(q64, k64, dhs)
+    xg = x64[:, 0]                                 # (4, 6)
+    h32, k32 = gru_forward(q32, xg.astype(np.float32), h0.astype(np.float32))
+    h64, k64 = gru_forward(q64, xg, h0)
+    assert_close(h32, h64)
+    dh = rng.standard_normal(h64.shape)
+    r32 = gru_backward(q32, k32, dh.astype(np.float32))
+    r64 = gru_backward(q64, k64, dh)
     assert_close(r32[0], r64[0])
     assert_close(r32[1], r64[1])
+    for k, v in flatten(r32[2]).items():
+        assert_close(v, flatten(r64[2])[k])
     raw = rng.standard_normal((8, 4))
     u = rng.random((8, 2))
     a32, _ = D.actor_dist_forward(raw.astype(np.float32), u)
@@ -46,6 +51,8 @@ def test_float32_paths_match_float64():
 
 
 def test_bench_kernels_rows():
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    from bench_nn import bench_kernels
     rows = bench_kernels(widths=(16,), batch=4, verbose=False, min_time=0.002)
     assert [r["kernel"] for r in rows] == ["dense", "gru_step", "kl_balanced", "actor_sample+entropy"]
     assert all(r["fwd_bwd_us"] > 0 and r["batch"] == 4 and r["dtype"] == "float32" for r in rows)

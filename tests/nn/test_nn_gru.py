@@ -1,13 +1,12 @@
-"""DreamerV2 GRU: gradient checks (step, sequence), unrolling equals the sequence call, init gate."""
+"""DreamerV2 GRU: gradient checks of the step, the hand-written equations, init gate, dtypes."""
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
 from tracker_lite.nn.gradcheck import check_grads
-from tracker_lite.nn.gru import (gru_backward, gru_forward, gru_init, gru_sequence_backward,
-                                 gru_sequence_forward, sigmoid)
+from tracker_lite.nn.gru import gru_backward, gru_forward, gru_init, sigmoid
 from tracker_lite.nn.layers import dense_forward, layernorm_forward
-from tracker_lite.nn.tree import flatten, tree_add_, tree_astype, zeros_like
+from tracker_lite.nn.tree import flatten, tree_astype
 
 TOL = 1e-6
 SETTINGS = settings(max_examples=20, deadline=None)
@@ -40,49 +39,6 @@ def test_gru_step_gradients(d, seed):
     check_grads(lambda: np.sum(w * gru_forward(p, x, h)[0]), {"x": x, "h": h, **pa}, {"x": dx, "h": dh, **ga}, tol=TOL)
 
 
-@SETTINGS
-@given(d=dims, T=st.integers(1, 4), with_last=st.booleans(), seed=st.integers(0, 2**16))
-def test_gru_sequence_gradients(d, T, with_last, seed):
-    B, n_in, S = d
-    rng = np.random.default_rng(seed)
-    p = _params64(rng, n_in, S)
-    xs, h0 = rng.standard_normal((B, T, n_in)), rng.standard_normal((B, S))
-    hs, cache = gru_sequence_forward(p, xs, h0)
-    w = rng.standard_normal(hs.shape)
-    wl = rng.standard_normal((B, S)) if with_last else None
-
-    def loss():
-        out = gru_sequence_forward(p, xs, h0)[0]
-        return np.sum(w * out) + (np.sum(wl * out[:, -1]) if with_last else 0.0)
-
-    dxs, dh0, g = gru_sequence_backward(p, cache, w, wl)
-    pa, ga = _named(p, g)
-    check_grads(loss, {"xs": xs, "h0": h0, **pa}, {"xs": dxs, "h0": dh0, **ga}, tol=TOL)
-
-
-def test_unrolled_steps_equal_sequence_forward_and_backward():
-    rng = np.random.default_rng(3)
-    B, T, n_in, S = 3, 6, 4, 5
-    p = _params64(rng, n_in, S)
-    xs, h0 = rng.standard_normal((B, T, n_in)), rng.standard_normal((B, S))
-    dhs, dlast = rng.standard_normal((B, T, S)), rng.standard_normal((B, S))
-    hs, cache = gru_sequence_forward(p, xs, h0)
-    dxs, dh0, g = gru_sequence_backward(p, cache, dhs, dlast)
-    h, caches = h0, []
-    for t in range(T):
-        h, c = gru_forward(p, xs[:, t], h)
-        caches.append(c)
-        np.testing.assert_allclose(h, hs[:, t], rtol=0, atol=1e-13)
-    g_steps, dx_steps, dh = zeros_like(p), np.zeros_like(xs), dlast.copy()
-    for t in range(T - 1, -1, -1):
-        dx_steps[:, t], dh, gt = gru_backward(p, caches[t], dh + dhs[:, t])
-        tree_add_(g_steps, gt)
-    np.testing.assert_allclose(dxs, dx_steps, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(dh0, dh, rtol=0, atol=1e-12)
-    for k, v in flatten(g).items():
-        np.testing.assert_allclose(v, flatten(g_steps)[k], rtol=0, atol=1e-11, err_msg=k)
-
-
 def test_gru_matches_hand_written_equations():
     rng = np.random.default_rng(4)
     p = _params64(rng, 3, 4)
@@ -113,10 +69,10 @@ def test_update_gate_is_about_027_at_init():
 def test_float32_in_float32_out():
     rng = np.random.default_rng(0)
     p = gru_init(rng, 3, 4)
-    xs = rng.standard_normal((2, 5, 3)).astype(np.float32)
-    hs, cache = gru_sequence_forward(p, xs, np.zeros((2, 4), np.float32))
-    dxs, dh0, g = gru_sequence_backward(p, cache, np.ones_like(hs))
-    assert hs.dtype == dxs.dtype == dh0.dtype == np.float32
+    x = rng.standard_normal((2, 3)).astype(np.float32)
+    h, cache = gru_forward(p, x, np.zeros((2, 4), np.float32))
+    dx, dh, g = gru_backward(p, cache, np.ones_like(h))
+    assert h.dtype == dx.dtype == dh.dtype == np.float32
     assert all(v.dtype == np.float32 for v in flatten(g).values())
 
 

@@ -20,8 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .truncnorm import (actor_mean, actor_dist_backward, actor_dist_forward, actor_entropy_backward,  # noqa: F401
-                        actor_entropy_forward, actor_logprob_backward, actor_logprob_forward,
-                        actor_mode, actor_noise)
+                        actor_entropy_forward, actor_noise)
 
 
 def _log_softmax(l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -75,22 +74,6 @@ def onehot_sample_backward(cache: tuple, dsample: np.ndarray, dprobs: np.ndarray
     dl = _softmax_vjp(s, g)
     if unimix:
         dl *= (1.0 - unimix)
-    return dl
-
-
-def unimix_logits_forward(logits: np.ndarray, unimix: float) -> tuple[np.ndarray, tuple]:
-    """DayDreamer's unimix as logits: log((1 - eps) softmax(l) + eps / K), (..., K)."""
-    K = logits.shape[-1]
-    s = _softmax(logits)
-    p = (1.0 - unimix) * s + unimix / K
-    return np.log(p), (s, p, unimix)
-
-
-def unimix_logits_backward(cache: tuple, dmixed: np.ndarray) -> np.ndarray:
-    """d mixed logits -> d logits: (1 - eps) * softmax_vjp(s, dmixed / p)."""
-    s, p, unimix = cache
-    dl = _softmax_vjp(s, dmixed / p)
-    dl *= (1.0 - unimix)
     return dl
 
 

@@ -1,4 +1,4 @@
-"""DreamerV2's layer-normalised GRU cell and its backward pass, one step and over a sequence.
+"""DreamerV2's layer-normalised GRU cell and its backward pass, one step at a time.
 
 Equations (dreamerv2.md section 1.3), x (B, n_in), h (B, S):
     q = [x ; h] @ W + b                      (B, 3S)   one dense layer, input first, state second
@@ -9,9 +9,6 @@ Equations (dreamerv2.md section 1.3), x (B, n_in), h (B, S):
 The -1 update bias makes u ~ sigmoid(-1) ~ 0.27 at init, so the state is mostly copied.
 Backward (section 9): g_c = u g; g_u = (c - h) g; g_h(direct) = (1 - u) g; g_pu = g_u u (1-u);
 g_a = g_c (1 - c^2); g_pc = g_a r; g_pr = g_a p_c r (1 - r); then LayerNorm and dense backward.
-
-The sequence helper projects all inputs at once (x @ W_x for every step in one matmul) and, in
-the backward pass, forms dW and dx with one matmul each; only h @ W_h runs per step.
 """
 from __future__ import annotations
 
@@ -96,61 +93,3 @@ def gru_backward(p: dict, cache: tuple, dh_new: np.ndarray, need_grads: bool = T
     dxh, gd = dense_backward(p["dense"], cd, dq, need_grads=need_grads)  # (B, n_in + S)
     dh += dxh[:, n_in:]                           # through W_h
     return dxh[:, :n_in], dh, ({"dense": gd, "ln": gln} if need_grads else None)
-
-
-def gru_sequence_forward(p: dict, xs: np.ndarray, h0: np.ndarray) -> tuple[np.ndarray, tuple]:
-    """Run the cell over T steps: xs (B, T, n_in), h0 (B, S) -> hs (B, T, S), hs[:, t] = h_{t+1}."""
-    if xs.ndim != 3:
-        raise ValueError(f"gru_sequence_forward: xs must be (B, T, n_in), got {xs.shape}")
-    n_in, S = _check(p, xs, h0, "gru_sequence_forward")
-    B, T, _ = xs.shape
-    w, b = p["dense"]["w"], p["dense"]["b"]
-    wx, wh = w[:n_in], w[n_in:]
-    xs_tm = np.ascontiguousarray(xs.transpose(1, 0, 2)).reshape(T * B, n_in)   # (T*B, n_in)
-    xproj = np.matmul(xs_tm, wx).reshape(T, B, 3 * S)                          # (T, B, 3S)
-    xproj += b
-    dtype = np.result_type(xproj, h0)
-    hs_tm = np.empty((T + 1, B, S), dtype)        # hs_tm[t] = h_t, hs_tm[0] = h0
-    hs_tm[0] = h0
-    q = np.empty((B, 3 * S), dtype)
-    caches = []
-    for t in range(T):
-        np.matmul(hs_tm[t], wh, out=q)
-        q += xproj[t]
-        h_new, cc = _cell_forward(p, q, hs_tm[t])
-        hs_tm[t + 1] = h_new
-        caches.append(cc)
-    hs = np.ascontiguousarray(hs_tm[1:].transpose(1, 0, 2))                    # (B, T, S)
-    return hs, (caches, xs_tm, hs_tm, n_in)
-
-
-def gru_sequence_backward(p: dict, cache: tuple, dhs: np.ndarray, dh_last: np.ndarray | None = None
-                          ) -> tuple[np.ndarray, np.ndarray, dict]:
-    """BPTT: dhs (B, T, S) [+ dh_last (B, S) into the final state] -> dxs (B, T, n_in), dh0 (B, S), grads."""
-    caches, xs_tm, hs_tm, n_in = cache
-    T1, B, S = hs_tm.shape
-    T = T1 - 1
-    if dhs.shape != (B, T, S):
-        raise ValueError(f"gru_sequence_backward: dhs has shape {dhs.shape}, expected {(B, T, S)}")
-    w = p["dense"]["w"]
-    wx, wh = w[:n_in], w[n_in:]
-    dtype = np.result_type(dhs, hs_tm)
-    dq_all = np.empty((T, B, 3 * S), dtype)
-    dg = np.zeros(3 * S, dtype)
-    dbeta = np.zeros(3 * S, dtype)
-    dh = np.zeros((B, S), dtype) if dh_last is None else np.array(dh_last, dtype)
-    for t in range(T - 1, -1, -1):
-        dh += dhs[:, t]
-        dq, dh_direct, gln = _cell_backward(p, caches[t], dh)
-        dq_all[t] = dq
-        dg += gln["g"]
-        dbeta += gln["b"]
-        dh = np.matmul(wh, dq.T).T                # through W_h to h_t (see layers.dense_backward)
-        dh += dh_direct
-    dq2 = dq_all.reshape(T * B, 3 * S)
-    dw = np.empty_like(w, dtype=dtype)
-    np.matmul(xs_tm.T, dq2, out=dw[:n_in])
-    np.matmul(hs_tm[:-1].reshape(T * B, S).T, dq2, out=dw[n_in:])
-    dxs = np.matmul(wx, dq2.T).T.reshape(T, B, n_in).transpose(1, 0, 2)
-    grads = {"dense": {"w": dw, "b": dq2.sum(axis=0)}, "ln": {"g": dg, "b": dbeta}}
-    return np.ascontiguousarray(dxs), dh, grads

@@ -74,13 +74,6 @@ def tree_add_(acc: dict, tree: dict) -> dict:
     return acc
 
 
-def tree_scale_(tree: dict, s: float) -> dict:
-    """In place: every leaf *= s. Returns tree."""
-    for v in flatten(tree).values():
-        v *= s
-    return tree
-
-
 def tree_copy(tree: dict) -> dict:
     """A deep copy of the tree (arrays copied)."""
     return tree_map(np.array, tree)

@@ -8,7 +8,6 @@ With alpha = (-1 - mu)/sigma, beta = (1 - mu)/sigma, Z = Phi(beta) - Phi(alpha) 
                da/dsigma = xi - [(1-u) alpha phi(alpha) + u beta phi(beta)] / phi(xi)
     (implicit differentiation of Phi(xi) = (1-u) Phi(alpha) + u Phi(beta); the ratios are
     formed as exp((xi^2 - x^2)/2) so they never divide two underflowed numbers);
-  * log-prob: sum_i log phi((a - mu)/sigma) - log sigma - log Z;
   * entropy:  sum_i log(sqrt(2 pi e) sigma Z) + (alpha phi(alpha) - beta phi(beta)) / (2 Z).
 All of it is computed in float64 (special functions in `special.py`); results are returned in
 the dtype of `raw`. The inverse cdf is always taken on the lower tail (by the symmetry
@@ -60,12 +59,6 @@ def actor_noise(rng: np.random.Generator, shape) -> np.ndarray:
     return rng.random(shape)
 
 
-def actor_mode(raw: np.ndarray) -> np.ndarray:
-    """Deterministic evaluation action tanh(mean_raw), (..., m)."""
-    m_raw, _ = _split(raw, "actor_mode")
-    return np.tanh(m_raw).astype(np.asarray(raw).dtype, copy=False)
-
-
 def actor_mean(raw: np.ndarray) -> np.ndarray:
     """Mean of the truncated normal, mu + sigma (phi(alpha) - phi(beta)) / Z, (..., m).
 
@@ -105,27 +98,6 @@ def actor_dist_backward(cache: dict, dsample: np.ndarray) -> np.ndarray:
     dmu = g * (1.0 - ra - rb)
     dsigma = g * (xi - al * ra - be * rb)
     return _to_raw(st, dmu, dsigma)
-
-
-def actor_logprob_forward(raw: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, dict]:
-    """log pi(action | raw) summed over the m action dims: (..., 2m), (..., m) -> (...,)."""
-    st = _stats(raw, "actor_logprob_forward")
-    if np.shape(action) != st["mu"].shape:
-        raise ValueError(f"actor_logprob_forward: action has shape {np.shape(action)}, expected {st['mu'].shape}")
-    y = (np.asarray(action, np.float64) - st["mu"]) / st["sigma"]
-    logp = -0.5 * y * y - _HALF_LOG_2PI - np.log(st["sigma"]) - np.log(st["Z"])
-    st["y"] = y
-    return logp.sum(axis=-1).astype(st["dtype"], copy=False), st
-
-
-def actor_logprob_backward(cache: dict, dlogp: np.ndarray) -> np.ndarray:
-    """d logp (...,) -> d raw (..., 2m); the action is treated as a constant."""
-    st = cache
-    g = np.asarray(dlogp, np.float64)[..., None]
-    sZ = st["sigma"] * st["Z"]
-    dmu = st["y"] / st["sigma"] - (st["phi_a"] - st["phi_b"]) / sZ
-    dsigma = (st["y"] ** 2 - 1.0) / st["sigma"] - (st["alpha"] * st["phi_a"] - st["beta"] * st["phi_b"]) / sZ
-    return _to_raw(st, g * dmu, g * dsigma)
 
 
 def actor_entropy_forward(raw: np.ndarray) -> tuple[np.ndarray, dict]:

@@ -1,6 +1,6 @@
 """Print the largest float64 gradient-check error of every backward pass over a few random cases.
 
-    python -m tracker_lite.nn.gradcheck_report [--cases 10]
+    python benchmarks/gradcheck_report.py [--cases 10]
 
 The tests (tests/nn) assert the same checks over hypothesis-drawn shapes; this prints the figures.
 """
@@ -10,12 +10,13 @@ import argparse
 
 import numpy as np
 
-from . import distributions as D
-from .gradcheck import check_grads
-from .gru import gru_backward, gru_forward, gru_init, gru_sequence_backward, gru_sequence_forward
-from .layers import (dense_backward, dense_forward, dense_init, elu_backward, elu_forward, layernorm_backward,
-                     layernorm_forward, layernorm_init, mlp_backward, mlp_forward, mlp_init)
-from .tree import flatten, tree_astype
+from tracker_lite.nn import distributions as D
+from tracker_lite.nn.gradcheck import check_grads
+from tracker_lite.nn.gru import gru_backward, gru_forward, gru_init
+from tracker_lite.nn.layers import (dense_backward, dense_forward, dense_init, elu_backward, elu_forward,
+                                    layernorm_backward, layernorm_forward, layernorm_init, mlp_backward, mlp_forward,
+                                    mlp_init)
+from tracker_lite.nn.tree import flatten, tree_astype
 
 
 def _perturbed(p, rng):
@@ -51,14 +52,6 @@ def _cases(rng):
         return check_grads(lambda: np.sum(wh * gru_forward(p, x, h)[0]), {"x": x, "h": h, **flatten(p)},
                            {"x": dx, "h": dh, **flatten(g)}, tol=np.inf)
     yield "gru_step", gru_step
-    xs = rng.standard_normal((B, T, n))
-    ws = rng.standard_normal((B, T, S))
-
-    def gru_seq():
-        dxs, dh0, g = gru_sequence_backward(p, gru_sequence_forward(p, xs, h)[1], ws)
-        return check_grads(lambda: np.sum(ws * gru_sequence_forward(p, xs, h)[0]), {"xs": xs, "h0": h, **flatten(p)},
-                           {"xs": dxs, "h0": dh0, **flatten(g)}, tol=np.inf)
-    yield "gru_sequence", gru_seq
     logits, u = 2 * rng.standard_normal((B, G, K)), rng.random((B, G))
     wz = rng.standard_normal((B, G, K))
     for mix in (0.0, 0.01):
@@ -77,11 +70,8 @@ def _cases(rng):
     raw = rng.standard_normal((B, 2 * 2)) * 2
     un = rng.uniform(0.01, 0.99, (B, 2))
     wa, wl = rng.standard_normal((B, 2)), rng.standard_normal(B)
-    act = D.actor_dist_forward(raw, un)[0]
     yield "actor_sample", lambda: check_grads(lambda: np.sum(wa * D.actor_dist_forward(raw, un)[0]), {"raw": raw},
                                               {"raw": D.actor_dist_backward(D.actor_dist_forward(raw, un)[1], wa)}, tol=np.inf)
-    yield "actor_logprob", lambda: check_grads(lambda: np.sum(wl * D.actor_logprob_forward(raw, act)[0]), {"raw": raw},
-                                               {"raw": D.actor_logprob_backward(D.actor_logprob_forward(raw, act)[1], wl)}, tol=np.inf)
     yield "actor_entropy", lambda: check_grads(lambda: np.sum(wl * D.actor_entropy_forward(raw)[0]), {"raw": raw},
                                                {"raw": D.actor_entropy_backward(D.actor_entropy_forward(raw)[1], wl)}, tol=np.inf)
     pred, tgt = rng.standard_normal((B, T, m)), rng.standard_normal((B, T, m))
