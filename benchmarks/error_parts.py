@@ -13,7 +13,7 @@ policy's MSE is its finetune.json / first-eval figure). Per step, averaged over 
 - for the policy, its world model's angle code: the decoded posterior angle - the measured angle, mean
   over the policy's steps (deg). The policy steers the angle its model believes to the target, so a
   fine-tune's bias here, beyond its first training's, shows up with the opposite sign in the held
-  bias (docs/results.md, Table II, session 11);
+  bias;
 - the paper's reward, x 1000 per step, split into its tracking, effort and wrong-way terms
   (reward_parts): the learner maximises this, not the MSE, and it prices 200 kPa like a 1.6 deg error.
 """

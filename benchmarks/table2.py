@@ -117,9 +117,9 @@ def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]
 def check_first_fitting(out: Path, participants, train_steps: int) -> None:
     """Refuse a first training on a profile a fine-tune has re-zeroed: its offset is another fitting's.
 
-    (Session 5 copied such profiles into a new table folder: its seed-0 first trainings ran in frames shifted by
-    0.8-4.2 deg, docs/results.md Table II.) New profiles also record the fitting (`train --reattach -1` refuses
-    them); this also catches profiles written before they did.
+    A profile copied into a new table folder after its fine-tunes carries a re-fitting's offset, off by up to
+    4.2 deg in the first fitting (docs/results.md, Table II). `train --reattach -1` refuses a profile that records
+    its fitting; this check also catches one that does not, by the re-zero in its history.
     """
     for p in participants:
         user = f"table2-{p}"
