@@ -124,7 +124,7 @@ def test_a_stopped_stage_is_taken_up_again(tmp_path):
 
 
 def test_a_first_training_on_a_re_zeroed_profile_is_refused(tmp_path):
-    """Session 5's slip: a profile copied after fine-tunes carries a re-fitting's zero offset."""
+    """A profile copied after fine-tunes carries a re-fitting's zero offset: no first training on it."""
     import pytest
     t2 = _table2()
     cal = tmp_path / "calibration"
