@@ -120,7 +120,7 @@ def test_dense_rejects_wrong_input_width():
 
 
 def test_layernorm_gradient_at_width_2_is_right_to_round_off():
-    """The width-2 case CI once drew: the analytic x-gradient agrees with central differences to round-off."""
+    """At width 2 the x-gradient is nearly zero: it still agrees with central differences to round-off."""
     rng = np.random.default_rng(17617)
     p = {"g": np.array([1.4951308, 0.70682717]), "b": np.array([0.51807771, 1.1411558])}
     x = np.array([-2.71946988, 0.34702561])

@@ -12,8 +12,8 @@
 4. A closing re-zero: the env is reset and the vented rest read exactly as `finetune` re-measures it
    (`measure_zero_offset`); the profile's zero offset is that reading - the resting angle. One
    definition of the offset in both places: the rest after the extensor ramp still carries the ramp's
-   hysteresis (and, on the simulator, an IMU bias that each reset clears), and taking it as the offset
-   shifted the first training's frame by up to 0.5 deg against every later re-zero.
+   hysteresis (and, on the simulator, an IMU bias that each reset clears): taken as the offset, it
+   would shift the first training's frame by up to 0.5 deg against every later re-zero.
 The reachable range is [extensor's top angle, flexor's top angle]. Nothing is written here;
 `build_profile` turns the record into a `Profile` that `save_profile` validates and writes.
 """
