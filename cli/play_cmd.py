@@ -30,7 +30,7 @@ def _controller_choice():
 
 
 @main.command()
-@click.argument("trajectory", type=click.Path(exists=True, dir_okay=False))
+@click.argument("trajectory", type=click.Path(dir_okay=False))
 @click.option("--controller", default="policy",
               help="Controller: policy (the latest trained run, or --from-run), pid, pid-zn.")
 @config_options
@@ -61,6 +61,11 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
     from tracker_lite.task.trajectory import TrajectoryError, load_csv
     from tracker_lite.files import atomic_write_json
 
+    from tracker_lite.resources import user_path
+    trajectory = user_path(trajectory)           # as typed (cwd) first, else the shipped copy
+    if not trajectory.is_file():
+        raise click.BadParameter(f"{trajectory}: no such file (nor among the shipped trajectories: "
+                                 "slow.csv, faster.csv, fast.csv, step.csv, manip/*.csv)", param_hint="TRAJECTORY")
     if user is not None:
         cfg, from_run, run_dir = user_play_setup(cfg, user, controller, from_run, run_dir)
     try:

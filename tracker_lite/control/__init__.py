@@ -14,7 +14,6 @@ import numpy as np
 from .pid import PIDController, PIDGains
 
 GAINS_FILE = "pid_gains.json"            # name of the gains file inside a run directory
-_HERE = Path(__file__).resolve().parent
 
 
 class Controller(Protocol):
@@ -24,7 +23,8 @@ class Controller(Protocol):
 
 def shipped_gains_path(cfg) -> Path:
     """The default gains file shipped for the config's simulator preset (made by tune-pid)."""
-    return _HERE / f"pid_gains_{cfg.env.preset}.json"
+    from ..resources import pid_gains_file
+    return pid_gains_file(cfg.env.preset)
 
 
 def load_gains(path, key: str = "gains") -> PIDGains:

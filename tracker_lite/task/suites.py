@@ -14,16 +14,15 @@ SUITE_PRESET = {"manip": "manip", "finger": "finger"}     # the config preset ea
 
 
 def trajectories_dir() -> Path:
-    """The repository's `trajectories/` folder: $TRACKER_LITE_TRAJECTORIES, beside the package, or in cwd."""
+    """The trajectory folder: $TRACKER_LITE_TRAJECTORIES, else the one shipped with the package (resources.py)."""
     env = os.environ.get("TRACKER_LITE_TRAJECTORIES")
-    candidates = [Path(env)] if env else []
-    candidates += [Path(__file__).resolve().parents[2] / "trajectories", Path.cwd() / "trajectories"]
-    for c in candidates:
-        if (c / "manip").is_dir():
-            return c
-    raise FileNotFoundError("cannot find the trajectories/ folder (looked in: "
-                            + ", ".join(str(c) for c in candidates)
-                            + "); run from the repository or set TRACKER_LITE_TRAJECTORIES")
+    if env:
+        if not (Path(env) / "manip").is_dir():
+            raise FileNotFoundError(f"TRACKER_LITE_TRAJECTORIES={env}: no manip/ folder there; point it at a "
+                                    "folder laid out like the shipped trajectories/, or unset it")
+        return Path(env)
+    from ..resources import shipped_dir
+    return shipped_dir("trajectories")
 
 
 def suite_files(name: str) -> list[Path]:
