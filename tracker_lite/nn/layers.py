@@ -58,9 +58,16 @@ def dense_backward(p: dict, cache: tuple, dy: np.ndarray, need_dx: bool = True,
 
 
 def elu_forward(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """ELU(x) = x if x > 0 else exp(x) - 1; the cache is y itself."""
-    y = np.expm1(np.minimum(x, 0))                # exp(x)-1 on the negative side, 0 elsewhere
-    y += np.maximum(x, 0)                         # x on the positive side
+    """ELU(x) = x if x > 0 else exp(x) - 1; the cache is y itself.
+
+    max(exp(min(x, 0)) - 1, x) is ELU because exp(x) - 1 >= x everywhere. np.exp is vectorised
+    where np.expm1 calls libm per element; the price is an absolute error of about 1 ulp of 1
+    (6e-8 in float32) just below zero, where expm1 would keep the relative precision.
+    """
+    y = np.minimum(x, 0)
+    np.exp(y, out=y)
+    y -= 1                                        # exp(x) - 1 on the negative side, 0 elsewhere
+    np.maximum(y, x, out=y)                       # x on the positive side
     return y, y
 
 
