@@ -7,6 +7,7 @@ not activated), so the test needs no network and no second numpy install.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import venv
@@ -32,7 +33,11 @@ def installed(tmp_path_factory):
     """(python, tracker-lite) of a fresh venv holding only the wheel built from this checkout."""
     tmp = tmp_path_factory.mktemp("wheel")
     env = dict(os.environ, PIP_DISABLE_PIP_VERSION_CHECK="1")
-    build = _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp / "dist"), str(ROOT)],
+    # a copy of the checkout: setuptools builds in the source tree (build/), which stays clean this way
+    src = tmp / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", ".venv", ".ci", "build", "dist", "runs",
+                                                             "*.egg-info", "__pycache__", ".hypothesis"))
+    build = _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp / "dist"), str(src)],
                  tmp, env)
     assert build.returncode == 0, build.stderr
     wheels = list((tmp / "dist").glob("tracker_lite-*.whl"))
