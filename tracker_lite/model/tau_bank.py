@@ -18,16 +18,19 @@ class TauBank:
     def __init__(self, trajectories: list[Trajectory], cfg: Config) -> None:
         if not trajectories:
             raise ValueError("TauBank needs at least one training trajectory")
-        self.windows = [normalise_tau(tau_windows(tr, cfg.task.lookahead), cfg.task) for tr in trajectories]
-        self.dim = self.windows[0].shape[-1]
+        windows = [normalise_tau(tau_windows(tr, cfg.task.lookahead), cfg.task) for tr in trajectories]
+        self.dim = windows[0].shape[-1]
+        self.lengths = np.array([len(w) for w in windows])             # (n_traj,)
+        self.offsets = np.concatenate([[0], np.cumsum(self.lengths)[:-1]])
+        self.flat = np.concatenate(windows).astype(np.float32)          # (sum T, tau), all windows end to end
 
     def sample(self, rng: np.random.Generator, n: int, length: int) -> np.ndarray:
-        """(n, length, tau) windows: each row one trajectory from a random offset (held at the end)."""
-        out = np.empty((n, length, self.dim), np.float32)
-        picks = rng.integers(0, len(self.windows), size=n)
-        for i, j in enumerate(picks):
-            w = self.windows[j]                                  # (T, tau)
-            start = int(rng.integers(0, max(1, len(w) - length + 1)))
-            idx = np.minimum(np.arange(start, start + length), len(w) - 1)
-            out[i] = w[idx]
-        return out
+        """(n, length, tau) windows: each row one trajectory from a random offset (held at the end).
+
+        One gather for all rows: a Python loop over rows costs more than the copy at 64+ starts.
+        """
+        picks = rng.integers(0, len(self.lengths), size=n)              # (n,)
+        lens = self.lengths[picks]
+        starts = rng.integers(0, np.maximum(1, lens - length + 1))      # (n,) one offset per row
+        steps = np.minimum(starts[:, None] + np.arange(length), lens[:, None] - 1)   # (n, length)
+        return self.flat[self.offsets[picks][:, None] + steps]
