@@ -20,12 +20,18 @@ LN_EPS = 1e-3
 UPDATE_BIAS = -1.0
 
 
-def sigmoid(x: np.ndarray) -> np.ndarray:
-    """Overflow-free logistic function, 0.5 * (1 + tanh(x / 2))."""
-    y = np.tanh(x * 0.5)
-    y += 1.0
-    y *= 0.5
-    return y
+def sigmoid(x: np.ndarray, shift: float = 0.0) -> np.ndarray:
+    """Logistic function of x + shift, 1 / (1 + exp(-x - shift)), with the exponent capped at 80.
+
+    One np.exp costs about half of np.tanh (the 0.5 (1 + tanh(x / 2)) form); the cap keeps
+    float32's exp finite, and sigmoid(-80) ~ 2e-35 is zero for every use here.
+    """
+    e = np.subtract(-shift, x)
+    np.minimum(e, 80.0, out=e)
+    np.exp(e, out=e)
+    e += 1.0
+    np.reciprocal(e, out=e)
+    return e
 
 
 def gru_init(rng: np.random.Generator, n_in: int, size: int) -> dict:
@@ -50,7 +56,7 @@ def _cell_forward(p: dict, q: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, tu
     r = sigmoid(pn[:, :S])
     pc = pn[:, S:2 * S]
     c = np.tanh(r * pc)
-    u = sigmoid(pn[:, 2 * S:] + UPDATE_BIAS)
+    u = sigmoid(pn[:, 2 * S:], UPDATE_BIAS)
     h_new = c - h
     h_new *= u
     h_new += h                                    # h + u (c - h) = u c + (1 - u) h

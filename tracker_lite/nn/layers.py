@@ -45,7 +45,7 @@ def dense_backward(p: dict, cache: tuple, dy: np.ndarray, need_dx: bool = True,
     x2, lead = cache
     w = p["w"]
     dy2 = dy.reshape(-1, w.shape[1])              # (N, n_out)
-    grads = {"w": np.matmul(x2.T, dy2), "b": dy2.sum(axis=0)} if need_grads else None
+    grads = {"w": np.matmul(x2.T, dy2), "b": np.add.reduce(dy2, axis=0)} if need_grads else None
     if not need_dx:
         return None, grads
     # (N, n_in): back through the weights. w @ dy.T (then a transposed view) runs ~1.5x faster
@@ -92,9 +92,14 @@ def layernorm_forward(p: dict, x: np.ndarray, eps: float = 1e-3) -> tuple[np.nda
     n = p["g"].shape[0]
     if x.shape[-1] != n:
         raise ValueError(f"layernorm_forward: x has last dim {x.shape[-1]}, params expect {n}")
-    xc = x - x.mean(axis=-1, keepdims=True)       # (..., n)
-    var = np.einsum("...i,...i->...", xc, xc)[..., None] / n
-    s = 1.0 / np.sqrt(var + eps)                  # (..., 1) inverse std
+    mean = np.add.reduce(x, axis=-1, keepdims=True)
+    mean *= 1.0 / n
+    xc = x - mean                                 # (..., n)
+    var = np.einsum("...i,...i->...", xc, xc)[..., None]
+    var *= 1.0 / n
+    var += eps
+    s = np.sqrt(var, out=var)
+    np.reciprocal(s, out=s)                       # (..., 1) inverse std
     xhat = xc
     xhat *= s                                     # reuse the centred buffer
     y = xhat * p["g"]
@@ -108,10 +113,12 @@ def layernorm_backward(p: dict, cache: tuple, dy: np.ndarray) -> tuple[np.ndarra
     n = xhat.shape[-1]
     dy2 = dy.reshape(-1, n)
     xh2 = xhat.reshape(-1, n)
-    grads = {"g": np.einsum("ij,ij->j", dy2, xh2), "b": dy2.sum(axis=0)}
+    grads = {"g": np.einsum("ij,ij->j", dy2, xh2), "b": np.add.reduce(dy2, axis=0)}
     dxhat = dy * p["g"]                           # back through the gain
-    m1 = dxhat.mean(axis=-1, keepdims=True)
-    m2 = np.einsum("...i,...i->...", dxhat, xhat)[..., None] / n
+    m1 = np.add.reduce(dxhat, axis=-1, keepdims=True)
+    m1 *= 1.0 / n
+    m2 = np.einsum("...i,...i->...", dxhat, xhat)[..., None]
+    m2 *= 1.0 / n
     dx = dxhat
     dx -= m1                                      # back through the mean subtraction
     dx -= xhat * m2                               # back through the variance

@@ -38,12 +38,12 @@ def norm_cdf(x) -> np.ndarray:
     return 0.5 * erfc(-np.asarray(x, np.float64) / _SQRT2)
 
 
-def _lower_ppf(p: np.ndarray) -> np.ndarray:
-    """Phi^-1(p) for 0 < p <= 1/2."""
+def _lower_ppf(p: np.ndarray, steps: int = 2) -> np.ndarray:
+    """Phi^-1(p) for 0 < p <= 1/2; `steps` Halley steps (one leaves |error| < 2e-9 where p > 1e-90, two round-off)."""
     t = np.sqrt(-2.0 * np.log(p))
     x = -(t - (2.515517 + t * (0.802853 + t * 0.010328)) /
           (1.0 + t * (1.432788 + t * (0.189269 + t * 0.001308))))
-    for _ in range(2):                            # Halley on f(x) = Phi(x) - p, f' = phi, f'' = -x phi
+    for _ in range(steps):                        # Halley on f(x) = Phi(x) - p, f' = phi, f'' = -x phi
         w = (norm_cdf(x) - p) / norm_pdf(x)
         x = x - w / (1.0 + 0.5 * x * w)
     return x

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .special import _lower_ppf, norm_cdf, norm_pdf
+from .special import _INV_SQRT_2PI, _lower_ppf, erfc
 
 MIN_STD = 0.1
 CLIP = 1.0 - 1e-6
@@ -25,33 +25,47 @@ _HALF_LOG_2PI = 0.5 * np.log(2.0 * np.pi)
 _HALF_LOG_2PIE = 0.5 * np.log(2.0 * np.pi * np.e)
 
 
-def _split(raw: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:
+def _stats(raw: np.ndarray, where: str) -> dict:
+    """mu, sigma and the truncation terms, float64, (..., m) each; the two bounds stacked as ab (2, ..., m).
+
+    Both tanh (mu = tanh(m_raw), and sigmoid(s_raw / 2) = (1 + tanh(s_raw / 4)) / 2) run as one call,
+    and both bounds share each later pass: the arrays are small, so the count of NumPy calls is the cost.
+    """
+    raw = np.asarray(raw)
     if raw.ndim < 1 or raw.shape[-1] % 2:
         raise ValueError(f"{where}: raw must be (..., 2m) = [mean_raw, std_raw], got shape {raw.shape}")
     m = raw.shape[-1] // 2
-    raw = np.asarray(raw, np.float64)
-    return raw[..., :m], raw[..., m:]
+    th = np.tanh(np.multiply(raw, _scales(m), dtype=np.float64))   # (..., 2m) = [mu, tanh(s_raw / 4)]
+    mu, tq = th[..., :m], th[..., m:]
+    sigma = tq + (1.0 + MIN_STD)                  # 2 sigmoid(s_raw / 2) + 0.1
+    ab = np.subtract(_PM1.reshape((2,) + (1,) * mu.ndim), mu) / sigma   # (2, ..., m): alpha, beta
+    tails = erfc(ab * _TAIL.reshape((2,) + (1,) * mu.ndim))   # erfc(-alpha/sqrt2), erfc(beta/sqrt2)
+    tails *= 0.5                                  # Phi(alpha) and 1 - Phi(beta): both lower tails
+    Z = 1.0 - tails[0] - tails[1]
+    phi = ab * ab
+    phi *= -0.5
+    np.exp(phi, out=phi)
+    phi *= _INV_SQRT_2PI                          # phi(alpha), phi(beta)
+    return dict(mu=mu, tq=tq, sigma=sigma, ab=ab, alpha=ab[0], beta=ab[1], cdf_a=tails[0], sf_b=tails[1], Z=Z,
+                phi=phi, phi_a=phi[0], phi_b=phi[1], dtype=raw.dtype)
 
 
-def _stats(raw: np.ndarray, where: str) -> dict:
-    """mu, sigma and the truncation terms, float64, (..., m) each."""
-    m_raw, s_raw = _split(raw, where)
-    mu = np.tanh(m_raw)
-    sg = 0.5 * (1.0 + np.tanh(0.25 * s_raw))      # sigmoid(s_raw / 2)
-    sigma = 2.0 * sg + MIN_STD
-    alpha = (-1.0 - mu) / sigma
-    beta = (1.0 - mu) / sigma
-    cdf_a, sf_b = norm_cdf(np.stack([alpha, -beta]))   # Phi(alpha) and 1 - Phi(beta): both lower tails
-    Z = 1.0 - cdf_a - sf_b
-    return dict(mu=mu, sg=sg, sigma=sigma, alpha=alpha, beta=beta, cdf_a=cdf_a, sf_b=sf_b, Z=Z,
-                phi_a=norm_pdf(alpha), phi_b=norm_pdf(beta), dtype=np.asarray(raw).dtype)
+def _scales(m: int) -> np.ndarray:
+    return np.repeat([1.0, 0.25], m)              # tanh(m_raw), tanh(s_raw / 4)
+
+
+_PM1 = np.array([-1.0, 1.0])
+_TAIL = np.array([-1.0, 1.0]) / np.sqrt(2.0)
 
 
 def _to_raw(st: dict, dmu: np.ndarray, dsigma: np.ndarray) -> np.ndarray:
     """Chain d/dmu, d/dsigma (..., m) to d/draw (..., 2m) through tanh and the sigmoid."""
-    dm = dmu * (1.0 - st["mu"] ** 2)
-    ds = dsigma * st["sg"] * (1.0 - st["sg"])     # dsigma/ds_raw = sg (1 - sg)
-    return np.concatenate([dm, ds], axis=-1).astype(st["dtype"], copy=False)
+    out = np.concatenate([dmu, dsigma], axis=-1)  # (..., 2m)
+    m = dmu.shape[-1]
+    tq = st["tq"]
+    out[..., :m] *= 1.0 - st["mu"] ** 2
+    out[..., m:] *= 0.25 * (1.0 - tq * tq)        # dsigma/ds_raw = sg (1 - sg), sg = (1 + tq) / 2
+    return out.astype(st["dtype"], copy=False)
 
 
 def actor_noise(rng: np.random.Generator, shape) -> np.ndarray:
@@ -71,32 +85,45 @@ def actor_mean(raw: np.ndarray) -> np.ndarray:
 
 
 def actor_dist_forward(raw: np.ndarray, noise: np.ndarray) -> tuple[np.ndarray, dict]:
-    """Reparameterised truncated-normal sample in [-1, 1]: raw (..., 2m), noise (..., m) -> (..., m)."""
+    """Reparameterised truncated-normal sample in [-1, 1]: raw (..., 2m), noise (..., m) -> (..., m).
+
+    The inverse cdf polishes with one Halley step for float32 raw (|xi error| < 2e-9, below float32's
+    resolution) and two for float64 (round-off), so float64 gradient checks see the exact inverse.
+    """
     st = _stats(raw, "actor_dist_forward")
     if np.shape(noise) != st["mu"].shape:
         raise ValueError(f"actor_dist_forward: noise has shape {np.shape(noise)}, expected {st['mu'].shape}")
     u = np.clip(np.asarray(noise, np.float64), 0.0, 1.0)
+    uu = np.stack([1.0 - u, u])                   # (2, ..., m): weights of the lower and upper bound
     lo = st["cdf_a"] + u * st["Z"]                # Phi(xi)
-    hi = st["sf_b"] + (1.0 - u) * st["Z"]         # 1 - Phi(xi)
+    hi = st["sf_b"] + uu[0] * st["Z"]             # 1 - Phi(xi)
     lower = lo <= 0.5
-    q = np.maximum(np.where(lower, lo, hi), 1e-300)
-    xi = _lower_ppf(q)
-    xi = np.where(lower, xi, -xi)
-    xi = np.clip(xi, st["alpha"], st["beta"])
-    a = st["mu"] + st["sigma"] * xi
-    st.update(u=u, xi=xi)
-    return np.clip(a, -CLIP, CLIP).astype(st["dtype"], copy=False), st
+    q = np.where(lower, lo, hi)
+    np.maximum(q, 1e-300, out=q)
+    xi = _lower_ppf(q, 1 if st["dtype"] == np.float32 else 2)
+    np.negative(xi, out=xi, where=~lower)
+    np.clip(xi, st["alpha"], st["beta"], out=xi)
+    a = xi * st["sigma"]
+    a += st["mu"]
+    np.clip(a, -CLIP, CLIP, out=a)
+    st.update(uu=uu, xi=xi)
+    return a.astype(st["dtype"], copy=False), st
 
 
 def actor_dist_backward(cache: dict, dsample: np.ndarray) -> np.ndarray:
     """d sample -> d raw at fixed noise (the clip is straight-through)."""
     st = cache
-    u, xi, al, be = st["u"], st["xi"], st["alpha"], st["beta"]
-    ra = (1.0 - u) * np.exp(0.5 * (xi * xi - al * al))   # (1-u) phi(alpha) / phi(xi)
-    rb = u * np.exp(0.5 * (xi * xi - be * be))           # u phi(beta) / phi(xi)
+    xi, ab = st["xi"], st["ab"]
+    r = xi * xi - ab * ab                         # (2, ..., m)
+    r *= 0.5
+    np.exp(r, out=r)
+    r *= st["uu"]                                 # (1-u) phi(alpha) / phi(xi), u phi(beta) / phi(xi)
     g = np.asarray(dsample, np.float64)
-    dmu = g * (1.0 - ra - rb)
-    dsigma = g * (xi - al * ra - be * rb)
+    dmu = 1.0 - r[0] - r[1]
+    dmu *= g
+    r *= ab
+    dsigma = xi - r[0] - r[1]
+    dsigma *= g
     return _to_raw(st, dmu, dsigma)
 
 
