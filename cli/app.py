@@ -43,7 +43,8 @@ def config_options(fn):
 def port_option(fn):
     """--port PATH (or TRACKER_LITE_PORT): the rig's serial device; the simulator when absent."""
     return click.option("--port", envvar="TRACKER_LITE_PORT", default=None, metavar="PATH",
-                        help="Serial device of the rig (or an emulator pty); simulator if not given.")(fn)
+                        help="Serial device of the rig (or an emulator pty) speaking the wire protocol of "
+                             "docs/protocol.md; simulator if not given.")(fn)
 
 
 def runs_root() -> Path:

@@ -1,4 +1,4 @@
-"""Commands: emulate (the simulator behind a pty, speaking PROTOCOL.md) and ports (serial devices)."""
+"""Commands: emulate (the simulator behind a pty, speaking docs/protocol.md) and ports (serial devices)."""
 from __future__ import annotations
 
 import glob
@@ -34,7 +34,7 @@ def _status(msg: str) -> None:
 @click.option("--duration", type=click.FloatRange(min=0.0), default=None,
               help="Stop after this many wall seconds [default: run until Ctrl-C].")
 def emulate(preset, participant, reattach, speed, fault, fault_after, p_ceiling, seed, link_path, duration):
-    """Run the simulator behind a pseudo-terminal that speaks PROTOCOL.md, like a real rig.
+    """Run the simulator behind a pseudo-terminal that speaks docs/protocol.md, like a real rig.
 
     Prints the device path (to stdout) to pass as --port to play, train, calibrate, finetune.
     The emulator boots vented, answers PING with HELLO, enforces ARM limits, the 300 ms

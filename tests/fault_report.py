@@ -1,4 +1,4 @@
-"""Print the fault matrix (reference/reliability.md section 9) as a Markdown table.
+"""Print the fault matrix as a Markdown table.
 
     python -m tests.fault_report
 

@@ -1,4 +1,4 @@
-"""The env contract other parts code against (DESIGN.md section 3, the simulator brief)."""
+"""The env contract other parts code against."""
 from __future__ import annotations
 
 from dataclasses import replace

@@ -1,4 +1,4 @@
-"""The safe-state triggers of PROTOCOL.md section 4, each run against the emulator over a pty.
+"""The safe-state triggers of docs/protocol.md section 4, each run against the emulator over a pty.
 
 Every scenario arms a fresh emulated rig through `SafetyWrapper(RigEnv)`, drives it with a
 constant policy, injects one fault at step `AT`, and records what happened: the safe-state
@@ -36,7 +36,7 @@ def _frame(mtype: int = P.TELEM, payload: bytes | None = None, ver: int = P.VERS
 
 
 GOOD_FRAME = _frame()
-# One frame per drop rule of PROTOCOL.md section 2, device -> host, for n = 1, m = 2.
+# One frame per drop rule of docs/protocol.md section 2, device -> host, for n = 1, m = 2.
 BAD_FRAMES = {
     "crc": _frame(crc_xor=1),
     "cobs": b"\x05\x01\x02\x00",                                   # COBS code runs past the end

@@ -1,4 +1,4 @@
-"""The emulator's device-side rules (PROTOCOL.md section 4), without a pty: clock and frames in."""
+"""The emulator's device-side rules (docs/protocol.md section 4), without a pty: clock and frames in."""
 from __future__ import annotations
 
 from tracker_lite.hw import protocol as P

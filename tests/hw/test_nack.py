@@ -1,4 +1,4 @@
-"""Every NACK reason of PROTOCOL.md, produced by the emulator over a pty and reported by the host."""
+"""Every NACK reason of docs/protocol.md, produced by the emulator over a pty and reported by the host."""
 from __future__ import annotations
 
 import time

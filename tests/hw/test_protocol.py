@@ -1,4 +1,4 @@
-"""The pure codec: COBS, CRC-32, every message, every drop rule of PROTOCOL.md section 2."""
+"""The pure codec: COBS, CRC-32, every message, every drop rule of docs/protocol.md section 2."""
 from __future__ import annotations
 
 import struct

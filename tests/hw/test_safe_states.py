@@ -1,4 +1,4 @@
-"""Every safe-state trigger of PROTOCOL.md section 4 over a pty: vented, a clear message, data kept."""
+"""Every safe-state trigger of docs/protocol.md section 4 over a pty: vented, a clear message, data kept."""
 from __future__ import annotations
 
 import pytest

@@ -1,4 +1,4 @@
-"""Calibration over a real pty: the emulated finger rig behind PROTOCOL.md, with the safety wrapper."""
+"""Calibration over a real pty: the emulated finger rig behind docs/protocol.md, with the safety wrapper."""
 import numpy as np
 
 from tracker_lite.config import make_config

@@ -16,6 +16,6 @@ def make_env_for(cfg, port: str | None = None, seed: int | None = None):
         raise RuntimeError(f"cannot open the rig on {port}: the rig driver (tracker_lite.hw.rig_env) "
                            f"is not available ({e}); run without --port to use the simulator") from e
     from .safety import SafetyWrapper
-    # The rig always runs under the safety supervisor (PROTOCOL.md 4): clamps, ROM gate, VENT on
+    # The rig always runs under the safety supervisor (docs/protocol.md 4): clamps, ROM gate, VENT on
     # every trigger; link errors (port busy, no HELLO, ...) are RuntimeErrors with clear messages.
     return SafetyWrapper(open_rig_env(port, cfg))

@@ -1,6 +1,6 @@
 """Parameters of the McKibben finger simulator: presets, participants and re-attachment draws.
 
-Everything inside is SI (rad, m, N, Pa, s) as in `reference/muscle_sim.md`; the only
+Everything inside is SI (rad, m, N, Pa, s); the only
 exceptions are fields whose name ends in `_deg` or `_kpa`. Parameters come in three layers
 (muscle_sim.md section 6): the rig layer (muscles, pneumatics), the participant layer (the
 joint: a person's finger or a rig unit) and the mount layer (strap tightness, moment arms,

@@ -1,4 +1,4 @@
-"""The host's safety duties (PROTOCOL.md section 4), wrapped around any env, simulator included.
+"""The host's safety duties (docs/protocol.md section 4), wrapped around any env, simulator included.
 
 `SafetyWrapper(env)` has the env's API and adds, on every step:
 - the action is checked for finiteness and shape, clamped to [0, p_limit_kpa] per muscle, and

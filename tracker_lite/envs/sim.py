@@ -1,6 +1,6 @@
 """The ODE of one finger joint driven by an antagonistic pair of thin McKibben muscles.
 
-Model (reference/muscle_sim.md sections 2-4), per muscle i with sign s_i (+1 flexor):
+Model, per muscle i with sign s_i (+1 flexor):
   pressure   u -> pure delay T_d -> p' = sat_R((u~ - p) / tau),  tau = tau_up if u~ >= p else tau_dn
   strain     eps = clip(eps0 + s r (theta - theta_n) / L0, -0.10, 0.45),   v = s r omega
   force      F_s = eta pi r0^2 (p - P_th)_+ [a (1 - k eps)^2 - b] - K_el eps + K_lock (eps_lock - eps)_+

@@ -1,12 +1,12 @@
-"""A device emulator: the project's simulator behind a pseudo-terminal, speaking PROTOCOL.md.
+"""A device emulator: the project's simulator behind a pseudo-terminal, speaking docs/protocol.md.
 
-`Firmware` holds the device-side rules of PROTOCOL.md section 4 with no I/O (frames and a
+`Firmware` holds the device-side rules of docs/protocol.md section 4 with no I/O (frames and a
 clock in, messages out). `Emulator` puts it on the master side of a pty, runs its clock
 `speed` times faster than wall time, steps a plant (the simulator) once per period, and can
 inject faults. The slave side (`Emulator.path`, e.g. /dev/pts/7) is a real serial device to
 pyserial, so the host code under test is the code that drives a real rig.
 
-Device-side choices where PROTOCOL.md leaves room (documented here, tested in tests/hw):
+Device-side choices where docs/protocol.md leaves room (documented here, tested in tests/hw):
 - ARM is refused with NACK 4 while a fault *condition* persists (sensor invalid, measured
   over-pressure); latched history bits (watchdog, vent requested, ...) are cleared by ARM.
 - A successful ARM starts a new command stream: the next CMD only has to be newer than the
@@ -81,7 +81,7 @@ class ToyPlant:
 
 @dataclass
 class Firmware:
-    """Device-side rules of PROTOCOL.md section 4; no I/O, times in device ms."""
+    """Device-side rules of docs/protocol.md section 4; no I/O, times in device ms."""
 
     n: int = 1
     m: int = 2

@@ -1,4 +1,4 @@
-"""PROTOCOL.md version 1 as a pure codec: bytes in, frames out; messages in wire units.
+"""docs/protocol.md version 1 as a pure codec: bytes in, frames out; messages in wire units.
 
 No I/O and no threads here. Messages hold the exact fixed-point integers that travel on
 the wire (angle 0.01 deg as i16, pressure 0.1 kPa as u16, time ms as u32); the `*_to_wire`
@@ -52,7 +52,7 @@ NACK_NAMES = {
     R_ABOVE_CEILING: "limits above the device ceiling",
 }
 
-# Drop-counter names, one per rule of PROTOCOL.md section 2. Not errors, counted apart:
+# Drop-counter names, one per rule of docs/protocol.md section 2. Not errors, counted apart:
 # `empty` (a run of 0x00 delimiters) and `before_hello` (TELEM/ARM/CMD whose length needs
 # the n, m of a HELLO not yet received; the host discards what comes before HELLO anyway).
 DROP_REASONS = ("cobs", "oversize", "undersize", "crc", "version", "type", "length")
@@ -350,7 +350,7 @@ class FrameDecoder:
 
     @property
     def dropped(self) -> int:
-        """Total frames dropped by any rule of PROTOCOL.md section 2."""
+        """Total frames dropped by any rule of docs/protocol.md section 2."""
         return sum(self.counts[r] for r in DROP_REASONS)
 
     def feed(self, data: bytes) -> list[Frame]:

@@ -1,4 +1,4 @@
-"""The rig as an env with the simulator's API, over PROTOCOL.md.
+"""The rig as an env with the simulator's API, over docs/protocol.md.
 
 `open_rig_env(port, cfg)` opens the port, waits for HELLO and returns a `RigEnv`:
 - `reset()` VENTs if armed, lets the finger settle, then ARMs with the user's limits
@@ -7,7 +7,7 @@
 - `step(action_kpa)` answers the latest TELEM with one CMD (`ttl_ms` 250), then waits for
   the next TELEM: the device is the clock of the loop. Angular velocity is the difference
   of successive TELEM angles over their device `t_ms`.
-Every link-level safe-state trigger of PROTOCOL.md section 4 (telemetry stops for 3
+Every link-level safe-state trigger of docs/protocol.md section 4 (telemetry stops for 3
 periods, serial exception or write timeout, a burst of bad frames, a new boot_id, a fault
 bit or a vented state in TELEM, a NACK) sends VENT (best effort) and raises
 `SafeStateError`; `SafetyWrapper` turns that into a truncated episode.
@@ -26,7 +26,7 @@ from ..envs.spaces import Box
 from . import protocol as P
 from .serial_link import Down, LinkError, SerialLink
 
-TTL_MS = 250                 # PROTOCOL.md 4: about 2.5 periods
+TTL_MS = 250                 # docs/protocol.md 4: about 2.5 periods
 STALE_PERIODS = 3            # no valid TELEM for 3 periods -> safe state
 BURST_BAD_FRAMES = 8         # more than this many dropped frames ...
 BURST_WINDOW_TELEMS = 10     # ... within the last 10 TELEM intervals (device time) -> safe state
@@ -40,7 +40,7 @@ def _stderr(msg: str) -> None:
 
 
 class RigEnv:
-    """A PROTOCOL.md rig with the FingerEnv API; raises SafeStateError after venting on triggers."""
+    """A docs/protocol.md rig with the FingerEnv API; raises SafeStateError after venting on triggers."""
 
     def __init__(self, link: SerialLink, p_limit_kpa: float, angle_range_deg: tuple[float, float],
                  safe_range_deg: tuple[float, float] | None = None, *, settle_s: float = SETTLE_S,

@@ -26,7 +26,7 @@ from . import protocol as P
 BAUD = 115200
 READ_TIMEOUT_S = 0.02        # reader wakes at least this often to check for stop
 WRITE_TIMEOUT_S = 0.05       # a write blocked longer than this means "device not reading"
-HELLO_WAIT_S = 2.0           # PROTOCOL.md 1: wait up to 2 s for HELLO after opening
+HELLO_WAIT_S = 2.0           # docs/protocol.md 1: wait up to 2 s for HELLO after opening
 PING_EVERY_S = 0.25          # re-ask for HELLO (emulators and already-booted rigs do not reset on open)
 
 
@@ -109,7 +109,7 @@ def _open_error(path: str, e: serial.SerialException) -> LinkError:
 
 
 class SerialLink:
-    """PROTOCOL.md over one pyserial port; use as a context manager or call close()."""
+    """docs/protocol.md over one pyserial port; use as a context manager or call close()."""
 
     def __init__(self, path: str, *, read_timeout: float = READ_TIMEOUT_S,
                  write_timeout: float = WRITE_TIMEOUT_S, keep_sent: int = 100_000,
@@ -265,7 +265,7 @@ class SerialLink:
             if now >= deadline:
                 raise NoHelloError(
                     f"no HELLO from {self.path} within {timeout:g} s: is this a tracker-lite rig "
-                    f"(PROTOCOL.md v{P.VERSION})? Dropped frames: {self.decoder.dropped}.")
+                    f"(docs/protocol.md, version {P.VERSION})? Dropped frames: {self.decoder.dropped}.")
             if now >= next_ping:
                 self.send(P.Ping())
                 next_ping = now + PING_EVERY_S

@@ -1,4 +1,4 @@
-"""The Tracker agent: world model + actor-critic behind DESIGN.md's Agent contract.
+"""The Tracker agent: world model + actor-critic behind the Agent contract.
 
     init_state(batch) -> carry
     act(carry, obs, tau, explore) -> (carry, action)      action in [-1, 1]^m

@@ -1,7 +1,7 @@
 """Target trajectories for imagination: tau windows drawn at random from the training set.
 
 Tracker never predicts tau: each imagined rollout reads its targets from a trajectory drawn
-from the training set, aligned step by step with the imagined states (DESIGN.md section 2).
+from the training set, aligned step by step with the imagined states.
 """
 from __future__ import annotations
 

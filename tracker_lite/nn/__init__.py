@@ -5,5 +5,5 @@ layer-normalised GRU step), `distributions` (straight-through categorical, balan
 KL, truncated-normal actor, Gaussian loss), `special` (float64 erfc / Phi / Phi^-1),
 `adam`, `io` (atomic .npz save/load), `gradcheck`. Timings and the gradient-check report are
 scripts in benchmarks/ (bench_nn.py, gradcheck_report.py).
-Contract (DESIGN.md section 3): `y, cache = forward(params, x)`, `dx, grads = backward(params, cache, dy)`.
+Contract: `y, cache = forward(params, x)`, `dx, grads = backward(params, cache, dy)`.
 """

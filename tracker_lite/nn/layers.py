@@ -1,4 +1,4 @@
-"""Dense, ELU, LayerNorm and MLP with hand-written backward passes (DESIGN.md section 3).
+"""Dense, ELU, LayerNorm and MLP with hand-written backward passes.
 
 Contract: `y, cache = *_forward(params, x)` and `dx, grads = *_backward(params, cache, dy)`,
 `grads` keyed exactly like `params`. No state lives between calls. Inputs may have any

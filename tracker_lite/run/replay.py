@@ -1,7 +1,7 @@
 """On-disk replay of experience: one `.npz` per episode chunk, uniform (B, T) window sampling.
 
 Each file holds one chunk (at most `chunk_len` steps) of one episode, so a crash loses at most
-the chunk being collected. Per step t (DreamerV2's convention, DESIGN.md section 2):
+the chunk being collected. Per step t (DreamerV2's convention):
 
     obs[t]       observation o_t, raw units [angle_deg (n), velocity_dps (n), pressure_kpa (m)]
     action[t]    a_{t-1} in [-1, 1]^m, the action that led to o_t (zeros at an episode's start)

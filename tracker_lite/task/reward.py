@@ -4,7 +4,7 @@
 
 theta in degrees (alpha = 40), I_i = 1 when the actual and the target angular velocity of joint
 i have opposite signs (strictly: their product is negative), p_j the measured pressure of
-muscle j in the wire unit 0.1 kPa (DESIGN.md section 2), so p[0.1 kPa] = 10 * p[kPa].
+muscle j in the wire unit 0.1 kPa, so p[0.1 kPa] = 10 * p[kPa].
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Target trajectories: the `Trajectory` record and its CSV format (DESIGN.md section 3).
+"""Target trajectories: the `Trajectory` record and its CSV format.
 
 File format (UTF-8, stdlib csv):
 

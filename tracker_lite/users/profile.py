@@ -3,7 +3,7 @@
 A profile is `calibration/<user>.json` (the folder is $TRACKER_LITE_CALIBRATION_DIR, default
 ./calibration). User names are plain identifiers, never paths: letters, digits, '-' and '_',
 1..32 characters. Every field is checked on load and before save; a bad one is refused with
-the field's name and the reason (reference/reliability.md section 8).
+the field's name and the reason.
 
 Angles in a profile are in the *calibration frame*: the sensor's reading minus the zero
 offset measured at the time (`zero_offset_deg`). The resting angle is the anatomical reference:
@@ -80,7 +80,7 @@ def now_iso() -> str:
 
 @dataclass
 class Profile:
-    """One person's calibration (DESIGN.md section 3). Angles in deg (calibration frame), pressures in kPa."""
+    """One person's calibration. Angles in deg (calibration frame), pressures in kPa."""
 
     user: str
     created_at: str
