@@ -34,8 +34,9 @@ def _log_softmax(l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _softmax(l: np.ndarray) -> np.ndarray:
-    e = np.exp(l - l.max(axis=-1, keepdims=True))
-    e /= e.sum(axis=-1, keepdims=True)
+    e = l - np.maximum.reduce(l, axis=-1, keepdims=True)
+    np.exp(e, out=e)
+    e /= np.add.reduce(e, axis=-1, keepdims=True)
     return e
 
 
@@ -61,10 +62,21 @@ def onehot_sample_forward(logits: np.ndarray, uniform: np.ndarray, unimix: float
     s = _softmax(logits)                          # (..., G, K)
     probs = s if unimix == 0.0 else (1.0 - unimix) * s + unimix / K
     cdf = np.cumsum(probs, axis=-1)
-    k = (cdf <= np.asarray(uniform)[..., None]).sum(axis=-1)   # first class whose cdf exceeds u
+    k = np.add.reduce(cdf <= np.asarray(uniform)[..., None], axis=-1)   # first class whose cdf exceeds u
     np.minimum(k, K - 1, out=k)                   # rounding: cdf[-1] may fall just below 1
-    sample = (k[..., None] == np.arange(K)).astype(logits.dtype)
-    return sample, probs, (s, unimix)
+    return _eye(K, logits.dtype)[k], probs, (s, unimix)
+
+
+_EYES: dict = {}
+
+
+def _eye(K: int, dtype) -> np.ndarray:
+    """The (K, K) identity, made once per size and dtype: row k is the one-hot of class k."""
+    key = (K, np.dtype(dtype))
+    if key not in _EYES:
+        _EYES[key] = np.eye(K, dtype=dtype)
+        _EYES[key].flags.writeable = False        # shared: indexing copies, nobody writes it
+    return _EYES[key]
 
 
 def onehot_sample_backward(cache: tuple, dsample: np.ndarray, dprobs: np.ndarray | None = None) -> np.ndarray:

@@ -31,6 +31,10 @@ def dense_forward(p: dict, x: np.ndarray) -> tuple[np.ndarray, tuple]:
     n_in, n_out = w.shape
     if x.shape[-1] != n_in:
         raise ValueError(f"dense_forward: x has last dim {x.shape[-1]}, weights expect {n_in} (x {x.shape}, w {w.shape})")
+    if x.ndim == 2:                               # the per-step case: no reshapes
+        y = np.matmul(x, w)
+        y += b
+        return y, (x, None)
     lead = x.shape[:-1]
     x2 = x.reshape(-1, n_in)                      # (N, n_in), a view when x is contiguous
     y2 = np.matmul(x2, w)                         # (N, n_out)
@@ -44,14 +48,14 @@ def dense_backward(p: dict, cache: tuple, dy: np.ndarray, need_dx: bool = True,
     `need_grads=False` skips dw, db (frozen weights, e.g. the world model during imagination)."""
     x2, lead = cache
     w = p["w"]
-    dy2 = dy.reshape(-1, w.shape[1])              # (N, n_out)
+    dy2 = dy if lead is None else dy.reshape(-1, w.shape[1])   # (N, n_out)
     grads = {"w": np.matmul(x2.T, dy2), "b": np.add.reduce(dy2, axis=0)} if need_grads else None
     if not need_dx:
         return None, grads
     # (N, n_in): back through the weights. w @ dy.T (then a transposed view) runs ~1.5x faster
     # in OpenBLAS than dy @ w.T at small N, which picks a slow transposed-B kernel.
     dx = np.matmul(w, dy2.T).T
-    return (dx if len(lead) == 1 else dx.reshape(*lead, w.shape[0])), grads
+    return (dx if lead is None or len(lead) == 1 else dx.reshape(*lead, w.shape[0])), grads
 
 
 # --------------------------------------------------------------------------- ELU
