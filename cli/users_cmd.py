@@ -152,7 +152,7 @@ def _ask_limit(max_kpa, yes: bool, port, ceiling: float, cfg) -> float:
 @click.option("--participant", default=None, metavar="NAME", help="Simulated person: nominal, p1, p2, p3, random<N>.")
 @click.option("--reattach", type=int, default=None, metavar="SEED", help="Simulated re-attachment (mount) seed.")
 @click.option("--rest-deg", type=float, default=None,
-              help="Goniometer reading of the vented rest angle: sets the sensor zero offset [default: offset 0].")
+              help="Goniometer reading of the vented rest angle at the start (before anything moves): sets the sensor zero offset [default: the sensor's own frame, offset 0].")
 @click.option("--angle-min", type=float, default=-30.0, help="Stop the extensor ramp below this angle (deg).")
 @click.option("--angle-max", type=float, default=90.0, help="Stop the flexor ramp above this angle (deg).")
 @click.option("--seed", type=int, default=0, help="Simulator seed.")

@@ -9,7 +9,7 @@ from tracker_lite.cli import main
 from tracker_lite.config import make_config
 from tracker_lite.envs import make_env
 from tracker_lite.envs.safety import SafetyWrapper
-from tracker_lite.users.calibrate import CalibrationError, Procedure, build_profile, measure_zero_offset, run_procedure
+from tracker_lite.users.calibrate import CalibrationError, Procedure, build_profile, rezero, run_procedure
 from tracker_lite.users.profile import load_profile, validate
 
 
@@ -71,14 +71,15 @@ def test_drift_is_corrected_by_the_rests():
     env = DriftingFinger(drift_dps=0.05)            # 3 deg per minute: a badly drifting glove
     rec = run_procedure(env, Procedure(300.0))
     lo, hi = rec["ramps"][1]["top_angle_deg"], rec["ramps"][0]["top_angle_deg"]
-    assert abs(lo - (20.0 - 24.0)) < 0.2 and abs(hi - (20.0 + 30.0)) < 0.2, (lo, hi)
+    frame = 0.05 * rec["rests"][0]["t_s"]          # the frame: the sensor's when the first rest band was read
+    assert abs(lo - (20.0 - 24.0 + frame)) < 0.2 and abs(hi - (20.0 + 30.0 + frame)) < 0.2, (lo, hi, frame)
     assert rec["drift_deg"] > 2.0                   # it did drift, and the record says by how much
     # the offset is the closing re-zero's, read as finetune reads it: the drift by then (it went on after the ramps)
     closing = rec["closing_rest"]
     assert closing["t_s"] > rec["rests"][-1]["t_s"] and abs(rec["zero_offset_deg"] - 0.05 * (closing["t_s"] - rec["rests"][0]["t_s"])) < 0.05
     assert rec["zero_offset_deg"] > rec["offset_after_ramps_deg"] > 2.0
     up = rec["ramps"][0]["up"]
-    assert np.allclose(up["angle_deg"], 20.0 + 0.1 * np.array(up["command_kpa"]), atol=0.2)
+    assert np.allclose(up["angle_deg"], 20.0 + frame + 0.1 * np.array(up["command_kpa"]), atol=0.2)
     assert rec["ramps"][0]["hysteresis_deg"] < 0.2  # this finger has none
 
 
@@ -88,8 +89,10 @@ def test_zero_offset_is_the_reading_finetune_would_take():
     env = DriftingFinger(drift_dps=0.05, drift_survives_reset=False)
     rec = run_procedure(env, Procedure(300.0))
     assert rec["offset_after_ramps_deg"] > 2.0 and abs(rec["zero_offset_deg"]) < 0.5
-    assert rec["zero_offset_deg"] == measure_zero_offset(DriftingFinger(0.05, drift_survives_reset=False),
-                                                         rec["rest_angle_deg"])["zero_offset_deg"]
+    start = {"rest_angle_deg": rec["rest_angle_deg"], "zero_offset_deg": 0.0, "p_limit": 300.0,
+             "rest_band": {"band_deg": rec["rest_band_deg"], "uncertainty_deg": rec["rest_uncertainty_deg"]}}
+    again = rezero(DriftingFinger(0.05, drift_survives_reset=False), start)
+    assert rec["zero_offset_deg"] == again["zero_offset_deg"] and not again["rezeroed"]
 
 
 def test_operator_rest_reading_sets_the_zero_offset():
@@ -119,7 +122,7 @@ def test_safe_state_aborts_and_cli_writes_no_profile(dirs):
                                     "--angle-max", "60"])
     assert res.exit_code == 0, res.output         # stop limits inside the hard range: stops, does not trip
     prof = load_profile("p1")
-    assert prof.measured["ramps"][1]["stopped_at_limit"] and prof.reachable_range_deg[0] > -2.5
+    assert prof.measured["ramps"][1]["stopped_at_limit"] and prof.reachable_range_deg[0] > -3.0   # IMU drift: +-1 deg
 
 
 def test_limit_above_ceiling_is_refused_before_anything_moves(dirs):

@@ -296,12 +296,21 @@ class MuscleSim:
 
     # ----------------------------------------------------------------------- bookkeeping
     def reset(self, theta: float | None = None) -> None:
-        """Vent both muscles; settle at passive rest (or start at `theta` (rad) at rest)."""
-        self.th = self.rest_angle() if theta is None else float(theta)
+        """Vent both muscles; settle at passive rest (or start at `theta` (rad) at rest).
+
+        A sticking joint (fric_tau0 > 0) that has moved does not jump back to the middle of its rest band: it
+        is vented for 3 s and stays where friction holds it, as a real finger does when the rig resets."""
+        if theta is None and self._fric and hasattr(self, "th"):
+            for _ in range(30):
+                self.advance((0.0, 0.0), 0.1)
+            th, s, z = self.th, self.s, list(self.z)
+        else:
+            th, s, z = (self.rest_angle() if theta is None else float(theta)), 0.0, [0.0, 0.0]
+        self.th = th
         self.om = 0.0
         self.p = [0.0, 0.0]
-        self.z = [0.0, 0.0]
-        self.s = 0.0                                         # stiction element deflection (rad)
+        self.z = z
+        self.s = s                                           # stiction element deflection (rad)
         self.t = 0.0
         self.substeps = 0                                    # RK4 substeps taken since reset
         self.hist: deque = deque([(0.0, 0.0)], maxlen=64)   # past commands, newest last

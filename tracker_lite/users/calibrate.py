@@ -7,13 +7,16 @@
    passes the stop limits; at the top, a shrinking pressure dither (never above the top) shakes
    out the braid friction so the top angle is the friction-free static one; ramp back down
    (the gap between the up and down ramps at equal pressure is the hysteresis); vent and rest.
-3. The rests before and after each ramp also track a drifting sensor (IMU gloves): readings are
-   corrected by the rest reading interpolated linearly in time.
-4. A closing re-zero: the env is reset and the vented rest read exactly as `finetune` re-measures it
-   (`measure_zero_offset`); the profile's zero offset is that reading - the resting angle. One
-   definition of the offset in both places: the rest after the extensor ramp still carries the ramp's
-   hysteresis (and, on the simulator, an IMU bias that each reset clears): taken as the offset, it
-   would shift the first training's frame by up to 0.5 deg against every later re-zero.
+3. A joint with friction (a real finger in a glove) has no single vented rest: it stops anywhere in a
+   band whose edges depend on the direction it came from. So every rest used as a reference is a
+   *rest band* (`measure_rest_band`): small flexor and extensor pulses, each followed by a vented
+   settle and a reading, several times; the band's centre is the rest, its spread the uncertainty.
+   The rests before and after each ramp (one pulse pair each) also track a drifting sensor (IMU
+   gloves): readings are corrected by the band centre interpolated linearly in time.
+4. A closing re-zero exactly as `finetune` re-measures it (`rezero`): the env is reset and the band
+   measured again; the offset is re-zeroed only when the centre moved by more than the two band
+   measurements explain, and the record says which. A single vented rest reads one edge of the band:
+   with a 12 deg band and no sensor offset at all, that edge is a 6 deg "offset".
 The reachable range is [extensor's top angle, flexor's top angle]. Nothing is written here;
 `build_profile` turns the record into a `Profile` that `save_profile` validates and writes.
 """
@@ -43,6 +46,7 @@ class Procedure:
     settle_steps: int = 30                          # vented periods before a rest is read
     rest_samples: int = 10                          # readings averaged for a rest
     dither_cycles: int = 8                          # top dither: p_top - A_k then p_top, A_k = 0.3 p_top 0.6^k
+    band: "Band | None" = None                      # rest-band measurement [default: Band()]
 
     def check(self) -> None:
         if not (np.isfinite(self.p_limit_kpa) and self.p_limit_kpa > 0):
@@ -52,6 +56,27 @@ class Procedure:
             raise ValueError(f"stop_range_deg={self.stop_range_deg!r}: must be finite with lo < hi")
         if self.levels < 3 or self.hold_steps < 2 or self.settle_steps < 1 or self.rest_samples < 1:
             raise ValueError("levels >= 3, hold_steps >= 2, settle_steps >= 1 and rest_samples >= 1 are needed")
+
+
+@dataclass(frozen=True)
+class Band:
+    """How a rest band is measured: `cycles` x (flexor pulse, vented settle, read; extensor pulse, settle, read)."""
+
+    cycles: int = 3                  # pulse pairs for a reference rest (the ramps' rests use one pair)
+    pulse_fraction: float = 0.5      # pulse pressure: this fraction of the user's limit ...
+    pulse_max_kpa: float = 150.0     # ... but at most this: enough to leave the band, far from the range's edges
+    pulse_steps: int = 4             # periods the pulse is held
+    settle_steps: int = 12           # vented periods before the reading
+    samples: int = 8                 # readings averaged per side (short: a drifting glove drifts less)
+    min_leave_deg: float = 2.0       # a pulse that moved the joint less than this (toward its side) may not have
+                                     # left the band
+
+    def pulse_kpa(self, p_limit_kpa: float) -> float:
+        return float(min(self.pulse_fraction * p_limit_kpa, self.pulse_max_kpa))
+
+
+WIDE_BAND_DEG = 2.0                  # a rest band wider than this: the summary recommends --rest-deg
+MIN_REZERO_DEG = 0.5                 # a smaller shift is never re-zeroed: a glove drifts this much over one measurement
 
 
 class _Runner:
@@ -92,6 +117,22 @@ class _Runner:
         ts = [r["t_s"] for r in self.rests]
         off = [r["reading_deg"] - self.rest_ref for r in self.rests]
         return float(off[-1] if t is None else np.interp(t, ts, off))
+
+    def read_vented(self, settle: int, samples: int) -> tuple[float, float, float]:
+        """Vent `settle` periods, then average `samples` readings: (t_s, mean reading, std)."""
+        for _ in range(settle):
+            self.step(0.0, 0.0)
+        got = [self.step(0.0, 0.0) for _ in range(samples)]
+        y = np.array([g[1] for g in got])
+        return float(np.mean([g[0] for g in got])), float(y.mean()), float(y.std())
+
+    def band_rest(self, cycles: int) -> dict:
+        """Measure the rest band (`measure_rest_band`) and record its centre as a rest (drift reference)."""
+        band = measure_rest_band(self, self.proc.p_limit_kpa, self.proc.band or Band(), cycles)
+        rec = {"t_s": band["t_s"], "reading_deg": band["center_deg"], "std_deg": band["uncertainty_deg"],
+               "band_deg": [band["lower_deg"], band["upper_deg"]]}
+        self.rests.append(rec)
+        return band
 
     def rest(self) -> dict:
         """Vent, settle, average `rest_samples` readings; record and return the rest."""
@@ -165,16 +206,24 @@ def _hysteresis(up: dict, down: dict) -> float:
 def run_procedure(env, proc: Procedure, log: Callable[[str], None] = lambda m: None) -> dict:
     """Run the whole procedure on `env` (reset first); return the measurement record (calibration frame)."""
     proc.check()
+    band_proc = proc.band or Band()
     run = _Runner(env, proc, log)
     run.reset()
-    r0 = run.rest()
+    r0 = run.rest()                                    # the operator's goniometer moment (rest_deg)
+    run.rests.pop()                                    # the drift reference is the band centre, not one side
+    offset0 = r0["reading_deg"] - float(proc.rest_deg) if proc.rest_deg is not None else 0.0
     log(f"vented rest: reading {r0['reading_deg']:.2f} deg (noise {r0['std_deg']:.2f} deg)")
+    b0 = run.band_rest(band_proc.cycles)
+    run.rest_ref = b0["center_deg"] - offset0          # the rest angle in the calibration frame
+    log(f"rest band from both sides ({band_proc.cycles} x flexor and extensor pulses of {b0['pulse_kpa']:g} kPa): "
+        f"{b0['lower_deg']:.2f} .. {b0['upper_deg']:.2f} deg, centre {b0['center_deg']:.2f} "
+        f"+/- {b0['uncertainty_deg']:.2f} deg")
     raw = []
     for i in (0, 1):
         log(f"ramping the {MUSCLES[i]} to {proc.p_limit_kpa:g} kPa ...")
         raw.append(_ramp(run, i))
-        r = run.rest()
-        log(f"  vented rest again: reading {r['reading_deg']:.2f} deg")
+        r = run.band_rest(1)
+        log(f"  rest band again: {r['lower_deg']:.2f} .. {r['upper_deg']:.2f} deg, centre {r['center_deg']:.2f} deg")
     ramps = []
     for rec in raw:                                    # corrected only now: needs the rest after the ramp
         up, down = _branch(run, rec["up"]), _branch(run, rec["down"])
@@ -182,17 +231,110 @@ def run_procedure(env, proc: Procedure, log: Callable[[str], None] = lambda m: N
         ramps.append({"muscle": rec["muscle"], "top_command_kpa": rec["p_top"], "top_angle_deg": top,
                       "stopped_at_limit": rec["stopped"], "hysteresis_deg": _hysteresis(up, down),
                       "up": up, "down": down})
-    closing = measure_zero_offset(env, run.rest_ref)
-    log(f"closing vented rest after a reset (as finetune re-measures it): reading {closing['reading_deg']:.2f} deg, "
-        f"zero offset {closing['zero_offset_deg']:+.2f} deg")
+    start = {"rest_angle_deg": run.rest_ref, "zero_offset_deg": offset0, "rest_band": _band_record(b0, offset0),
+             "p_limit": proc.p_limit_kpa}
+    closing = rezero(env, start, band_proc)
+    log(f"closing rest band after a reset (as finetune re-measures it): {closing['message']}")
+    band = _band_record(b0, offset0)
     return {"rest_angle_deg": run.rest_ref, "zero_offset_deg": closing["zero_offset_deg"], "closing_rest": closing,
             "offset_after_ramps_deg": run.bias(),
-            "rest_reference": "operator" if proc.rest_deg is not None else "first vented rest",
+            "rest_reference": "operator" if proc.rest_deg is not None else "sensor frame at the first vented rest",
+            "first_rest": r0, "rest_band_deg": band["band_deg"], "rest_uncertainty_deg": band["uncertainty_deg"],
             "rests": run.rests, "drift_deg": run.rests[-1]["reading_deg"] - run.rests[0]["reading_deg"],
             "stop_range_deg": list(proc.stop_range_deg), "ramps": ramps, "period_s": run.period,
             "procedure": {"levels": proc.levels, "hold_steps": proc.hold_steps, "settle_steps": proc.settle_steps,
                           "rest_samples": proc.rest_samples, "dither_cycles": proc.dither_cycles,
-                          "p_limit_kpa": proc.p_limit_kpa}}
+                          "p_limit_kpa": proc.p_limit_kpa, "band": vars(band_proc)}}
+
+
+def _band_record(band: dict, offset: float) -> dict:
+    """A measured band in the calibration frame (readings - offset) with its uncertainty."""
+    return {"band_deg": [band["lower_deg"] - offset, band["upper_deg"] - offset],
+            "uncertainty_deg": band["uncertainty_deg"]}
+
+
+def measure_rest_band(run: "_Runner", p_limit_kpa: float, band: Band, cycles: int | None = None) -> dict:
+    """Approach the vented rest from both sides `cycles` times; the band's edges, centre and uncertainty (readings).
+
+    Each side's reading is the mean of `samples` vented readings after a pulse of that muscle; a side's value is the
+    mean over cycles. The centre's uncertainty is its standard error from the cycle-to-cycle spread of each side
+    (with one cycle: from the reading noise alone)."""
+    n = int(band.cycles if cycles is None else cycles)
+    if n < 1:
+        raise ValueError(f"rest band: cycles={n}, need at least 1")
+    pulse = band.pulse_kpa(p_limit_kpa)
+    sides: dict[int, list] = {0: [], 1: []}
+    noise, times, left = [], [], []
+    for _ in range(n):
+        for i in (0, 1):
+            cmd = [0.0, 0.0]
+            cmd[i] = pulse
+            before = float(run.obs[0])
+            peak = [run.step(*cmd)[1] for _ in range(band.pulse_steps)]
+            t, y, sd = run.read_vented(band.settle_steps, band.samples)
+            sides[i].append(y)
+            noise.append(sd)
+            times.append(t)
+            reach = max(peak) - before if i == 0 else before - min(peak)
+            left.append(reach >= band.min_leave_deg)
+    up, lo = np.array(sides[0]), np.array(sides[1])           # (n,) after flexor pulses (from above), extensor
+    center = 0.5 * (up.mean() + lo.mean())
+    floor = float(np.mean(noise)) / np.sqrt(2 * n * band.samples)
+    spread = (0.5 * np.sqrt(up.var(ddof=1) / n + lo.var(ddof=1) / n)) if n > 1 else 0.0
+    return {"center_deg": float(center), "lower_deg": float(lo.mean()), "upper_deg": float(up.mean()),
+            "width_deg": float(up.mean() - lo.mean()), "uncertainty_deg": float(np.hypot(spread, floor)),
+            "upper_readings_deg": up.tolist(), "lower_readings_deg": lo.tolist(), "t_s": float(np.mean(times)),
+            "pulse_kpa": pulse, "cycles": n, "pulses_left_band": bool(all(left))}
+
+
+def rezero(env, profile, band: Band | None = None) -> dict:
+    """Re-measure the zero offset on `env` (raw sensor frame, reset first) from the rest band, as calibrate and
+    finetune both do; re-zero only when the band centre moved by more than the two measurements explain.
+
+    `profile` is a Profile (or a dict with rest_angle_deg, zero_offset_deg, p_limit and optionally rest_band:
+    {"band_deg", "uncertainty_deg"}). A profile without a recorded band (an older calibration read one vented rest,
+    somewhere inside the band) is explained up to half the band now measured. Returns the decided zero_offset_deg,
+    the proposed one, the shift, what the band explains, whether it re-zeroed, and a message saying so."""
+    get = (lambda k, d=None: profile.get(k, d)) if isinstance(profile, dict) else (lambda k, d=None: getattr(profile, k, d))
+    p_limit = float(get("p_limit"))
+    b = band or Band()
+    proc = Procedure(p_limit_kpa=max(p_limit, 1.0), band=b)
+    run = _Runner(env, proc, lambda m: None)
+    run.reset()
+    m = measure_rest_band(run, p_limit, b)
+    rest, old = float(get("rest_angle_deg")), float(get("zero_offset_deg"))
+    proposed = m["center_deg"] - rest
+    shift = proposed - old
+    before = get("rest_band") if isinstance(profile, dict) else _profile_band(profile)
+    if before:
+        u_old = float(before["uncertainty_deg"])
+        explained = max(3.0 * float(np.hypot(u_old, m["uncertainty_deg"])), MIN_REZERO_DEG)
+        why = "3 x the two band centres' uncertainty"
+    else:
+        explained = max(0.5 * m["width_deg"] + 3.0 * m["uncertainty_deg"], MIN_REZERO_DEG)
+        why = "half the band (the profile has a one-sided rest)"
+    moved = abs(shift) > explained
+    offset = proposed if moved else old
+    band_txt = (f"rest band {m['lower_deg']:.2f} .. {m['upper_deg']:.2f} deg (width {m['width_deg']:.2f}), "
+                f"centre {m['center_deg']:.2f} +/- {m['uncertainty_deg']:.2f} deg")
+    if moved:
+        msg = (f"{band_txt}: the rest moved {shift:+.2f} deg, more than the +/-{explained:.2f} deg the band explains "
+               f"({why}); re-zeroed: zero offset {old:+.2f} -> {offset:+.2f} deg")
+    else:
+        msg = (f"{band_txt}: the rest moved {shift:+.2f} deg, within the +/-{explained:.2f} deg the band explains "
+               f"({why}); zero offset kept at {old:+.2f} deg")
+    if not m["pulses_left_band"]:
+        msg += f" (some {m['pulse_kpa']:g} kPa pulses moved the joint less than {b.min_leave_deg:g} deg)"
+    return {"zero_offset_deg": float(offset), "proposed_offset_deg": float(proposed), "shift_deg": float(shift),
+            "explained_deg": float(explained), "rezeroed": bool(moved), "message": msg,
+            "reading_deg": m["center_deg"], "std_deg": m["uncertainty_deg"], "t_s": m["t_s"],
+            "rest_band": _band_record(m, offset), "band": m}
+
+
+def _profile_band(profile) -> dict | None:
+    if getattr(profile, "rest_band_deg", None) is None:
+        return None
+    return {"band_deg": list(profile.rest_band_deg), "uncertainty_deg": float(profile.rest_uncertainty_deg)}
 
 
 def build_profile(user: str, record: dict, rig: dict, device_ceiling_kpa: float) -> Profile:
@@ -205,8 +347,10 @@ def build_profile(user: str, record: dict, rig: dict, device_ceiling_kpa: float)
         p_limit_kpa=[float(flex["top_command_kpa"]), float(ext["top_command_kpa"])],
         device_ceiling_kpa=float(device_ceiling_kpa),
         hysteresis_deg=[float(flex["hysteresis_deg"]), float(ext["hysteresis_deg"])],
-        measured={k: record[k] for k in ("rest_reference", "rests", "drift_deg", "stop_range_deg", "ramps",
-                                         "period_s", "procedure", "closing_rest", "offset_after_ramps_deg")})
+        rest_band_deg=[float(x) for x in record["rest_band_deg"]],
+        rest_uncertainty_deg=float(record["rest_uncertainty_deg"]),
+        measured={k: record[k] for k in ("rest_reference", "first_rest", "rests", "drift_deg", "stop_range_deg",
+                                         "ramps", "period_s", "procedure", "closing_rest", "offset_after_ramps_deg")})
 
 
 def measure_zero_offset(env, rest_angle_deg: float, settle_steps: int = 30, samples: int = 20) -> dict:
@@ -226,8 +370,7 @@ def summary_lines(profile: Profile) -> list[str]:
     lines = [f"user {profile.user}: calibrated {profile.created_at} on {profile.rig.get('kind')} "
              f"({', '.join(f'{k}={v}' for k, v in sorted(profile.rig.items()) if k != 'kind' and v is not None)})",
              f"  resting angle        {profile.rest_angle_deg:7.2f} deg ({m.get('rest_reference', '?')})",
-             f"  sensor zero offset   {profile.zero_offset_deg:7.2f} deg (a vented rest after a reset; drift over "
-             f"the calibration {m.get('drift_deg', float('nan')):.2f} deg)",
+             *offset_lines(profile),
              f"  reachable range      {lo:7.2f} .. {hi:.2f} deg under actuation",
              f"  pressure limit       flexor {profile.p_limit_kpa[0]:g} kPa, extensor {profile.p_limit_kpa[1]:g} kPa "
              f"(device ceiling {profile.device_ceiling_kpa:g} kPa)",
@@ -235,6 +378,28 @@ def summary_lines(profile: Profile) -> list[str]:
     for r in m.get("ramps", []):
         if r.get("stopped_at_limit"):
             lines.append(f"  {r['muscle']} ramp stopped at the angle limit ({r['top_command_kpa']:g} kPa)")
+    return lines
+
+
+def offset_lines(profile: Profile) -> list[str]:
+    """How sure the zero offset is: the rest band, the centre's uncertainty, and --rest-deg advice for a wide band."""
+    m = profile.measured
+    drift = m.get("drift_deg", float("nan"))
+    if profile.rest_band_deg is None:
+        return [f"  sensor zero offset   {profile.zero_offset_deg:7.2f} deg (one vented rest after a reset; drift over "
+                f"the calibration {drift:.2f} deg; no rest band measured: recalibrate to know how sure it is)"]
+    lo, hi = profile.rest_band_deg
+    u = float(profile.rest_uncertainty_deg)
+    operator = m.get("rest_reference") == "operator"
+    lines = [f"  sensor zero offset   {profile.zero_offset_deg:7.2f} deg ("
+             + ("from the operator's --rest-deg" if operator else "the sensor's frame at the first vented rest")
+             + f"; {m.get('closing_rest', {}).get('rezeroed') and 're-zeroed at the closing rest' or 'confirmed by the closing rest band'})",
+             f"  vented rest band     {lo:7.2f} .. {hi:.2f} deg (width {hi - lo:.2f} deg, from both sides); its centre "
+             f"+/- {u:.2f} deg: a later re-zero (finetune) is that sure; drift over the calibration {drift:.2f} deg"]
+    if hi - lo > WIDE_BAND_DEG and not operator:
+        lines.append(f"  the joint sticks: its vented rest depends on the approach by {hi - lo:.1f} deg. The frame is the "
+                     "sensor's own; for an anatomical frame, recalibrate with --rest-deg X, a goniometer reading of "
+                     "the vented rest")
     return lines
 
 

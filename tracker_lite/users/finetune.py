@@ -23,7 +23,7 @@ from typing import Callable
 from ..config import PRESETS, Config, ConfigError, config_value, load_config, make_config, with_overrides
 from ..files import atomic_write_json
 from ..run.replay import mark_base_chunks
-from .calibrate import measure_zero_offset
+from .calibrate import rezero
 from .profile import (MAX_ZERO_OFFSET_DEG, Profile, ProfileError, inside, load_profile, now_iso, save_profile)
 from .ranges import apply_profile
 
@@ -189,7 +189,7 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     raw = with_overrides(probe, {"env.user": "", "env.zero_offset_deg": 0.0})
     env = make_env_for(raw, port=port, seed=raw.train.seed)
     try:
-        z = measure_zero_offset(env, profile.rest_angle_deg)
+        z = rezero(env, profile)         # the rest band from both sides, re-zeroed only past what it explains
     finally:
         close = getattr(env, "close", None)
         if close is not None:
@@ -198,8 +198,7 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
         raise ProfileError(f"the vented rest now reads {z['reading_deg']:.1f} deg against the calibrated "
                            f"{profile.rest_angle_deg:.1f} deg: a zero offset of {z['zero_offset_deg']:.1f} deg is too "
                            f"large; re-seat the glove, or recalibrate with `tracker-lite calibrate --user {user}`")
-    log(f"zero offset re-measured: {z['zero_offset_deg']:+.2f} deg (was {profile.zero_offset_deg:+.2f} deg; "
-        f"vented rest reads {z['reading_deg']:.2f} deg)")
+    log(f"zero offset re-measured: {z['message']}")
     cfg, budget = finetune_config(base_cfg, profile, preset, steps, base_steps, participant, reattach,
                                   z["zero_offset_deg"], overrides)
 
@@ -218,7 +217,8 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     profile.rig = {**profile.rig, **fitting}
     profile.updated_at = now_iso()
     profile.history.append({"at": profile.updated_at, "event": "finetune re-zero", "run": new.name,
-                            "zero_offset_deg": profile.zero_offset_deg, "reading_deg": z["reading_deg"], **fitting})
+                            "zero_offset_deg": profile.zero_offset_deg, "reading_deg": z["reading_deg"],
+                            "rezeroed": z["rezeroed"], "shift_deg": z["shift_deg"], **fitting})
     save_profile(profile)
     log(f"fine-tuning {base} -> {new}: {budget} env steps after {base_steps} ({seeded['episodes_linked']} replay files kept)")
 

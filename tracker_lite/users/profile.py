@@ -95,11 +95,17 @@ class Profile:
     history: list = field(default_factory=list)    # later zero-offset re-measurements (finetune)
     updated_at: str = ""
     joint: str = "mcp"
+    rest_band_deg: list | None = None              # [lower, upper] vented rests approached from each side
+    rest_uncertainty_deg: float | None = None      # standard error of the band's centre (the rest angle)
     format: str = FORMAT
     version: int = VERSION
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        for k in ("rest_band_deg", "rest_uncertainty_deg"):    # an older calibration measured no band
+            if d[k] is None:
+                del d[k]
+        return d
 
     @property
     def p_limit(self) -> float:
@@ -109,7 +115,7 @@ class Profile:
 
 REQUIRED = ("user", "created_at", "rig", "rest_angle_deg", "zero_offset_deg", "reachable_range_deg",
             "p_limit_kpa", "device_ceiling_kpa", "hysteresis_deg", "measured", "format", "version")
-OPTIONAL = ("history", "updated_at", "joint")
+OPTIONAL = ("history", "updated_at", "joint", "rest_band_deg", "rest_uncertainty_deg")
 
 
 def _num(where: str, key: str, v: Any) -> float:
@@ -199,6 +205,14 @@ def validate(d: Any, where: str = "profile", expect_user: str | None = None) -> 
     for i, h in enumerate(_pair(where, "hysteresis_deg", d["hysteresis_deg"])):
         if h < 0:
             raise ProfileError(f"{where}: field 'hysteresis_deg[{i}]' must be >= 0, got {h:g}")
+    if d.get("rest_band_deg") is not None:
+        b_lo, b_hi = _pair(where, "rest_band_deg", d["rest_band_deg"])
+        if b_lo > b_hi + 1.0:
+            raise ProfileError(f"{where}: field 'rest_band_deg' [{b_lo:g}, {b_hi:g}]: the rest after an extensor pulse "
+                               "lies more than 1 deg above the rest after a flexor pulse; check the muscles' order")
+    if d.get("rest_uncertainty_deg") is not None and not _num(where, "rest_uncertainty_deg",
+                                                              d["rest_uncertainty_deg"]) >= 0:
+        raise ProfileError(f"{where}: field 'rest_uncertainty_deg' must be >= 0")
     _check_measured(where, d["measured"])
     for key in ("rig", "measured", "history"):
         _all_finite(where, key, d.get(key))
