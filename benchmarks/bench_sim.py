@@ -13,7 +13,8 @@ from dataclasses import replace
 import numpy as np
 
 from tracker_lite.envs.params import RAD, preset_params
-from tracker_lite.envs.sim import MuscleSim, bench_step
+from tracker_lite.bench import bench_step
+from tracker_lite.envs.sim import MuscleSim
 
 
 def convergence_deg(preset: str, seeds: int = 5) -> float:

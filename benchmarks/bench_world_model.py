@@ -19,7 +19,7 @@ import numpy as np
 
 from tracker_lite.config import make_config, parse_set
 from tracker_lite.model.agent import Agent
-from tracker_lite.model.wm_check import format_report, world_model_report, write_svg
+from tracker_lite.run.wm_check import format_report, world_model_report, write_svg
 from tracker_lite.run.collect import collect_episodes
 from tracker_lite.run.replay import Replay
 

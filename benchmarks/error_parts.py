@@ -28,10 +28,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tracker_lite.config import load_config                        # noqa: E402
 from tracker_lite.model.agent import Agent                          # noqa: E402
-from tracker_lite.model.wm_check import decoded_angle_deg           # noqa: E402
+from tracker_lite.run.wm_check import decoded_angle_deg           # noqa: E402
 from tracker_lite.run.evaluate import evaluate_suite                # noqa: E402
 from tracker_lite.run.policy import PolicyController                # noqa: E402
-from tracker_lite.run.train_loop import training_trajectories      # noqa: E402
+from tracker_lite.run.driver import training_trajectories      # noqa: E402
 from tracker_lite.task.reward import error_parts, reward_parts     # noqa: E402
 from tracker_lite.users.finetune import REPEAT_SEED_STRIDE, latest_checkpoint   # noqa: E402
 from reward_check import runs_of, table_parser, use_table           # noqa: E402  (this folder: the same runs)

@@ -5,8 +5,8 @@
 For each participant's first training and fine-tunes in OUT/runs/table2-<p>/ (--match narrows the
 fine-tunes by a glob), in the run's own fitting:
 - the open-loop angle RMSE of the model's prior at 1, 5 and 20 steps, on episodes the run's own
-  policy drives (acting noise on; tracker_lite.model.wm_check.model_rollouts);
-- the action response (tracker_lite.model.wm_check.action_response): hold the action, or the action
+  policy drives (acting noise on; tracker_lite.run.wm_check.model_rollouts);
+- the action response (tracker_lite.run.wm_check.action_response): hold the action, or the action
   with one muscle raised by --delta, for --hold steps, in the simulator and in the model, and compare
   the angle changes. "slope" is the least-squares slope of the model's change on the simulator's
   (1: right on average), "err" the RMSE of their difference relative to the simulator's RMS.
@@ -21,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tracker_lite.config import load_config                  # noqa: E402
-from tracker_lite.model.wm_check import (action_response, model_rollouts, policy_episodes,   # noqa: E402
+from tracker_lite.run.wm_check import (action_response, model_rollouts, policy_episodes,   # noqa: E402
                                          rmse_at, windows)
 from tracker_lite.run.policy import policy_from_run          # noqa: E402
 from reward_check import runs_of, table_parser, use_table    # noqa: E402  (this folder: the same runs)

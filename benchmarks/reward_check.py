@@ -6,7 +6,7 @@ For each participant's first training and fine-tunes in OUT/runs/table2-<p>/, it
 own policy (acting noise on) for --steps env steps in the run's own fitting and prints, as a table:
 the tracking offset (mean angle - target), the angle error at which the run's reward head puts
 its optimum, the posterior's angle code (decoded - measured) and the head's reward RMSE
-(tracker_lite.model.wm_check.reward_report). A policy learnt in imagination goes where its head
+(tracker_lite.run.wm_check.reward_report). A policy learnt in imagination goes where its head
 says the optimum is, so the first two columns should agree; their square is the part of the
 MSE that the offset costs (docs/results.md, Table II). For a fine-tune it also drives the
 fine-tuned policy in the *first* fitting (the base run's env: no re-attachment, its zero offset)
@@ -25,7 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tracker_lite.config import load_config                  # noqa: E402
-from tracker_lite.model.wm_check import policy_episodes, reward_report   # noqa: E402
+from tracker_lite.run.wm_check import policy_episodes, reward_report   # noqa: E402
 from tracker_lite.run.policy import policy_from_run          # noqa: E402
 
 

@@ -25,7 +25,7 @@ import numpy as np
 from tracker_lite.config import make_config, parse_set
 from tracker_lite.run.evaluate import evaluate_suite
 from tracker_lite.run.policy import policy_from_run
-from tracker_lite.run.train_loop import evaluate_policy
+from tracker_lite.run.evaluate import evaluate_policy
 
 
 def train_cmd(run_dir: Path, seed: int, steps: int, preset: str, sets: list[str]) -> list[str]:

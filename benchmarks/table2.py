@@ -52,8 +52,7 @@ from pathlib import Path
 
 KNOB_TAGS = {"train.recent_fraction": "rf", "ac.actor_ema": "ema", "train.lr_final_fraction": "lrf",
              "model.lr": "wmlr", "ac.actor_lr": "alr", "ac.critic_lr": "clr", "ac.start_recent": "sr",
-             "train.train_ratio": "tr", "model.fitting_input": "fi", "model.fitting_gain": "fg",
-             "train.mean_action_share": "mas"}
+             "train.train_ratio": "tr", "model.fitting_input": "fi", "model.fitting_gain": "fg"}
 
 
 def atomic_write_text(path: Path, text: str) -> None:

@@ -25,7 +25,7 @@ def _new_run_dir(run_dir: str | None, prefix: str) -> Path:
 
 
 def _controller_choice():
-    from tracker_lite.control import CONTROLLERS
+    from tracker_lite.run.controllers import CONTROLLERS
     return click.Choice(sorted(CONTROLLERS))
 
 
@@ -53,7 +53,7 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
       tracker-lite play trajectories/manip/08_sine_slow.csv --run-dir runs/sine
       tracker-lite play trajectories/slow.csv --preset finger --user alice
     """
-    from tracker_lite.control import build_controller
+    from tracker_lite.run.controllers import build_controller
     from tracker_lite.envs.factory import make_env_for
     from tracker_lite.envs.tracking import TrackingEnv
     from tracker_lite.report.episode_log import write_episode_csv, write_episode_svg
@@ -156,7 +156,7 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
       tracker-lite eval --world-model runs/train-20261213-080000
     """
     if world_model:
-        from tracker_lite.model.wm_check import check_run, format_report
+        from tracker_lite.run.wm_check import check_run, format_report
         try:
             rep = check_run(Path(world_model), seed=seed + 1234)
         except (FileNotFoundError, ValueError) as e:

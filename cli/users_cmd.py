@@ -251,8 +251,7 @@ def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg,
                    "ac.actor_ema, train.lr_final_fraction, ac.start_recent, train.train_ratio, "
                    "model.fitting_input: a 0/1 input telling the new fitting's data from the earlier ones', "
                    "model.fitting_gain: with it, the new fitting's own action weights; the preset turns both "
-                   "on; train.mean_action_share: the share of episodes acted with the policy's mean, without "
-                   "acting noise); the rest is the base run's.")
+                   "on); the rest is the base run's.")
 def finetune(user, port, minutes, steps, base, preset, participant, reattach, run_dir, limit_steps, eval_repeats,
              sets):
     """Fine-tune a user's policy after the glove was taken off and put on again.

@@ -11,8 +11,11 @@ import time
 
 import numpy as np
 
-from .config import Config
+from .config import Config, EnvConfig
+from .envs import make_env
+from .model.agent import Agent
 from .nn.tree import tree_size
+from .run.driver import training_trajectories
 
 
 def _median_ms(fn, n: int) -> float:
@@ -26,8 +29,6 @@ def _median_ms(fn, n: int) -> float:
 
 def bench_model(cfg: Config, updates: int = 5, steps: int = 300) -> dict:
     """Sizes and median timings of the learner's parts for `cfg`, on synthetic replay data."""
-    from .model.agent import Agent
-    from .run.train_loop import training_trajectories
     agent = Agent(cfg, training_trajectories(cfg, 0), seed=0)
     B, T, d = cfg.train.batch, cfg.train.seq_len, agent.d
     rng = np.random.default_rng(0)
@@ -56,13 +57,29 @@ def bench_model(cfg: Config, updates: int = 5, steps: int = 300) -> dict:
             "wm_update_ms": wm_ms, "ac_update_ms": ac_ms, "update_ms": wm_ms + ac_ms, "policy_step_ms": pol_ms}
 
 
+def bench_step(preset: str, n_steps: int = 200) -> dict:
+    """Median CPU time of one 100 ms simulator step on the nominal preset, and the x-real-time factor."""
+    env = make_env(EnvConfig(preset=preset), seed=0)
+    env.reset(seed=0)
+    rng = np.random.default_rng(1)
+    acts = rng.uniform(0.0, env.p_limit_kpa, size=(n_steps, env.n_muscles))
+    hold = np.repeat(acts[::5], 5, axis=0)[:n_steps]      # random pressures held 0.5 s
+    times = []
+    for a in hold:
+        t0 = time.process_time_ns()
+        env.step(a)
+        times.append(time.process_time_ns() - t0)
+    med = float(np.median(times)) / 1e6
+    return {"preset": preset, "step_ms_median": med, "x_realtime": env.period_s * 1e3 / med,
+            "dt_ms": env.params.dt * 1e3, "n_steps": n_steps}
+
+
 def peak_rss_mb() -> float:
     """Peak resident set size of this process (Linux reports KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def run_bench(cfg: Config, updates: int = 5) -> dict:
-    from .envs.sim import bench_step
     out = {"model": bench_model(cfg, updates=updates),
            "simulator": [bench_step(p) for p in ("manip", "finger")]}
     out["peak_rss_mb"] = peak_rss_mb()

@@ -109,9 +109,6 @@ class TrainConfig:
     chunk_len: int = 100               # replay files hold at most this many steps
     recent_fraction: float = 0.0       # share of each batch sampled from chunks collected in this run rather than
                                        # those linked from a base run (fine-tuning: the new fitting); 0 = uniform
-    mean_action_share: float = 0.0     # share of the agent's training episodes acted with the deployed policy's
-                                       # mean action (no acting noise), so the world model also learns the closed
-                                       # loop it is evaluated in; 0 = every episode samples (DreamerV2)
     lr_final_fraction: float = 1.0     # all three learning rates fall linearly from x1 to this fraction over the
     lr_decay_steps: int = 0            # last lr_decay_steps env steps of train.steps (all of them if fewer);
                                        # 1.0 or 0 steps = constant (the paper)
@@ -274,7 +271,6 @@ def validate(cfg: Config) -> None:
         ("ac.actor_ema", 0 <= cfg.ac.actor_ema < 1, "must be in [0, 1)"),
         ("train.recent_fraction", 0 <= cfg.train.recent_fraction <= 1, "must be in [0, 1]"),
         ("train.lr_final_fraction", 0 <= cfg.train.lr_final_fraction <= 1, "must be in [0, 1]"),
-        ("train.mean_action_share", 0 <= cfg.train.mean_action_share <= 1, "must be in [0, 1]"),
         ("train.lr_decay_steps", cfg.train.lr_decay_steps >= 0, "must be >= 0"),
         ("ac.lam", 0 <= cfg.ac.lam <= 1, "must be in [0, 1]"),
         ("ac.discount", 0 < cfg.ac.discount <= 1, "must be in (0, 1]"),

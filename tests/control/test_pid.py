@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from tracker_lite.config import make_config
-from tracker_lite.control import CONTROLLERS, build_controller, find_gains, load_gains
+from tracker_lite.control import find_gains, load_gains
+from tracker_lite.run.controllers import CONTROLLERS, build_controller
 from tracker_lite.control.pid import PIDController, PIDGains
 from tracker_lite.control.tune import zn_classic
 

@@ -6,7 +6,8 @@ import pytest
 
 from tracker_lite.config import make_config
 from tracker_lite.model import world_model as WM
-from tracker_lite.model.agent import Agent, action_to_kpa, kpa_to_action
+from tracker_lite.envs.spaces import action_to_kpa, kpa_to_action
+from tracker_lite.model.agent import Agent
 from tracker_lite.nn.tree import flatten
 
 

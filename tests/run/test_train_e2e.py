@@ -10,7 +10,7 @@ from tracker_lite.cli import main
 from tracker_lite.config import make_config
 from tracker_lite.model.agent import Agent
 from tracker_lite.run.policy import policy_from_run
-from tracker_lite.run.train_loop import evaluate_policy
+from tracker_lite.run.evaluate import evaluate_policy
 
 
 def test_train_debug_then_eval_beats_untrained(tmp_path, monkeypatch):

@@ -1,13 +1,13 @@
-"""Controllers: anything with `reset()` and `act(obs, tau_raw) -> action_kpa (m,)`.
+"""Fixed controllers: anything with `reset()` and `act(obs, tau_raw) -> action_kpa (m,)`.
 
-`build_controller(name, cfg, run_dir, env)` looks the name up in `CONTROLLERS`, a registry of
-factories `(cfg, run_dir, env) -> Controller`; other parts add theirs (e.g. "policy").
+The PID and its gains files live here; the registry of every controller by name (PID and the
+learned policy) is `tracker_lite.run.controllers`, above the driver that steps them.
 """
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -60,32 +60,11 @@ def _env_dims(cfg, env) -> tuple[int, int, object, float]:
     return int(env.n_joints), int(env.n_muscles), p_lim, float(env.period_s)
 
 
-def _build_pid(cfg, run_dir=None, env=None, key: str = "gains") -> PIDController:
+def build_pid(cfg, run_dir=None, env=None, key: str = "gains") -> PIDController:
+    """A PID sized for `env` (or the config) with gains from `find_gains`; key="zn_gains": the plain ZN gains."""
     gains, _ = find_gains(cfg, run_dir, key)
     n, m, p_lim, dt = _env_dims(cfg, env)
     return PIDController(gains, n, m, p_lim, dt)
 
 
-def _build_pid_zn(cfg, run_dir=None, env=None) -> PIDController:
-    return _build_pid(cfg, run_dir, env, key="zn_gains")
-
-
-# "pid": tuned gains (ZN + refinement); "pid-zn": the plain Ziegler-Nichols gains of the same tuning.
-CONTROLLERS: dict[str, Callable[..., Controller]] = {"pid": _build_pid, "pid-zn": _build_pid_zn}
-
-
-# Controllers registered by modules outside control/: imported on first use of the name.
-_PLUGINS = {"policy": "tracker_lite.run.policy"}
-
-
-def build_controller(name: str, cfg, run_dir=None, env=None) -> Controller:
-    """A controller by registry name ("pid", ...), sized for `env` (or the config if env is None)."""
-    if name not in CONTROLLERS and name in _PLUGINS:
-        import importlib
-        importlib.import_module(_PLUGINS[name])
-    if name not in CONTROLLERS:
-        raise ValueError(f"unknown controller {name!r}: choose from {', '.join(sorted(CONTROLLERS))}")
-    return CONTROLLERS[name](cfg, run_dir=run_dir, env=env)
-
-
-__all__ = ["CONTROLLERS", "Controller", "PIDController", "PIDGains", "build_controller", "find_gains", "load_gains"]
+__all__ = ["Controller", "PIDController", "PIDGains", "build_pid", "find_gains", "load_gains", "shipped_gains_path"]

@@ -593,25 +593,5 @@ class Sensors:
         return out
 
 
-# ------------------------------------------------------------------------------ benchmark
-def bench_step(preset: str, n_steps: int = 200) -> dict:
-    """Median CPU time of one 100 ms env step on the nominal preset, and the x-real-time factor."""
-    from tracker_lite.config import EnvConfig
-    from .finger_env import make_env
-    env = make_env(EnvConfig(preset=preset), seed=0)
-    env.reset(seed=0)
-    rng = np.random.default_rng(1)
-    acts = rng.uniform(0.0, env.p_limit_kpa, size=(n_steps, env.n_muscles))
-    hold = np.repeat(acts[::5], 5, axis=0)[:n_steps]      # random pressures held 0.5 s
-    times = []
-    for a in hold:
-        t0 = time.process_time_ns()
-        env.step(a)
-        times.append(time.process_time_ns() - t0)
-    med = float(np.median(times)) / 1e6
-    return {"preset": preset, "step_ms_median": med, "x_realtime": env.period_s * 1e3 / med,
-            "dt_ms": env.params.dt * 1e3, "n_steps": n_steps}
-
-
 __all__ = ["MuscleSim", "Sensors", "stability_bound", "safe_dt", "check_params", "static_force",
-           "friction_force", "free_contraction", "bench_step"]
+           "friction_force", "free_contraction"]

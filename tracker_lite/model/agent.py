@@ -1,12 +1,12 @@
 """The Tracker agent: world model + actor-critic behind the Agent contract.
 
     init_state(batch) -> carry
-    act(carry, obs, tau, explore) -> (carry, action)      action in [-1, 1]^m
+    act(carry, obs, tau, explore) -> (carry, action)      action in [-1, 1]^m (model/acting.py)
     train(batch) -> metrics                                one world-model + actor-critic update
-    snapshot() -> params ; load(params)                    what acting needs, as a flat dict of arrays
+    snapshot() -> params                                   what acting needs, as a flat dict of arrays
 
 State is passed explicitly as a carry; the collector and the learner share only the replay and
-the snapshot. Actions map affinely to pressures: p = (a + 1) / 2 * p_limit.
+the snapshot (an `ActingPolicy`). Actions map affinely to pressures (envs/spaces.py).
 """
 from __future__ import annotations
 
@@ -19,22 +19,11 @@ from ..config import Config
 from ..nn import distributions as D
 from ..nn.adam import adam_init, adam_update
 from ..nn.io import load_params, save_params
-from ..nn.layers import mlp_forward
 from ..nn.tree import flatten, tree_copy, unflatten
 from . import actor_critic as AC
 from . import world_model as WM
+from .acting import act_step, initial_carry
 from .tau_bank import TauBank
-
-
-def action_to_kpa(action: np.ndarray, p_limit_kpa: float) -> np.ndarray:
-    """[-1, 1] -> [0, p_limit] kPa (non-finite values become 0 kPa: vented)."""
-    a = np.nan_to_num(np.asarray(action, np.float64), nan=-1.0, posinf=-1.0, neginf=-1.0)
-    return (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * p_limit_kpa
-
-
-def kpa_to_action(p_kpa: np.ndarray, p_limit_kpa: float) -> np.ndarray:
-    """[0, p_limit] kPa -> [-1, 1]."""
-    return (np.clip(np.asarray(p_kpa, np.float64) / p_limit_kpa, 0.0, 1.0) * 2.0 - 1.0).astype(np.float32)
 
 
 def widen_fitting_input(path: Path, d: WM.Dims) -> None:
@@ -82,32 +71,18 @@ class Agent:
         self.tau_bank = TauBank(train_trajectories, cfg) if train_trajectories else None
 
     # ------------------------------------------------------------------ acting
+    @property
+    def deployed_actor(self) -> dict:
+        """The policy that is evaluated and snapshotted: the averaged actor when `ac.actor_ema` > 0."""
+        return self.actor if self.actor_avg is None else self.actor_avg
+
     def init_state(self, batch: int = 1) -> dict:
-        h, z = WM.initial_state(batch, self.d)
-        return {"h": h, "z": z, "a": np.zeros((batch, self.d.act), np.float32), "first": np.ones(batch, bool)}
+        return initial_carry(self.d, batch)
 
     def act(self, carry: dict, obs: np.ndarray, tau: np.ndarray, explore: bool = False):
-        """One control step: raw obs (B, obs) and raw tau (B, tau) -> (carry, action (B, act) in [-1, 1]).
-
-        explore=True samples the action from the actor; False takes the mean of the deployed policy's
-        truncated normal (evaluation; the averaged actor when `ac.actor_ema` > 0). DreamerV2 evaluates with the mode clip(tanh(m)), but a wide distribution
-        pressed against a bound puts its mode on the bound while its samples act well inside:
-        on the simulator the mode scored about 3x worse MSE than the mean. The latent is
-        sampled from the posterior in both cases (DreamerV2's eval_state_mean=False).
-        """
-        o, t = WM.model_inputs(np.atleast_2d(obs), np.atleast_2d(tau), self.cfg, self.n_joints)
-        B = o.shape[0]
-        uniform = self.rng.random((B, self.d.groups)).astype(np.float32)   # latents sampled, as DreamerV2 acts
-        h, z = WM.obs_step(self.wm, self.d, carry["h"], carry["z"], carry["a"], o, carry["first"],
-                           uniform, self.cfg.model.unimix)
-        policy = self.actor if explore or self.actor_avg is None else self.actor_avg
-        raw = mlp_forward(policy, np.concatenate([z, h, t], axis=-1))[0]
-        if explore:
-            a = D.actor_dist_forward(raw, D.actor_noise(self.rng, (B, self.d.act)).astype(np.float32))[0]
-        else:
-            a = D.actor_mean(raw)
-        a = np.asarray(a, np.float32)
-        return {"h": h, "z": z, "a": a, "first": np.zeros(B, bool)}, a
+        """One control step (model/acting.py): explore=True samples the actor, False the deployed policy's mean."""
+        actor = self.actor if explore else self.deployed_actor
+        return act_step(self.wm, actor, self.d, self.cfg, self.n_joints, self.rng, carry, obs, tau, explore)
 
     # ------------------------------------------------------------------ learning
     def train(self, batch: dict) -> dict:
@@ -119,13 +94,6 @@ class Agent:
         if self.updates % self.cfg.ac.slow_critic_every == 1 or self.cfg.ac.slow_critic_every == 1:
             self.slow_critic = tree_copy(self.critic)
         metrics["train/update_s"] = time.perf_counter() - t0
-        return metrics
-
-    def pretrain(self, sample, n: int) -> dict:
-        """`n` world-model-only updates on batches from `sample()` (after prefill); returns the last metrics."""
-        metrics: dict = {}
-        for _ in range(n):
-            metrics, _ = self.train_world_model(sample())
         return metrics
 
     def train_world_model(self, batch: dict):

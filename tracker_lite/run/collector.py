@@ -2,13 +2,13 @@
 
 Per control step (observation o_t has just arrived):
     swap in a newer policy snapshot if the learner published one (a reference swap, never a load)
-    a_t = exploratory behaviour (prefill) or the snapshot's actor (explore=True; its mean in a
-      train.mean_action_share of the episodes)
+    a_t = exploratory behaviour (prefill) or the snapshot's actor (explore=True)
     env.step(a_t): the command leaves, then the next observation arrives one period later
     the step's replay row goes into a ChunkWriter; full chunks go to a writer thread
+The stepping and the replay rows are the episode driver's (driver.py), as in every other mode.
 
-Nothing in the loop waits on the learner: the snapshot arrives ready (an Agent whose parameters
-the learner thread already loaded), and chunk files (fsync) are written by `BackgroundWriter`
+Nothing in the loop waits on the learner: the snapshot arrives ready (an ActingPolicy the
+learner thread already built), and chunk files (fsync) are written by `BackgroundWriter`
 on its own thread. A crash loses the chunk being collected (at most `train.chunk_len` steps) and,
 during the few milliseconds a completed chunk takes to reach the disk, that chunk.
 
@@ -29,9 +29,9 @@ import numpy as np
 
 from ..config import Config
 from ..envs.safety import SafeStateError
-from ..model.agent import action_to_kpa, kpa_to_action
+from ..envs.spaces import action_to_kpa
+from .driver import draw_episode, prefill_behaviour, run_episode
 from .replay import ChunkWriter, Replay
-from .train_loop import MeanActing, first_step, prefill_behaviour, step_row
 
 
 @dataclass
@@ -74,7 +74,7 @@ class Handoff:
     """The latest policy snapshot, handed from learner to collector by reference (no lock on read)."""
 
     def __init__(self) -> None:
-        self.latest: tuple[int, Any, float] | None = None     # (version, acting Agent, monotonic publish time)
+        self.latest: tuple[int, Any, float] | None = None     # (version, ActingPolicy, monotonic publish time)
         self.published = 0
 
     def publish(self, version: int, acting_agent: Any) -> None:
@@ -195,8 +195,28 @@ class BackgroundWriter:
         self._thread.join()
 
 
+class LatestPolicy:
+    """The training behaviour after prefill: the newest published snapshot, sampled (explore=True).
+
+    Swaps in a newer snapshot at every step (a reference swap) and keeps its recurrent state across
+    the swap, so a new policy takes over mid-episode without a reset.
+    """
+
+    def __init__(self, collector: "Collector") -> None:
+        self.collector, self.p_limit = collector, collector.cfg.env.p_limit_kpa
+        self.carry = None
+
+    def reset(self) -> None:
+        self.carry = self.collector.policy.init_state(1)
+
+    def act(self, obs, tau_raw) -> np.ndarray:
+        self.collector.swap()
+        self.carry, a = self.collector.policy.act(self.carry, obs[None], tau_raw[None], explore=True)
+        return action_to_kpa(a[0], self.p_limit)
+
+
 class Collector(threading.Thread):
-    """Drives `tracking` (TrackingEnv over SafetyWrapper over the device) until the stop event is set."""
+    """Drives `tracking` (TrackingEnv over SafetyWrapper over the device) with the episode driver until stopped."""
 
     def __init__(self, cfg: Config, tracking, safety, shared: Shared, handoff: Handoff, writer: ChunkWriter,
                  trajectories: list, rng: np.random.Generator, log: Callable[[str], None],
@@ -205,9 +225,7 @@ class Collector(threading.Thread):
         self.cfg, self.tracking, self.safety = cfg, tracking, safety
         self.shared, self.handoff, self.writer = shared, handoff, writer
         self.trajs, self.rng, self.log, self.auto_rearm = trajectories, rng, log, auto_rearm
-        self.n, self.m = int(safety.n_joints), int(safety.n_muscles)
         self.policy = None
-        self.mean_acting = MeanActing(cfg.train.mean_action_share, cfg.train.seed)
         self.scheduling = "not started"
 
     def run(self) -> None:
@@ -231,7 +249,7 @@ class Collector(threading.Thread):
             self.writer.flush()
             sh.events.append("flush")
 
-    def _swap(self) -> None:
+    def swap(self) -> None:
         latest = self.handoff.latest           # one reference read: never blocks
         if latest is not None and latest[0] != self.shared.policy_version:
             self.policy = latest[1]
@@ -251,42 +269,30 @@ class Collector(threading.Thread):
             sh.stop.wait(0.02)
         sh.floor_waits_s += time.monotonic() - t0 if vented else 0.0
 
+    def _after_step(self) -> bool:
+        sh = self.shared
+        sh.env_steps += 1
+        if sh.env_steps >= self.cfg.train.steps:
+            sh.stop.set()
+        return not sh.stop.is_set()
+
     def _episode(self) -> None:
-        cfg, sh, p_lim = self.cfg, self.shared, self.cfg.env.p_limit_kpa
-        self._swap()
-        prefill = sh.env_steps < cfg.train.prefill_steps or self.policy is None
-        behaviour = prefill_behaviour(cfg, self.safety, sh.episodes, self.rng) if prefill else None
-        if behaviour is not None:
-            behaviour.reset()
-        carry = None if prefill else self.policy.init_state(1)
-        explore = prefill or not self.mean_acting.next_episode()
-        traj = self.trajs[int(self.rng.integers(len(self.trajs)))]
+        cfg, sh = self.cfg, self.shared
+        self.swap()
+        traj, seed = draw_episode(self.trajs, self.rng)
+        if sh.env_steps < cfg.train.prefill_steps or self.policy is None:
+            behaviour = prefill_behaviour(cfg, self.safety, sh.episodes, self.rng)
+        else:
+            behaviour = LatestPolicy(self)
         try:
-            obs, info = self.tracking.reset(seed=int(self.rng.integers(2**31)), options={"trajectory": traj})
+            log = run_episode(self.tracking, behaviour, traj, seed, replay=self.writer,
+                              p_limit_kpa=cfg.env.p_limit_kpa, after_step=self._after_step)
         except SafeStateError as e:
             self._after_safe_state(e.reason)
             return
-        self.writer.add(first_step(obs, info, cfg, self.n, self.m))
-        truncated = False
-        while not truncated and not sh.stop.is_set():
-            if behaviour is None:
-                self._swap()
-                carry, a = self.policy.act(carry, obs[None], info["tau"][None], explore=explore)
-                a_kpa = action_to_kpa(a[0], p_lim)
-            else:
-                a_kpa = behaviour.act(obs, info["tau"])
-            tau_prev = info["tau"]
-            obs, r, _, truncated, info = self.tracking.step(a_kpa)
-            applied = info.get("action_applied_kpa", a_kpa)
-            target = np.concatenate([info["target_deg"], info["target_dps"]])
-            self.writer.add(step_row(obs, kpa_to_action(applied, p_lim), r, target, info["tau"], tau_prev,
-                                     False, truncated))
-            sh.env_steps += 1
-            if sh.env_steps >= cfg.train.steps:
-                sh.stop.set()
         sh.episodes += 1
-        if "safe_state" in info:
-            self._after_safe_state(info["safe_state"])
+        if log.stopped_by not in (None, "stop"):
+            self._after_safe_state(log.stopped_by)
 
     def _after_safe_state(self, reason: str) -> None:
         self.shared.safe_states += 1

@@ -2,14 +2,19 @@
 from __future__ import annotations
 
 from pathlib import Path
+
 import numpy as np
 
+from ..config import Config
 from ..envs import factory
 from ..envs.tracking import TrackingEnv
 from ..files import atomic_write_json
-from ..task.suites import load_suite
-from ..task.trajectory import Trajectory
-from .rollout import run_episode
+from ..report.episode_log import write_episode_csv, write_episode_svg
+from ..task.suites import load_suite, suite_for
+from ..task.trajectory import Trajectory, clip_trajectory
+from .controllers import build_controller
+from .driver import run_episode
+from .policy import PolicyController
 
 
 def _truncate(traj: Trajectory, steps: int | None) -> Trajectory:
@@ -29,7 +34,6 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
     With `run_dir`, each episode's CSV log and SVG plot and results.json go to run_dir/eval-<suite>/.
     With `logs`, each episode's EpisodeLog is appended to it (in the suite's order).
     """
-    from ..control import build_controller
     env = factory.make_env_for(cfg, port=port, seed=seed)
     try:
         tracking = TrackingEnv(env, cfg.task)
@@ -40,7 +44,6 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
             label = controller_name_or_factory
         rng = getattr(env, "angle_range_deg", None)
         if getattr(env, "clip_suite_to_range", False):   # a calibrated user's env: the suite clipped to their range
-            from ..users.ranges import clip_trajectory
             trajs = [clip_trajectory(t, *rng) for t in load_suite(suite_name, None, cfg.task.max_speed_dps)]
         else:
             trajs = load_suite(suite_name, rng, cfg.task.max_speed_dps)
@@ -59,7 +62,6 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
             rows.append({"name": traj.name, "mse": log.mse, "rmse": log.rmse, "max_error": log.max_error,
                          "steps": log.n_steps, "total_reward": log.total_reward})
             if out_dir is not None:
-                from ..report.episode_log import write_episode_csv, write_episode_svg
                 write_episode_csv(log, out_dir / f"{traj.name}.csv")
                 write_episode_svg(log, out_dir / f"{traj.name}.svg", f"{suite_name}/{traj.name} ({label})")
     finally:
@@ -73,6 +75,12 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
     if out_dir is not None:
         atomic_write_json(out_dir / "results.json", results)
     return results
+
+
+def evaluate_policy(cfg: Config, agent, run_dir: Path | None, seed: int, limit_steps: int | None = None) -> dict:
+    """An agent's (or acting policy's) mean action on the preset's suite, on the simulator; evaluate_suite's dict."""
+    make = lambda c, run_dir=None, env=None: PolicyController(agent, cfg.env.p_limit_kpa)   # noqa: E731
+    return evaluate_suite(cfg, make, suite_for(cfg), seed=seed, run_dir=run_dir, limit_steps=limit_steps)
 
 
 def _fmt(v: float) -> str:

@@ -1,131 +1,115 @@
-"""The learner thread: samples the replay, trains, publishes policy snapshots, checkpoints.
+"""The learner: when updates are due, one pretrain, the updates themselves, periodic eval and checkpoints.
 
-Loop (until the stop event):
-    wait while prefill is not done, the replay holds no window, or updates / env step has reached
-      the cap train.train_ratio (the `Ratio` schedule, counted from the end of prefill)
-    once, when prefill ends: train.pretrain_updates world-model-only updates (as the sync loop)
+`LearnerCore` is the one copy of that logic. The synchronous trainer calls it inline after every
+env step; the `Learner` thread calls it in its own loop:
+
+    wait while no update is due (prefill not done, the replay holds no window, or updates / env
+      step has reached train.train_ratio: the `Ratio` schedule, counted from the end of prefill)
+    once, before the first update of a fresh agent: train.pretrain_updates world-model-only updates
     one Agent.train update on a (B, T) batch
-    every train.snapshot_every_s: snapshot.npz (atomic) + a ready acting Agent handed to the collector
-    every train.checkpoint_every env steps: a checkpoint (and the snapshot file);
+    every train.snapshot_every_s (thread only): snapshot.npz (atomic) + an acting copy for the collector
     every train.eval_every env steps: the suite evaluation, logged to metrics.jsonl
+    every train.checkpoint_every env steps: a checkpoint and the snapshot file
 
 The learner never touches the env; it shares only the replay, the Handoff and counters.
 """
 from __future__ import annotations
 
-import copy
 import threading
 import time
-from pathlib import Path
-from typing import Callable
 
-import numpy as np
-
-from ..config import Config
-from ..model.agent import Agent
 from .collector import Handoff, Shared
-from .policy import SNAPSHOT, save_snapshot
-from .replay import Replay
+from .policy import SNAPSHOT, ActingPolicy, save_snapshot
 from .schedules import Clock, Every, Ratio, lr_scale
-from .train_loop import Checkpoints, Progress, evaluate_policy
+from .session import TrainingRun, evaluate_now
+
+
+class LearnerCore:
+    """Trains `run.agent` from `run.replay` at most `train.train_ratio` updates per env step after prefill."""
+
+    def __init__(self, run: TrainingRun) -> None:
+        self.run, tc = run, run.cfg.train
+        self.ratio = Ratio(tc.train_ratio, tc.prefill_steps, run.ratio_start_steps, run.agent.updates)
+        self.evals = Every(tc.eval_every, run.progress.env_steps)
+        self.saves = Every(tc.checkpoint_every, run.progress.env_steps)
+
+    def due(self, steps: int) -> int:
+        """Updates to run now after `steps` env steps (0 while the replay holds no full window)."""
+        tc = self.run.cfg.train
+        n = self.ratio.due(steps, self.run.agent.updates)
+        return n if n and self.run.replay.num_windows(tc.seq_len) else 0
+
+    def update(self, steps: int, stop: threading.Event | None = None) -> dict:
+        """One update (preceded, for a fresh agent, by the pretrain); returns its metrics."""
+        run, tc = self.run, self.run.cfg.train
+        agent = run.agent
+        if agent.updates == 0 and tc.pretrain_updates > 0:
+            run.log(f"prefill done ({run.replay.steps} steps): {tc.pretrain_updates} world-model updates first")
+            for _ in range(tc.pretrain_updates):
+                if stop is not None and stop.is_set():
+                    return run.last_metrics
+                run.last_metrics, _ = agent.train_world_model(run.replay.sample(tc.batch, tc.seq_len))
+        agent.lr_scale = lr_scale(tc, steps)
+        run.last_metrics = agent.train(run.replay.sample(tc.batch, tc.seq_len))
+        return run.last_metrics
+
+    def periodic(self, steps: int, episodes: int) -> None:
+        """The evaluation and the checkpoint, when their schedules say so (and the agent has learnt)."""
+        run = self.run
+        if self.evals(steps) and run.agent.updates > 0:
+            evaluate_now(run, steps)
+        if self.saves(steps) and run.agent.updates > 0:
+            self.checkpoint(steps, episodes)
+
+    def checkpoint(self, steps: int, episodes: int) -> None:
+        """Checkpoint (agent, optimisers, counters) and, once the agent has learnt, the snapshot file."""
+        run = self.run
+        run.progress.env_steps, run.progress.episodes = steps, episodes
+        run.ckpts.save(run.agent, run.progress)
+        if run.agent.updates > 0:
+            save_snapshot(run.agent, run.run_dir / SNAPSHOT, run.agent.updates, steps)
 
 
 class Learner(threading.Thread):
-    """Trains `agent` from `replay` at most `train.train_ratio` updates per env step after prefill."""
+    """The learner on its own thread: `LearnerCore` in a loop, publishing snapshots to the collector."""
 
-    def __init__(self, cfg: Config, agent: Agent, acting_template: Agent, replay: Replay, shared: Shared,
-                 handoff: Handoff, ckpts: Checkpoints, progress: Progress, run_dir: Path,
-                 write_metrics: Callable[[dict], None], log: Callable[[str], None],
-                 eval_limit_steps: int | None = None, ratio_start_steps: int | None = None) -> None:
+    def __init__(self, run: TrainingRun, shared: Shared, handoff: Handoff) -> None:
         super().__init__(name="learner", daemon=True)
-        self.cfg, self.agent, self.template, self.replay = cfg, agent, acting_template, replay
-        self.shared, self.handoff, self.ckpts, self.progress = shared, handoff, ckpts, progress
-        self.run_dir, self.write_metrics, self.log = Path(run_dir), write_metrics, log
-        self.eval_limit_steps = eval_limit_steps
-        tc = cfg.train
-        start = progress.env_steps if ratio_start_steps is None else ratio_start_steps   # a resume: its checkpoint
-        self.ratio = Ratio(tc.train_ratio, tc.prefill_steps, start, agent.updates)
-        self.last_metrics: dict = {}
+        self.run_, self.core, self.shared, self.handoff = run, LearnerCore(run), shared, handoff
         self.idle_s = 0.0                      # time spent waiting once there was data (cap reached)
         self.t_data = float("nan")             # monotonic time training could start (prefill done)
-        self.t_started = time.monotonic()
 
-    # ------------------------------------------------------------------ loop
     def run(self) -> None:
-        sh, tc = self.shared, self.cfg.train
+        sh, tc, agent = self.shared, self.run_.cfg.train, self.run_.agent
         publish = Clock(tc.snapshot_every_s)
-        saves, evals = Every(tc.checkpoint_every, sh.env_steps), Every(tc.eval_every, sh.env_steps)
-        has_data = False
-        self.t_started = time.monotonic()
         try:
-            if self.agent.updates > 0:          # resumed: the collector acts with the restored policy at once
+            if agent.updates > 0:              # resumed: the collector acts with the restored policy at once
                 self.publish()
             while not sh.stop.is_set():
                 steps = sh.env_steps
-                if not has_data:
-                    has_data = steps >= tc.prefill_steps and self.replay.num_windows(tc.seq_len) > 0
-                    if has_data:
-                        self.t_data = time.monotonic()
-                        self.pretrain()
-                if not has_data or self.ratio.over_cap(steps, self.agent.updates):
+                if not self.core.due(steps):
                     t0 = time.perf_counter()
                     sh.stop.wait(0.005)
-                    self.idle_s += (time.perf_counter() - t0) if has_data else 0.0
+                    if self.t_data == self.t_data:
+                        self.idle_s += time.perf_counter() - t0
                     continue
-                self.agent.lr_scale = lr_scale(tc, steps)
-                self.last_metrics = self.agent.train(self.replay.sample(tc.batch, tc.seq_len))
-                sh.updates = self.agent.updates
-                if self.agent.updates == 1 or publish():
+                if self.t_data != self.t_data:
+                    self.t_data = time.monotonic()
+                self.core.update(steps, sh.stop)
+                sh.updates = agent.updates
+                if agent.updates == 1 or publish():
                     self.publish()
-                if saves(steps):
-                    self.checkpoint()
-                if evals(steps):
-                    self.evaluate()
+                self.core.periodic(steps, sh.episodes)
         except BaseException as e:  # noqa: BLE001 - reported by the runtime, which stops everything
             sh.errors.append(("learner", e))
             sh.stop.set()
 
-    def pretrain(self) -> None:
-        """World-model-only updates once prefill ends (train.pretrain_updates; fresh agents only), as the sync loop."""
-        n, tc = self.cfg.train.pretrain_updates, self.cfg.train
-        if n <= 0 or self.agent.updates > 0:
-            return
-        self.log(f"prefill done ({self.replay.steps} steps): {n} world-model updates first")
-        for _ in range(n):
-            if self.shared.stop.is_set():
-                return
-            self.last_metrics, _ = self.agent.train_world_model(self.replay.sample(tc.batch, tc.seq_len))
-
-    # ------------------------------------------------------------------ outputs
     def publish(self) -> int:
-        """Snapshot file (atomic) and an acting Agent with these parameters for the collector."""
-        version = self.agent.updates
-        save_snapshot(self.agent, self.run_dir / SNAPSHOT, version, self.shared.env_steps)
-        acting = copy.copy(self.template)       # shallow: load() below replaces wm and actor wholesale
-        acting.rng = np.random.default_rng([self.cfg.train.seed, 9, version])
-        acting.load(self.agent.snapshot())
-        self.handoff.publish(version, acting)
+        """Snapshot file (atomic) and an acting copy (world model + deployed actor only) for the collector."""
+        run, version = self.run_, self.run_.agent.updates
+        save_snapshot(run.agent, run.run_dir / SNAPSHOT, version, self.shared.env_steps)
+        self.handoff.publish(version, ActingPolicy.from_agent(run.agent, seed=[run.cfg.train.seed, 9, version]))
         return version
-
-    def progress_now(self) -> Progress:
-        p = self.progress
-        p.env_steps, p.episodes = self.shared.env_steps, self.shared.episodes
-        return p
-
-    def checkpoint(self) -> None:
-        """Checkpoint (agent, optimisers, counters) and the snapshot file."""
-        if self.agent.updates == 0:
-            return
-        self.ckpts.save(self.agent, self.progress_now())
-        save_snapshot(self.agent, self.run_dir / SNAPSHOT, self.agent.updates, self.shared.env_steps)
-
-    def evaluate(self) -> None:
-        res = evaluate_policy(self.cfg, self.agent, None, self.cfg.train.seed, self.eval_limit_steps)
-        self.progress.last_eval_mse = res["mean"]
-        self.write_metrics({"step": self.shared.env_steps, "wall_time": time.time(), "updates": self.agent.updates,
-                            "eval/mse_mean": res["mean"], "eval/mse_std": res["std"]})
-        self.log(f"eval at {self.shared.env_steps} env steps, {self.agent.updates} updates: "
-                 f"MSE {res['mean']:.1f} +/- {res['std']:.1f} deg^2")
 
     def busy_fraction(self) -> float:
         """Share of the time since prefill ended spent training, publishing, checkpointing or evaluating."""

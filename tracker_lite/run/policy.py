@@ -2,10 +2,11 @@
 
 A snapshot holds what acting needs (world model and actor) plus the config that built them,
 written atomically; `PolicyController` turns it into `act(obs, tau_raw) -> pressures (kPa)`.
-Registered in `tracker_lite.control.CONTROLLERS` as "policy".
+`build_policy` is the "policy" entry of `tracker_lite.run.controllers`.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -13,9 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Config, from_dict, to_dict
-from ..control import CONTROLLERS
 from ..files import DamagedFileError, atomic_save_npz, load_npz
-from ..model.agent import Agent, action_to_kpa
+from ..envs.spaces import action_to_kpa
+from ..model.acting import ActingPolicy
+from ..model.agent import Agent
 
 SNAPSHOT = "snapshot.npz"
 
@@ -48,9 +50,12 @@ def latest_run(root: Path) -> Path | None:
 
 
 class PolicyController:
-    """Acts with a learned policy's mean action; keeps the recurrent state between steps."""
+    """Acts with a learned policy (an Agent or an ActingPolicy), its mean action unless `explore`.
 
-    def __init__(self, agent: Agent, p_limit_kpa: float, explore: bool = False) -> None:
+    Keeps the recurrent state between steps; returns pressures in kPa.
+    """
+
+    def __init__(self, agent, p_limit_kpa: float, explore: bool = False) -> None:
         self.agent, self.p_limit, self.explore = agent, p_limit_kpa, explore
         self.reset()
 
@@ -62,15 +67,14 @@ class PolicyController:
         return action_to_kpa(a[0], self.p_limit)
 
 
-def policy_from_run(run_dir: Path, cfg: Config | None = None) -> tuple[Agent, Config]:
-    """An Agent loaded from `run_dir/snapshot.npz`; `cfg` may change env limits, not the model."""
+def policy_from_run(run_dir: Path, cfg: Config | None = None) -> tuple[ActingPolicy, Config]:
+    """The acting policy of `run_dir/snapshot.npz`; `cfg` may change env limits, not the model."""
     path = Path(run_dir) / SNAPSHOT
     if not path.is_file():
         raise FileNotFoundError(f"no policy snapshot at {path}: train one first (tracker-lite train)")
     params, snap_cfg, _ = load_snapshot(path)
-    agent = Agent(snap_cfg if cfg is None else _with_model_of(cfg, snap_cfg))
-    agent.load(params)
-    return agent, agent.cfg
+    acfg = snap_cfg if cfg is None else _with_model_of(cfg, snap_cfg)
+    return ActingPolicy.from_params(acfg, params), acfg
 
 
 def _with_model_of(cfg: Config, snap_cfg: Config) -> Config:
@@ -79,7 +83,6 @@ def _with_model_of(cfg: Config, snap_cfg: Config) -> Config:
     That is the model sizes, the lookahead and the normalisation (angle and velocity scales and
     the pressure limit that maps actions to kPa); the env's own limits still clamp every command.
     """
-    import dataclasses
     task = dataclasses.replace(cfg.task, lookahead=snap_cfg.task.lookahead,
                                angle_scale_deg=snap_cfg.task.angle_scale_deg,
                                velocity_scale_dps=snap_cfg.task.velocity_scale_dps)
@@ -87,7 +90,7 @@ def _with_model_of(cfg: Config, snap_cfg: Config) -> Config:
     return dataclasses.replace(cfg, model=snap_cfg.model, ac=snap_cfg.ac, task=task, env=env)
 
 
-def _build_policy(cfg: Config, run_dir=None, env=None) -> PolicyController:
+def build_policy(cfg: Config, run_dir=None, env=None) -> PolicyController:
     if run_dir is None:
         root = Path(os.environ.get("TRACKER_LITE_RUNS", "runs"))
         run_dir = latest_run(root)
@@ -97,5 +100,3 @@ def _build_policy(cfg: Config, run_dir=None, env=None) -> PolicyController:
     agent, acfg = policy_from_run(Path(run_dir), cfg)
     return PolicyController(agent, acfg.env.p_limit_kpa)
 
-
-CONTROLLERS["policy"] = _build_policy

@@ -20,49 +20,20 @@ import time
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
 
-from ..config import Config, save_config
+from ..config import Config
 from ..envs import factory
 from ..envs.safety import SafetyWrapper, sigterm_as_interrupt
 from ..envs.tracking import TrackingEnv
-from ..files import append_jsonl, atomic_write_json
-from ..model.agent import Agent
 from .collector import BackgroundWriter, Collector, Handoff, PacedEnv, Shared, timing_summary
 from .learner import Learner
 from .policy import SNAPSHOT, save_snapshot
-from .replay import ChunkWriter, Replay
-from .train_loop import Checkpoints, Progress, evaluate_policy, training_trajectories
+from .replay import ChunkWriter
+from .session import default_log, episode_rng, finish, open_run, progress_line
 
 
 class ThreadFailed(RuntimeError):
     """The collector or learner thread raised; the run was stopped, vented and checkpointed."""
-
-
-def _default_log(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
-
-
-def remove_temp_files(run_dir: Path) -> list[str]:
-    """Delete temp files a crash left mid-write (`.<name>.*.tmp`, from tracker_lite.files); return their names."""
-    removed = []
-    for sub in (run_dir, run_dir / "episodes", run_dir / "checkpoints"):
-        for p in sorted(sub.glob(".*.tmp")) if sub.is_dir() else []:
-            p.unlink(missing_ok=True)
-            removed.append(str(p.relative_to(run_dir)))
-    return removed
-
-
-def repair_jsonl(path: Path) -> bool:
-    """Cut a half-written last line (a crash mid-append) off a .jsonl file; True if one was cut."""
-    if not path.is_file():
-        return False
-    data = path.read_bytes()
-    if not data or data.endswith(b"\n"):
-        return False
-    with open(path, "r+b") as f:
-        f.truncate(data.rfind(b"\n") + 1)
-    return True
 
 
 def _innermost_with(env, attr: str):
@@ -72,42 +43,19 @@ def _innermost_with(env, attr: str):
     return env
 
 
-def replay_env_steps(replay: Replay) -> int:
-    """Env steps held in the replay: rows minus the episodes' first rows (which follow no action)."""
-    with replay._lock:
-        return int(sum(len(c["obs"]) - int(np.sum(c["is_first"])) for c in replay.chunks))
-
-
-class MetricsLog:
-    """metrics.jsonl, appended by several threads under one lock."""
-
-    def __init__(self, path: Path) -> None:
-        self.path, self._lock = Path(path), threading.Lock()
-
-    def __call__(self, record: dict) -> None:
-        with self._lock:
-            append_jsonl(self.path, record)
-
-
 class Runtime:
     """One threaded training run; `run()` returns the same summary dict as the synchronous `train()`."""
 
     def __init__(self, cfg: Config, run_dir: Path, resume: bool = False, port: str | None = None,
-                 minutes: float | None = None, log: Callable[[str], None] = _default_log, speed: float = 1.0,
+                 minutes: float | None = None, log: Callable[[str], None] = default_log, speed: float = 1.0,
                  eval_limit_steps: int | None = None) -> None:
         self.cfg, self.run_dir, self.resume, self.port = cfg, Path(run_dir), resume, port
         self.minutes, self.log, self.speed, self.eval_limit_steps = minutes, log, speed, eval_limit_steps
         self.shared, self.handoff = Shared(), Handoff()
-        self.recovered: dict = {}
 
     # ------------------------------------------------------------------ building
     def _build(self) -> None:
         cfg, tc, log = self.cfg, self.cfg.train, self.log
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        removed = remove_temp_files(self.run_dir) if self.resume else []
-        cut = self.resume and repair_jsonl(self.run_dir / "metrics.jsonl")
-        save_config(cfg, self.run_dir)
-        self.trajs = training_trajectories(cfg, tc.seed)
         base = factory.make_env_for(cfg, port=self.port, seed=tc.seed)
         if self.port is None:                  # the simulator, paced at its device clock, under the supervisor
             self.device = PacedEnv(base, self.speed)
@@ -116,57 +64,21 @@ class Runtime:
             self.safety = base if isinstance(base, SafetyWrapper) else SafetyWrapper(base, log=log)
             self.device = _innermost_with(self.safety, "latencies_s")
         self.tracking = TrackingEnv(self.safety, cfg.task)
-        n, m = int(self.safety.n_joints), int(self.safety.n_muscles)
-        self.replay = Replay(self.run_dir / "episodes", tc.replay_capacity, tc.seed, tc.recent_fraction)
-        self.agent = Agent(cfg, self.trajs, n, m, seed=tc.seed)
-        self.template = Agent(cfg, None, n, m, seed=tc.seed)
-        self.ckpts = Checkpoints(self.run_dir, tc.keep_checkpoints)
-        self.progress = Progress()
-        if self.resume:
-            self._recover(removed, cut)
-        elif self.replay.chunks:
-            log(f"note: {self.run_dir} already holds {len(self.replay.chunks)} replay chunks; this fresh run "
-                f"trains on them too (use --resume to continue that run, or a new --run-dir)")
-        self.shared.env_steps, self.shared.episodes = self.progress.env_steps, self.progress.episodes
+        self.run_ = open_run(cfg, self.run_dir, int(self.safety.n_joints), int(self.safety.n_muscles),
+                             self.resume, log, self.eval_limit_steps)
+        self.agent, self.replay, progress = self.run_.agent, self.run_.replay, self.run_.progress
+        self.shared.env_steps, self.shared.episodes = progress.env_steps, progress.episodes
         self.shared.updates = self.agent.updates
-        self.metrics = MetricsLog(self.run_dir / "metrics.jsonl")
         self.writer = BackgroundWriter(self.replay, log)
         self.chunks = ChunkWriter(self.writer, tc.chunk_len)
-        rng = np.random.default_rng([tc.seed, 3, self.progress.env_steps])
         self.collector = Collector(cfg, self.tracking, self.safety, self.shared, self.handoff, self.chunks,
-                                   self.trajs, rng, log, auto_rearm=self.port is None)
-        self.learner = Learner(cfg, self.agent, self.template, self.replay, self.shared, self.handoff, self.ckpts,
-                               self.progress, self.run_dir, self.metrics, log, self.eval_limit_steps,
-                               ratio_start_steps=self.recovered.get("checkpoint_env_steps") or 0)   # updates counted there
+                                   self.run_.trajs, episode_rng(tc.seed, progress.env_steps), log,
+                                   auto_rearm=self.port is None)
+        self.learner = Learner(self.run_, self.shared, self.handoff)
 
-    def _recover(self, removed: list[str], metrics_cut: bool) -> None:
-        """Restore the newest checkpoint; count the replay; say what was recovered."""
-        log = self.log
-        restored = self.ckpts.restore_latest(self.agent, log)
-        in_replay = replay_env_steps(self.replay)
-        rec = {"temp_files_removed": removed, "metrics_line_cut": metrics_cut, "damaged_skipped": list(self.replay.skipped),
-               "chunks": len(self.replay.chunks), "replay_rows": self.replay.steps, "replay_env_steps": in_replay,
-               "checkpoint_env_steps": None, "updates": 0}
-        if restored is not None:
-            self.progress = restored
-            rec.update(checkpoint_env_steps=restored.env_steps, updates=self.agent.updates)
-        # steps collected after the last checkpoint are in the replay: they count
-        self.progress.env_steps = max(self.progress.env_steps, in_replay)
-        self.recovered = rec
-        ck = ("no readable checkpoint (starting the learner fresh)" if restored is None else
-              f"checkpoint at {rec['checkpoint_env_steps']} env steps, {rec['updates']} updates")
-        after = in_replay - (rec["checkpoint_env_steps"] or 0)
-        after = (f"{after} after that checkpoint" if after >= 0 else
-                 f"{-after} steps the checkpoint counted were still in the collector's unfinished chunk and are lost")
-        log(f"recovered: {ck}; replay {rec['chunks']} complete chunks, {in_replay} env steps ({after}); "
-            f"{len(removed)} leftover temp file(s) removed; {len(rec['damaged_skipped'])} damaged file(s) skipped")
-        for name in removed:
-            log(f"  removed half-written {name}")
-        for s in rec["damaged_skipped"]:
-            log(f"  skipped damaged {s}")
-        if metrics_cut:
-            log("  cut the half-written last line of metrics.jsonl")
-        log(f"resumed at {self.progress.env_steps} env steps, {self.agent.updates} updates")
+    @property
+    def recovered(self) -> dict:
+        return self.run_.recovered
 
     # ------------------------------------------------------------------ running
     def run(self) -> dict:
@@ -218,7 +130,9 @@ class Runtime:
                 t.join()
         self.writer.close()
         self.shared.events.append("writer_closed")
-        self.ckpts.save(self.agent, self.learner.progress_now())     # also with 0 updates: resume keeps the counters
+        progress = self.run_.progress
+        progress.env_steps, progress.episodes = self.shared.env_steps, self.shared.episodes
+        self.run_.ckpts.save(self.agent, progress)     # also with 0 updates: resume keeps the counters
         self.shared.events.append("checkpoint")
         if self.agent.updates > 0:
             save_snapshot(self.agent, self.run_dir / SNAPSHOT, self.agent.updates, self.shared.env_steps)
@@ -241,53 +155,40 @@ class Runtime:
         period = self._period()
         recent, overall = timing_summary(lat[mark:], period), timing_summary(lat, period)
         elapsed = time.monotonic() - t_start
+        sps = (steps - steps_start) / max(elapsed, 1e-9)
         after_prefill = max(0, steps - tc.prefill_steps)
         ratio = updates / after_prefill if after_prefill else float("nan")
         age = time.monotonic() - sh.policy_published_at if sh.policy_version >= 0 else float("nan")
-        rec = {"step": steps, "wall_time": time.time(), "updates": updates, "fps": (steps - steps_start) / max(elapsed, 1e-9),
+        rec = {"step": steps, "wall_time": time.time(), "updates": updates, "fps": sps,
                "train/ratio": ratio, "train/ratio_cap": tc.train_ratio, "train/learner_busy": self.learner.busy_fraction(),
                "policy/version": sh.policy_version, "policy/age_s": age, "policy/swaps": sh.swaps,
                "control/latency_p50_ms": recent["median_ms"], "control/latency_p99_ms": recent["p99_ms"],
                "control/latency_max_ms": recent["max_ms"], "control/missed": overall["missed"],
                "control/steps": overall["n"], "replay/steps": self.replay.steps, "replay/chunks_written": self.writer.chunks,
                "collector/floor_wait_s": sh.floor_waits_s, "collector/safe_states": sh.safe_states}
-        rec.update({k: float(v) for k, v in self.learner.last_metrics.items()})
-        self.metrics({k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in rec.items()})
-        self.log(f"step {steps}/{tc.steps}  updates {updates}  ratio {ratio:.3f} (cap {tc.train_ratio:g})  "
-                 f"snapshot v{sh.policy_version} age {age:.1f} s  latency p50/p99/max "
-                 f"{recent['median_ms']:.2f}/{recent['p99_ms']:.2f}/{recent['max_ms']:.2f} ms  missed {overall['missed']}  "
-                 f"replay {self.replay.steps} steps  wm {self.learner.last_metrics.get('wm/loss', float('nan')):.3f}")
+        rec.update({k: float(v) for k, v in self.run_.last_metrics.items()})
+        self.run_.metrics(rec)
+        extra = (f"  ratio {ratio:.3f} (cap {tc.train_ratio:g})  snapshot v{sh.policy_version}"
+                 + ("" if age != age else f" age {age:.1f} s")
+                 + f"  latency p50/p99/max {recent['median_ms']:.2f}/{recent['p99_ms']:.2f}/{recent['max_ms']:.2f} ms"
+                 f"  missed {overall['missed']}")
+        eta = (tc.steps - steps) / max(sps, 1e-9)
+        self.log(progress_line(self.run_, steps, updates, sps, eta, extra))
         return len(lat)
 
     def _finish(self, t_start: float) -> dict:
         sh, tc = self.shared, self.cfg.train
-        res = evaluate_policy(self.cfg, self.agent, self.run_dir, tc.seed, self.eval_limit_steps)
+        self.run_.progress.env_steps = sh.env_steps
         after_prefill = max(0, sh.env_steps - tc.prefill_steps)
-        summary = {"run_dir": str(self.run_dir), "env_steps": sh.env_steps, "updates": self.agent.updates,
-                   "wall_s": time.monotonic() - t_start, "eval_mse_mean": res["mean"], "eval_mse_std": res["std"],
-                   "eval": res, "runtime": "threaded", "timing": self.timing(),
-                   "ratio_reached": self.agent.updates / after_prefill if after_prefill else None,
-                   "learner_busy": self.learner.busy_fraction(), "snapshots_published": self.handoff.published, "snapshot_swaps": sh.swaps,
-                   "chunks_written": self.writer.chunks, "safety": dict(self.safety.counters),
-                   "recovered": self.recovered}
-        self.metrics({"step": sh.env_steps, "wall_time": time.time(), "eval/mse_mean": res["mean"],
-                      "eval/mse_std": res["std"], "final": True})
-        atomic_write_json(self.run_dir / "summary.json", _jsonable(summary))
-        return summary
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
+        return finish(self.run_, t_start, {
+            "runtime": "threaded", "timing": self.timing(),
+            "ratio_reached": self.agent.updates / after_prefill if after_prefill else None,
+            "learner_busy": self.learner.busy_fraction(), "snapshots_published": self.handoff.published,
+            "snapshot_swaps": sh.swaps, "chunks_written": self.writer.chunks, "safety": dict(self.safety.counters)})
 
 
 def train_threaded(cfg: Config, run_dir: Path, resume: bool = False, port: str | None = None,
-                   minutes: float | None = None, log: Callable[[str], None] = _default_log, speed: float = 1.0,
+                   minutes: float | None = None, log: Callable[[str], None] = default_log, speed: float = 1.0,
                    eval_limit_steps: int | None = None) -> dict:
     """Train with the threaded collector/learner runtime (the rig, or the simulator paced at `speed`x)."""
     return Runtime(cfg, run_dir, resume, port, minutes, log, speed, eval_limit_steps).run()

@@ -41,3 +41,8 @@ def suite_files(name: str) -> list[Path]:
 def load_suite(name: str, angle_range_deg=None, max_speed_dps: float = 400.0) -> list[Trajectory]:
     """Load every trajectory of suite "manip" (trajectories/manip/*.csv) or "finger" (slow, faster, fast, step)."""
     return [load_csv(f, angle_range_deg, max_speed_dps) for f in suite_files(name)]
+
+
+def suite_for(cfg) -> str:
+    """The evaluation suite of a config's simulator preset (finger -> finger suite, else manip)."""
+    return "finger" if cfg.env.preset == "finger" else "manip"

@@ -268,3 +268,16 @@ def to_csv_text(traj: Trajectory, comment: str | None = None) -> str:
 def save_csv(traj: Trajectory, path, comment: str | None = None) -> Path:
     """Write `traj` as a trajectory CSV (atomically), angle and velocity columns per joint."""
     return atomic_write_text(path, to_csv_text(traj, comment))
+
+
+def clip_trajectory(traj: Trajectory, lo: float, hi: float) -> Trajectory:
+    """Angles clipped into [lo, hi]; velocity re-derived (finite differences) where the clip changed it."""
+    ang = np.clip(traj.angle_deg, lo, hi)                       # (T, n)
+    changed = ang != traj.angle_deg
+    if not changed.any():
+        return traj
+    near = changed.copy()
+    near[1:] |= changed[:-1]                                    # the step after a clipped one changes too
+    vel = np.where(near, finite_difference_velocity(ang), traj.velocity_dps)
+    return Trajectory(traj.name, traj.t_s.copy(), ang, vel, traj.joints, traj.source + f" (clipped to {lo:g}..{hi:g} deg)",
+                      traj.resampled, traj.comment)

@@ -20,9 +20,19 @@ import time
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from ..config import PRESETS, Config, ConfigError, config_value, load_config, make_config, with_overrides
+from ..envs.factory import make_env_for
 from ..files import atomic_write_json
+from ..model.agent import Agent, widen_fitting_input
+from ..model.world_model import Dims
+from ..run.driver import training_trajectories
+from ..run.evaluate import evaluate_suite
+from ..run.policy import PolicyController
 from ..run.replay import mark_base_chunks
+from ..run.runtime import train_threaded
+from ..run.train_loop import train
 from .calibrate import rezero
 from .profile import (MAX_ZERO_OFFSET_DEG, Profile, ProfileError, inside, load_profile, now_iso, save_profile)
 from .ranges import apply_profile
@@ -78,7 +88,7 @@ def seed_run(base: Path, new: Path) -> dict:
 
 FINETUNE_KNOBS = ("train.recent_fraction", "model.lr", "ac.actor_lr", "ac.critic_lr", "ac.actor_ema",
                   "train.lr_final_fraction", "ac.start_recent", "train.train_ratio", "model.fitting_input",
-                  "model.fitting_gain", "train.mean_action_share")
+                  "model.fitting_gain")
 
 
 def preset_knobs(preset: str) -> dict:
@@ -134,11 +144,6 @@ def evaluate_checkpoint(cfg: Config, ckpt: Path, out: Path | None = None, limit_
     trajectory's MSE is the mean over the repeats; `repeat_means` keeps each pass's suite mean, so the
     evaluation noise is visible beside the figure.
     """
-    import numpy as np
-    from ..model.agent import Agent
-    from ..run.evaluate import evaluate_suite
-    from ..run.policy import PolicyController
-    from ..run.train_loop import training_trajectories
     if repeats < 1:
         raise ValueError(f"repeats {repeats}: must be >= 1")
     agent = Agent(cfg, training_trajectories(cfg, cfg.train.seed), 1, 2, seed=cfg.train.seed)
@@ -172,8 +177,6 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
              eval_repeats: int | None = None, overrides: dict | None = None,
              log: Callable[[str], None] = print) -> dict:
     """Re-zero, resume the user's policy in a new run, train, and return before/after MSEs (see module doc)."""
-    from ..envs.factory import make_env_for
-    from ..run.train_loop import train
     profile = load_profile(user)
     base = Path(base) if base is not None else latest_user_run(user)
     if base is None:
@@ -208,8 +211,6 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
         raise FileExistsError(f"{new}: exists and is not empty; choose another --run-dir")
     seeded = seed_run(base, new)
     if cfg.model.fitting_input:                      # the new fitting's input starts at zero: see world_model.py
-        from ..model.agent import widen_fitting_input
-        from ..model.world_model import Dims
         widen_fitting_input(new / "checkpoints" / seeded["checkpoint"], Dims.from_config(cfg))
     profile.zero_offset_deg = float(z["zero_offset_deg"])
     simulated = port is None and profile.rig.get("kind") == "simulator"
@@ -230,23 +231,15 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     if port is None:
         summary = train(cfg, new, resume=True, minutes=minutes, log=log, eval_limit_steps=eval_limit_steps)
     else:                                           # the rig: collector and learner threads
-        from ..run.runtime import train_threaded
         summary = train_threaded(cfg, new, resume=True, port=port, minutes=minutes, log=log,
                                  eval_limit_steps=eval_limit_steps)
     after = evaluate_checkpoint(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port, repeats)
-    online = None
-    if cfg.ac.actor_ema > 0 and port is None:         # for the record: the last actor itself, not its average
-        online = evaluate_checkpoint(with_overrides(cfg, {"ac.actor_ema": 0.0}), latest_checkpoint(new), None,
-                                     eval_limit_steps, None, repeats)
-        log(f"after fine-tuning: MSE {after['mean']:.2f} +/- {after['std']:.2f} deg^2 with the averaged actor "
-            f"(ac.actor_ema {cfg.ac.actor_ema:g}), {online['mean']:.2f} +/- {online['std']:.2f} with the last actor")
+    log(f"after fine-tuning: MSE {after['mean']:.2f} +/- {after['std']:.2f} deg^2")
     record = {"user": user, "base_run": str(base), "run_dir": str(new), "base_env_steps": base_steps,
               "finetune_env_steps": summary["env_steps"] - base_steps, "zero_offset_deg": profile.zero_offset_deg,
               "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,
               "eval_repeats": repeats,
               "knobs": {k: config_value(cfg, k) for k in FINETUNE_KNOBS},
               "before": score_record(before), "after": score_record(after)}
-    if online is not None:
-        record["after_last_actor"] = score_record(online)
     atomic_write_json(new / "finetune.json", record)
     return record

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import Config, ConfigError, with_overrides
-from ..task.trajectory import Trajectory, finite_difference_velocity
+from ..task.trajectory import Trajectory, clip_trajectory, finite_difference_velocity  # noqa: F401 (re-exported)
 from .profile import MIN_RANGE_WIDTH_DEG, Profile
 
 TARGET_MARGIN_DEG = 2.0     # targets stay this far inside the reachable range (full pressure is needed at its edge)
@@ -64,16 +64,3 @@ def apply_profile(cfg: Config, profile: Profile) -> Config:
         if fit is not None:
             over["env.reattach_seed"] = fit
     return with_overrides(cfg, over)
-
-
-def clip_trajectory(traj: Trajectory, lo: float, hi: float) -> Trajectory:
-    """Angles clipped into [lo, hi]; velocity re-derived (finite differences) where the clip changed it."""
-    ang = np.clip(traj.angle_deg, lo, hi)                       # (T, n)
-    changed = ang != traj.angle_deg
-    if not changed.any():
-        return traj
-    near = changed.copy()
-    near[1:] |= changed[:-1]                                    # the step after a clipped one changes too
-    vel = np.where(near, finite_difference_velocity(ang), traj.velocity_dps)
-    return Trajectory(traj.name, traj.t_s.copy(), ang, vel, traj.joints, traj.source + f" (clipped to {lo:g}..{hi:g} deg)",
-                      traj.resampled, traj.comment)

@@ -5,7 +5,7 @@ import numpy as np
 
 from tracker_lite.config import make_config
 from tracker_lite.model.agent import Agent
-from tracker_lite.model.wm_check import hold_rollouts, model_rollouts, rmse_at, windows
+from tracker_lite.run.wm_check import hold_rollouts, model_rollouts, rmse_at, windows
 from tracker_lite.run.collect import collect_episodes
 from tracker_lite.run.replay import Replay
 

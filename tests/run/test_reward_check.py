@@ -6,7 +6,7 @@ import pytest
 
 from tracker_lite.config import make_config
 from tracker_lite.model.agent import Agent
-from tracker_lite.model.wm_check import format_report, head_optimum, reward_report
+from tracker_lite.run.wm_check import format_report, head_optimum, reward_report
 from tracker_lite.run.collect import collect_episodes
 
 
@@ -49,7 +49,7 @@ def test_reward_report_measures_the_offset_of_the_episodes_it_is_given():
 def test_action_response_branches_share_the_plants_noise_and_have_the_muscles_signs():
     """Both branches start from deep copies of the env: a vanishing perturbation changes the simulated angle
     by (almost) nothing, sensor noise included; a real one moves it the way each muscle pulls."""
-    from tracker_lite.model.wm_check import action_response
+    from tracker_lite.run.wm_check import action_response
     cfg = make_config("finger+tiny")
     agent = Agent(cfg, seed=0)
     tiny = action_response(agent, cfg, episodes=1, hold=2, delta=1e-4, every=20)

@@ -19,12 +19,22 @@ prior, and compares the angle changes the perturbation makes.
 """
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
 
-from . import world_model as WM
+from ..envs import factory
+from ..envs.spaces import action_to_kpa, kpa_to_action
+from ..envs.tracking import TrackingEnv
+from ..files import atomic_write_text
+from ..model import world_model as WM
 from ..nn.layers import mlp_forward
+from ..report.svg import Panel, Series, render
+from .collect import collect_episodes
+from .driver import training_trajectories
+from .policy import PolicyController, policy_from_run
+from .replay import Replay
 
 HORIZONS = (1, 10, 50)
 
@@ -186,12 +196,6 @@ def action_response(agent, cfg, episodes: int = 4, hold: int = 3, delta: float =
     per muscle: sim and model (N,) arrays of the change per unit sign of the perturbation, the
     least-squares slope of model on sim, and the RMSE of model - sim relative to the sim's RMS.
     """
-    import copy
-    from ..envs import factory
-    from ..envs.tracking import TrackingEnv
-    from ..run.policy import PolicyController
-    from ..run.train_loop import training_trajectories
-    from .agent import action_to_kpa, kpa_to_action
     if hold < 1 or delta <= 0 or delta >= 2:
         raise ValueError(f"action_response: hold {hold} must be >= 1 and delta {delta} in (0, 2)")
     rng = np.random.default_rng(seed)
@@ -236,8 +240,6 @@ def action_response(agent, cfg, episodes: int = 4, hold: int = 3, delta: float =
 
 def policy_episodes(agent, cfg, n_steps: int, seed: int) -> list[dict]:
     """Episodes (replay format) that `agent`'s policy drives, acting noise on, in `cfg`'s env: reward_report's input."""
-    from ..run.collect import collect_episodes
-    from ..run.policy import PolicyController
     return collect_episodes(cfg, n_steps, seed,
                             behaviour_for=lambda ep: PolicyController(agent, cfg.env.p_limit_kpa, explore=True))
 
@@ -263,8 +265,6 @@ def format_report(rep: dict) -> str:
 
 def write_svg(rep: dict, path: Path) -> Path:
     """Predicted vs actual angle over one held-out window, as a dependency-free SVG."""
-    from ..files import atomic_write_text
-    from ..report.svg import Panel, Series, render
     ex = rep["example"]
     s, H = ex["start"], len(ex["model"])
     t = 0.1 * np.arange(1, H + 1)
@@ -281,9 +281,6 @@ def check_run(run_dir: Path, seed: int = 1234, test_steps: int = 2000) -> dict:
     """The world-model check of a trained run: held-out episodes collected fresh on the simulator
     with the run's config; the ARX baseline is fitted to the run's own replay. `rep["reward"]` is
     reward_report() on further episodes driven by the run's policy."""
-    from ..run.collect import collect_episodes
-    from ..run.policy import policy_from_run
-    from ..run.replay import Replay
     agent, cfg = policy_from_run(Path(run_dir))
     replay = Replay(Path(run_dir) / "episodes", capacity=10**9)
     if not replay.chunks:

@@ -1,0 +1,86 @@
+"""Acting with a learned policy: the world model's filter plus the deployed actor, nothing else.
+
+`act_step` is the one control step both the training `Agent` and an `ActingPolicy` take. An
+`ActingPolicy` holds what acting needs (world model, deployed actor, its own noise stream): no
+critic and no optimiser state. It is what the learner hands the collector and what a snapshot
+file loads into.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..config import Config
+from ..nn import distributions as D
+from ..nn.layers import mlp_forward
+from ..nn.tree import flatten, tree_copy, unflatten
+from . import actor_critic as AC
+from . import world_model as WM
+
+
+def act_step(wm: dict, actor: dict, d: WM.Dims, cfg: Config, n_joints: int, rng: np.random.Generator,
+             carry: dict, obs: np.ndarray, tau: np.ndarray, explore: bool):
+    """Raw obs (B, obs) and raw tau (B, tau) -> (carry, action (B, act) in [-1, 1]).
+
+    explore=True samples the action from the actor; False takes the mean of its truncated normal.
+    DreamerV2 evaluates with the mode clip(tanh(m)), but a wide distribution pressed against a bound
+    puts its mode on the bound while its samples act well inside: on the simulator the mode scored
+    about 3x worse MSE than the mean. The latent is sampled from the posterior in both cases
+    (DreamerV2's eval_state_mean=False).
+    """
+    o, t = WM.model_inputs(np.atleast_2d(obs), np.atleast_2d(tau), cfg, n_joints)
+    B = o.shape[0]
+    uniform = rng.random((B, d.groups)).astype(np.float32)                 # (B, G) latents sampled
+    h, z = WM.obs_step(wm, d, carry["h"], carry["z"], carry["a"], o, carry["first"], uniform)
+    raw = mlp_forward(actor, np.concatenate([z, h, t], axis=-1))[0]        # (B, 2 act)
+    if explore:
+        a = D.actor_dist_forward(raw, D.actor_noise(rng, (B, d.act)).astype(np.float32))[0]
+    else:
+        a = D.actor_mean(raw)
+    a = np.asarray(a, np.float32)
+    return {"h": h, "z": z, "a": a, "first": np.zeros(B, bool)}, a
+
+
+def initial_carry(d: WM.Dims, batch: int = 1) -> dict:
+    h, z = WM.initial_state(batch, d)
+    return {"h": h, "z": z, "a": np.zeros((batch, d.act), np.float32), "first": np.ones(batch, bool)}
+
+
+class ActingPolicy:
+    """World model + deployed actor behind the Agent contract's acting half: init_state and act."""
+
+    def __init__(self, cfg: Config, wm: dict, actor: dict, n_joints: int, n_muscles: int,
+                 rng: np.random.Generator) -> None:
+        self.cfg, self.n_joints = cfg, n_joints
+        self.d = WM.Dims.from_config(cfg, n_joints, n_muscles)
+        self.wm, self.actor, self.rng = wm, actor, rng
+
+    @classmethod
+    def from_agent(cls, agent, seed) -> "ActingPolicy":
+        """A copy of a training agent's world model and deployed actor, with its own noise stream."""
+        return cls(agent.cfg, tree_copy(agent.wm), tree_copy(agent.deployed_actor), agent.n_joints, agent.d.act,
+                   np.random.default_rng(seed))
+
+    @classmethod
+    def from_params(cls, cfg: Config, params: dict[str, np.ndarray], n_joints: int = 1, n_muscles: int = 2,
+                    seed=0) -> "ActingPolicy":
+        """From a snapshot's flat `wm/...` and `actor/...` arrays; keys and shapes must match `cfg`'s model."""
+        d = WM.Dims.from_config(cfg, n_joints, n_muscles)
+        shapes_rng = np.random.default_rng(0)
+        like = {"wm": WM.init_params(shapes_rng, d), "actor": AC.init_actor(shapes_rng, d, cfg)}
+        tree = unflatten(params)
+        out = {}
+        for name in ("wm", "actor"):
+            mine, theirs = flatten(like[name]), flatten(tree.get(name, {}))
+            if mine.keys() != theirs.keys():
+                raise ValueError(f"snapshot {name}: keys differ from this model's ({sorted(mine.keys() ^ theirs.keys())[:5]})")
+            for k, v in theirs.items():
+                if v.shape != mine[k].shape:
+                    raise ValueError(f"snapshot {name}/{k}: shape {v.shape}, the model has {mine[k].shape}")
+            out[name] = unflatten({k: np.array(v, np.float32) for k, v in theirs.items()})
+        return cls(cfg, out["wm"], out["actor"], n_joints, n_muscles, np.random.default_rng(seed))
+
+    def init_state(self, batch: int = 1) -> dict:
+        return initial_carry(self.d, batch)
+
+    def act(self, carry: dict, obs: np.ndarray, tau: np.ndarray, explore: bool = False):
+        return act_step(self.wm, self.actor, self.d, self.cfg, self.n_joints, self.rng, carry, obs, tau, explore)
