@@ -52,7 +52,7 @@ class ModelConfig:
     hidden: int = 64                   # width of every MLP
     layers: int = 2                    # depth of encoder / decoder / reward MLPs
     kl_balance: float = 0.8            # DreamerV2 KL balancing
-    free_nats: float = 0.1             # applied after averaging (DreamerV2: 1.0; our 16x16 latents carry < 1 nat)
+    free_nats: float = 0.1             # applied after averaging (DreamerV2: 1.0; 8x8 latents carry about 0.8 nat)
     kl_scale: float = 1.0
     decoder_loss_scale: float = 100.0  # weight of the observation loss: a unit-variance Gaussian over 4 normalised
                                        # dims is too weak a signal for degree-level precision (benchmarks/bench_world_model.py)
@@ -146,7 +146,7 @@ PRESETS: dict[str, dict[str, Any]] = {
                  "train.lr_final_fraction": 0.0,    # over the fine-tune, and dream only from the new fitting's
                  "ac.start_recent": True,           # states (the world model keeps both): docs/results.md, Table II
                  "model.fitting_input": True,       # tell the model which fitting each sequence comes from, and
-                 "model.fitting_gain": True},       # give the new one its own action weights (session 9, Table II)
+                 "model.fitting_gain": True},       # give the new one its own action weights: docs/results.md, Table II
     "tiny": {                          # mechanics only (tests of loops, files, threads): seconds, learns nothing
         "model.deter": 16, "model.stoch_groups": 4, "model.stoch_classes": 4,
         "model.hidden": 16, "model.layers": 1, "ac.hidden": 16, "ac.layers": 1,
@@ -302,13 +302,15 @@ def from_dict(d: Mapping[str, Any]) -> Config:
             raise ConfigError(f"config section {sec!r} must be a mapping")
         for k, v in kv.items():
             flat[f"{sec}.{k}"] = v
-    if "train.lr_decay_start" in flat:             # runs written before session 5: a decay from an absolute step
+    # A run directory's config.json may give the decay's start step (train.lr_decay_start) instead of its
+    # length: it loads with the same schedule, so every run directory keeps loading.
+    if "train.lr_decay_start" in flat:
         start = flat.pop("train.lr_decay_start")
         steps = flat.get("train.steps", TrainConfig.steps)
         constant = flat.get("train.lr_final_fraction", TrainConfig.lr_final_fraction) >= 1
         if not (isinstance(start, int) and isinstance(steps, int)):
-            raise ConfigError(f"train.lr_decay_start={start!r}: expected an integer (a config written before "
-                              "train.lr_decay_steps)")
+            raise ConfigError(f"train.lr_decay_start={start!r}: expected an integer, the env step "
+                              "the learning rates start to fall at (or give train.lr_decay_steps instead)")
         flat.setdefault("train.lr_decay_steps", 0 if constant else max(0, steps - start))
     cfg = with_overrides(Config(), flat)
     return dataclasses.replace(cfg, preset=str(d.get("preset", "default")))

@@ -73,6 +73,6 @@ def test_a_config_from_before_lr_decay_steps_keeps_its_schedule():
     from tracker_lite.config import from_dict, to_dict
     d = to_dict(make_config("default", {"train.steps": 45000, "train.lr_final_fraction": 0.0}))
     del d["train"]["lr_decay_steps"]
-    d["train"]["lr_decay_start"] = 36000                           # a fine-tune run's config.json of session 4
+    d["train"]["lr_decay_start"] = 36000                           # a fine-tune run's config.json with the start step
     tc = from_dict(d).train
     assert tc.lr_decay_steps == 9000 and lr_scale(tc, 36000) == 1.0 and lr_scale(tc, 40500) == pytest.approx(0.5)
