@@ -72,10 +72,17 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
         raise click.BadParameter(str(e)) from None
     if user is not None and not resume and port is None:
         check_user_fitting(cfg, user)          # the profile's zero offset belongs to the simulated fitting
+    if port is None:                           # the simulator refuses what the config cannot know (participant names)
+        from tracker_lite.envs.factory import make_env_for
+        try:
+            make_env_for(cfg, port=None, seed=cfg.train.seed)
+        except (ValueError, OSError) as e:
+            raise click.ClickException(str(e)) from None
     if run_dir is None:
         run_dir = (user_runs(user) if user else runs_root()) / f"train-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
     click.echo(f"training {cfg.preset} preset ({cfg.env.preset}, participant {cfg.env.participant}) for "
                f"{cfg.train.steps} env steps, seed {cfg.train.seed} -> {run_dir}", err=True)
+    fresh = not resume and not run_dir.exists()
     try:
         if realtime or port is not None:
             from tracker_lite.run.runtime import train_threaded
@@ -83,9 +90,12 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
         else:
             summary = run_train(cfg, run_dir, resume=resume, port=port, minutes=minutes)
     except RuntimeError as e:
+        from tracker_lite.hw.serial_link import LinkError
         from tracker_lite.run.runtime import ThreadFailed
-        if not isinstance(e, ThreadFailed):
+        if not isinstance(e, (ThreadFailed, LinkError)):
             raise
+        if fresh and isinstance(e, LinkError):
+            _drop_stub(run_dir)
         raise click.ClickException(str(e)) from None
     except KeyboardInterrupt:
         raise click.ClickException(f"interrupted; data and a checkpoint are in {run_dir} (resume with --resume)") from None
@@ -98,3 +108,11 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
         click.echo(f"control loop: latency median {t['median_ms']:.2f} ms, p99 {t['p99_ms']:.2f} ms, max "
                    f"{t['max_ms']:.2f} ms over {t['n']} steps, {t['missed']} missed periods; train ratio reached "
                    f"{summary['ratio_reached'] or 0:.3f} (cap {cfg.train.train_ratio:g})")
+
+
+def _drop_stub(run_dir: Path) -> None:
+    """Remove a run folder this command made if the rig never answered: only its config.json, no data."""
+    files = [p for p in run_dir.rglob("*") if p.is_file()] if run_dir.is_dir() else []
+    if all(p.name == "config.json" for p in files):
+        import shutil
+        shutil.rmtree(run_dir, ignore_errors=True)

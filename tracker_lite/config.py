@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -188,7 +189,8 @@ def _coerce(key: str, raw: Any, typ: type) -> Any:
             if typ is str:
                 return text
         except ValueError:
-            raise ConfigError(f"{key}={raw!r}: expected a value of type {typ.__name__}") from None
+            what = "a finite number" if typ is float else f"a value of type {typ.__name__}"
+            raise ConfigError(f"{key}={raw!r}: expected {what}") from None
     if typ is float and isinstance(raw, int) and not isinstance(raw, bool):
         return float(raw)
     if typ is bool and not isinstance(raw, bool):
@@ -283,9 +285,33 @@ def validate(cfg: Config) -> None:
         ("train.switch_interval_s", 0 < cfg.train.switch_interval_s <= 0.1, "must be in (0, 0.1] s"),
         ("train.rt_priority", 0 <= cfg.train.rt_priority <= 99, "must be in [0, 99] (0: no real-time priority)"),
     ]
+    _check_numbers(cfg)
     for key, ok, why in checks:
         if not ok:
             raise ConfigError(f"{key}: {why}")
+
+
+SIGNED = {"env.zero_offset_deg", "task.angle_min_deg", "task.angle_max_deg"}   # may be below 0
+POSITIVE = {"model.stoch_groups", "model.stoch_classes", "model.hidden", "ac.hidden", "train.keep_checkpoints",
+            "train.replay_capacity"}                                         # sizes; 0 makes no model or no file
+
+
+def _check_numbers(cfg: Config) -> None:
+    """Every number finite (a run's config.json can hold NaN) and, unless signed, >= 0; sizes >= 1."""
+    for sec in (f.name for f in dataclasses.fields(Config) if f.name != "preset"):
+        for f in dataclasses.fields(getattr(cfg, sec)):
+            key, v = f"{sec}.{f.name}", getattr(getattr(cfg, sec), f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                continue
+            if not math.isfinite(v):
+                raise ConfigError(f"{key}={v!r}: must be a finite number")
+            if key == "env.reattach_seed":
+                if v < -1:
+                    raise ConfigError(f"{key}={v}: must be -1 (no re-attachment) or a seed >= 0")
+            elif key in POSITIVE and v < 1:
+                raise ConfigError(f"{key}={v}: must be >= 1")
+            elif key not in SIGNED and v < 0:
+                raise ConfigError(f"{key}={v}: must be >= 0")
 
 
 def to_dict(cfg: Config) -> dict[str, Any]:

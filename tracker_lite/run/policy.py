@@ -96,7 +96,7 @@ def build_policy(cfg: Config, run_dir=None, env=None) -> PolicyController:
         run_dir = latest_run(root)
         if run_dir is None:
             raise FileNotFoundError(f"no trained policy under {root}/: run `tracker-lite train` first "
-                                    "or pass --run-dir, or use --controller pid")
+                                    "or pass --from-run RUN_DIR, or use --controller pid")
     agent, acfg = policy_from_run(Path(run_dir), cfg)
     return PolicyController(agent, acfg.env.p_limit_kpa)
 
