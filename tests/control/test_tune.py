@@ -5,6 +5,7 @@ import pytest
 from tracker_lite.config import make_config
 from tracker_lite.control.pid import PIDGains
 from tracker_lite.control.tune import identify_feedforward, relay_experiment, tune_pid, ultimate_gain_sweep
+from tracker_lite.run.rollout import run_episode
 
 
 class Plant:
@@ -47,7 +48,7 @@ def test_sweep_finds_the_hand_computed_ultimate_gain():
 
 
 def test_tune_pid_improves_on_zn():
-    rec = tune_pid(make_config(), Plant, budget_s=20.0, log=lambda s: None, max_evals=30)
+    rec = tune_pid(make_config(), Plant, run_episode, budget_s=20.0, log=lambda s: None, max_evals=30)
     ref = rec["refine"]
     assert ref["mse_after"] <= ref["mse_before"] and ref["evaluations"] <= 31
     g = PIDGains.from_dict(rec["gains"])
