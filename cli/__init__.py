@@ -2,6 +2,6 @@
 from .app import main
 
 # Each module adds its commands to `main` when imported.
-from . import bench_cmd, play_cmd, rig_cmd, train_cmd, users_cmd  # noqa: F401,E402
+from . import bench_cmd, play_cmd, rig_cmd, train_cmd, tune_cmd, users_cmd  # noqa: F401,E402
 
 __all__ = ["main"]

@@ -1,4 +1,4 @@
-"""Commands: play (one trajectory), eval (a suite, the paper's table), tune-pid (Ziegler-Nichols + refinement)."""
+"""Commands: play (one trajectory) and eval (a suite, the paper's table); tune-pid is in tune_cmd.py."""
 from __future__ import annotations
 
 import functools
@@ -68,6 +68,9 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
                                  "slow.csv, faster.csv, fast.csv, step.csv, manip/*.csv)", param_hint="TRAJECTORY")
     if user is not None:
         cfg, from_run, run_dir = user_play_setup(cfg, user, controller, from_run, run_dir)
+    if controller in ("pid", "pid-zn"):                 # the user's tuned gains (tune-pid --user), said if not this fitting's
+        from .tune_cmd import pid_gains_dir
+        from_run = pid_gains_dir(cfg, user, from_run)
     try:
         env = make_env_for(cfg, port=port, seed=seed)
     except (RuntimeError, OSError, ValueError) as e:
@@ -135,8 +138,12 @@ def suite_config_options(fn):
 @click.option("--only", multiple=True, metavar="NAME", help="Evaluate only these trajectories (repeatable).")
 @click.option("--limit-steps", default=None, type=click.IntRange(min=2), help="Cut every trajectory to N rows.")
 @click.option("--json", "as_json", is_flag=True, help="Print the results as JSON instead of a table.")
+@click.option("--baseline/--no-baseline", default=None,
+              help="Beside a learned policy, also evaluate the tuned PID on the same trajectories and seeds "
+                   "[default: on the simulator; on a rig only when asked].")
 @user_option(help="Calibrated user: their limits, zero offset and range (the suite clipped to it), their latest policy.")
-def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed, only, limit_steps, as_json, user):
+def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed, only, limit_steps, as_json, baseline,
+             user):
     """Evaluate a controller on a suite: per-trajectory MSE (deg^2) and mean +/- std.
 
     With --world-model RUN, check RUN's world model instead (the paper's section VI-C): roll
@@ -173,54 +180,17 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
         if controller == "policy" and from_run is None and run_dir is None:
             from_run = str(user_policy_run(user))
             _status(f"user {user}: policy from {from_run}")
+    from . import tune_cmd
+    if controller in ("pid", "pid-zn") and from_run is None:    # the user's tuned gains (tune-pid --user)
+        from_run = tune_cmd.pid_gains_dir(cfg, user, run_dir)
     try:
         res = evaluate_suite(cfg, controller, suite, seed=seed, run_dir=run_dir, port=port, only=only,
                              limit_steps=limit_steps, controller_run_dir=from_run or run_dir)
+        if (port is None if baseline is None else baseline) and controller not in ("pid", "pid-zn"):
+            res = tune_cmd.with_baseline(res, cfg, suite, user, from_run or run_dir, port, seed, only, limit_steps)
     except (TrajectoryError, ValueError, RuntimeError, FileNotFoundError) as e:
         raise click.ClickException(str(e)) from None
     if run_dir:                                  # never over the evaluated run's own config.json
         save_config(cfg, Path(run_dir) / f"eval-{suite}")
-    click.echo(json.dumps(res, indent=2) if as_json else format_table(res))
-
-
-@main.command("tune-pid")
-@config_options
-@sim_options
-@click.option("--budget-s", default=120.0, type=click.FloatRange(min=0), help="Wall-clock budget of the refinement.")
-@click.option("--max-evals", default=400, type=click.IntRange(min=1), help="Most suite evaluations in the refinement.")
-@click.option("--run-dir", default=None, type=click.Path(file_okay=False),
-              help="Where to save pid_gains.json [default: runs/tune-pid-<timestamp>].")
-@click.option("--save-default", is_flag=True,
-              help="Also write the gains as the shipped default for this simulator preset.")
-@click.option("--seed", default=0, type=int, help="Simulator seed.")
-def tune_pid_cmd(cfg, budget_s, max_evals, run_dir, save_default, seed):
-    """Tune the PID on the simulator: Ziegler-Nichols (relay test), then a timed coordinate search.
-
-    Saves pid_gains.json (with the relay result, the ZN gains and the search history) in the
-    run directory and prints the gains. Use it with `--from-run DIR` in play / eval.
-
-    \b
-    Examples:
-      tracker-lite tune-pid --preset manip
-      tracker-lite tune-pid --preset finger --save-default
-    """
-    from tracker_lite.control import GAINS_FILE, shipped_gains_path
-    from tracker_lite.control.tune import tune_pid
-    from tracker_lite.envs.factory import make_env_for
-    from tracker_lite.files import atomic_write_json
-    out = _new_run_dir(run_dir, "tune-pid")
-    try:
-        record = tune_pid(cfg, lambda: make_env_for(cfg, seed=seed), budget_s=budget_s, log=_status,
-                          max_evals=max_evals)
-    except RuntimeError as e:
-        raise click.ClickException(str(e)) from None
-    save_config(cfg, out)
-    atomic_write_json(out / GAINS_FILE, record)
-    _status(f"wrote {out / GAINS_FILE}")
-    if save_default:
-        atomic_write_json(shipped_gains_path(cfg), record)
-        _status(f"wrote {shipped_gains_path(cfg)}")
-    ref = record["refine"]
-    _status(f"refinement: mean tuning-set MSE {ref['mse_before']:.2f} -> {ref['mse_after']:.2f} deg^2 "
-            f"in {ref['evaluations']} evaluations ({ref['stopped_by']})")
-    click.echo(json.dumps(record["gains"], indent=2))
+    click.echo(json.dumps(res, indent=2) if as_json else
+               tune_cmd.format_with_baseline(res) if "baseline" in res else format_table(res))

@@ -1,4 +1,4 @@
-"""CLI: play, eval and tune-pid end to end on the simulator, kept short through options."""
+"""CLI: play and eval end to end on the simulator, kept short through options."""
 import json
 
 import numpy as np
@@ -80,18 +80,3 @@ def test_eval_finger_suite_uses_finger_preset():
 def test_eval_unknown_trajectory():
     res = CliRunner().invoke(main, ["eval", "--suite", "finger", "--only", "nope", "--controller", "pid"])
     assert res.exit_code != 0 and "has no trajectory" in res.output
-
-
-def test_tune_pid_saves_gains(tmp_path):
-    out = tmp_path / "tune"
-    res = CliRunner().invoke(main, ["tune-pid", "--preset", "manip", "--budget-s", "5", "--max-evals", "2",
-                                    "--run-dir", str(out)])
-    assert res.exit_code == 0, res.output
-    rec = json.loads((out / "pid_gains.json").read_text())
-    assert {"gains", "zn_gains", "relay", "refine"} <= set(rec)
-    assert json.loads(res.stdout)["kp"] == rec["gains"]["kp"]
-    # the saved gains are what `--from-run` then uses
-    res = CliRunner().invoke(main, ["eval", "--suite", "manip", "--only", "08_sine_slow", "--limit-steps", "20",
-                                    "--run-dir", str(out), "--json", "--controller", "pid"])
-    assert res.exit_code == 0, res.output
-    assert (out / "eval-manip" / "results.json").is_file()

@@ -279,13 +279,14 @@ def refine(tracking_env, gains: PIDGains, trajs: list[Trajectory], p_lim, rollou
            log: Callable[[str], None] = lambda s: None, max_evals: int = 400, accept_rel: float = 2e-3,
            out_of_budget: Callable[[], bool] | None = None,
            on_improve: Callable[[PIDGains, float], None] | None = None,
-           bounds: tuple[float, float] | None = None) -> tuple[PIDGains, dict]:
+           bounds: tuple[float, float] | None = None, start_mse: float | None = None) -> tuple[PIDGains, dict]:
     """Coordinate search over SEARCH_KEYS with multiplicative steps, bounded by budget_s seconds and max_evals.
 
     A candidate is kept when it lowers the mean MSE by more than `accept_rel` (relative): on a rig,
     where no two episodes see the same noise, that margin keeps the search from following noise.
     `out_of_budget()` (e.g. time on the rig) may stop it before an evaluation; `on_improve(gains, mse)`
-    is called with every kept candidate (to save it); `bounds` stops candidates that leave them (GuardedPID). A safe state during an evaluation stops the
+    is called with every kept candidate (to save it); `bounds` stops candidates that leave them (GuardedPID).
+    `start_mse`, if given, is the start gains' score already measured. A safe state during an evaluation stops the
     search with the best gains so far (stopped_by "safe_state: <reason>").
     """
     t0 = time.monotonic()
@@ -301,12 +302,12 @@ def refine(tracking_env, gains: PIDGains, trajs: list[Trajectory], p_lim, rollou
         return None
 
     try:
-        best_mse = mean_mse(tracking_env, gains, trajs, p_lim, rollout, bounds=bounds)
+        best_mse = mean_mse(tracking_env, gains, trajs, p_lim, rollout, bounds=bounds) if start_mse is None else start_mse
     except (TuningStopped, SafeStateError) as e:
         return gains, {"mse_before": None, "mse_after": None, "evaluations": 0, "history": [],
                        "stopped_by": f"safe_state: {e.reason}", "seconds": round(time.monotonic() - t0, 2)}
     start_mse, evals = best_mse, 1
-    if on_improve is not None:
+    if on_improve is not None and np.isfinite(best_mse):
         on_improve(best, best_mse)
     log(f"refine: start mean MSE {best_mse:.2f} deg^2")
     for factor in (1.5, 1.22, 1.1):
@@ -340,8 +341,9 @@ def refine(tracking_env, gains: PIDGains, trajs: list[Trajectory], p_lim, rollou
                     break
         if stopped is not None:
             break
-    info = {"mse_before": start_mse, "mse_after": best_mse, "evaluations": evals,
-            "seconds": round(time.monotonic() - t0, 2), "budget_s": budget_s, "max_evals": max_evals,
+    finite = lambda x: float(x) if np.isfinite(x) else None     # noqa: E731 - JSON has no inf
+    info = {"mse_before": finite(start_mse), "mse_after": finite(best_mse), "evaluations": evals,
+            "seconds": round(time.monotonic() - t0, 2), "budget_s": finite(budget_s), "max_evals": max_evals,
             "accept_rel": accept_rel, "stopped_by": stopped or "converged", "history": history}
     return best, info
 
@@ -471,6 +473,10 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
     relay and after every kept candidate, with "complete": False, so a caller can save it at once.
     A safe state before the first gains raises TuningStopped; after it the record keeps the best so far.
     """
+    ident_s = (7 * 20 + 20 + 120) * float(env.period_s)
+    if rig_s < ident_s:
+        raise ValueError(f"{rig_s:g} s on the rig: the holds and the relay test alone take about {ident_s:.0f} s; "
+                         "allow more time")
     clock = RigClock(env)
     p_lim = float(np.min(np.minimum(np.asarray(env.p_limit_kpa, np.float64), cfg.env.p_limit_kpa)))
     lo, hi = (float(x) for x in getattr(env, "angle_range_deg", (cfg.task.angle_min_deg, cfg.task.angle_max_deg)))
@@ -514,14 +520,20 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
         on_progress(dict(record))
     bounds = (lo - GUARD_MARGIN_DEG, hi + GUARD_MARGIN_DEG)
     tracking = TrackingEnv(clock, cfg.task)
-    for _ in range(3):                 # a start that leaves the range: back off the feedback before searching
-        if clock.used_s + cost > rig_s or np.isfinite(mean_mse(tracking, start, [traj], p_lim, rollout, bounds=bounds)):
+    start_mse = None
+    for _ in range(4):                 # a start that leaves the range: back off the feedback before searching
+        if clock.used_s + cost > rig_s:
+            break
+        start_mse = mean_mse(tracking, start, [traj], p_lim, rollout, bounds=bounds)
+        if np.isfinite(start_mse):
             break
         start = start.replace(kp=0.5 * start.kp, ki=0.5 * start.ki, kd=0.5 * start.kd)
+        start_mse = None
         log(f"start gains left the range: feedback halved (kp {start.kp:.3g})")
     record["start_gains"] = start.to_dict()
     gains, ref = refine(tracking, start, [traj], p_lim, rollout, float("inf"), log, max_evals, accept_rel,
-                        out_of_budget=lambda: clock.used_s + cost > rig_s, on_improve=progress, bounds=bounds)
+                        out_of_budget=lambda: clock.used_s + cost > rig_s, on_improve=progress, bounds=bounds,
+                        start_mse=start_mse if start_mse is not None else float("inf"))
     record.update(gains=gains.to_dict(), refine=ref, rig_s_used=round(clock.used_s, 1),
                   complete=not ref["stopped_by"].startswith("safe_state"),
                   made_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))

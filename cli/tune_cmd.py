@@ -1,0 +1,178 @@
+"""Command: tune-pid (the PID's gains on the simulator or on the rig); the tuned PID beside Tracker in eval."""
+from __future__ import annotations
+
+import contextlib
+import json
+import time
+from pathlib import Path
+
+import click
+
+from .app import config_options, main, port_option, runs_root, sim_options
+from .users_cmd import user_eval_config, user_option, user_runs
+
+
+def _status(msg: str) -> None:
+    click.echo(msg, err=True)
+
+
+def user_gains_dir(user: str) -> Path:
+    """Where `tune-pid --user NAME` keeps NAME's gains (runs/NAME/pid_gains.json), read by play and eval."""
+    return user_runs(user)
+
+
+def _read_record(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def pid_gains_dir(cfg, user: str | None, from_run) -> str | None:
+    """The folder whose pid_gains.json a PID should use: --from-run, else the user's; None: the shipped gains.
+
+    Says on stderr when the gains found were tuned for another plant, participant or fitting.
+    """
+    from tracker_lite.control import GAINS_FILE, shipped_gains_path
+    from tracker_lite.control.tune import same_fitting
+    if from_run is not None:
+        d = Path(from_run)
+    elif user is not None and (user_gains_dir(user) / GAINS_FILE).is_file():
+        d = user_gains_dir(user)
+    else:
+        d = None
+    path = shipped_gains_path(cfg) if d is None or not (d / GAINS_FILE).is_file() else d / GAINS_FILE
+    rec = _read_record(path)
+    if rec is not None and not same_fitting(rec, cfg):
+        how = f"tracker-lite tune-pid --user {user}" if user else "tracker-lite tune-pid with this preset and participant"
+        _status(f"note: the PID gains in {path} were tuned for another plant, participant or fitting; "
+                f"run `{how}` for a PID tuned for this one")
+    return None if d is None else str(d)
+
+
+def with_baseline(res: dict, cfg, suite: str, user: str | None, from_run, port, seed: int, only, limit_steps) -> dict:
+    """`res` (a policy's eval) with the tuned PID's eval on the same trajectories and seeds, and the ratio."""
+    from tracker_lite.run.evaluate import evaluate_suite
+    gains_dir = pid_gains_dir(cfg, user, from_run if from_run and (Path(from_run) / "pid_gains.json").is_file() else None)
+    base = evaluate_suite(cfg, "pid", suite, seed=seed, port=port, only=only, limit_steps=limit_steps,
+                          controller_run_dir=gains_dir)
+    base["controller"] = "tuned PID"
+    base["gains_from"] = str(Path(gains_dir) / "pid_gains.json") if gains_dir else "shipped"
+    return dict(res, baseline=base, ratio_to_baseline=res["mean"] / base["mean"] if base["mean"] > 0 else None)
+
+
+def format_with_baseline(res: dict) -> str:
+    """The eval table with the tuned PID's column and the headline ratio."""
+    from tracker_lite.run.evaluate import format_table
+    base = res["baseline"]
+    text = format_table([res, base])
+    return (text + f"\n\n{res['controller']} / tuned PID: {res['ratio_to_baseline']:.2f} "
+            f"(mean MSE {res['mean']:.3g} vs {base['mean']:.3g} deg^2; PID gains: {base['gains_from']})")
+
+
+@main.command("tune-pid")
+@config_options
+@sim_options
+@port_option
+@user_option(help="Calibrated user: tune within their limit and range; the gains go to runs/NAME/pid_gains.json, "
+                  "which play --controller pid --user NAME and eval use.")
+@click.option("--method", type=click.Choice(["sweep", "relay"]), default=None,
+              help="sweep: Ziegler-Nichols' P-only sweep to a sustained oscillation, then a timed search (the "
+                   "shipped gains; simulator only). relay: a relay test, then a search bounded by --minutes on "
+                   "the rig [default: relay with --port, else sweep].")
+@click.option("--minutes", default=5.0, type=click.FloatRange(min=0, min_open=True),
+              help="relay: most time on the rig (device time: steps and settling).")
+@click.option("--budget-s", default=120.0, type=click.FloatRange(min=0), help="sweep: wall-clock budget of the refinement.")
+@click.option("--max-evals", default=400, type=click.IntRange(min=1), help="Most evaluations in the refinement.")
+@click.option("--run-dir", default=None, type=click.Path(file_okay=False),
+              help="Where to save pid_gains.json [default: runs/NAME/ with --user, else runs/tune-pid-<timestamp>].")
+@click.option("--save-default", is_flag=True,
+              help="Also write the gains as the shipped default for this simulator preset.")
+@click.option("--seed", default=0, type=int, help="Simulator seed.")
+def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir, save_default, seed):
+    """Tune the PID: on the simulator (Ziegler-Nichols sweep) or on the rig (relay test), then a bounded search.
+
+    Saves pid_gains.json (the gains, the experiments and the search history) and prints the gains.
+    On the rig (--port) it runs a relay experiment within the user's pressure limit and calibrated
+    range, then refines the gains on a 10 s trajectory for at most --minutes; every command goes
+    through the safety supervisor, which vents on any fault. The gains file is rewritten (atomically)
+    after every improvement, so a fault or Ctrl-C keeps the best gains found so far.
+
+    \b
+    Examples:
+      tracker-lite tune-pid --preset manip
+      tracker-lite tune-pid --preset finger --save-default
+      tracker-lite tune-pid --preset finger --user alice --port /dev/serial/by-id/usb-XX
+    """
+    from tracker_lite.control import GAINS_FILE, shipped_gains_path
+    from tracker_lite.control.tune import TuningStopped, tune_pid, tune_relay
+    from tracker_lite.config import save_config
+    from tracker_lite.envs.factory import make_env_for
+    from tracker_lite.envs.safety import SafetyWrapper, SafeStateError
+    from tracker_lite.files import atomic_write_json
+    from tracker_lite.run.rollout import run_episode
+
+    method = method or ("relay" if port else "sweep")
+    if method == "sweep" and port:
+        raise click.UsageError("--method sweep drives the joint into a sustained oscillation: simulator only; "
+                               "on a rig use --method relay (the default with --port)")
+    if save_default and (port or user):
+        raise click.UsageError("--save-default writes the simulator preset's shipped gains: not with --port or --user")
+    if user is not None:
+        cfg = user_eval_config(cfg, user)
+    if run_dir:
+        out = Path(run_dir)
+    elif user is not None:
+        out = user_gains_dir(user)
+    else:
+        out = runs_root() / f"tune-pid-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
+    gains_path = out / GAINS_FILE
+
+    if method == "sweep":
+        try:
+            record = tune_pid(cfg, lambda: make_env_for(cfg, seed=seed), run_episode, budget_s=budget_s,
+                              log=_status, max_evals=max_evals)
+        except RuntimeError as e:
+            raise click.ClickException(str(e)) from None
+    else:
+        try:
+            env = make_env_for(cfg, port=port, seed=seed)
+        except (RuntimeError, OSError, ValueError) as e:
+            raise click.ClickException(str(e)) from None
+        scope = env                                        # a rig: vents on any exception and Ctrl-C, and at the end
+        if not isinstance(env, SafetyWrapper):             # the simulator gets the same supervisor (nothing to close)
+            env = SafetyWrapper(env)
+            scope = contextlib.nullcontext(env)
+        saved = []
+
+        def keep(rec: dict) -> None:
+            atomic_write_json(gains_path, rec)
+            saved.append(rec)
+
+        _status(f"tuning on {'the rig at ' + port if port else 'the simulator'} for at most {minutes:g} min "
+                f"(limit {env.p_limit_kpa:g} kPa, targets {env.angle_range_deg[0]:.1f}..{env.angle_range_deg[1]:.1f} deg)")
+        try:
+            with scope:
+                record = tune_relay(cfg, env, run_episode, rig_s=60.0 * minutes, log=_status, max_evals=max_evals,
+                                    on_progress=keep)
+        except KeyboardInterrupt:
+            raise click.ClickException("interrupted: the muscles were vented" + (
+                f"; the best gains so far are in {gains_path}" if saved else "; no gains were found yet")) from None
+        except (TuningStopped, SafeStateError, RuntimeError) as e:
+            raise click.ClickException(f"tuning stopped: {e}; the muscles were vented" + (
+                f"; the best gains so far are in {gains_path}" if saved else "; no gains were found yet")) from None
+    if user is None:
+        save_config(cfg, out)
+    atomic_write_json(gains_path, record)
+    _status(f"wrote {gains_path}")
+    if save_default:
+        atomic_write_json(shipped_gains_path(cfg), record)
+        _status(f"wrote {shipped_gains_path(cfg)}")
+    ref = record["refine"]
+    before, after = ("-" if ref[k] is None else f"{ref[k]:.2f}" for k in ("mse_before", "mse_after"))
+    _status(f"refinement: mean tuning-set MSE {before} -> {after} deg^2 "
+            f"in {ref['evaluations']} evaluations ({ref['stopped_by']})")
+    if not record.get("complete", True):
+        raise click.ClickException(f"tuning stopped by a safe state ({ref['stopped_by']}): the muscles were vented; "
+                                   f"the best gains so far are in {gains_path}")
+    click.echo(json.dumps(record["gains"], indent=2))

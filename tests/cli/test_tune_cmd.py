@@ -1,0 +1,76 @@
+"""tune-pid on the simulator and over the emulator's pty: the relay procedure, its rig-time bound and a fault."""
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from tracker_lite.cli import main
+from tracker_lite.config import make_config
+from tracker_lite.hw.emulator import Emulator, make_plant
+
+SPEED = 5.0          # device time runs 5x faster than wall time (as tests/hw)
+
+
+def _finger_emulator(**kw) -> Emulator:
+    plant_cfg = make_config("finger", {"env.p_limit_kpa": 400.0})        # the plant passes what the firmware does
+    return Emulator(make_plant(plant_cfg.env, seed=0), speed=SPEED, seed=0, **kw)
+
+
+def test_tune_pid_saves_gains(tmp_path):
+    out = tmp_path / "tune"
+    res = CliRunner().invoke(main, ["tune-pid", "--preset", "manip", "--budget-s", "5", "--max-evals", "2",
+                                    "--run-dir", str(out)])
+    assert res.exit_code == 0, res.output
+    rec = json.loads((out / "pid_gains.json").read_text())
+    assert {"gains", "zn_gains", "relay", "refine", "fitting"} <= set(rec) and rec["method"] == "sweep"
+    assert json.loads(res.stdout)["kp"] == rec["gains"]["kp"]
+    # the saved gains are what `--from-run` then uses
+    res = CliRunner().invoke(main, ["eval", "--suite", "manip", "--only", "08_sine_slow", "--limit-steps", "20",
+                                    "--run-dir", str(out), "--json", "--controller", "pid"])
+    assert res.exit_code == 0, res.output
+    assert (out / "eval-manip" / "results.json").is_file()
+
+
+def test_sweep_is_refused_on_a_rig():
+    res = CliRunner().invoke(main, ["tune-pid", "--method", "sweep", "--port", "/dev/null"])
+    assert res.exit_code != 0 and "simulator only" in res.output
+
+
+def test_relay_over_the_emulator_matches_the_simulator(tmp_path):
+    """The same plant behind the pty and in-process: the same relay result and start gains, within noise."""
+    args = ["tune-pid", "--preset", "finger", "--minutes", "0.75"]
+    sim = CliRunner().invoke(main, args + ["--method", "relay", "--run-dir", str(tmp_path / "sim")])
+    assert sim.exit_code == 0, sim.output
+    with _finger_emulator() as emu:
+        rig = CliRunner().invoke(main, args + ["--port", emu.path, "--run-dir", str(tmp_path / "rig")])
+        assert rig.exit_code == 0, rig.output
+        assert not emu.snapshot()["armed"]                                   # vented at the end
+        top = max(max(p) for p in emu.cmd_pressures()) * 0.1
+    a, b = (json.loads((tmp_path / d / "pid_gains.json").read_text()) for d in ("sim", "rig"))
+    assert b["method"] == "relay" and b["complete"] and top <= 300.0     # never above the user's limit
+    assert b["rig_s_used"] <= 45.0                                       # the rig-time bound
+    for k in ("ku_kpa_per_deg", "tu_s"):
+        assert b["relay"][k] == pytest.approx(a["relay"][k], rel=0.15), k
+    for k in ("kp", "ki", "kd", "kff"):
+        assert b["start_gains"][k] == pytest.approx(a["start_gains"][k], rel=0.25), k
+
+
+def test_fault_mid_tuning_vents_and_keeps_the_gains_so_far(tmp_path):
+    """The emulator goes silent during the refinement: the host vents, exits non-zero, keeps the gains."""
+    out = tmp_path / "rig"
+    with _finger_emulator(fault="silent", fault_after_s=42.0) as emu:
+        res = CliRunner().invoke(main, ["tune-pid", "--preset", "finger", "--port", emu.path, "--run-dir", str(out)])
+        snap = emu.snapshot()
+    assert res.exit_code != 0
+    assert "vented" in res.output and "best gains so far" in res.output, res.output
+    assert not snap["armed"] and all(p == 0 for p in snap["applied"])
+    rec = json.loads((out / "pid_gains.json").read_text())
+    assert rec["method"] == "relay" and not rec["complete"] and rec["refine"]["stopped_by"].startswith("safe_state")
+    assert rec["relay"]["ku_kpa_per_deg"] > 0 and rec["gains"]["kp"] > 0
+    # ... and play uses them
+    csv = tmp_path / "t.csv"
+    csv.write_text("t_s,mcp_deg\n" + "".join(f"{0.1 * i:.1f},{20 + 5 * np.sin(0.3 * i):.3f}\n" for i in range(20)))
+    res = CliRunner().invoke(main, ["play", str(csv), "--preset", "finger", "--controller", "pid", "--from-run",
+                                    str(out), "--run-dir", str(tmp_path / "play")])
+    assert res.exit_code == 0, res.output
