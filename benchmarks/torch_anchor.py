@@ -1,0 +1,485 @@
+"""The learner's maths again in PyTorch: a float64 agreement check and a NumPy/PyTorch timing, interleaved.
+
+    pip install torch==2.13.0     # a benchmark-only extra: never a runtime or test dependency
+    OPENBLAS_NUM_THREADS=1 python benchmarks/torch_anchor.py [--sizes default,large] [--rounds 5]
+
+Check (float64): the project's agent is built, trained for a few updates (so no term sits at its
+init point), and its weights are copied into PyTorch tensors. Both sides then run one world-model
+loss and one actor-critic update on the same replay batch and the same noise (latent uniforms,
+actor noise, tau windows), and the script prints the largest relative difference of each figure:
+losses, every parameter gradient, the imagined returns, the mean action, and the parameters after
+one Adam step with the global-norm clip binding. PyTorch's autograd stands in for the hand-written
+backward passes, so agreement to round-off checks those.
+
+What the PyTorch side writes out on its own: observation and tau normalisation; the encoder's
+final ELU; the layer-normalised GRU with its -1 update bias; straight-through one-hot latents
+(z = onehot + p - sg(p), drawn by inverse cdf); the prior over all states after the loop and
+KL balancing with the project's free nats after averaging; the loss scales; the truncated
+normal's reparameterised sample (implicit gradient at fixed noise, straight-through clip), its
+analytic entropy and mean; tau windows drawn per imagined step; reward and slow-critic heads
+after the loop; lambda-returns with gamma^k weights; the critic regressed to sg(R); the slow
+critic starting as a copy of the critic; Adam with global-norm clipping over every part.
+
+Timing (float32, one thread each): per part, a NumPy block then a PyTorch block, alternating for
+--rounds rounds; the figure is the per-round ratio NumPy/PyTorch (below 1: NumPy is faster).
+"""
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")              # before numpy and torch are imported: one thread
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from speed import SIZES, synthetic_batch  # noqa: E402
+
+try:
+    import torch  # noqa: E402
+    import torch.nn.functional as F  # noqa: E402
+except ImportError:                               # pragma: no cover - the message is the point
+    raise SystemExit("torch_anchor.py needs PyTorch: pip install torch==2.13.0 (a benchmark-only extra)")
+
+from tracker_lite.config import make_config  # noqa: E402
+from tracker_lite.model import actor_critic as AC  # noqa: E402
+from tracker_lite.model import world_model as WM  # noqa: E402
+from tracker_lite.model.agent import Agent  # noqa: E402
+from tracker_lite.nn import distributions as D  # noqa: E402
+from tracker_lite.nn.adam import adam_init, adam_update  # noqa: E402
+from tracker_lite.nn.tree import flatten, tree_astype, tree_map  # noqa: E402
+from tracker_lite.run.train_loop import training_trajectories  # noqa: E402
+
+SQRT2 = math.sqrt(2.0)
+CLIP = 1.0 - 1e-6
+
+
+# ----------------------------------------------------------------------------- the maths, in PyTorch
+
+def dense(p, x):
+    return x @ p["w"] + p["b"]
+
+
+def mlp(p, x):
+    for i in range(len(p) - 1):
+        x = F.elu(dense(p[f"l{i}"], x))
+    return dense(p["out"], x)
+
+
+def layernorm(p, x, eps=1e-3):
+    m = x.mean(-1, keepdim=True)
+    var = ((x - m) ** 2).mean(-1, keepdim=True)
+    return p["g"] * (x - m) / torch.sqrt(var + eps) + p["b"]
+
+
+def gru(p, x, h):
+    S = h.shape[-1]
+    pn = layernorm(p["ln"], dense(p["dense"], torch.cat([x, h], -1)))
+    r = torch.sigmoid(pn[:, :S])
+    c = torch.tanh(r * pn[:, S:2 * S])
+    u = torch.sigmoid(pn[:, 2 * S:] - 1.0)
+    return u * c + (1 - u) * h
+
+
+def transition(wm, h, z, a):
+    return gru(wm["gru"], F.elu(dense(wm["img_in"], torch.cat([z, a], -1))), h)
+
+
+def onehot_st(logits, uniform, unimix=0.0):
+    """Straight-through one-hot sample by inverse cdf: (..., G, K), uniform (..., G)."""
+    K = logits.shape[-1]
+    probs = torch.softmax(logits, -1)
+    if unimix:
+        probs = (1 - unimix) * probs + unimix / K
+    k = (torch.cumsum(probs, -1) <= uniform[..., None]).sum(-1).clamp(max=K - 1)
+    onehot = F.one_hot(k, K).to(logits.dtype)
+    return onehot + probs - probs.detach()
+
+
+def kl(post, prior):
+    """KL(post || prior) summed over groups: (..., G, K) -> (...,)."""
+    lq, lp = torch.log_softmax(post, -1), torch.log_softmax(prior, -1)
+    return (lq.exp() * (lq - lp)).sum((-1, -2))
+
+
+def gauss(pred, target):
+    return 0.5 * ((pred - target) ** 2).sum(-1).mean()
+
+
+def Phi(x):
+    return 0.5 * torch.special.erfc(-x / SQRT2)
+
+
+def phi(x):
+    return torch.exp(-0.5 * x * x) / math.sqrt(2 * math.pi)
+
+
+def lower_ppf(p, steps):
+    t = torch.sqrt(-2.0 * torch.log(p))
+    x = -(t - (2.515517 + t * (0.802853 + t * 0.010328)) / (1.0 + t * (1.432788 + t * (0.189269 + t * 0.001308))))
+    for _ in range(steps):
+        w = (Phi(x) - p) / phi(x)
+        x = x - w / (1.0 + 0.5 * x * w)
+    return x
+
+
+def trunc_stats(raw):
+    m = raw.shape[-1] // 2
+    mu = torch.tanh(raw[..., :m])
+    sigma = 2 * torch.sigmoid(raw[..., m:] / 2) + 0.1
+    alpha, beta = (-1 - mu) / sigma, (1 - mu) / sigma
+    cdf_a, sf_b = Phi(alpha), Phi(-beta)
+    return mu, sigma, alpha, beta, cdf_a, sf_b, 1 - cdf_a - sf_b
+
+
+def trunc_sample(raw, u):
+    """a = mu + sigma Phi^-1(Phi(alpha) + u Z), differentiated implicitly at fixed u; clip straight-through."""
+    mu, sigma, alpha, beta, cdf_a, sf_b, Z = trunc_stats(raw)
+    with torch.no_grad():
+        lo, hi = cdf_a + u * Z, sf_b + (1 - u) * Z
+        lower = lo <= 0.5
+        xi0 = lower_ppf(torch.where(lower, lo, hi).clamp(min=1e-300), 1 if raw.dtype == torch.float32 else 2)
+        xi0 = torch.maximum(torch.minimum(torch.where(lower, xi0, -xi0), beta), alpha)
+    target = (1 - u) * Phi(alpha) + u * Phi(beta)          # = Phi(xi) at the sample
+    xi = xi0 + (target - target.detach()) / phi(xi0)       # value xi0, gradient d target / phi(xi)
+    a = mu + sigma * xi
+    return a + (a.clamp(-CLIP, CLIP) - a).detach()
+
+
+def trunc_entropy(raw):
+    mu, sigma, alpha, beta, cdf_a, sf_b, Z = trunc_stats(raw)
+    N = alpha * phi(alpha) - beta * phi(beta)
+    return (0.5 * math.log(2 * math.pi * math.e) + torch.log(sigma * Z) + N / (2 * Z)).sum(-1)
+
+
+def trunc_mean(raw):
+    mu, sigma, alpha, beta, cdf_a, sf_b, Z = trunc_stats(raw)
+    return (mu + sigma * (phi(alpha) - phi(beta)) / Z).clamp(-CLIP, CLIP)
+
+
+def normalise(batch, cfg, dtype):
+    """Raw replay batch -> (obs, action, keep, reward, tau, tau_prev) tensors, the project's scales.
+
+    A batch that is already normalised (keys "normalised": True, as `check` makes it) passes through.
+    """
+    if batch.get("normalised"):
+        T = lambda k: torch.as_tensor(np.asarray(batch[k]), dtype=dtype)
+        return T("obs"), T("action"), 1.0 - T("is_first"), T("reward"), T("tau"), T("tau_prev")
+    t = cfg.task
+    obs_scale = torch.tensor([t.angle_scale_deg, t.velocity_scale_dps, cfg.env.p_limit_kpa, cfg.env.p_limit_kpa], dtype=dtype)
+    tau_scale = torch.tensor([t.angle_scale_deg, t.velocity_scale_dps] * t.lookahead, dtype=dtype)
+    T = lambda k: torch.as_tensor(np.asarray(batch[k]), dtype=dtype)
+    keep = 1.0 - torch.as_tensor(np.asarray(batch["is_first"]), dtype=dtype)
+    return T("obs") / obs_scale, T("action"), keep, T("reward"), T("tau") / tau_scale, T("tau_prev") / tau_scale
+
+
+def wm_loss(wm, cfg, d, batch, uniform, dtype):
+    """World-model loss; returns (loss, hs (B,T,deter), zs (B,T,stoch), tau (B,T,tau), parts)."""
+    m = cfg.model
+    obs, action, keep, reward, tau, tau_prev = normalise(batch, cfg, dtype)
+    B, T = obs.shape[:2]
+    e = F.elu(mlp(wm["enc"], obs))                                          # the encoder's final ELU
+    h = torch.zeros(B, d.deter, dtype=dtype)
+    z = torch.zeros(B, d.stoch, dtype=dtype)
+    hs, zs, posts = [], [], []
+    for t in range(T):
+        k = keep[:, t, None]
+        h = transition(wm, h * k, z * k, action[:, t] * k)
+        logits = mlp(wm["post"], torch.cat([h, e[:, t]], -1)).reshape(B, d.groups, d.classes)
+        z = onehot_st(logits, uniform[:, t], m.unimix).reshape(B, d.stoch)
+        hs.append(h), zs.append(z), posts.append(logits)
+    hs, zs, post = torch.stack(hs, 1), torch.stack(zs, 1), torch.stack(posts, 1)
+    prior = mlp(wm["prior"], hs).reshape(B, T, d.groups, d.classes)         # once over all states
+    feat = torch.cat([zs, hs], -1)
+    dec_loss = gauss(mlp(wm["dec"], feat), obs)
+    rew_loss = gauss(mlp(wm["rew"], torch.cat([feat, tau_prev], -1)), reward[..., None])
+    value = kl(post, prior).mean()
+    kl_prior = torch.clamp(kl(post.detach(), prior).mean(), min=m.free_nats)   # free nats after averaging
+    kl_post = torch.clamp(kl(post, prior.detach()).mean(), min=m.free_nats)
+    kl_loss = m.kl_balance * kl_prior + (1 - m.kl_balance) * kl_post
+    loss = m.kl_scale * kl_loss + m.decoder_loss_scale * dec_loss + m.reward_loss_scale * rew_loss
+    return loss, hs, zs, tau, {"kl": value, "dec": dec_loss, "rew": rew_loss}
+
+
+def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform):
+    """Imagined rollout and both losses: returns (actor loss, critic inputs, returns, weights, raws)."""
+    ac = cfg.ac
+    H = noise.shape[1]
+    feats, raws = [torch.cat([z, h], -1)], []
+    for k in range(H):
+        raw = mlp(actor, torch.cat([feats[k].detach(), taus[:, k]], -1))       # sg(s_k), tau drawn for step k
+        a = trunc_sample(raw, noise[:, k])
+        h = transition(wm, h, z, a)
+        z = onehot_st(mlp(wm["prior"], h).reshape(-1, d.groups, d.classes), uniform[:, k], cfg.model.unimix).reshape(-1, d.stoch)
+        feats.append(torch.cat([z, h], -1))
+        raws.append(raw)
+    feats, raws = torch.stack(feats, 1), torch.stack(raws, 1)
+    r = mlp(wm["rew"], torch.cat([feats[:, 1:], taus[:, :H]], -1))[..., 0]     # heads after the loop: r_{k+1}
+    v = mlp(slow, torch.cat([feats, taus], -1))[..., 0]                        # v_k, k = 0..H
+    R, nxt = [None] * H, v[:, H]
+    for k in range(H - 1, -1, -1):
+        nxt = r[:, k] + ac.discount * ((1 - ac.lam) * v[:, k + 1] + ac.lam * nxt)
+        R[k] = nxt
+    R = torch.stack(R, 1)
+    w = ac.discount ** torch.arange(H, dtype=R.dtype)                          # gamma^k on step k
+    actor_loss = -(w * (R + ac.entropy * trunc_entropy(raws))).mean()
+    return actor_loss, torch.cat([feats[:, :H], taus[:, :H]], -1).detach(), R, w, raws
+
+
+def critic_loss(critic, x, R, w):
+    return (w * 0.5 * (mlp(critic, x)[..., 0] - R.detach()) ** 2).mean()
+
+
+def adam_step(params, grads, state, lr, eps, clip, wd=0.0, b1=0.9, b2=0.999):
+    """The project's Adam (nn/adam.py) with global-norm clipping over every leaf of the tree."""
+    with torch.no_grad():
+        norm = torch.sqrt(sum((g.double() ** 2).sum() for g in grads)).item()
+        scale = 1.0 if (clip is None or clip <= 0 or norm <= clip) else clip / norm
+        if scale != 1.0:
+            grads = torch._foreach_mul(grads, scale)
+        state["t"] += 1
+        t = state["t"]
+        step = lr * math.sqrt(1 - b2 ** t) / (1 - b1 ** t)
+        if wd:
+            torch._foreach_mul_(params, 1 - wd)
+        torch._foreach_mul_(state["m"], b1)
+        torch._foreach_add_(state["m"], grads, alpha=1 - b1)
+        torch._foreach_mul_(state["v"], b2)
+        torch._foreach_addcmul_(state["v"], grads, grads, value=1 - b2)
+        denom = torch._foreach_sqrt(state["v"])
+        torch._foreach_add_(denom, eps * math.sqrt(1 - b2 ** t))
+        torch._foreach_addcdiv_(params, state["m"], denom, value=-step)
+    return norm
+
+
+def to_torch(tree, dtype, grad=False):
+    return tree_map(lambda a: torch.tensor(np.asarray(a), dtype=dtype, requires_grad=grad), tree)
+
+
+def leaves(tree):
+    return list(flatten(tree).values())
+
+
+def rel(a, b) -> float:
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.linalg.norm(a - b) / max(np.linalg.norm(a), np.linalg.norm(b), 1e-300))
+
+
+# ----------------------------------------------------------------------------- agreement check (float64)
+
+def trained_agent(size: str, updates: int):
+    cfg = make_config("default", SIZES[size])
+    if cfg.model.fitting_input:
+        raise SystemExit("torch_anchor.py covers the preset without model.fitting_input")
+    agent = Agent(cfg, training_trajectories(cfg, 0), seed=0)
+    slow_init = rel(np.concatenate([v.ravel() for v in leaves(agent.slow_critic)]),
+                    np.concatenate([v.ravel() for v in leaves(agent.critic)]))
+    batch = synthetic_batch(cfg, agent.d)
+    for _ in range(updates):
+        agent.train(batch)
+    return cfg, agent, batch, slow_init
+
+
+def check(size: str, warm: int = 3) -> list[str]:
+    f64 = torch.float64
+    cfg, agent, batch, slow_init = trained_agent(size, warm)
+    d, rng = agent.d, np.random.default_rng(5)
+    B, T = batch["obs"].shape[:2]
+    out = [f"size {size}, float64, after {warm} updates; relative difference NumPy vs PyTorch (norm-wise):",
+           f"  slow critic starts as a copy of the critic: {slow_init:.1e}"]
+
+    # world model: loss and every gradient
+    wm64 = tree_astype(agent.wm, np.float64)
+    data = {k: (None if v is None else v.astype(np.float64) if v.dtype == np.float32 else v)
+            for k, v in WM.prepare_batch(batch, cfg).items()}
+    norm_t = normalise(batch, cfg, f64)                     # the project normalises in float32: compare at that
+    norm_np = [data["obs"], data["action"], 1.0 - data["is_first"], data["reward"], data["tau"], data["tau_prev"]]
+    out.append(f"  observation and tau normalisation (the project's is float32): "
+               f"{max(rel(a, b.numpy()) for a, b in zip(norm_np, norm_t)):.1e}")
+    uniform = rng.random((B, T, d.groups))
+    loss_np, metrics, cache = WM.loss_forward(wm64, d, cfg, data, uniform)
+    grads_np = WM.loss_backward(wm64, d, cfg, cache)
+    wm_t = to_torch(wm64, f64, grad=True)
+    same = {"normalised": True, **{k: v for k, v in data.items() if v is not None}}   # then the same inputs
+    loss_t, hs_t, zs_t, tau_t, parts = wm_loss(wm_t, cfg, d, same, torch.tensor(uniform), f64)
+    g_t = torch.autograd.grad(loss_t, leaves(wm_t))
+    worst = max((rel(g, gt.numpy()), k) for (k, g), gt in zip(flatten(grads_np).items(), g_t))
+    out.append(f"  WM loss {loss_np:.6g}: {rel(loss_np, loss_t.item()):.1e}  (KL {metrics['wm/kl']:.3g} vs free nats "
+               f"{cfg.model.free_nats}: {rel(metrics['wm/kl'], parts['kl'].item()):.1e}; decoder "
+               f"{rel(metrics['wm/dec'], parts['dec'].item()):.1e}; reward {rel(metrics['wm/rew'], parts['rew'].item()):.1e})")
+    out.append(f"  WM gradients, worst of {len(g_t)} leaves: {worst[0]:.1e} ({worst[1]})")
+
+    # Adam with the global-norm clip binding (half the gradient norm), over every part of the tree
+    norm = math.sqrt(sum(float(np.sum(g ** 2)) for g in leaves(grads_np)))
+    p_np, st_np = tree_astype(wm64, np.float64), adam_init(wm64)
+    adam_update(p_np, grads_np, st_np, cfg.model.lr, cfg.model.eps, 0.5 * norm, 1e-3)
+    p_t = [v.detach().clone() for v in leaves(wm_t)]
+    st_t = {"m": [torch.zeros_like(v) for v in p_t], "v": [torch.zeros_like(v) for v in p_t], "t": 0}
+    adam_step(p_t, list(g_t), st_t, cfg.model.lr, cfg.model.eps, 0.5 * norm, 1e-3)
+    step_rel = max(rel(a - b, pt.numpy() - b) for a, b, pt in zip(leaves(p_np), leaves(wm64), p_t))
+    out.append(f"  WM Adam step with the clip binding (clip = norm / 2) and weight decay, worst leaf's step: {step_rel:.1e}")
+
+    # actor-critic: imagined returns, both losses, every gradient, the mean action
+    H, n = cfg.ac.horizon, min(cfg.ac.start_states or B * T, B * T)
+    idx = rng.choice(B * T, size=n, replace=False)
+    h0, z0 = cache[-2].reshape(B * T, -1)[idx], cache[-1].reshape(B * T, -1)[idx]
+    taus = agent.tau_bank.sample(rng, n, H + 1).astype(np.float64)               # a window per start, per step
+    noise, uni = rng.random((n, H, d.act)), rng.random((n, H, d.groups))
+    actor64, critic64, slow64 = (tree_astype(t, np.float64) for t in (agent.actor, agent.critic, agent.slow_critic))
+    img, c_img = AC.imagine_forward(wm64, d, actor64, slow64, cfg, h0, z0, taus, noise, uni)
+    a_loss = AC.actor_loss(img, cfg)
+    a_grads = AC.actor_backward(wm64, d, actor64, slow64, cfg, img, c_img)
+    c_loss, c_grads = AC.critic_loss_and_grads(critic64, img)
+    actor_t, critic_t = to_torch(actor64, f64, True), to_torch(critic64, f64, True)
+    wm_c, slow_c = to_torch(wm64, f64), to_torch(slow64, f64)
+    T_ = lambda a: torch.tensor(a, dtype=f64)
+    aloss_t, x_t, R_t, w_t, raws_t = imagine(wm_c, actor_t, slow_c, cfg, d, T_(h0), T_(z0), T_(taus), T_(noise), T_(uni))
+    ga_t = torch.autograd.grad(aloss_t, leaves(actor_t))
+    closs_t = critic_loss(critic_t, x_t, R_t, w_t)
+    gc_t = torch.autograd.grad(closs_t, leaves(critic_t))
+    out.append(f"  imagined returns (N {n}, H {H}): {rel(img.returns, R_t.detach().numpy()):.1e}; gamma^k weights "
+               f"{rel(img.weights, w_t.numpy()):.1e}")
+    out.append(f"  actor loss {a_loss:.6g}: {rel(a_loss, aloss_t.item()):.1e}; critic loss {c_loss:.6g}: "
+               f"{rel(c_loss, closs_t.item()):.1e}")
+    wa = max((rel(g, gt.numpy()), k) for (k, g), gt in zip(flatten(a_grads).items(), ga_t))
+    wc = max((rel(g, gt.numpy()), k) for (k, g), gt in zip(flatten(c_grads).items(), gc_t))
+    out.append(f"  actor gradients (dynamics gradient through the frozen world model), worst leaf: {wa[0]:.1e} ({wa[1]})")
+    out.append(f"  critic gradients, worst leaf: {wc[0]:.1e} ({wc[1]})")
+    raws = raws_t.detach()
+    out.append(f"  mean action of the truncated normal over the imagined raws: "
+               f"{rel(D.actor_mean(raws.numpy()), trunc_mean(raws).numpy()):.1e}; entropy "
+               f"{rel(D.actor_entropy_forward(raws.numpy())[0], trunc_entropy(raws).numpy()):.1e}")
+    return out
+
+
+# ----------------------------------------------------------------------------- timing (float32), interleaved
+
+class TorchLearner:
+    """The same update in PyTorch, float32, fed the NumPy agent's starting weights and batch."""
+
+    def __init__(self, agent, cfg, batch):
+        f32 = torch.float32
+        self.cfg, self.d, self.batch, self.agent = cfg, agent.d, batch, agent
+        self.wm, self.actor, self.critic = (to_torch(t, f32, True) for t in (agent.wm, agent.actor, agent.critic))
+        self.slow = to_torch(agent.slow_critic, f32)
+        self.opt = {k: {"m": [torch.zeros_like(v) for v in leaves(t)], "v": [torch.zeros_like(v) for v in leaves(t)], "t": 0}
+                    for k, t in (("wm", self.wm), ("actor", self.actor), ("critic", self.critic))}
+        self.rng = np.random.default_rng(1)
+        self.post = None
+
+    def wm_update(self):
+        cfg, d = self.cfg, self.d
+        B, T = self.batch["obs"].shape[:2]
+        loss, hs, zs, tau, _ = wm_loss(self.wm, cfg, d, self.batch, torch.rand(B, T, d.groups), torch.float32)
+        params = leaves(self.wm)
+        grads = torch.autograd.grad(loss, params)
+        adam_step(params, list(grads), self.opt["wm"], cfg.model.lr, cfg.model.eps, cfg.model.clip, cfg.model.weight_decay)
+        self.post = (hs.detach().reshape(B * T, -1), zs.detach().reshape(B * T, -1))
+
+    def ac_update(self):
+        cfg, d = self.cfg, self.d
+        h, z = self.post
+        N = h.shape[0]
+        n, H = min(cfg.ac.start_states or N, N), cfg.ac.horizon
+        idx = torch.as_tensor(self.rng.choice(N, size=n, replace=False))
+        taus = torch.from_numpy(self.agent.tau_bank.sample(self.rng, n, H + 1))
+        wm = tree_map(lambda v: v.detach(), self.wm)
+        aloss, x, R, w, _ = imagine(wm, self.actor, self.slow, cfg, d, h[idx], z[idx], taus,
+                                    torch.rand(n, H, d.act), torch.rand(n, H, d.groups))
+        ap = leaves(self.actor)
+        adam_step(ap, list(torch.autograd.grad(aloss, ap)), self.opt["actor"], cfg.ac.actor_lr, cfg.ac.eps, cfg.ac.clip)
+        cp = leaves(self.critic)
+        closs = critic_loss(self.critic, x, R, w)
+        adam_step(cp, list(torch.autograd.grad(closs, cp)), self.opt["critic"], cfg.ac.critic_lr, cfg.ac.eps, cfg.ac.clip)
+
+    def policy_setup(self):
+        d = self.d
+        self.carry = (torch.zeros(1, d.deter), torch.zeros(1, d.stoch), torch.zeros(1, d.act), torch.ones(1))
+        obs, _, _, _, tau, _ = normalise({k: v[:1, :1] for k, v in self.batch.items()}, self.cfg, torch.float32)
+        self.obs1, self.tau1 = obs[:, 0], tau[:, 0]
+
+    @torch.no_grad()
+    def policy_step(self):
+        """The policy step as Agent.act does it: filter one observation, then the actor's mean action."""
+        d, wm = self.d, self.wm
+        h, z, a, first = self.carry
+        keep = (1.0 - first)[:, None]
+        e = F.elu(mlp(wm["enc"], self.obs1))
+        h = transition(wm, h * keep, z * keep, a * keep)
+        logits = mlp(wm["post"], torch.cat([h, e], -1)).reshape(1, d.groups, d.classes)
+        z = onehot_st(logits, torch.rand(1, d.groups), self.cfg.model.unimix).reshape(1, d.stoch)
+        a = trunc_mean(mlp(self.actor, torch.cat([z, h, self.tau1], -1)))
+        self.carry = (h, z, a, torch.zeros(1))
+
+
+def timing(size: str, rounds: int, updates: int, steps: int) -> list[str]:
+    torch.set_num_threads(1)
+    cfg, agent, batch, _ = trained_agent(size, 1)
+    tl = TorchLearner(agent, cfg, batch)
+    post = [agent.train_world_model(batch)[1]]
+    carry = [agent.init_state(1)]
+    obs, tau1 = batch["obs"][:1, 0], batch["tau"][:1, 0]
+
+    def np_wm():
+        post[0] = agent.train_world_model(batch)[1]
+
+    def np_ac():
+        h, z, tau, ctx = post[0]
+        agent._train_actor_critic(h, z, tau, None, ctx)
+
+    def np_pol():
+        carry[0], _ = agent.act(carry[0], obs, tau1, explore=False)
+    tl.policy_setup()
+    tl.wm_update(), tl.ac_update(), tl.policy_step()          # warm-up both sides
+    np_wm(), np_ac(), np_pol()
+    parts = (("WM update", np_wm, tl.wm_update, updates), ("AC update", np_ac, tl.ac_update, updates),
+             ("policy step", np_pol, tl.policy_step, steps))
+    res = {name: ([], []) for name, *_ in parts}
+    for _ in range(rounds):
+        for name, f_np, f_t, n in parts:
+            for side, fn in ((0, f_np), (1, f_t)):
+                ts = []
+                for _ in range(n):
+                    t0 = time.perf_counter()
+                    fn()
+                    ts.append(time.perf_counter() - t0)
+                res[name][side].append(1e3 * statistics.median(ts))
+    out = [f"size {size}, float32, one thread; {rounds} rounds, NumPy then PyTorch per part; ms per call, median [min - max]",
+           f"  {'part':<12}{'NumPy':>26}{'PyTorch':>26}   NumPy/PyTorch per round: median [min - max]"]
+    for name, (a, b) in res.items():
+        r = [x / y for x, y in zip(a, b)]
+        cell = lambda xs: f"{statistics.median(xs):.3g} [{min(xs):.3g} - {max(xs):.3g}]"
+        out.append(f"  {name:<12}{cell(a):>26}{cell(b):>26}   {statistics.median(r):.2f} [{min(r):.2f} - {max(r):.2f}]")
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="default,large", help="comma list of: " + ", ".join(SIZES))
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--updates", type=int, default=3, help="WM and AC updates per block [3]")
+    ap.add_argument("--steps", type=int, default=200, help="policy steps per block [200]")
+    ap.add_argument("--no-check", action="store_true", help="timing only")
+    ap.add_argument("--no-timing", action="store_true", help="agreement check only")
+    args = ap.parse_args()
+    sizes = [s for s in args.sizes.split(",") if s]
+    if any(s not in SIZES for s in sizes) or args.rounds < 1:
+        raise SystemExit(f"torch_anchor.py: sizes among {', '.join(SIZES)}, rounds >= 1")
+    print(f"torch {torch.__version__}, numpy {np.__version__}, OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
+    for size in sizes:
+        if not args.no_check:
+            print("\n".join(check(size)), flush=True)
+        if not args.no_timing:
+            print("\n".join(timing(size, args.rounds, args.updates, args.steps)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
