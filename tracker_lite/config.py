@@ -27,6 +27,7 @@ class EnvConfig:
     control_period_s: float = 0.1      # paper: an action every 100 ms
     episode_steps: int = 200           # steps per training episode (20 s)
     p_limit_kpa: float = 300.0         # user's pressure limit per muscle (kPa gauge)
+    rate_limit_kpa_s: float = 2000.0   # commanded-pressure slew per muscle (envs/safety.py, ARM's slew)
     sensor_noise: bool = True          # sensor noise on (off only in some tests)
     user: str = ""                     # calibrated user (calibration/<user>.json) whose frame and range apply; "" none
     zero_offset_deg: float = 0.0       # that user's sensor zero offset, subtracted from every measured angle
@@ -258,6 +259,7 @@ def validate(cfg: Config) -> None:
         ("env.control_period_s", cfg.env.control_period_s > 0, "must be > 0"),
         ("env.episode_steps", cfg.env.episode_steps >= 2, "must be >= 2"),
         ("env.p_limit_kpa", 0 < cfg.env.p_limit_kpa <= 500, "must be in (0, 500] kPa"),
+        ("env.rate_limit_kpa_s", 0 < cfg.env.rate_limit_kpa_s <= 10000, "must be in (0, 10000] kPa/s"),
         ("env.user", cfg.env.user == "" or (len(cfg.env.user) <= 32 and cfg.env.user.replace("-", "").replace("_", "").isascii()
                                             and cfg.env.user.replace("-", "").replace("_", "").isalnum()),
          "must be empty or a plain name (letters, digits, '-', '_', at most 32)"),

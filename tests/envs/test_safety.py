@@ -6,6 +6,7 @@ import signal
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from tracker_lite.envs.safety import SafeStateError, SafetyWrapper, safe_range, sigterm_as_interrupt
 
@@ -48,9 +49,11 @@ def fake():
 def test_every_command_is_clamped_to_the_limit(fake):
     env, safe = fake
     safe.step([1e9, -5.0])
+    safe.step([1e9, -5.0])
     safe.step([299.0, 300.5])
-    assert np.array_equal(env.actions[0], [300.0, 0.0]) and np.array_equal(env.actions[1], [299.0, 300.0])
-    assert safe.counters["clamped"] == 2
+    safe.step([299.0, 300.5])
+    assert np.array_equal(env.actions[1], [300.0, 0.0]) and np.array_equal(env.actions[3], [299.0, 300.0])
+    assert safe.counters["clamped"] == 4
 
 
 def test_a_lower_user_limit_than_the_env_wins():
@@ -186,11 +189,106 @@ def test_around_the_simulator():
     sim = make_env(cfg.env, 0)
     safe = SafetyWrapper(sim, log=lambda m: None)
     obs, _ = safe.reset(seed=0)
-    for _ in range(5):
+    for k in range(5):
         obs, _, _, truncated, info = safe.step([1e6, -1.0])
-        assert not truncated and np.array_equal(info["action_applied_kpa"], [300.0, 0.0])
+        applied = info["action_applied_kpa"]                 # rate limit first, then the ROM gate holds it
+        assert not truncated and applied[1] == 0.0 and (applied[0] == 200.0 if k == 0 else 200.0 <= applied[0] <= 300.0)
     t = info["t_s"]
     *_, truncated, info = safe.step([np.nan, 0.0])
     assert truncated and info["safe_state"] == "non_finite_action"
     assert sim.sim.t == pytest.approx(t)                   # the NaN step did not advance the simulator
     assert safe.safe_range_deg == (-35.0, 50.0)
+
+
+def test_rate_limit_per_muscle_both_ways(fake):
+    env, safe = fake
+    step = safe.max_step_kpa                                 # (m,) default 2000 kPa/s x 0.1 s
+    assert np.array_equal(step, [200.0, 200.0])
+    for a in ([300.0, 300.0], [300.0, 300.0], [0.0, 300.0], [0.0, 0.0]):
+        safe.step(a)
+    assert [list(a) for a in env.actions] == [[200, 200], [300, 300], [100, 300], [0, 100]]
+    assert safe.counters["rate_limited"] == 3
+
+
+def test_a_per_user_rate_limit_and_one_from_the_env():
+    env = FakeEnv()
+    safe = SafetyWrapper(env, rate_limit_kpa_s=[500.0, 1000.0], log=lambda m: None)
+    safe.reset()
+    safe.step([300.0, 300.0])
+    assert np.array_equal(env.actions[0], [50.0, 100.0])
+    env.rate_limit_kpa_s = 300.0                             # a RigEnv carries the user's value
+    assert np.array_equal(SafetyWrapper(env, log=lambda m: None).max_step_kpa, [30.0, 30.0])
+    with pytest.raises(ValueError, match="rate_limit_kpa_s"):
+        SafetyWrapper(env, rate_limit_kpa_s=np.nan)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(allow_nan=False, allow_infinity=True), st.floats(allow_nan=False, allow_infinity=True)),
+                min_size=1, max_size=30), st.floats(min_value=1.0, max_value=5000.0))
+def test_property_consecutive_commands_never_differ_by_more_than_the_limit(actions, rate):
+    env = FakeEnv()
+    safe = SafetyWrapper(env, rate_limit_kpa_s=rate, log=lambda m: None)
+    safe.reset()
+    for a in actions:
+        if safe.step(a)[3]:                                  # an infinite action: safe state, episode over
+            break
+    sent = np.array([[0.0, 0.0]] + [list(a) for a in env.actions])        # (T+1, m), 0 after reset
+    assert np.all(np.abs(np.diff(sent, axis=0)) <= rate * 0.1 + 1e-9)
+    assert np.all((sent >= 0) & (sent <= 300.0))
+
+
+def _feed(safe, env, obs_list, t_list=None):
+    for k, o in enumerate(obs_list):
+        env.next_obs, env.next_t = np.array(o, dtype=np.float64), (None if t_list is None else t_list[k])
+        out = safe.step([0.0, 0.0])
+        if out[3]:
+            return out
+    return out
+
+
+class TimedEnv(FakeEnv):
+    next_t = None
+
+    def step(self, a):
+        obs, r, term, trunc, info = super().step(a)
+        if self.next_t is not None:
+            info = {**info, "t_s": self.next_t}
+        return obs, r, term, trunc, info
+
+
+@pytest.fixture
+def timed():
+    env = TimedEnv()
+    safe = SafetyWrapper(env, log=lambda m: None)
+    safe.reset()
+    return env, safe
+
+
+def test_frozen_angle_while_the_pressures_swing_is_a_latched_safe_state(timed):
+    env, safe = timed
+    obs = [[13.4, 0.0, 30.0 * k, 0.0] for k in range(12)]                 # 0 -> 330 kPa, angle fixed
+    *_, truncated, info = _feed(safe, env, obs)
+    assert truncated and info["safe_state"] == "sensor_frozen" and "frozen at" in info["safe_state_message"]
+    assert env.vents == 1
+    with pytest.raises(SafeStateError):
+        safe.step([0.0, 0.0])
+
+
+def test_a_moving_or_a_quiet_joint_is_not_frozen(timed):
+    env, safe = timed
+    moving = [[13.4 + 0.03 * k, 0.0, 30.0 * k, 0.0] for k in range(12)]
+    assert not _feed(safe, env, moving)[3]
+    quiet = [[13.4, 0.0, 100.0, 0.0]] * 15                                  # held pressure, still angle
+    assert not _feed(safe, env, quiet)[3]
+
+
+def test_an_impossible_jump_is_a_safe_state(timed):
+    env, safe = timed
+    *_, truncated, info = _feed(safe, env, [[10.0, 0, 0, 0], [10.5, 0, 0, 0], [-85.0, 0, 0, 0]])
+    assert truncated and info["safe_state"] == "sensor_jump" and "jumped 95.5 deg" in info["safe_state_message"]
+
+
+def test_a_reading_that_stops_updating_is_a_safe_state(timed):
+    env, safe = timed
+    *_, truncated, info = _feed(safe, env, [[10.0, 0, 0, 0]] * 3, [0.1, 0.2, 0.2])
+    assert truncated and info["safe_state"] == "sensor_stale" and "stopped updating" in info["safe_state_message"]

@@ -42,7 +42,7 @@ BAD_FRAMES = {
     "cobs": b"\x05\x01\x02\x00",                                   # COBS code runs past the end
     "oversize": P.cobs_encode(struct.pack("<BBH", 1, 2, 0) + b"\x01" * 70) + b"\x00",
     "undersize": P.cobs_encode(b"\x01\x02\x03") + b"\x00",
-    "version": _frame(ver=2),
+    "version": _frame(ver=P.VERSION + 1),
     "type": _frame(mtype=0x7F, payload=b""),
     "length": _frame(payload=b"\x01\x02\x03"),
 }

@@ -4,7 +4,7 @@ from __future__ import annotations
 from tracker_lite.hw import protocol as P
 from tracker_lite.hw.emulator import Firmware
 
-ARM = P.Arm((3000, 3000), (-1000,), (1000,))
+ARM = P.Arm((3000, 3000), (-1000,), (1000,), (4000, 4000))
 
 
 def armed(now=0):
@@ -20,7 +20,7 @@ def test_boots_vented_disarmed_with_a_new_boot_id():
 
 def test_cmd_clamped_to_the_armed_limit_and_held_for_its_ttl():
     fw = armed()
-    assert fw.handle(11, P.Cmd(250, (3500, 100)), 0) == []
+    assert fw.handle(11, P.Cmd(250, 0, (3500, 100)), 0) == []
     assert fw.applied(249) == (3000, 100)
     assert fw.applied(250) == (0, 0) and fw.armed          # ttl over: muscles vent, still armed
     assert fw.last_cmd_seq == 11
@@ -28,7 +28,7 @@ def test_cmd_clamped_to_the_armed_limit_and_held_for_its_ttl():
 
 def test_watchdog_vents_and_latches_until_the_next_arm():
     fw = armed()
-    fw.handle(11, P.Cmd(250, (1000, 0)), 0)
+    fw.handle(11, P.Cmd(250, 0, (1000, 0)), 0)
     fw.check(300, (0,), (0, 0))
     assert fw.armed
     fw.check(301, (0,), (0, 0))
@@ -67,9 +67,9 @@ def test_vent_acks_and_sets_the_vent_bit():
 def test_seq_must_be_newer_modulo_wrap():
     fw = Firmware()
     fw.handle(65534, ARM, 0)
-    assert fw.handle(65535, P.Cmd(250, (1, 1)), 0) == []
-    assert fw.handle(0, P.Cmd(250, (2, 2)), 0) == []             # wrapped, newer
-    assert fw.handle(65535, P.Cmd(250, (3, 3)), 0) == [P.Nack(65535, P.CMD, P.R_STALE_SEQ)]
+    assert fw.handle(65535, P.Cmd(250, 0, (1, 1)), 0) == []
+    assert fw.handle(0, P.Cmd(250, 0, (2, 2)), 0) == []             # wrapped, newer
+    assert fw.handle(65535, P.Cmd(250, 0, (3, 3)), 0) == [P.Nack(65535, P.CMD, P.R_STALE_SEQ)]
     assert fw.applied(1) == (2, 2)
 
 
@@ -78,3 +78,40 @@ def test_frame_error_burst_vents():
     for t in range(9):
         fw.rx_error(t)
     assert not fw.armed and fw.faults & P.F_FRAME_ERRORS
+
+
+def test_slew_limit_of_the_arm_both_ways_from_what_the_valve_holds():
+    fw = Firmware()
+    fw.handle(10, P.Arm((3000, 3000), (-1000,), (1000,), (500, 200)), 0)
+    fw.handle(11, P.Cmd(250, 0, (3000, 3000)), 0)
+    assert fw.applied(1) == (500, 200) and fw.slew_limited == 1
+    fw.handle(12, P.Cmd(250, 100, (3000, 0)), 100)
+    assert fw.applied(101) == (1000, 0)
+    fw.handle(13, P.Cmd(250, 400, (3000, 0)), 400)          # the ttl had vented it: ramps again from 0
+    assert fw.applied(401) == (500, 0)
+
+
+def test_an_arm_without_a_slew_limit_is_refused():
+    fw = Firmware()
+    assert fw.handle(10, P.Arm((3000, 3000), (-1000,), (1000,), (0, 200)), 0) == [P.Nack(10, P.ARM, P.R_OUT_OF_RANGE)]
+    assert not fw.armed
+
+
+def test_ttl_counts_from_the_telem_the_cmd_answers():
+    fw = armed()
+    assert fw.handle(11, P.Cmd(250, 0, (1000, 0)), 200) == []       # 200 ms old on arrival: held 50 ms more
+    assert fw.applied(249) == (1000, 0) and fw.applied(250) == (0, 0)
+    assert fw.handle(12, P.Cmd(250, 0, (1000, 0)), 251) == [P.Nack(12, P.CMD, P.R_STALE_SEQ)]
+    assert fw.handle(13, P.Cmd(250, 400, (1000, 0)), 300) == [P.Nack(13, P.CMD, P.R_STALE_SEQ)]  # from the future
+    fw.check(301 + 300, (0,), (0, 0))
+    assert not fw.armed and fw.faults == P.F_WATCHDOG         # refused CMDs do not feed the watchdog
+
+
+def test_vent_log_tells_who_vented_and_when():
+    fw = armed()
+    fw.handle(11, P.Cmd(250, 0, (1000, 0)), 0)
+    fw.handle(12, P.Vent(), 40)
+    fw.handle(13, ARM, 100)
+    fw.handle(14, P.Cmd(250, 100, (1000, 0)), 100)
+    fw.check(500, (0,), (0, 0))                                # ttl at 350, then the watchdog at 500
+    assert fw.vent_log == [(40, "host VENT"), (350, "ttl"), (500, "device watchdog")]

@@ -38,12 +38,12 @@ def link(emulators):
 def test_happy_path_hello_arm_cmd_vent(link):
     emu, lk = link
     assert lk.hello.boot_id == emu.fw.boot_id and (lk.hello.n, lk.hello.m) == (1, 2)
-    seq, _ = lk.send(P.Arm((3000, 3000), (-3500,), (5000,)))
+    seq, _ = lk.send(P.Arm((3000, 3000), (-3500,), (5000,), (2000, 2000)))
     ack = wait_for(lk, is_msg(P.Ack))
     assert ack.frame.msg == P.Ack(seq, P.ARM)
     for _ in range(5):
-        wait_for(lk, is_msg(P.Telem))
-        cmd_seq, _ = lk.send(P.Cmd(250, (1000, 200)))
+        telem = wait_for(lk, is_msg(P.Telem)).frame.msg
+        cmd_seq, _ = lk.send(P.Cmd(250, telem.t_ms, (1000, 200)))
     telem = wait_for(lk, lambda ev: is_msg(P.Telem)(ev) and ev.frame.msg.last_cmd_seq == cmd_seq)
     assert telem.frame.msg.state == 1 and telem.frame.msg.faults == 0
     seq, _ = lk.send(P.Vent())

@@ -10,7 +10,7 @@ from tracker_lite.hw import protocol as P
 from tracker_lite.hw.rig_env import open_rig_env
 from tracker_lite.hw.serial_link import Received, SerialLink
 
-ARM_OK = P.Arm((3000, 3000), (-3500,), (5000,))
+ARM_OK = P.Arm((3000, 3000), (-3500,), (5000,), (4000, 4000))
 
 
 def reply_to(lk, seq, timeout=2.0):
@@ -33,7 +33,7 @@ def link(emulators):
 
 def test_nack_1_cmd_while_vented(link):
     emu, lk = link
-    seq, _ = lk.send(P.Cmd(250, (1000, 0)))
+    seq, _ = lk.send(P.Cmd(250, emu.now_ms(), (1000, 0)))
     assert reply_to(lk, seq) == P.Nack(seq, P.CMD, P.R_NOT_ARMED)
     assert emu.snapshot()["applied"] == (0, 0)
 
@@ -41,9 +41,9 @@ def test_nack_1_cmd_while_vented(link):
 def test_nack_2_stale_or_duplicate_seq(link):
     emu, lk = link
     assert isinstance(reply_to(lk, lk.send(ARM_OK)[0]), P.Ack)
-    seq, _ = lk.send(P.Cmd(250, (1000, 0)))
+    seq, _ = lk.send(P.Cmd(250, emu.now_ms(), (1000, 0)))
     lk._seq = seq                                   # replay the same seq (a USB hiccup resending)
-    dup, _ = lk.send(P.Cmd(250, (2000, 0)))
+    dup, _ = lk.send(P.Cmd(250, emu.now_ms(), (2000, 0)))
     assert reply_to(lk, dup) == P.Nack(seq, P.CMD, P.R_STALE_SEQ)
     assert emu.snapshot()["applied"] == (1000, 0)   # the stale set-point was not applied
 
@@ -51,7 +51,7 @@ def test_nack_2_stale_or_duplicate_seq(link):
 def test_nack_3_value_out_of_range_vents_and_latches(link):
     emu, lk = link
     reply_to(lk, lk.send(ARM_OK)[0])
-    seq, _ = lk.send(P.Cmd(250, (4001, 0)))         # above the device ceiling (400 kPa)
+    seq, _ = lk.send(P.Cmd(250, emu.now_ms(), (4001, 0)))         # above the device ceiling (400 kPa)
     assert reply_to(lk, seq) == P.Nack(seq, P.CMD, P.R_OUT_OF_RANGE)
     snap = emu.snapshot()
     assert not snap["armed"] and snap["faults"] & P.F_CMD_RANGE
@@ -59,8 +59,8 @@ def test_nack_3_value_out_of_range_vents_and_latches(link):
 
 def test_cmd_between_limit_and_ceiling_is_clamped_not_refused(link):
     emu, lk = link
-    reply_to(lk, lk.send(P.Arm((1500, 1500), (-3500,), (5000,)))[0])
-    lk.send(P.Cmd(250, (3999, 10)))
+    reply_to(lk, lk.send(P.Arm((1500, 1500), (-3500,), (5000,), (4000, 4000)))[0])
+    lk.send(P.Cmd(250, emu.now_ms(), (3999, 10)))
     time.sleep(0.02)
     assert emu.snapshot()["applied"] == (1500, 10)
 
@@ -76,7 +76,7 @@ def test_nack_4_fault_latched(link):
 
 def test_nack_5_limits_above_the_ceiling(link):
     emu, lk = link
-    seq, _ = lk.send(P.Arm((4001, 3000), (-3500,), (5000,)))
+    seq, _ = lk.send(P.Arm((4001, 3000), (-3500,), (5000,), (4000, 4000)))
     assert reply_to(lk, seq) == P.Nack(seq, P.ARM, P.R_ABOVE_CEILING)
     assert not emu.snapshot()["armed"]
 

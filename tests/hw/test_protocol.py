@@ -16,8 +16,8 @@ MESSAGES = [
     P.Telem(123456, 1, P.F_WATCHDOG | P.F_VENT_REQUESTED, 65535, (-2500,), (0, 3000)),
     P.Ack(17, P.ARM),
     P.Nack(18, P.CMD, P.R_STALE_SEQ),
-    P.Arm((3000, 3000), (-3500,), (5000,)),
-    P.Cmd(250, (1234, 0)),
+    P.Arm((3000, 3000), (-3500,), (5000,), (2000, 100)),
+    P.Cmd(250, 123456, (1234, 0)),
     P.Vent(),
     P.Ping(),
 ]
@@ -51,11 +51,11 @@ def test_every_message_round_trips(msg):
 
 
 def test_frame_layout_matches_protocol():
-    wire = P.encode(P.Cmd(250, (1000, 5)), 0x1234, SHAPE)
+    wire = P.encode(P.Cmd(250, 123456, (1000, 5)), 0x1234, SHAPE)
     assert wire.endswith(b"\x00") and 0 not in wire[:-1]
     raw = P.cobs_decode(wire[:-1])
-    assert raw[:4] == bytes([1, 0x11, 0x34, 0x12])                 # ver, type, seq little-endian
-    assert raw[4:-4] == struct.pack("<HHH", 250, 1000, 5)
+    assert raw[:4] == bytes([2, 0x11, 0x34, 0x12])                 # ver, type, seq little-endian
+    assert raw[4:-4] == struct.pack("<HIHH", 250, 123456, 1000, 5)  # ttl_ms, ref_t_ms, pressure x m
     assert struct.unpack("<I", raw[-4:])[0] == zlib.crc32(raw[:-4])
 
 
@@ -134,9 +134,9 @@ def test_decoder_never_raises_and_yields_only_valid_frames(chunks):
 
 def test_encode_refuses_values_that_do_not_fit():
     with pytest.raises(ValueError):
-        P.encode(P.Cmd(250, (70000, 0)), 0, SHAPE)
+        P.encode(P.Cmd(250, 123456, (70000, 0)), 0, SHAPE)
     with pytest.raises(ValueError):
-        P.encode(P.Cmd(250, (1,)), 0, SHAPE)
+        P.encode(P.Cmd(250, 123456, (1,)), 0, SHAPE)
 
 
 def test_describe_faults_names_every_bit():

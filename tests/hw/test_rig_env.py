@@ -16,14 +16,14 @@ def test_happy_path_arm_loop_and_vent_on_exit(rig):
     assert env.p_limit_kpa == 300.0 and env.angle_range_deg == (-25.0, 40.0)
     obs, info = env.reset()
     arm = [m for _, _, m in emu.received if isinstance(m, P.Arm)]
-    assert arm == [P.Arm((3000, 3000), (-3500,), (5000,))]          # user's limits, hard range in ARM
+    assert arm == [P.Arm((3000, 3000), (-3500,), (5000,), (2000, 2000))]   # user's limits, hard range, slew
     assert obs.shape == (4,) and obs.dtype == np.float64 and info["t_s"] == 0.0
     for _ in range(10):
         obs, reward, terminated, truncated, info = env.step(np.array([150.0, 30.0]))
         assert reward == 0.0 and not terminated and not truncated
     assert np.isnan(info["true_angle_deg"]).all() and info["t_s"] == pytest.approx(1.0, abs=0.11)
     cmds = [m for _, _, m in emu.received if isinstance(m, P.Cmd)]
-    assert len(cmds) == 10 and all(c == P.Cmd(TTL_MS, (1500, 300)) for c in cmds)
+    assert len(cmds) == 10 and all(c.ttl_ms == TTL_MS and c.pressure == (1500, 300) for c in cmds)
     assert obs[2:] == pytest.approx([150.0, 30.0], abs=5.0)            # pressures in kPa
     assert env.timing()["n"] == 10
     env.close()

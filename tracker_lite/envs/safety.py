@@ -6,7 +6,10 @@
   user's calibration on a rig, else its target range `angle_range_deg` widened by 10 deg,
   since a tracking controller may overshoot a target at the edge): near an edge (or heading
   past it within one period) it may not raise the drive that pushes the joint further out;
-- the observation is checked for finiteness and for the angle leaving the hard range.
+- then each muscle's command moves at most `rate_limit_kpa_s` x period from the previous one
+  (row F2: the pressure, and so the joint, may not change faster than that);
+- the observation is checked for finiteness, for the angle leaving the hard range, and for
+  plausibility (`plausibility.SensorCheck`: a frozen, jumping or stale angle reading).
 
 On a safe-state trigger (anything the inner env reports as `SafeStateError` - telemetry
 stopped, serial exception, write timeout, a burst of bad frames, a new boot_id, a fault bit,
@@ -34,6 +37,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .plausibility import SensorCheck
+
 
 class SafeStateError(RuntimeError):
     """The rig is (being) put in the safe state; `reason` is a short tag, str() says what happened."""
@@ -46,6 +51,9 @@ class SafeStateError(RuntimeError):
 
 ROM_MARGIN_DEG = 2.0   # within this of an edge, drive towards that edge may not increase
 SAFE_MARGIN_DEG = 10.0  # hard range = target range widened by this, unless the env gives one
+# Commanded-pressure slew, per muscle: the slowest pressure supply of muscle_sim.md 5 (R_max 2 MPa/s)
+# still follows it, so the measured pressure tracks the command; 0 -> 300 kPa takes two periods.
+DEFAULT_RATE_LIMIT_KPA_S = 2000.0
 
 
 def safe_range(env) -> tuple[float, float]:
@@ -66,7 +74,7 @@ class SafetyWrapper:
 
     def __init__(self, env, *, p_limit_kpa: float | None = None,
                  angle_range_deg: tuple[float, float] | None = None,
-                 log: Callable[[str], None] | None = None):
+                 rate_limit_kpa_s=None, log: Callable[[str], None] | None = None):
         self.env = env
         self.n = int(env.n_joints)
         self.m = int(env.n_muscles)
@@ -78,9 +86,16 @@ class SafetyWrapper:
         if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
             raise ValueError(f"angle_range_deg=({lo}, {hi}): must be finite with lo < hi")
         self.lo, self.hi = float(lo), float(hi)
+        rate = rate_limit_kpa_s if rate_limit_kpa_s is not None else getattr(env, "rate_limit_kpa_s", None)
+        rate = np.broadcast_to(np.asarray(DEFAULT_RATE_LIMIT_KPA_S if rate is None else rate, np.float64), (self.m,))
+        if not (np.all(np.isfinite(rate)) and np.all(rate > 0)):
+            raise ValueError(f"rate_limit_kpa_s={rate_limit_kpa_s!r}: must be finite and > 0 per muscle")
+        self.rate_limit_kpa_s = rate.copy()                                          # (m,)
+        self.max_step_kpa = rate * float(getattr(env, "period_s", 0.1))           # (m,) per step
+        self.sensor = SensorCheck(self.n, self.m)
         self.log = log or _stderr
         self.latched: SafeStateError | None = None
-        self.counters = {"clamped": 0, "rom_gated": 0, "safe_states": 0}
+        self.counters = {"clamped": 0, "rom_gated": 0, "rate_limited": 0, "safe_states": 0}
         self.events: list[tuple[str, str]] = []                 # (reason, message) of every trigger
         self._obs: np.ndarray | None = None
         self._last_cmd = np.zeros(self.m)
@@ -147,6 +162,7 @@ class SafetyWrapper:
         if not np.all(np.isfinite(obs)):
             raise self.trip("non_finite_observation", f"reset returned a non-finite observation {obs}")
         self._obs, self._last_cmd = obs, np.zeros(self.m)
+        self.sensor.reset(obs, (info or {}).get("t_s"))
         return obs, info
 
     def safe_action(self, action) -> np.ndarray:
@@ -157,7 +173,15 @@ class SafetyWrapper:
             self.counters["clamped"] += 1
         if self._obs is not None and self.n == 1 and self.m == 2:
             p = self._rom_gate(p)
-        return p
+        return self._rate_limit(p)
+
+    def _rate_limit(self, p: np.ndarray) -> np.ndarray:
+        """Each muscle within max_step_kpa of its previous command (0 after reset)."""
+        q = np.clip(p, self._last_cmd - self.max_step_kpa, self._last_cmd + self.max_step_kpa)
+        q = np.clip(q, 0.0, self.p_limit)
+        if np.any(q != p):
+            self.counters["rate_limited"] += 1
+        return q
 
     def _rom_gate(self, p: np.ndarray) -> np.ndarray:
         """Flexor (0) raises the angle, extensor (1) lowers it: near an edge, don't push further out."""
@@ -200,6 +224,9 @@ class SafetyWrapper:
         obs = np.asarray(obs, dtype=np.float64)
         if not np.all(np.isfinite(obs)):
             return self._tripped("non_finite_observation", f"the env returned a non-finite observation {obs}")
+        implausible = self.sensor.check(obs, (info or {}).get("t_s"))
+        if implausible is not None:
+            return self._tripped(*implausible)
         self._obs = obs
         angle = obs[:self.n]
         if np.any(angle < self.lo) or np.any(angle > self.hi):

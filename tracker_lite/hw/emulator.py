@@ -13,6 +13,12 @@ Device-side choices where docs/protocol.md leaves room (documented here, tested 
   ARM's own seq, so a restarted host (seq from 0) can drive the rig after its ARM.
 - CMD is acknowledged by TELEM's `last_cmd_seq`, not by ACK. A CMD with a pressure above
   `p_ceiling`, or `ttl_ms` of 0 or above 1000, is NACK 3, sets fault 0x0040 and vents.
+- A CMD whose `ref_t_ms` is more than `ttl_ms` old, or ahead of the device clock, is NACK 2 and
+  does not feed the watchdog; an accepted one holds until `ref_t_ms + ttl_ms`.
+- Each set-point moves at most the ARM's `slew` from the pressure the valve holds at that moment
+  (`slew_limited` counts the CMDs that were cut); an ARM with a slew of 0 is NACK 3.
+- `vent_log` records every moment the muscles went to exhaust while armed, with its cause
+  ("host VENT", "device watchdog", "ttl", ...), in device ms: tests read who vented, and when.
 - PING while armed is answered with ACK (and feeds the watchdog); while vented with HELLO.
 - More than 8 bad frames within 1 s of device time sets fault 0x0080 and vents.
 - Device time advances one period per tick (see `Emulator.now_ms`): with `speed` X a tick comes
@@ -20,6 +26,7 @@ Device-side choices where docs/protocol.md leaves room (documented here, tested 
 """
 from __future__ import annotations
 
+import collections
 import os
 import random
 import select
@@ -34,9 +41,19 @@ import numpy as np
 from . import protocol as P
 
 FAULT_MODES = ("none", "bitflip", "garbage", "stall", "silent", "reset")
-FW_VERSION = 1
+FW_VERSION = 2
 RX_ERROR_LIMIT, RX_ERROR_WINDOW_MS = 8, 1000
 OVERPRESSURE_MARGIN_RAW = 200   # 20 kPa above p_limit measured -> vent
+VENT_CAUSES = {
+    P.F_VENT_REQUESTED: "host VENT",
+    P.F_WATCHDOG: "device watchdog",
+    P.F_ANGLE_RANGE: "device range check",
+    P.F_OVERPRESSURE: "device over-pressure check",
+    P.F_ANGLE_SENSOR: "device sensor check",
+    P.F_PRESSURE_SENSOR: "device sensor check",
+    P.F_CMD_RANGE: "device command check",
+    P.F_FRAME_ERRORS: "device frame-error check",
+}
 
 
 class Plant(Protocol):
@@ -90,16 +107,24 @@ class Firmware:
     p_ceiling: tuple[int, ...] = (4000, 4000)
     rng: random.Random = field(default_factory=random.Random)
 
+    fw_version: int = FW_VERSION
+
     def __post_init__(self):
+        self.vent_log: list[tuple[int, str]] = []     # (device ms, cause) of every vent while armed
+        self.slew_limited = 0
+        self.armed = False
         self.boot()
 
-    def boot(self) -> None:
+    def boot(self, now: int | None = None) -> None:
         """Power-on: vented, disarmed, new boot_id."""
+        if self.armed and now is not None:
+            self.vent_log.append((now, "device reset"))
         self.boot_id = self.rng.getrandbits(32)
         self.armed = False
         self.faults = 0
         self.conditions = 0              # persisting fault conditions (sensor invalid, ...)
         self.p_limit = (0,) * self.m
+        self.slew = (0,) * self.m
         self.angle_min = (0,) * self.n
         self.angle_max = (0,) * self.n
         self.last_seq = 0
@@ -110,10 +135,14 @@ class Firmware:
         self.rx_errors: list[int] = []
 
     def hello(self) -> P.Hello:
-        return P.Hello(self.boot_id, FW_VERSION, self.n, self.m, self.period_ms, self.watchdog_ms,
+        return P.Hello(self.boot_id, self.fw_version, self.n, self.m, self.period_ms, self.watchdog_ms,
                        tuple(self.p_ceiling))
 
-    def vent(self, fault: int = 0) -> None:
+    def vent(self, fault: int = 0, now: int | None = None) -> None:
+        if self.armed and now is not None:
+            if any(self.cmd) and self.cmd_until <= now:       # the ttl had already exhausted the muscles
+                self.vent_log.append((self.cmd_until, "ttl"))
+            self.vent_log.append((now, VENT_CAUSES.get(fault, f"device fault 0x{fault:04x}")))
         self.armed = False
         self.cmd = (0,) * self.m
         self.faults |= fault
@@ -132,7 +161,7 @@ class Firmware:
             reply = self._cmd(seq, msg, now)
             return [reply] if reply else []
         if isinstance(msg, P.Vent):
-            self.vent(P.F_VENT_REQUESTED)
+            self.vent(P.F_VENT_REQUESTED, now)
             return [P.Ack(seq, P.VENT)]
         if isinstance(msg, P.Ping):
             if not self.armed:
@@ -146,10 +175,11 @@ class Firmware:
             return P.Nack(seq, P.ARM, P.R_ABOVE_CEILING)
         if self.conditions:
             return P.Nack(seq, P.ARM, P.R_FAULT_LATCHED)
-        if any(lo >= hi for lo, hi in zip(msg.angle_min, msg.angle_max)):
+        if any(lo >= hi for lo, hi in zip(msg.angle_min, msg.angle_max)) or not all(msg.slew):
             return P.Nack(seq, P.ARM, P.R_OUT_OF_RANGE)
         self.armed, self.faults = True, 0
         self.p_limit, self.angle_min, self.angle_max = msg.p_limit, msg.angle_min, msg.angle_max
+        self.slew = msg.slew
         self.last_seq, self.cmd, self.cmd_until, self.last_valid = seq, (0,) * self.m, 0, now
         return P.Ack(seq, P.ARM)
 
@@ -159,31 +189,35 @@ class Firmware:
         if not P.seq_newer(seq, self.last_seq):
             return P.Nack(seq, P.CMD, P.R_STALE_SEQ)
         if not 0 < msg.ttl_ms <= 1000 or any(p > c for p, c in zip(msg.pressure, self.p_ceiling)):
-            self.vent(P.F_CMD_RANGE)
+            self.vent(P.F_CMD_RANGE, now)
             return P.Nack(seq, P.CMD, P.R_OUT_OF_RANGE)
-        self.cmd = tuple(min(p, lim) for p, lim in zip(msg.pressure, self.p_limit))
-        self.cmd_until, self.last_valid = now + msg.ttl_ms, now
+        if not 0 <= P.age_ms(now, msg.ref_t_ms) <= msg.ttl_ms:
+            return P.Nack(seq, P.CMD, P.R_STALE_SEQ)
+        held = self.applied(now)
+        want = tuple(min(p, lim) for p, lim in zip(msg.pressure, self.p_limit))
+        self.cmd = tuple(max(h - s, min(h + s, w)) for h, s, w in zip(held, self.slew, want))
+        self.slew_limited += self.cmd != want
+        self.cmd_until, self.last_valid = msg.ref_t_ms + msg.ttl_ms, now
         self.last_seq = self.last_cmd_seq = seq
         return None
 
     def rx_error(self, now: int) -> None:
         self.rx_errors = [t for t in self.rx_errors if now - t < RX_ERROR_WINDOW_MS] + [now]
         if len(self.rx_errors) > RX_ERROR_LIMIT:
-            self.vent(P.F_FRAME_ERRORS if self.armed else 0)
+            self.vent(P.F_FRAME_ERRORS if self.armed else 0, now)
 
     def check(self, now: int, angle_raw: tuple[int, ...], pressure_raw: tuple[int, ...]) -> None:
         """Per-tick supervision: watchdog, angle range, over-pressure, fault conditions."""
         if self.conditions:
-            self.faults |= self.conditions
-            self.vent()
+            self.vent(self.conditions, now)
         if not self.armed:
             return
         if now - self.last_valid > self.watchdog_ms:
-            self.vent(P.F_WATCHDOG)
+            self.vent(P.F_WATCHDOG, now)
         elif any(not lo <= a <= hi for a, lo, hi in zip(angle_raw, self.angle_min, self.angle_max)):
-            self.vent(P.F_ANGLE_RANGE)
+            self.vent(P.F_ANGLE_RANGE, now)
         elif any(p > lim + OVERPRESSURE_MARGIN_RAW for p, lim in zip(pressure_raw, self.p_limit)):
-            self.vent(P.F_OVERPRESSURE)
+            self.vent(P.F_OVERPRESSURE, now)
 
     def telem(self, now: int, angle_raw, pressure_raw) -> P.Telem:
         return P.Telem(now & P.U32_MAX, int(self.armed), self.faults & 0xFFFF, self.last_cmd_seq,
@@ -203,8 +237,8 @@ class Emulator:
 
     def __init__(self, plant: Plant, *, speed: float = 1.0, fault: str = "none",
                  fault_after_s: float = 2.0, stall_s: float = 1.0, seed: int | None = None,
-                 p_ceiling_kpa: float = 400.0, watchdog_ms: int = 300,
-                 log: Callable[[str], None] | None = None):
+                 p_ceiling_kpa: float = 400.0, watchdog_ms: int = 300, proto_version: int = P.VERSION,
+                 fw_version: int = FW_VERSION, log: Callable[[str], None] | None = None):
         if fault not in FAULT_MODES:
             raise ValueError(f"fault {fault!r}: choose one of {', '.join(FAULT_MODES)}")
         if not speed > 0:
@@ -213,7 +247,9 @@ class Emulator:
         self.fault_after_ms, self.stall_ms = int(fault_after_s * 1000), int(stall_s * 1000)
         self.rng = random.Random(seed)
         self.fw = Firmware(plant.n, plant.m, int(round(plant.period_s * 1000)), watchdog_ms,
-                           (P.pressure_limit_to_wire(p_ceiling_kpa),) * plant.m, random.Random(seed))
+                           (P.pressure_limit_to_wire(p_ceiling_kpa),) * plant.m, random.Random(seed),
+                           fw_version=fw_version)
+        self.proto_version = proto_version
         self.log = log or (lambda msg: None)
         self.decoder = P.FrameDecoder(P.Shape(plant.n, plant.m), accept=P.HOST_TO_DEVICE)
         self.received: list[tuple[int, int, P.Message]] = []   # (t_ms, seq, msg) of valid host frames
@@ -224,6 +260,10 @@ class Emulator:
         self._seq = 0
         self._reading = True
         self._silent = False
+        self._delay_s = 0.0                       # wall seconds each host frame is held back
+        self._delayed: collections.deque = collections.deque()   # (due monotonic, bytes)
+        self._sensor: dict = {}                   # injected sensor faults: stuck, offset, stale, leak
+        self._stale: P.Telem | None = None        # the TELEM a "stale" sensor keeps repeating
         self._first_arm_ms: int | None = None
         self._fault_done = False
         self._stop = threading.Event()
@@ -249,7 +289,7 @@ class Emulator:
     def _send(self, msg: P.Message) -> None:
         if self._silent:
             return
-        data = P.encode(msg, self._seq, P.Shape(self.fw.n, self.fw.m))
+        data = P.encode(msg, self._seq, P.Shape(self.fw.n, self.fw.m), self.proto_version)
         self._seq = (self._seq + 1) & 0xFFFF
         if self.fault == "bitflip" and self.rng.random() < 0.05:
             b = bytearray(data)
@@ -283,7 +323,7 @@ class Emulator:
     def reboot(self) -> None:
         """An ESP32 reset: new boot_id, vented, disarmed, HELLO."""
         with self.lock:
-            self.fw.boot()
+            self.fw.boot(self.now_ms())
             self._send(self.fw.hello())
             self.log(f"emulator: reset, new boot_id 0x{self.fw.boot_id:08x}")
 
@@ -295,11 +335,40 @@ class Emulator:
         """Stop (True) or resume sending anything (a dead TX line)."""
         self._silent = on
 
+    def delay_host_frames(self, device_ms: float) -> None:
+        """Hold every byte from the host back by `device_ms` before the firmware sees it (0: off)."""
+        self._delay_s = device_ms / 1000.0 / self.speed
+
+    def sensor_fault(self, kind: str, value: float = 0.0) -> None:
+        """Break a sensor from the next tick on: "stuck" (the angle reads what it reads now),
+        "offset" (the angle reads `value` deg more: a jump), "stale" (TELEM repeats its last
+        sample, t_ms included), "leak" (muscle 0 reads `value` kPa more: a valve leaking in),
+        "none" clears them all."""
+        if kind not in ("stuck", "offset", "stale", "leak", "none"):
+            raise ValueError(f"sensor fault {kind!r}: choose stuck, offset, stale, leak or none")
+        with self.lock:
+            if kind == "none":
+                self._sensor = {}
+            elif kind == "stuck":
+                self._sensor["stuck"] = self.angle
+            else:
+                self._sensor[kind] = float(value)
+
+    def mark(self) -> tuple[int, float]:
+        """(device ms, perf_counter) now: the moment a test injects a fault."""
+        with self.lock:
+            return self.now_ms(), time.perf_counter()
+
+    def vents_after(self, t_ms: int) -> list[tuple[int, str]]:
+        """Moments (device ms, cause) the muscles went to exhaust at or after device time `t_ms`."""
+        with self.lock:
+            return [(t, c) for t, c in self.fw.vent_log if t >= t_ms]
+
     def snapshot(self) -> dict:
         with self.lock:
             return dict(armed=self.fw.armed, faults=self.fw.faults, boot_id=self.fw.boot_id,
                         applied=self.fw.applied(self.now_ms()), rx=dict(self.decoder.counts),
-                        t_ms=self.now_ms())
+                        t_ms=self.now_ms(), vent_log=list(self.fw.vent_log), slew_limited=self.fw.slew_limited)
 
     def cmd_pressures(self) -> list[tuple[int, ...]]:
         """Raw (0.1 kPa) pressures of every valid CMD the device received."""
@@ -318,6 +387,8 @@ class Emulator:
         next_tick = time.monotonic() + period_wall
         while not self._stop.is_set():
             timeout = max(0.0, next_tick - time.monotonic())
+            if self._delayed:
+                timeout = min(timeout, max(0.0, self._delayed[0][0] - time.monotonic()))
             if self._reading:
                 try:
                     ready, _, _ = select.select([self.master], [], [], timeout)
@@ -327,6 +398,8 @@ class Emulator:
                     self._read()
             else:
                 time.sleep(timeout)
+            while self._delayed and self._delayed[0][0] <= time.monotonic():
+                self._handle_bytes(self._delayed.popleft()[1])
             if time.monotonic() >= next_tick:
                 self._tick()
                 next_tick += period_wall
@@ -340,6 +413,12 @@ class Emulator:
             return
         except OSError:
             return
+        if self._delay_s > 0:
+            self._delayed.append((time.monotonic() + self._delay_s, data))
+            return
+        self._handle_bytes(data)
+
+    def _handle_bytes(self, data: bytes) -> None:
         with self.lock:
             now = self.now_ms()
             before = self.decoder.dropped
@@ -364,11 +443,29 @@ class Emulator:
             angle, pressure = self.plant.step(np.array(applied, dtype=np.float64) * P.PRESSURE_LSB_KPA)
             self.angle = tuple(_clip_i16(a / P.ANGLE_LSB_DEG) for a in angle)
             self.pressure = tuple(_clip_u16(p / P.PRESSURE_LSB_KPA) for p in pressure)
-            self.fw.check(now, self.angle, self.pressure)
-            self._send(self.fw.telem(now, self.angle, self.pressure))
+            angle, pressure = self._sensed()
+            self.fw.check(now, angle, pressure)
+            telem = self.fw.telem(now, angle, pressure)
+            if "stale" in self._sensor:
+                self._stale = self._stale or telem
+                telem = self._stale
+            else:
+                self._stale = None
+            self._send(telem)
             if self.fault == "garbage" and (now // 1000) != ((now - self.fw.period_ms) // 1000):
                 junk = bytes(self.rng.randrange(1, 256) for _ in range(24))
                 self.write_raw(b"ets Jun  8 2016 rst:0x1 " + junk + b"\x00" * 5)
+
+    def _sensed(self) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """What the sensors report (raw), after injected sensor faults."""
+        angle, pressure = self.angle, self.pressure
+        if "stuck" in self._sensor:
+            angle = self._sensor["stuck"]
+        if "offset" in self._sensor:
+            angle = tuple(_clip_i16(a + self._sensor["offset"] / P.ANGLE_LSB_DEG) for a in angle)
+        if "leak" in self._sensor:
+            pressure = (_clip_u16(pressure[0] + self._sensor["leak"] / P.PRESSURE_LSB_KPA),) + pressure[1:]
+        return angle, pressure
 
     def _scheduled_faults(self, now: int) -> None:
         if self._first_arm_ms is None or self.fault in ("none", "bitflip", "garbage"):
@@ -382,7 +479,7 @@ class Emulator:
             self._silent = True
         elif self.fault == "reset" and not self._fault_done:
             self._fault_done = True
-            self.fw.boot()
+            self.fw.boot(now)
             self._send(self.fw.hello())
 
     # ------------------------------------------------------------------ shutdown

@@ -1,4 +1,4 @@
-"""docs/protocol.md version 1 as a pure codec: bytes in, frames out; messages in wire units.
+"""docs/protocol.md version 2 as a pure codec: bytes in, frames out; messages in wire units.
 
 No I/O and no threads here. Messages hold the exact fixed-point integers that travel on
 the wire (angle 0.01 deg as i16, pressure 0.1 kPa as u16, time ms as u32); the `*_to_wire`
@@ -8,6 +8,12 @@ it never raises on bad input.
 
 Frame (decoded, little-endian, 8..64 bytes): ver u8 | type u8 | seq u16 | payload | crc32 u32,
 crc32 = zlib.crc32(ver .. payload). On the wire: COBS(frame) + b"\\x00".
+
+Version 2 adds two fields to version 1 (docs/protocol.md, "Version 2"): ARM carries a slew
+limit per muscle (the most a muscle's set-point may change from one CMD to the next), and CMD
+carries `ref_t_ms`, the device time of the TELEM it answers, so the device judges a set-point's
+age on its own clock instead of from its arrival. HELLO keeps its version-1 layout, so a host
+can read a HELLO of any version and say "protocol mismatch" instead of just dropping it.
 """
 from __future__ import annotations
 
@@ -17,7 +23,7 @@ import zlib
 from dataclasses import dataclass
 from typing import Iterable, Union
 
-VERSION = 1
+VERSION = 2
 MAX_FRAME = 64          # decoded bytes, header + payload + crc
 MIN_FRAME = 8           # header (4) + crc (4)
 MAX_ENCODED = MAX_FRAME + 2   # COBS adds 1 byte per 254, plus slack; longer -> oversize
@@ -107,6 +113,19 @@ def pressure_cmd_to_wire(kpa: float, limit_raw: int) -> int:
     if not raw < limit_raw:                 # also catches overflow to inf for huge kpa
         return int(limit_raw)
     return max(0, int(math.floor(raw)))
+
+
+def slew_to_wire(kpa_per_period: float) -> int:
+    """A slew limit in kPa per period -> u16 in 0.1 kPa, rounded down (never looser), at least 1."""
+    if not math.isfinite(kpa_per_period) or kpa_per_period <= 0:
+        raise ValueError(f"slew limit {kpa_per_period!r} kPa per period must be finite and > 0")
+    return int(max(1, min(U16_MAX, math.floor(min(kpa_per_period, 1e6) / PRESSURE_LSB_KPA + 1e-9))))
+
+
+def age_ms(now: int, ref: int) -> int:
+    """Device ms from u32 `ref` to u32 `now`; negative if `ref` lies ahead of `now` (modulo 2**32)."""
+    d = (now - ref) & U32_MAX
+    return d - (1 << 32) if d >= 1 << 31 else d
 
 
 def seq_newer(seq: int, last: int) -> bool:
@@ -204,11 +223,13 @@ class Arm:
     p_limit: tuple[int, ...]        # (m,) 0.1 kPa
     angle_min: tuple[int, ...]      # (n,) 0.01 deg
     angle_max: tuple[int, ...]      # (n,) 0.01 deg
+    slew: tuple[int, ...]           # (m,) 0.1 kPa: largest change of a set-point between consecutive CMDs
 
 
 @dataclass(frozen=True)
 class Cmd:
     ttl_ms: int
+    ref_t_ms: int                   # device t_ms of the TELEM this CMD answers; the ttl counts from it
     pressure: tuple[int, ...]       # (m,) 0.1 kPa
 
 
@@ -252,10 +273,12 @@ def _pack_payload(msg: Message, shape: Shape) -> bytes:
         _check_len("ARM p_limit", msg.p_limit, shape.m)
         _check_len("ARM angle_min", msg.angle_min, shape.n)
         _check_len("ARM angle_max", msg.angle_max, shape.n)
-        return struct.pack(f"<{shape.m}H{shape.n}h{shape.n}h", *msg.p_limit, *msg.angle_min, *msg.angle_max)
+        _check_len("ARM slew", msg.slew, shape.m)
+        return struct.pack(f"<{shape.m}H{shape.n}h{shape.n}h{shape.m}H", *msg.p_limit, *msg.angle_min,
+                           *msg.angle_max, *msg.slew)
     if isinstance(msg, Cmd):
         _check_len("CMD pressure", msg.pressure, shape.m)
-        return struct.pack(f"<H{shape.m}H", msg.ttl_ms, *msg.pressure)
+        return struct.pack(f"<HI{shape.m}H", msg.ttl_ms, msg.ref_t_ms, *msg.pressure)
     if isinstance(msg, (Vent, Ping)):
         return b""
     raise TypeError(f"not a protocol message: {msg!r}")
@@ -281,9 +304,9 @@ def payload_len(mtype: int, shape: Shape | None, payload: bytes) -> int | None:
     if mtype == TELEM:
         return 9 + 2 * shape.n + 2 * shape.m
     if mtype == ARM:
-        return 2 * shape.m + 4 * shape.n
+        return 4 * shape.m + 4 * shape.n
     if mtype == CMD:
-        return 2 + 2 * shape.m
+        return 6 + 2 * shape.m
     raise KeyError(mtype)
 
 
@@ -304,11 +327,11 @@ def _unpack_payload(mtype: int, payload: bytes, shape: Shape | None) -> Message:
         v = struct.unpack(f"<IBHH{n}h{m}H", payload)
         return Telem(v[0], v[1], v[2], v[3], tuple(v[4:4 + n]), tuple(v[4 + n:]))
     if mtype == ARM:
-        v = struct.unpack(f"<{m}H{n}h{n}h", payload)
-        return Arm(tuple(v[:m]), tuple(v[m:m + n]), tuple(v[m + n:]))
+        v = struct.unpack(f"<{m}H{n}h{n}h{m}H", payload)
+        return Arm(tuple(v[:m]), tuple(v[m:m + n]), tuple(v[m + n:m + 2 * n]), tuple(v[m + 2 * n:]))
     if mtype == CMD:
-        v = struct.unpack(f"<H{m}H", payload)
-        return Cmd(v[0], tuple(v[1:]))
+        v = struct.unpack(f"<HI{m}H", payload)
+        return Cmd(v[0], v[1], tuple(v[2:]))
     raise KeyError(mtype)
 
 
@@ -319,7 +342,7 @@ def encode_frame(mtype: int, seq: int, payload: bytes, ver: int = VERSION) -> by
     return cobs_encode(frame) + b"\x00"
 
 
-def encode(msg: Message, seq: int, shape: Shape | None = None) -> bytes:
+def encode(msg: Message, seq: int, shape: Shape | None = None, ver: int = VERSION) -> bytes:
     """One message as wire bytes; ValueError/struct.error if a field does not fit its type."""
     shape = shape or Shape()
     try:
@@ -328,7 +351,7 @@ def encode(msg: Message, seq: int, shape: Shape | None = None) -> bytes:
         raise ValueError(f"{type(msg).__name__}: a field does not fit its wire type ({e})") from None
     if 8 + len(payload) > MAX_FRAME:
         raise ValueError(f"{type(msg).__name__} frame would be {8 + len(payload)} bytes (> {MAX_FRAME})")
-    return encode_frame(MSG_TYPE[type(msg)], seq, payload)
+    return encode_frame(MSG_TYPE[type(msg)], seq, payload, ver)
 
 
 @dataclass(frozen=True)
@@ -345,6 +368,7 @@ class FrameDecoder:
         self.accept = set(accept) if accept is not None else set(TYPE_NAMES)
         self.counts = {reason: 0 for reason in DROP_REASONS}
         self.counts.update(ok=0, empty=0, before_hello=0)
+        self.foreign_hello: tuple[int, Hello] | None = None   # (ver, HELLO) of a CRC-valid HELLO of another version
         self._buf = bytearray()
         self._overflow = False
 
@@ -405,6 +429,11 @@ class FrameDecoder:
             return self._drop("crc")
         ver, mtype, seq = struct.unpack_from("<BBH", body)
         if ver != VERSION:
+            if mtype == HELLO and len(body) - 4 >= 12:
+                try:
+                    self.foreign_hello = (ver, _unpack_payload(HELLO, body[4:], None))
+                except (struct.error, IndexError):
+                    pass
             return self._drop("version")
         if mtype not in TYPE_NAMES or mtype not in self.accept:
             return self._drop("type")

@@ -2,15 +2,18 @@
 
 `open_rig_env(port, cfg)` opens the port, waits for HELLO and returns a `RigEnv`:
 - `reset()` VENTs if armed, lets the finger settle, then ARMs with the user's limits
-  (`cfg.env.p_limit_kpa` per muscle, the hard angle range `safe_range_deg`) and returns the first
-  armed TELEM as obs = [angle_deg (n), velocity_dps (n), pressure_kpa (m)];
-- `step(action_kpa)` answers the latest TELEM with one CMD (`ttl_ms` 250), then waits for
-  the next TELEM: the device is the clock of the loop. Angular velocity is the difference
+  (`cfg.env.p_limit_kpa` per muscle, the hard angle range `safe_range_deg`, the slew limit
+  `cfg.env.rate_limit_kpa_s` times the period) and returns the first armed TELEM as
+  obs = [angle_deg (n), velocity_dps (n), pressure_kpa (m)];
+- `step(action_kpa)` answers the latest TELEM with one CMD (`ttl_ms` 250 from that TELEM's
+  `t_ms`, each set-point within the slew limit of the previous CMD on the wire), then waits
+  for the next TELEM: the device is the clock of the loop. Angular velocity is the difference
   of successive TELEM angles over their device `t_ms`.
 Every link-level safe-state trigger of docs/protocol.md section 4 (telemetry stops for 3
 periods, serial exception or write timeout, a burst of bad frames, a new boot_id, a fault
-bit or a vented state in TELEM, a NACK) sends VENT (best effort) and raises
-`SafeStateError`; `SafetyWrapper` turns that into a truncated episode.
+bit or a vented state in TELEM, a NACK, `MISSED_LIMIT` overrun steps in a row) sends VENT (best effort) and raises
+`SafeStateError`; `SafetyWrapper` turns that into a truncated episode. Deadlines run on
+`time.monotonic`, never on the wall clock.
 """
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..envs.safety import SafeStateError, sigterm_as_interrupt
+from ..envs.safety import DEFAULT_RATE_LIMIT_KPA_S, SafeStateError, sigterm_as_interrupt
 from ..envs.spaces import Box
 from . import protocol as P
 from .serial_link import Down, LinkError, SerialLink
@@ -33,6 +36,7 @@ BURST_WINDOW_TELEMS = 10     # ... within the last 10 TELEM intervals (device ti
 ACK_WAIT_S = 1.0
 SETTLE_S = 1.0               # device seconds vented between episodes (finger relaxes)
 DEFAULT_ANGLE_MARGIN_DEG = 10.0
+MISSED_LIMIT = 3             # this many steps in a row answered more than one period late -> safe state
 
 
 def _stderr(msg: str) -> None:
@@ -44,7 +48,7 @@ class RigEnv:
 
     def __init__(self, link: SerialLink, p_limit_kpa: float, angle_range_deg: tuple[float, float],
                  safe_range_deg: tuple[float, float] | None = None, *, settle_s: float = SETTLE_S,
-                 log: Callable[[str], None] | None = None):
+                 rate_limit_kpa_s: float = DEFAULT_RATE_LIMIT_KPA_S, log: Callable[[str], None] | None = None):
         hello = link.hello
         if hello is None:
             raise ValueError("RigEnv needs a link that has completed the HELLO handshake")
@@ -60,6 +64,8 @@ class RigEnv:
                     f"env.p_limit_kpa={p_limit_kpa:g} kPa is above the rig's ceiling "
                     f"{P.pressure_from_wire(ceiling):g} kPa for muscle {j}: lower env.p_limit_kpa")
         self.p_limit_kpa = P.pressure_from_wire(self.limit_raw)
+        self.slew_raw = P.slew_to_wire(float(rate_limit_kpa_s) * self.period_s)     # per CMD (one per period)
+        self.rate_limit_kpa_s = P.pressure_from_wire(self.slew_raw) / self.period_s
         self.angle_range_deg = _check_range("angle_range_deg", angle_range_deg)
         self.safe_range_deg = _check_range("safe_range_deg", safe_range_deg or widen(angle_range_deg))
         lo, hi = self.safe_range_deg
@@ -79,7 +85,9 @@ class RigEnv:
         self.armed = False
         self._vent_warned = False
         self.latencies_s: list[float] = []       # TELEM arrival -> CMD written, per step
-        self.counters = {"telem": 0, "late_telem": 0, "steps": 0}
+        self.counters = {"telem": 0, "late_telem": 0, "steps": 0, "overruns": 0, "slew_limited": 0}
+        self._missed_in_a_row = 0
+        self._sent_raw = (0,) * self.n_muscles      # the last CMD's set-points on the wire (0 after ARM)
         self._drops_per_interval: deque = deque(maxlen=BURST_WINDOW_TELEMS)
         self._dropped_seen: int | None = None
         self._last: tuple[float, P.Telem] | None = None     # (arrival perf_counter, TELEM)
@@ -191,9 +199,10 @@ class RigEnv:
         self._drops_per_interval.clear()        # a burst that ended the last episode is history
         self._dropped_seen = None
         seq, _ = self._send(P.Arm((self.limit_raw,) * self.n_muscles, (self._arm_range[0],) * self.n_joints,
-                                  (self._arm_range[1],) * self.n_joints))
+                                  (self._arm_range[1],) * self.n_joints, (self.slew_raw,) * self.n_muscles))
         self._await_ack(seq, P.ARM)
         self.armed = True
+        self._missed_in_a_row, self._sent_raw = 0, (0,) * self.n_muscles
         t, telem = self._next_telem()           # after the ACK: armed telemetry, checked
         self._t0_ms = telem.t_ms
         self._vel = np.zeros(self.n_joints)
@@ -245,9 +254,21 @@ class RigEnv:
         a = np.asarray(action_kpa, dtype=np.float64).reshape(self.n_muscles)   # (m,)
         if not np.all(np.isfinite(a)):
             raise self._safe("non_finite_action", f"non-finite action {a}")
-        pressure = tuple(P.pressure_cmd_to_wire(float(x), self.limit_raw) for x in a)
+        want = tuple(P.pressure_cmd_to_wire(float(x), self.limit_raw) for x in a)
+        pressure = tuple(max(s - self.slew_raw, min(s + self.slew_raw, w)) for s, w in zip(self._sent_raw, want))
+        self.counters["slew_limited"] += pressure != want
         t_arrival, prev = self._last
-        _, t_sent = self._send(P.Cmd(TTL_MS, pressure))
+        if time.perf_counter() - t_arrival > self.period_s:
+            self.counters["overruns"] += 1
+            self._missed_in_a_row += 1
+            if self._missed_in_a_row >= MISSED_LIMIT:
+                raise self._safe("overrun", f"the control loop answered {MISSED_LIMIT} TELEMs in a row more than "
+                                            f"one period ({self.period_s * 1000:.0f} ms) late; the host is too "
+                                            f"slow for this rig (a busy learner or disk?)")
+        else:
+            self._missed_in_a_row = 0
+        _, t_sent = self._send(P.Cmd(TTL_MS, prev.t_ms, pressure))
+        self._sent_raw = pressure
         self.latencies_s.append(t_sent - t_arrival)
         t, telem = self._next_telem(after=t_sent)
         self._last = (t, telem)
@@ -316,7 +337,8 @@ def open_rig_env(port: str, cfg, *, angle_range_deg: tuple[float, float] | None 
     try:
         link.handshake(hello_timeout)
         rng = angle_range_deg or (cfg.task.angle_min_deg, cfg.task.angle_max_deg)
-        return RigEnv(link, cfg.env.p_limit_kpa, rng, safe_range_deg, log=log)
+        return RigEnv(link, cfg.env.p_limit_kpa, rng, safe_range_deg, log=log,
+                      rate_limit_kpa_s=getattr(cfg.env, "rate_limit_kpa_s", DEFAULT_RATE_LIMIT_KPA_S))
     except BaseException:
         link.close()
         raise

@@ -28,6 +28,7 @@ READ_TIMEOUT_S = 0.02        # reader wakes at least this often to check for sto
 WRITE_TIMEOUT_S = 0.05       # a write blocked longer than this means "device not reading"
 HELLO_WAIT_S = 2.0           # docs/protocol.md 1: wait up to 2 s for HELLO after opening
 PING_EVERY_S = 0.25          # re-ask for HELLO (emulators and already-booted rigs do not reset on open)
+MIN_FW_VERSION = 2           # the first firmware that enforces ARM's slew limit and CMD's ref_t_ms
 
 
 class LinkError(RuntimeError):
@@ -50,6 +51,10 @@ class PortPermissionError(LinkError):
 
 class NoHelloError(LinkError):
     reason = "no_hello"
+
+
+class ProtocolMismatchError(LinkError):
+    reason = "protocol_mismatch"
 
 
 class LinkDownError(LinkError):
@@ -270,6 +275,12 @@ class SerialLink:
                 self.send(P.Ping())
                 next_ping = now + PING_EVERY_S
             ev = self.get(min(deadline, next_ping) - now)
+            if self.decoder.foreign_hello is not None:
+                ver, hello = self.decoder.foreign_hello
+                raise ProtocolMismatchError(
+                    f"protocol mismatch: the device at {self.path} speaks protocol version {ver} "
+                    f"(firmware {hello.fw_version}), this host speaks version {P.VERSION}; flash a firmware "
+                    f"for protocol v{P.VERSION} (>= {MIN_FW_VERSION}) or use a matching tracker-lite. Not armed.")
             if isinstance(ev, Down):
                 raise LinkDownError(f"{self.path} failed during the handshake: {ev.error}")
             if isinstance(ev, Received) and isinstance(ev.frame.msg, P.Hello):
@@ -280,6 +291,11 @@ class SerialLink:
             raise LinkError(f"HELLO announces n={hello.n} joints, m={hello.m} muscles: not supported")
         if hello.period_ms == 0 or hello.watchdog_ms == 0:
             raise LinkError(f"HELLO announces period_ms={hello.period_ms}, watchdog_ms={hello.watchdog_ms}")
+        if hello.fw_version < MIN_FW_VERSION:
+            raise ProtocolMismatchError(
+                f"protocol mismatch: the rig at {self.path} runs firmware {hello.fw_version}, this host needs "
+                f">= {MIN_FW_VERSION} (slew limit in ARM, CMD age on the device clock); update the firmware. "
+                f"Not armed.")
         self.hello = hello
         self.decoder.shape = P.Shape(hello.n, hello.m)
         self.log(f"rig at {self.path}: boot_id 0x{hello.boot_id:08x}, firmware {hello.fw_version}, "

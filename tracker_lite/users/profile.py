@@ -97,6 +97,7 @@ class Profile:
     joint: str = "mcp"
     rest_band_deg: list | None = None              # [lower, upper] vented rests approached from each side
     rest_uncertainty_deg: float | None = None      # standard error of the band's centre (the rest angle)
+    rate_limit_kpa_s: float | None = None          # this user's commanded-pressure slew; None: config's
     format: str = FORMAT
     version: int = VERSION
 
@@ -105,6 +106,8 @@ class Profile:
         for k in ("rest_band_deg", "rest_uncertainty_deg"):    # an older calibration measured no band
             if d[k] is None:
                 del d[k]
+        if d["rate_limit_kpa_s"] is None:              # optional: absent means the config's value
+            del d["rate_limit_kpa_s"]
         return d
 
     @property
@@ -115,7 +118,7 @@ class Profile:
 
 REQUIRED = ("user", "created_at", "rig", "rest_angle_deg", "zero_offset_deg", "reachable_range_deg",
             "p_limit_kpa", "device_ceiling_kpa", "hysteresis_deg", "measured", "format", "version")
-OPTIONAL = ("history", "updated_at", "joint", "rest_band_deg", "rest_uncertainty_deg")
+OPTIONAL = ("history", "updated_at", "joint", "rest_band_deg", "rest_uncertainty_deg", "rate_limit_kpa_s")
 
 
 def _num(where: str, key: str, v: Any) -> float:
@@ -213,6 +216,8 @@ def validate(d: Any, where: str = "profile", expect_user: str | None = None) -> 
     if d.get("rest_uncertainty_deg") is not None and not _num(where, "rest_uncertainty_deg",
                                                               d["rest_uncertainty_deg"]) >= 0:
         raise ProfileError(f"{where}: field 'rest_uncertainty_deg' must be >= 0")
+    if d.get("rate_limit_kpa_s") is not None and not 0 < _num(where, "rate_limit_kpa_s", d["rate_limit_kpa_s"]) <= 10000:
+        raise ProfileError(f"{where}: field 'rate_limit_kpa_s' must be in (0, 10000] kPa/s")
     _check_measured(where, d["measured"])
     for key in ("rig", "measured", "history"):
         _all_finite(where, key, d.get(key))

@@ -53,6 +53,8 @@ def apply_profile(cfg: Config, profile: Profile) -> Config:
     lo, hi = target_range(profile, (cfg.task.angle_min_deg, cfg.task.angle_max_deg))
     over = {"env.user": profile.user, "env.zero_offset_deg": float(profile.zero_offset_deg),
             "env.p_limit_kpa": profile.p_limit, "task.angle_min_deg": lo, "task.angle_max_deg": hi}
+    if profile.rate_limit_kpa_s is not None:
+        over["env.rate_limit_kpa_s"] = float(profile.rate_limit_kpa_s)
     rig = profile.rig
     if rig.get("kind") == "simulator":
         if rig.get("preset") and rig["preset"] != cfg.env.preset:
