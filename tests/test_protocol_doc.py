@@ -14,12 +14,12 @@ SHAPE = P.Shape(n=1, m=2)                       # the paper's rigs, the sizes th
 
 # the messages the page's worked examples describe in words: (message, seq)
 EXAMPLES = {
-    "cmd": (P.Cmd(ttl_ms=250, pressure=(1200, 0)), 7),
+    "cmd": (P.Cmd(ttl_ms=250, ref_t_ms=123456, pressure=(1200, 0)), 7),
     "telem": (P.Telem(t_ms=123456, state=1, faults=0, last_cmd_seq=7, angle=(2512,), pressure=(1187, 3)), 42),
 }
 SAMPLES = {                                     # one of each message, for the sizes
     "HELLO": P.Hello(1, 1, 1, 2, 100, 300, (4000, 4000)), "TELEM": EXAMPLES["telem"][0], "ACK": P.Ack(3, P.ARM),
-    "NACK": P.Nack(3, P.CMD, 1), "ARM": P.Arm((3000, 3000), (0,), (4000,)), "CMD": EXAMPLES["cmd"][0],
+    "NACK": P.Nack(3, P.CMD, 1), "ARM": P.Arm((3000, 3000), (0,), (4000,), (2000, 2000)), "CMD": EXAMPLES["cmd"][0],
     "VENT": P.Vent(), "PING": P.Ping(),
 }
 

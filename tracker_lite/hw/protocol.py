@@ -9,7 +9,7 @@ it never raises on bad input.
 Frame (decoded, little-endian, 8..64 bytes): ver u8 | type u8 | seq u16 | payload | crc32 u32,
 crc32 = zlib.crc32(ver .. payload). On the wire: COBS(frame) + b"\\x00".
 
-Version 2 adds two fields to version 1 (docs/protocol.md, "Version 2"): ARM carries a slew
+Version 2 adds two fields to version 1 (docs/protocol.md, section 3): ARM carries a slew
 limit per muscle (the most a muscle's set-point may change from one CMD to the next), and CMD
 carries `ref_t_ms`, the device time of the TELEM it answers, so the device judges a set-point's
 age on its own clock instead of from its arrival. HELLO keeps its version-1 layout, so a host
