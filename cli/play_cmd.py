@@ -11,6 +11,7 @@ import click
 from tracker_lite.config import ConfigError, make_config, parse_set, save_config
 
 from .app import config_options, main, port_option, runs_root, sim_options
+from .endings import end, frame_of, measured_where, stopped_line
 from .users_cmd import user_eval_config, user_option, user_play_setup, user_policy_run
 
 
@@ -57,7 +58,7 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
     from tracker_lite.envs.factory import make_env_for
     from tracker_lite.envs.tracking import TrackingEnv
     from tracker_lite.report.episode_log import write_episode_csv, write_episode_svg
-    from tracker_lite.run.rollout import run_episode
+    from tracker_lite.run.driver import EpisodeInterrupted, run_episode
     from tracker_lite.task.trajectory import TrajectoryError, load_csv
     from tracker_lite.files import atomic_write_json
 
@@ -91,18 +92,48 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
         save_config(cfg, out)
         _status(f"playing {traj.name} ({traj.n_steps} steps) with {controller} on "
                 f"{'the rig at ' + port if port else 'the simulator'} ...")
-        log = run_episode(TrackingEnv(env, cfg.task), ctrl, traj, seed=seed)
+        try:
+            log = run_episode(TrackingEnv(env, cfg.task), ctrl, traj, seed=seed)
+        except EpisodeInterrupted as e:                     # vented already; write what was collected
+            log = e.log
     finally:
         close = getattr(env, "close", None)
         if close is not None:
             close()
+    log.frame = frame_of(cfg)
+    where = measured_where(cfg, port)
     write_episode_csv(log, out / "episode.csv")
     write_episode_svg(log, out / "episode.svg", f"{traj.name}: {controller} ({cfg.env.preset}/{cfg.env.participant})")
-    atomic_write_json(out / "summary.json", {"trajectory": str(trajectory), "controller": controller,
-                                             "mse": log.mse, "rmse": log.rmse, "max_error": log.max_error,
-                                             "steps": log.n_steps, "total_reward": log.total_reward, "seed": seed})
-    _status(f"wrote {out}/episode.csv, episode.svg, config.json")
-    click.echo(f"MSE {log.mse:.2f} deg^2 (RMSE {log.rmse:.2f} deg, max error {log.max_error:.2f} deg) on {traj.name}")
+    ok = log.steps_completed > 0
+    true_mse = _true_mse(log) if ok else None
+    atomic_write_json(out / "summary.json", {
+        "trajectory": str(trajectory), "controller": controller, "mse": log.mse if ok else None,
+        "rmse": log.rmse if ok else None, "max_error": log.max_error if ok else None, "steps": log.n_steps,
+        "total_reward": log.total_reward, "seed": seed, "measured": where, "true_angle_mse": true_mse,
+        "stopped_by": log.stopped_by, "steps_completed": log.steps_completed, "steps_planned": log.planned_steps,
+        "frame": log.frame})
+    _status(f"wrote {out}/episode.csv, episode.svg, config.json, summary.json")
+    if log.stopped_by is not None:
+        click.echo(stopped_line(log.stopped_by, log.steps_completed, log.planned_steps))
+    if ok:
+        part = (f"; partial: {log.steps_completed} of {log.planned_steps} steps" if log.stopped_by is not None else "")
+        click.echo(f"MSE {log.mse:.2f} deg^2 (RMSE {log.rmse:.2f} deg, max error {log.max_error:.2f} deg) on "
+                   f"{traj.name}, measured {where}{part}")
+        if true_mse is not None:
+            click.echo(f"true-angle MSE {true_mse:.2f} deg^2 (the simulator's noise-free angle against the same "
+                       f"targets{', in the frame of ' + log.frame['user'] if log.frame else ''})")
+    else:
+        click.echo("no MSE: no step was completed")
+    end(log.stopped_by)
+
+
+def _true_mse(log) -> float | None:
+    """MSE of the simulator's true angle against the targets (None on a rig, where it is unknown)."""
+    import numpy as np
+
+    from tracker_lite.task.reward import mse
+    true = log.true_angle_deg[1:]
+    return float(mse(true, log.target_deg[1:])) if true.size and np.all(np.isfinite(true)) else None
 
 
 def suite_config_options(fn):
@@ -181,16 +212,25 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
             from_run = str(user_policy_run(user))
             _status(f"user {user}: policy from {from_run}")
     from . import tune_cmd
+    from tracker_lite.run.evaluate import SuiteInterrupted
     if controller in ("pid", "pid-zn") and from_run is None:    # the user's tuned gains (tune-pid --user)
         from_run = tune_cmd.pid_gains_dir(cfg, user, run_dir)
     try:
         res = evaluate_suite(cfg, controller, suite, seed=seed, run_dir=run_dir, port=port, only=only,
                              limit_steps=limit_steps, controller_run_dir=from_run or run_dir)
-        if (port is None if baseline is None else baseline) and controller not in ("pid", "pid-zn"):
+        if ((port is None if baseline is None else baseline) and controller not in ("pid", "pid-zn")
+                and not res.get("stopped_by")):
             res = tune_cmd.with_baseline(res, cfg, suite, user, from_run or run_dir, port, seed, only, limit_steps)
+    except SuiteInterrupted as e:                # vented already; results.json holds what was collected
+        res = e.results
     except (TrajectoryError, ValueError, RuntimeError, FileNotFoundError) as e:
         raise click.ClickException(str(e)) from None
     if run_dir:                                  # never over the evaluated run's own config.json
         save_config(cfg, Path(run_dir) / f"eval-{suite}")
-    click.echo(json.dumps(res, indent=2) if as_json else
-               tune_cmd.format_with_baseline(res) if "baseline" in res else format_table(res))
+    res["measured"] = measured_where(cfg, port)
+    if as_json:
+        click.echo(json.dumps(res, indent=2))
+    else:
+        click.echo(tune_cmd.format_with_baseline(res) if "baseline" in res else format_table(res))
+        click.echo(f"measured {res['measured']}")
+    end(res.get("stopped_by"))

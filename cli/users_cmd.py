@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from .app import main, port_option
+from .endings import end, stopped_line
 
 
 def _status(msg: str) -> None:
@@ -173,8 +174,8 @@ def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg,
     from tracker_lite.config import ConfigError, make_config
     from tracker_lite.envs.safety import SafetyWrapper
     from tracker_lite.files import atomic_write_text
-    from tracker_lite.users.calibrate import (CalibrationError, Procedure, build_profile, ramps_svg, run_procedure,
-                                              summary_lines)
+    from tracker_lite.users.calibrate import (CalibrationError, Procedure, build_profile, planned_steps, ramps_svg,
+                                              run_procedure, summary_lines)
     from tracker_lite.users.profile import ProfileError, profile_path, save_profile
 
     over = {}
@@ -210,14 +211,26 @@ def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg,
             env = SafetyWrapper(open_rig_env(port, cfg, angle_range_deg=stop, safe_range_deg=hard))
     except (ValueError, RuntimeError, OSError) as e:
         raise click.ClickException(str(e)) from None
+    trace: list = []
+    proc = Procedure(limit, stop, rest_deg)
+    stopped = None
     try:
-        record = run_procedure(env, Procedure(limit, stop, rest_deg), log=_status)
-    except (CalibrationError, ValueError) as e:
+        record = run_procedure(env, proc, log=_status, trace=trace)
+    except CalibrationError as e:
+        if e.safe_state is None:
+            raise click.ClickException(f"{e}") from None
+        stopped = e.safe_state
+    except ValueError as e:
         raise click.ClickException(f"{e}") from None
+    except KeyboardInterrupt:                  # Ctrl-C / SIGTERM: vent first (below), then keep what was read
+        stopped = "interrupted"
     finally:
         env.vent()
         if port is not None:
             env.close()
+    if stopped is not None:
+        _write_partial_calibration(user, stopped, trace, planned_steps(proc))
+        end(stopped)
     profile = build_profile(user, record, dict(rig, seed=seed) if port is None else rig, ceiling)
     try:
         saved = save_profile(profile)
@@ -226,6 +239,19 @@ def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg,
     svg = atomic_write_text(saved.with_name(f"{user}-ramps.svg"), ramps_svg(profile))
     _status(f"wrote {saved} and {svg}")
     click.echo("\n".join(summary_lines(profile)))
+
+
+def _write_partial_calibration(user: str, stopped_by: str, trace: list, planned: int) -> None:
+    """A stopped calibration writes no profile, only the steps it read (calibration/NAME.partial.json)."""
+    from tracker_lite.files import atomic_write_json
+    from tracker_lite.users.profile import calibration_dir, inside
+    path = inside(calibration_dir(), user, ".partial.json")      # names hold no dots: never a profile's name
+    atomic_write_json(path, {"user": user, "stopped_by": stopped_by, "steps_completed": len(trace),
+                             "steps_planned": planned, "columns": ["t_s", "flexor_kpa", "extensor_kpa", "angle_deg",
+                                                                    "velocity_dps", "p_flexor_kpa", "p_extensor_kpa"],
+                             "steps": trace, "note": "not a profile: the calibration was cut short; calibrate again"})
+    _status(f"no profile written; the {len(trace)} steps read are in {path}")
+    click.echo(stopped_line(stopped_by, len(trace), planned, "steps (at most)"))
 
 
 # ------------------------------------------------------------------------------------ finetune

@@ -31,6 +31,7 @@ class EnvConfig:
     sensor_noise: bool = True          # sensor noise on (off only in some tests)
     user: str = ""                     # calibrated user (calibration/<user>.json) whose frame and range apply; "" none
     zero_offset_deg: float = 0.0       # that user's sensor zero offset, subtracted from every measured angle
+    zero_offset_source: str = ""       # where that offset comes from (the profile, when it was measured, how sure)
 
 
 @dataclass(frozen=True)

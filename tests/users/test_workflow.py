@@ -69,7 +69,7 @@ def test_play_user_uses_their_policy_and_limits(world):
     assert "policy from" in res.output and "runs/alice/train-" in res.output and "MSE" in res.stdout
     (out,) = list((root / "runs" / "alice").glob("play-*"))
     assert json.loads((out / "config.json").read_text())["env"]["p_limit_kpa"] == 250.0
-    rows = (out / "episode.csv").read_text().splitlines()
+    rows = [r for r in (out / "episode.csv").read_text().splitlines() if not r.startswith("#")]   # "# frame: ..."
     head = rows[0].split(",")
     cols = [head.index("u1_kpa"), head.index("u2_kpa")]
     u = np.array([[float(r.split(",")[c] or "nan") for c in cols] for r in rows[1:]])    # (T, 2), last row empty

@@ -27,6 +27,13 @@ def episode_csv_text(log) -> str:
     """CSV text: t_s, target/measured/true angle and velocity per joint, p*_kpa, u*_kpa (commands), reward."""
     n, m = log.angle_deg.shape[1], log.pressure_kpa.shape[1]
     buf = io.StringIO()
+    frame = getattr(log, "frame", None)
+    if frame:                             # a --user run: the angle frame every angle below is in
+        buf.write(f"# frame: user {frame['user']}, zero offset {frame['zero_offset_deg']:+.3f} deg "
+                  f"(subtracted from the sensor reading; true_angle_deg is the simulator's own frame); "
+                  f"source {frame['source']}\n")
+    if getattr(log, "stopped_by", None):
+        buf.write(f"# stopped by {log.stopped_by} after {log.steps_completed} of {log.planned_steps} steps\n")
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(episode_columns(n, m))
     for t in range(log.n_steps):

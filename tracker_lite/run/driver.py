@@ -49,7 +49,8 @@ class EpisodeLog:
     command_kpa: np.ndarray      # (T, m) a_t; last row NaN
     reward: np.ndarray           # (T,) r_t; row 0 NaN
     planned_steps: int = 0       # steps the trajectory asked for (T_traj - 1)
-    stopped_by: str | None = None   # None: ran to the trajectory's end; else the safe state or "stop"
+    stopped_by: str | None = None   # None: ran to the trajectory's end; else the safe state, "stop", "interrupted"
+    frame: dict | None = None    # a --user run's angle frame: zero offset and its source (users/ranges.py)
 
     @property
     def n_steps(self) -> int:
@@ -95,6 +96,14 @@ def first_row(obs: np.ndarray, info: dict, task: TaskConfig, n: int, m: int) -> 
     return step_row(obs, np.zeros(m), float(r), target, tau, tau_prev, True, False)
 
 
+class EpisodeInterrupted(KeyboardInterrupt):
+    """Ctrl-C / SIGTERM during an episode, raised after venting; `log` holds the rows collected so far."""
+
+    def __init__(self, log: EpisodeLog):
+        super().__init__("interrupted")
+        self.log = log
+
+
 def run_episode(tracking_env, controller, traj: Trajectory, seed: int | None = None, *,
                 replay=None, p_limit_kpa: float | None = None,
                 after_step: Callable[[], bool] | None = None) -> EpisodeLog:
@@ -104,7 +113,8 @@ def run_episode(tracking_env, controller, traj: Trajectory, seed: int | None = N
       episode's replay rows; `p_limit_kpa` then scales the applied pressures to [-1, 1].
     after_step: called after every env step; returning False ends the episode there
       (`stopped_by` = "stop"). A safe state that truncates the episode sets `stopped_by` to its name.
-    A SafeStateError raised by reset propagates to the caller.
+    A SafeStateError raised by reset propagates to the caller. Ctrl-C / SIGTERM (KeyboardInterrupt) in the loop
+    vents the env (if it can) and raises `EpisodeInterrupted` with the rows so far (`stopped_by` "interrupted").
     """
     n, m = int(tracking_env.n_joints), int(tracking_env.n_muscles)
     if replay is not None and p_limit_kpa is None:
@@ -126,28 +136,38 @@ def run_episode(tracking_env, controller, traj: Trajectory, seed: int | None = N
     if replay is not None:
         replay.add(first_row(obs, info, tracking_env.task_cfg, n, m))
     t, truncated, stopped_by = 0, False, None
-    while not truncated:
-        action = np.asarray(controller.act(obs, info["tau"]), np.float64)      # a_t from (obs_t, tau_t)
-        log["u"][t] = action
-        tau_prev = info["tau"]
-        obs, r, _, truncated, info = tracking_env.step(action)                 # obs_{t+1}, r_{t+1}
-        t += 1
-        record(t, obs, info)
-        rew[t] = r
-        if replay is not None:
-            applied = info.get("action_applied_kpa", action)                   # after the supervisor's clamps
-            target = np.concatenate([info["target_deg"], info["target_dps"]])
-            replay.add(step_row(obs, kpa_to_action(applied, p_limit_kpa), r, target, info["tau"], tau_prev,
-                                False, truncated))
-        if "safe_state" in info:
-            stopped_by = str(info["safe_state"])
-        if after_step is not None and not after_step() and not truncated:
-            stopped_by = "stop"
-            break
+    try:
+        while not truncated:
+            action = np.asarray(controller.act(obs, info["tau"]), np.float64)      # a_t from (obs_t, tau_t)
+            log["u"][t] = action
+            tau_prev = info["tau"]
+            obs, r, _, truncated, info = tracking_env.step(action)                 # obs_{t+1}, r_{t+1}
+            t += 1
+            record(t, obs, info)
+            rew[t] = r
+            if replay is not None:
+                applied = info.get("action_applied_kpa", action)                   # after the supervisor's clamps
+                target = np.concatenate([info["target_deg"], info["target_dps"]])
+                replay.add(step_row(obs, kpa_to_action(applied, p_limit_kpa), r, target, info["tau"], tau_prev,
+                                    False, truncated))
+            if "safe_state" in info:
+                stopped_by = str(info["safe_state"])
+            if after_step is not None and not after_step() and not truncated:
+                stopped_by = "stop"
+                break
+    except KeyboardInterrupt:
+        vent = getattr(tracking_env, "vent", None)
+        if vent is not None:
+            vent()
+        log["u"][t] = np.nan                # an action sent without its observation is not in the log
+        stopped_by = "interrupted"
     k = t + 1
-    return EpisodeLog(traj.name, traj.t_s[:k].copy(), log["target"][:k], log["angle"][:k], log["vel"][:k],
-                      log["true"][:k], log["p"][:k], log["u"][:k], rew[:k], planned_steps=T - 1,
-                      stopped_by=stopped_by)
+    out = EpisodeLog(traj.name, traj.t_s[:k].copy(), log["target"][:k], log["angle"][:k], log["vel"][:k],
+                     log["true"][:k], log["p"][:k], log["u"][:k], rew[:k], planned_steps=T - 1,
+                     stopped_by=stopped_by)
+    if stopped_by == "interrupted":
+        raise EpisodeInterrupted(out) from None
+    return out
 
 
 # ---------------------------------------------------------------------- training behaviour

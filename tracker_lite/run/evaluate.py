@@ -13,8 +13,17 @@ from ..report.episode_log import write_episode_csv, write_episode_svg
 from ..task.suites import load_suite, suite_for
 from ..task.trajectory import Trajectory, clip_trajectory
 from .controllers import build_controller
-from .driver import run_episode
+from .driver import EpisodeInterrupted, run_episode
 from .policy import PolicyController
+from ..users.ranges import frame_record
+
+
+class SuiteInterrupted(KeyboardInterrupt):
+    """Ctrl-C / SIGTERM during a suite, after venting; `results` holds the trajectories collected (written)."""
+
+    def __init__(self, results: dict):
+        super().__init__("interrupted")
+        self.results = results
 
 
 def _truncate(traj: Trajectory, steps: int | None) -> Trajectory:
@@ -54,26 +63,41 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
                                  f"it has {', '.join(t.name for t in trajs)}")
             trajs = [t for t in trajs if t.name in only]
         out_dir = None if run_dir is None else Path(run_dir) / f"eval-{suite_name}"
-        rows = []
+        rows, stop = [], None
         for i, traj in enumerate(trajs):
-            log = run_episode(tracking, ctrl, _truncate(traj, limit_steps), seed=seed + i)
+            try:
+                log = run_episode(tracking, ctrl, _truncate(traj, limit_steps), seed=seed + i)
+            except EpisodeInterrupted as e:
+                log = e.log
+            log.frame = frame_record(cfg)
             if logs is not None:
                 logs.append(log)
-            rows.append({"name": traj.name, "mse": log.mse, "rmse": log.rmse, "max_error": log.max_error,
-                         "steps": log.n_steps, "total_reward": log.total_reward})
+            scores = (log.mse, log.rmse, log.max_error) if log.steps_completed else (None, None, None)
+            rows.append({"name": traj.name, "mse": scores[0], "rmse": scores[1], "max_error": scores[2],
+                         "steps": log.n_steps, "total_reward": log.total_reward, "stopped_by": log.stopped_by,
+                         "steps_completed": log.steps_completed, "steps_planned": log.planned_steps})
             if out_dir is not None:
                 write_episode_csv(log, out_dir / f"{traj.name}.csv")
                 write_episode_svg(log, out_dir / f"{traj.name}.svg", f"{suite_name}/{traj.name} ({label})")
+            if log.stopped_by is not None:      # a safe state latches (the operator re-arms): the suite ends here
+                stop = log.stopped_by
+                break
     finally:
         close = getattr(env, "close", None)
         if close is not None:
             close()
-    mses = np.array([r["mse"] for r in rows])
+    done = [r for r in rows if r["stopped_by"] is None]     # the mean is over whole trajectories only
+    mses = np.array([r["mse"] for r in done])
     results = {"suite": suite_name, "controller": label, "preset": cfg.preset, "env_preset": cfg.env.preset,
                "participant": cfg.env.participant, "seed": seed, "trajectories": rows,
-               "mean": float(mses.mean()), "std": float(mses.std())}
+               "mean": float(mses.mean()) if done else None, "std": float(mses.std()) if done else None,
+               "stopped_by": stop, "trajectories_completed": len(done), "trajectories_planned": len(trajs),
+               "steps_completed": int(sum(r["steps_completed"] for r in rows)),
+               "steps_planned": int(sum(_truncate(t, limit_steps).n_steps - 1 for t in trajs))}
     if out_dir is not None:
         atomic_write_json(out_dir / "results.json", results)
+    if stop == "interrupted":
+        raise SuiteInterrupted(results)
     return results
 
 
@@ -99,6 +123,22 @@ def format_table(results) -> str:
     lines = [head, "", "| MSE [deg^2] | " + " | ".join(c["controller"] for c in cols) + " |",
              "|---|" + "---|" * len(cols)]
     for k, row in enumerate(r["trajectories"]):
-        lines.append(f"| {row['name']} | " + " | ".join(_fmt(c["trajectories"][k]["mse"]) for c in cols) + " |")
-    lines.append("| **mean +/- std** | " + " | ".join(f"**{_fmt(c['mean'])} +/- {_fmt(c['std'])}**" for c in cols) + " |")
+        lines.append(f"| {row['name']} | " + " | ".join(_cell(c["trajectories"][k]) for c in cols) + " |")
+    lines.append("| **mean +/- std** | " + " | ".join(
+        f"**{_fmt(c['mean'])} +/- {_fmt(c['std'])}**" if c["mean"] is not None else "**none complete**"
+        for c in cols) + " |")
+    for c in cols:
+        if c.get("stopped_by"):
+            lines.append(f"\nstopped by {c['stopped_by']} after {c['trajectories_completed']} of "
+                         f"{c['trajectories_planned']} trajectories ({c['steps_completed']} of {c['steps_planned']} "
+                         "steps); the mean covers the complete trajectories only")
     return "\n".join(lines)
+
+
+def _cell(row: dict) -> str:
+    """A trajectory's MSE; a partial one (cut by a safe state) says so."""
+    if row.get("mse") is None:
+        return f"- (stopped by {row.get('stopped_by')} at step 0)"
+    if row.get("stopped_by"):
+        return f"{_fmt(row['mse'])} (partial: {row['steps_completed']} of {row['steps_planned']} steps)"
+    return _fmt(row["mse"])

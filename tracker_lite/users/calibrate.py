@@ -31,7 +31,13 @@ from .profile import MUSCLES, Profile, now_iso
 
 
 class CalibrationError(RuntimeError):
-    """The procedure could not finish (safe state, wrong env, nothing moved); no profile is written."""
+    """The procedure could not finish (safe state, wrong env, nothing moved); no profile is written.
+
+    `safe_state` is the safe state's tag when one ended it (None for other failures)."""
+
+    def __init__(self, message: str, safe_state: str | None = None):
+        super().__init__(message)
+        self.safe_state = safe_state
 
 
 @dataclass(frozen=True)
@@ -82,7 +88,7 @@ MIN_REZERO_DEG = 0.5                 # a smaller shift is never re-zeroed: a glo
 class _Runner:
     """Steps the env, keeps the clock and the drift estimate, aborts on a safe state."""
 
-    def __init__(self, env, proc: Procedure, log: Callable[[str], None]):
+    def __init__(self, env, proc: Procedure, log: Callable[[str], None], trace: list | None = None):
         if int(env.n_joints) != 1 or int(env.n_muscles) != 2:
             raise CalibrationError(f"calibration needs one joint and two muscles (flexor, extensor); the env has "
                                    f"{env.n_joints} joint(s) and {env.n_muscles} muscle(s)")
@@ -91,6 +97,7 @@ class _Runner:
         self.t = 0.0
         self.rests: list[dict] = []          # {"t_s", "reading_deg", "std_deg"}
         self.rest_ref = 0.0
+        self.trace = trace                   # every step [t_s, flexor_kpa, extensor_kpa, obs...], if kept
 
     def reset(self) -> None:
         obs, info = self.env.reset()
@@ -102,9 +109,12 @@ class _Runner:
         obs, _, _, truncated, info = self.env.step(np.array([flexor_kpa, extensor_kpa]))
         if truncated:
             why = info.get("safe_state_message") or info.get("safe_state") or "the env ended the episode"
-            raise CalibrationError(f"calibration stopped: {why}. The muscles are vented; no profile was written")
+            raise CalibrationError(f"calibration stopped: {why}. The muscles are vented; no profile was written",
+                                   info.get("safe_state") or "truncated")
         self.t = float(info["t_s"]) if "t_s" in info else self.t + self.period
         obs = np.asarray(obs, np.float64)
+        if self.trace is not None:
+            self.trace.append([self.t, float(flexor_kpa), float(extensor_kpa), *map(float, obs)])
         if not np.all(np.isfinite(obs)):
             raise CalibrationError(f"non-finite observation {obs}; no profile was written")
         self.obs = obs
@@ -203,11 +213,24 @@ def _hysteresis(up: dict, down: dict) -> float:
     return float(max(gaps)) if gaps else 0.0
 
 
-def run_procedure(env, proc: Procedure, log: Callable[[str], None] = lambda m: None) -> dict:
-    """Run the whole procedure on `env` (reset first); return the measurement record (calibration frame)."""
+def planned_steps(proc: Procedure) -> int:
+    """Control periods the whole procedure takes when no ramp stops early (an upper bound)."""
+    b = proc.band or Band()
+    pair = 2 * (b.pulse_steps + b.settle_steps + b.samples)
+    ramp = 2 * proc.levels * proc.hold_steps + 7 * proc.dither_cycles + 5
+    # first rest, the opening and closing bands, and per muscle its ramp and one pulse pair
+    return proc.settle_steps + proc.rest_samples + 2 * b.cycles * pair + 2 * (ramp + pair)
+
+
+def run_procedure(env, proc: Procedure, log: Callable[[str], None] = lambda m: None,
+                  trace: list | None = None) -> dict:
+    """Run the whole procedure on `env` (reset first); return the measurement record (calibration frame).
+
+    With `trace`, every step is appended to it ([t_s, flexor_kpa, extensor_kpa, obs...]): what a stopped
+    calibration collected."""
     proc.check()
     band_proc = proc.band or Band()
-    run = _Runner(env, proc, log)
+    run = _Runner(env, proc, log, trace)
     run.reset()
     r0 = run.rest()                                    # the operator's goniometer moment (rest_deg)
     run.rests.pop()                                    # the drift reference is the band centre, not one side
@@ -233,7 +256,7 @@ def run_procedure(env, proc: Procedure, log: Callable[[str], None] = lambda m: N
                       "up": up, "down": down})
     start = {"rest_angle_deg": run.rest_ref, "zero_offset_deg": offset0, "rest_band": _band_record(b0, offset0),
              "p_limit": proc.p_limit_kpa}
-    closing = rezero(env, start, band_proc)
+    closing = rezero(env, start, band_proc, trace)
     log(f"closing rest band after a reset (as finetune re-measures it): {closing['message']}")
     band = _band_record(b0, offset0)
     return {"rest_angle_deg": run.rest_ref, "zero_offset_deg": closing["zero_offset_deg"], "closing_rest": closing,
@@ -287,7 +310,7 @@ def measure_rest_band(run: "_Runner", p_limit_kpa: float, band: Band, cycles: in
             "pulse_kpa": pulse, "cycles": n, "pulses_left_band": bool(all(left))}
 
 
-def rezero(env, profile, band: Band | None = None) -> dict:
+def rezero(env, profile, band: Band | None = None, trace: list | None = None) -> dict:
     """Re-measure the zero offset on `env` (raw sensor frame, reset first) from the rest band, as calibrate and
     finetune both do; re-zero only when the band centre moved by more than the two measurements explain.
 
@@ -299,7 +322,7 @@ def rezero(env, profile, band: Band | None = None) -> dict:
     p_limit = float(get("p_limit"))
     b = band or Band()
     proc = Procedure(p_limit_kpa=max(p_limit, 1.0), band=b)
-    run = _Runner(env, proc, lambda m: None)
+    run = _Runner(env, proc, lambda m: None, trace)
     run.reset()
     m = measure_rest_band(run, p_limit, b)
     rest, old = float(get("rest_angle_deg")), float(get("zero_offset_deg"))

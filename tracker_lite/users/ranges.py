@@ -52,6 +52,7 @@ def apply_profile(cfg: Config, profile: Profile) -> Config:
     and the fitting its zero offset was measured in (`profile_fitting`)."""
     lo, hi = target_range(profile, (cfg.task.angle_min_deg, cfg.task.angle_max_deg))
     over = {"env.user": profile.user, "env.zero_offset_deg": float(profile.zero_offset_deg),
+            "env.zero_offset_source": offset_source(profile),
             "env.p_limit_kpa": profile.p_limit, "task.angle_min_deg": lo, "task.angle_max_deg": hi}
     if profile.rate_limit_kpa_s is not None:
         over["env.rate_limit_kpa_s"] = float(profile.rate_limit_kpa_s)
@@ -66,3 +67,26 @@ def apply_profile(cfg: Config, profile: Profile) -> Config:
         if fit is not None:
             over["env.reattach_seed"] = fit
     return with_overrides(cfg, over)
+
+
+def offset_source(profile: Profile) -> str:
+    """Where a profile's zero offset comes from: the calibration or the last finetune re-zero, and how sure it is."""
+    events = [h for h in profile.history if isinstance(h, dict) and h.get("event") == "finetune re-zero"]
+    if events:
+        last = events[-1]
+        how = ("re-zeroed" if last.get("rezeroed", True) else "confirmed (kept)") + f" by finetune at {last.get('at')}"
+    else:
+        how = f"calibrated at {profile.created_at}" + (" with a goniometer reading (--rest-deg)"
+                                                       if profile.measured.get("rest_reference") == "operator" else "")
+    sure = (f", rest band {profile.rest_band_deg[0]:.1f}..{profile.rest_band_deg[1]:.1f} deg, centre +/- "
+            f"{profile.rest_uncertainty_deg:.2f} deg" if profile.rest_band_deg is not None else ", one-sided rest")
+    return f"calibration/{profile.user}.json: {how}{sure}"
+
+
+def frame_record(cfg) -> dict | None:
+    """The angle frame of a --user run (zero offset and its source) for config.json, logs and summaries."""
+    if not getattr(cfg.env, "user", ""):
+        return None
+    return {"user": cfg.env.user, "zero_offset_deg": float(cfg.env.zero_offset_deg),
+            "source": cfg.env.zero_offset_source or f"calibration/{cfg.env.user}.json"}
+
