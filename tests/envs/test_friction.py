@@ -13,8 +13,9 @@ from hypothesis import strategies as st
 
 from tracker_lite.envs.params import RAD, participant_params
 from tracker_lite.envs.sim import MuscleSim, safe_dt
+from hypothesis_profiles import examples
 
-SETTINGS = settings(max_examples=12, deadline=None, derandomize=True,
+SETTINGS = settings(max_examples=examples(12), deadline=None,
                     suppress_health_check=[HealthCheck.too_slow])
 PERIOD = 0.1
 

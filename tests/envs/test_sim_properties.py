@@ -25,8 +25,9 @@ from tracker_lite.envs.params import (HUMAN_RANGES, MANIP_RANGES, MOUNT_RANGES, 
                                       apply_mount, draw_mount, draw_participant, participant_params,
                                       streams)
 from tracker_lite.envs.sim import MuscleSim, safe_dt, stability_bound
+from hypothesis_profiles import examples
 
-SETTINGS = settings(max_examples=20, deadline=None, derandomize=True,
+SETTINGS = settings(max_examples=examples(20), deadline=None,
                     suppress_health_check=[HealthCheck.too_slow])
 
 presets = st.sampled_from(["manip", "finger"])
@@ -96,21 +97,21 @@ def test_5_pressure_lag(preset, u):
 
 
 # 6 -------------------------------------------------------------------------------------
-@settings(max_examples=8, deadline=None, derandomize=True)
+@settings(max_examples=examples(8), deadline=None)
 @given(presets, participants, st.floats(0.0, 200.0))
 def test_6_monotone_static_map(preset, participant, fixed):
     C.check_monotone_static(params_of(preset, participant), fixed, [0.0, 60.0, 120.0, 200.0, 300.0])
 
 
 # 7 -------------------------------------------------------------------------------------
-@settings(max_examples=10, deadline=None, derandomize=True)
+@settings(max_examples=examples(10), deadline=None)
 @given(presets, participants, st.floats(0.0, 100.0))
 def test_7_branch_monotonicity(preset, participant, pe):
     C.check_branch_monotone(params_of(preset, participant), pe)
 
 
 # 8 -------------------------------------------------------------------------------------
-@settings(max_examples=5, deadline=None, derandomize=True)
+@settings(max_examples=examples(5), deadline=None)
 @given(st.sampled_from(["nominal", "p1", "p2", "p3"]), st.floats(10.0, 20.0))
 def test_8_hysteresis_loop_positive_rate_independent(participant, period):
     C.check_hysteresis(params_of("finger", participant), period)
@@ -121,7 +122,7 @@ def test_8_area_monotone_in_h():
 
 
 # 9 -------------------------------------------------------------------------------------
-@settings(max_examples=5, deadline=None, derandomize=True)
+@settings(max_examples=examples(5), deadline=None)
 @given(presets, participants)
 def test_9_force_hysteresis_grows_with_pressure(preset, participant):
     C.check_pressure_hysteresis(params_of(preset, participant))
@@ -160,7 +161,7 @@ def test_11_joint_limits(preset, participant):
 
 
 # 12 ------------------------------------------------------------------------------------
-@settings(max_examples=15, deadline=None, derandomize=True)
+@settings(max_examples=examples(15), deadline=None)
 @given(presets, participants, st.lists(st.tuples(pressure, pressure), min_size=30, max_size=30))
 def test_12_time_step_convergence(preset, participant, acts):
     C.check_convergence(params_of(preset, participant), acts)
@@ -182,7 +183,7 @@ def test_13_mirror_symmetry(preset, acts):
 
 
 # 14 ------------------------------------------------------------------------------------
-@settings(max_examples=25, deadline=None, derandomize=True)
+@settings(max_examples=examples(25), deadline=None)
 @given(st.floats(0.4, 0.8), st.floats(1.1, 1.6), st.floats(0.0, 40e3), st.floats(6.0, 25.0),
        st.floats(16.0, 22.0))
 def test_14_static_force_laws(eta, k, p_th, k_el, beta):
@@ -269,7 +270,7 @@ def check_remount_reading(env, seed: int) -> None:
         f"reading {obs[0]:.2f} after re-mount, expected o_s + g_s theta = {expect:.2f}"
 
 
-@settings(max_examples=6, deadline=None, derandomize=True)
+@settings(max_examples=examples(6), deadline=None)
 @given(st.integers(0, 2 ** 31))
 def test_16_remount_shift_is_sensor_zero_and_gain(seed):
     env = make_env(EnvConfig(preset="finger", sensor_noise=False), seed=0)

@@ -13,7 +13,11 @@ from tracker_lite.config import make_config
 from tracker_lite.hw.emulator import Emulator, ToyPlant
 from tracker_lite.hw.rig_env import open_rig_env
 
-TEST_TIMEOUT_S = 30      # a hung test dumps its stacks and fails the run instead of blocking it
+import hypothesis_profiles
+
+# a hung test dumps its stacks and fails the run instead of blocking it; the limit grows with the
+# hypothesis profile (test_wire_limit runs 10x the episodes under "thorough")
+TEST_TIMEOUT_S = 30 * hypothesis_profiles.scale()
 SPEED = 5.0
 
 
@@ -32,7 +36,9 @@ def _pty_fds() -> set[str]:
 @pytest.fixture(autouse=True)
 def no_leaks():
     """Each test must leave no emulator/reader threads and no pty file descriptors behind."""
-    faulthandler.dump_traceback_later(TEST_TIMEOUT_S, exit=True, file=sys.stderr)
+    # to the terminal's stderr: pytest's captured one is lost when faulthandler ends the process
+    out = hypothesis_profiles.REAL_STDERR if hypothesis_profiles.REAL_STDERR is not None else sys.stderr
+    faulthandler.dump_traceback_later(TEST_TIMEOUT_S, exit=True, file=out)
     threads = set(threading.enumerate())
     fds = _pty_fds()
     yield

@@ -9,6 +9,7 @@ from hypothesis import given, settings, strategies as st
 
 from tracker_lite.hw import protocol as P
 from faults import BAD_FRAMES, GOOD_FRAME
+from hypothesis_profiles import examples
 
 SHAPE = P.Shape(1, 2)
 MESSAGES = [
@@ -34,7 +35,7 @@ def test_cobs_known_vectors():
     assert P.cobs_encode(bytes(range(1, 255))) == b"\xff" + bytes(range(1, 255)) + b"\x01"
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(st.binary(max_size=600))
 def test_cobs_round_trip_and_no_zero(data):
     enc = P.cobs_encode(data)
@@ -120,7 +121,7 @@ def test_before_hello_frames_needing_shape_are_not_errors():
     assert isinstance(dec.feed(hello)[0].msg, P.Hello)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=examples(150), deadline=None)
 @given(st.lists(st.one_of(st.binary(max_size=80), st.sampled_from([GOOD, *BAD.values(), b"\x00" * 9])),
                 max_size=12))
 def test_decoder_never_raises_and_yields_only_valid_frames(chunks):

@@ -9,6 +9,7 @@ from tracker_lite.config import make_config
 from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
 from tracker_lite.hw import protocol as P
 from tracker_lite.hw.rig_env import open_rig_env
+from hypothesis_profiles import examples
 
 LIMIT_KPA = 200.0
 LIMIT_RAW = 2000
@@ -43,7 +44,7 @@ def test_no_pressure_above_the_limit_on_the_wire(emulators):
     env.settle_s = 0.1
     safe = SafetyWrapper(env, log=lambda m: None)
     try:
-        @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck))
+        @settings(max_examples=examples(40), deadline=None, suppress_health_check=list(HealthCheck))
         @given(actions)
         @example([(400.0, 400.0)] * 5)                       # reaches the limit through the slew limit
         def episode(acts):
@@ -74,7 +75,7 @@ def test_no_pressure_above_the_limit_on_the_wire(emulators):
         safe.close()
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(st.tuples(wild, wild))
 def test_rig_conversion_never_exceeds_the_limit(a):
     raw = [P.pressure_cmd_to_wire(float(x), LIMIT_RAW) for x in a]

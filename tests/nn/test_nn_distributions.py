@@ -8,9 +8,10 @@ from hypothesis import assume, given, settings, strategies as st
 from tracker_lite.nn import distributions as D
 from tracker_lite.nn.gradcheck import check_grads
 from tracker_lite.nn.special import erfc, norm_cdf, norm_ppf
+from hypothesis_profiles import examples
 
 TOL = 1e-6
-SETTINGS = settings(max_examples=25, deadline=None)
+SETTINGS = settings(max_examples=examples(25), deadline=None)
 lead_shapes = st.lists(st.integers(1, 3), min_size=0, max_size=2).map(tuple)
 seeds = st.integers(0, 2**16)
 

@@ -7,9 +7,10 @@ from tracker_lite.nn.gradcheck import check_grads
 from tracker_lite.nn.gru import gru_backward, gru_forward, gru_init, sigmoid
 from tracker_lite.nn.layers import dense_forward, layernorm_forward
 from tracker_lite.nn.tree import flatten, tree_astype
+from hypothesis_profiles import examples
 
 TOL = 1e-6
-SETTINGS = settings(max_examples=20, deadline=None)
+SETTINGS = settings(max_examples=examples(20), deadline=None)
 dims = st.tuples(st.integers(1, 3), st.integers(1, 4), st.integers(1, 4))   # B, n_in, S
 
 

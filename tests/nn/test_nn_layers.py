@@ -7,11 +7,12 @@ from tracker_lite.nn.layers import (dense_backward, dense_forward, dense_init, e
                                     layernorm_backward, layernorm_forward, layernorm_init, mlp_backward,
                                     mlp_forward, mlp_init)
 from tracker_lite.nn.tree import flatten, tree_astype
+from hypothesis_profiles import examples
 
 TOL = 1e-6
 small = st.integers(1, 4)
 lead_shapes = st.lists(st.integers(1, 3), min_size=0, max_size=2).map(tuple)
-SETTINGS = settings(max_examples=25, deadline=None)
+SETTINGS = settings(max_examples=examples(25), deadline=None)
 
 
 def _check_layer(fwd, bwd, p, x, rng):

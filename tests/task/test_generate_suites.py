@@ -5,9 +5,10 @@ from hypothesis import given, settings, strategies as st
 
 from tracker_lite.task import generate as g
 from tracker_lite.task.suites import load_suite, suite_files
+from hypothesis_profiles import examples
 
 
-@settings(deadline=None, max_examples=25)
+@settings(deadline=None, max_examples=examples(25))
 @given(seed=st.integers(0, 10_000), step=st.floats(0.1, 8.0), lo=st.floats(-30, 10), width=st.floats(5, 60))
 def test_random_moves_in_range_and_step_bounded(seed, step, lo, width):
     hi = lo + width
@@ -17,7 +18,7 @@ def test_random_moves_in_range_and_step_bounded(seed, step, lo, width):
     assert np.abs(np.diff(a)).max() <= step + 1e-9
 
 
-@settings(deadline=None, max_examples=15)
+@settings(deadline=None, max_examples=examples(15))
 @given(seed=st.integers(0, 10_000), speed=st.sampled_from(list(g.HUMAN_SPEEDS)))
 def test_human_like_smooth_and_in_range(seed, speed):
     t = g.human_like(np.random.default_rng(seed), 200, speed, 0.0, 40.0)

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from tracker_lite.cli import main
 from tracker_lite.users.profile import (REQUIRED, ProfileError, UserNameError, check_user_name, load_profile,
                                         profile_path, save_profile, validate)
+from hypothesis_profiles import examples
 
 BAD_NAMES = ["", "../x", "..", ".", "/etc/passwd", "a/b", "a\\b", "a\x00b", "a b", "x" * 33, "ä", "a.json",
              "~root", "a\n", "\nb", "$HOME", "name;rm", "４２"]
@@ -28,7 +29,7 @@ def test_plain_names_accepted(name, dirs):
     assert profile_path(name).parent == dirs[0].resolve()
 
 
-@settings(deadline=None, max_examples=150)
+@settings(deadline=None, max_examples=examples(150))
 @given(st.text(max_size=40))
 def test_name_rule_is_the_whitelist(name):
     ok = 1 <= len(name) <= 32 and all(c.isascii() and (c.isalnum() or c in "-_") for c in name)

@@ -386,12 +386,17 @@ def measure_zero_offset(env, rest_angle_deg: float, settle_steps: int = 30, samp
             "std_deg": rec["std_deg"], "t_s": rec["t_s"]}
 
 
+def _shown(key: str, value) -> bool:
+    """A rig field worth printing: not the kind (said already), not empty, not the no-re-fitting -1."""
+    return key != "kind" and value is not None and not (key == "reattach_seed" and value == -1)
+
+
 def summary_lines(profile: Profile) -> list[str]:
     """Human-readable summary of a profile."""
     lo, hi = profile.reachable_range_deg
     m = profile.measured
     lines = [f"user {profile.user}: calibrated {profile.created_at} on {profile.rig.get('kind')} "
-             f"({', '.join(f'{k}={v}' for k, v in sorted(profile.rig.items()) if k != 'kind' and v is not None)})",
+             f"({', '.join(f'{k}={v}' for k, v in sorted(profile.rig.items()) if _shown(k, v))})",
              f"  resting angle        {profile.rest_angle_deg:7.2f} deg ({m.get('rest_reference', '?')})",
              *offset_lines(profile),
              f"  reachable range      {lo:7.2f} .. {hi:.2f} deg under actuation",
