@@ -57,7 +57,10 @@ def build(size: str):
     """(world-model step, actor-critic step, policy step) callables on a seeded agent."""
     from tracker_lite.config import make_config
     from tracker_lite.model.agent import Agent
-    from tracker_lite.run.train_loop import training_trajectories
+    try:
+        from tracker_lite.run.driver import training_trajectories
+    except ImportError:                           # commits before the one episode driver
+        from tracker_lite.run.train_loop import training_trajectories
     cfg = make_config("default", SIZES[size])
     agent = Agent(cfg, training_trajectories(cfg, 0), seed=0)
     batch = synthetic_batch(cfg, agent.d)

@@ -56,7 +56,7 @@ from tracker_lite.model.agent import Agent  # noqa: E402
 from tracker_lite.nn import distributions as D  # noqa: E402
 from tracker_lite.nn.adam import adam_init, adam_update  # noqa: E402
 from tracker_lite.nn.tree import flatten, tree_astype, tree_map  # noqa: E402
-from tracker_lite.run.train_loop import training_trajectories  # noqa: E402
+from tracker_lite.run.driver import training_trajectories  # noqa: E402
 
 SQRT2 = math.sqrt(2.0)
 CLIP = 1.0 - 1e-6

@@ -3,7 +3,7 @@ import numpy as np
 
 from tracker_lite.config import make_config
 from tracker_lite.model.tau_bank import TauBank
-from tracker_lite.run.train_loop import training_trajectories
+from tracker_lite.run.driver import training_trajectories
 from tracker_lite.task.tau import normalise_tau, tau_windows
 
 

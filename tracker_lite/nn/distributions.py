@@ -23,28 +23,43 @@ from .truncnorm import (actor_mean, actor_dist_backward, actor_dist_forward, act
                         actor_entropy_forward, actor_noise)
 
 
-def _log_softmax(l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(log softmax, softmax) over the last axis, sharing one exp."""
-    z = l - l.max(axis=-1, keepdims=True)
+# The class axis is short (K = 8 or 16) and the rows (batch x groups) many. NumPy pays a loop
+# set-up per row for a reduction or broadcast over a short last axis, so these kernels work on a
+# class-major copy (K, R): every pass then runs over the long row axis. One transposing copy in,
+# one out, instead of a slow pass per reduction.
+
+
+def _class_major(x: np.ndarray) -> np.ndarray:
+    """(..., K) -> contiguous (K, R), R = prod(...)."""
+    return np.ascontiguousarray(x.reshape(-1, x.shape[-1]).T)
+
+
+def _row_major(xT: np.ndarray, shape: tuple, dtype=None) -> np.ndarray:
+    """(K, R) -> contiguous (..., K) of `shape`."""
+    return xT.T.astype(dtype or xT.dtype, order="C").reshape(shape)
+
+
+def _softmax_T(lT: np.ndarray) -> np.ndarray:
+    """Softmax over axis 0 of class-major logits (K, R)."""
+    e = lT - np.maximum.reduce(lT, axis=0)
+    np.exp(e, out=e)
+    e /= np.add.reduce(e, axis=0)
+    return e
+
+
+def _log_softmax_T(lT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(log softmax, softmax) over axis 0 of class-major logits (K, R), sharing one exp."""
+    z = lT - np.maximum.reduce(lT, axis=0)
     e = np.exp(z)
-    tot = e.sum(axis=-1, keepdims=True)
+    tot = np.add.reduce(e, axis=0)
     e /= tot
     z -= np.log(tot)
     return z, e
 
 
 def _softmax(l: np.ndarray) -> np.ndarray:
-    e = l - np.maximum.reduce(l, axis=-1, keepdims=True)
-    np.exp(e, out=e)
-    e /= np.add.reduce(e, axis=-1, keepdims=True)
-    return e
-
-
-def _softmax_vjp(s: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """Vector-Jacobian product of softmax: s * (g - sum(s g)) over the last axis."""
-    out = g - np.einsum("...k,...k->...", s, g)[..., None]
-    out *= s
-    return out
+    """Softmax over the last axis, (..., K)."""
+    return _row_major(_softmax_T(_class_major(l)), l.shape)
 
 
 # --------------------------------------------------------------------------- discrete latent
@@ -59,34 +74,34 @@ def onehot_sample_forward(logits: np.ndarray, uniform: np.ndarray, unimix: float
     if not 0.0 <= unimix < 1.0:
         raise ValueError(f"onehot_sample_forward: unimix={unimix} must be in [0, 1)")
     K = logits.shape[-1]
-    s = _softmax(logits)                          # (..., G, K)
-    probs = s if unimix == 0.0 else (1.0 - unimix) * s + unimix / K
-    cdf = np.cumsum(probs, axis=-1)
-    k = np.add.reduce(cdf <= np.asarray(uniform)[..., None], axis=-1)   # first class whose cdf exceeds u
-    np.minimum(k, K - 1, out=k)                   # rounding: cdf[-1] may fall just below 1
-    return _eye(K, logits.dtype)[k], probs, (s, unimix)
-
-
-_EYES: dict = {}
-
-
-def _eye(K: int, dtype) -> np.ndarray:
-    """The (K, K) identity, made once per size and dtype: row k is the one-hot of class k."""
-    key = (K, np.dtype(dtype))
-    if key not in _EYES:
-        _EYES[key] = np.eye(K, dtype=dtype)
-        _EYES[key].flags.writeable = False        # shared: indexing copies, nobody writes it
-    return _EYES[key]
+    sT = _softmax_T(_class_major(logits))         # (K, R)
+    pT = sT if unimix == 0.0 else (1.0 - unimix) * sT + unimix / K
+    cdf = np.cumsum(pT, axis=0)                   # non-decreasing: a sum of non-negative terms, in order
+    # The sample is the first class whose cdf exceeds u (the last class if rounding leaves
+    # cdf[-1] below u). below[k] = cdf[k-1] <= u is True up to that class and False after it,
+    # with below[0] = True and below[K] = False, so the one-hot is below[k] and not below[k+1].
+    below = np.empty((K + 1, cdf.shape[1]), bool)
+    below[0] = True
+    below[K] = False
+    np.less_equal(cdf[:-1], np.asarray(uniform).reshape(-1), out=below[1:K])
+    sample = _row_major(np.greater(below[:K], below[1:]), logits.shape, logits.dtype)
+    probs = pT.T.reshape(logits.shape)            # a view (..., G, K)
+    return sample, probs, (sT, unimix)
 
 
 def onehot_sample_backward(cache: tuple, dsample: np.ndarray, dprobs: np.ndarray | None = None) -> np.ndarray:
-    """Straight-through: d sample (and d probs, if probs were used) -> d logits, (..., G, K)."""
-    s, unimix = cache
+    """Straight-through: d sample (and d probs, if probs were used) -> d logits, (..., G, K).
+
+    The softmax vector-Jacobian product, s * (g - sum(s g)), with a factor (1 - unimix).
+    """
+    sT, unimix = cache
     g = dsample if dprobs is None else dsample + dprobs
-    dl = _softmax_vjp(s, g)
+    gT = _class_major(g)
+    dl = gT - np.add.reduce(sT * gT, axis=0)
+    dl *= sT
     if unimix:
         dl *= (1.0 - unimix)
-    return dl
+    return _row_major(dl, g.shape)
 
 
 # --------------------------------------------------------------------------- KL
@@ -97,27 +112,32 @@ def categorical_kl_forward(post_logits: np.ndarray, prior_logits: np.ndarray) ->
     if post_logits.shape != prior_logits.shape or post_logits.ndim < 2:
         raise ValueError(f"categorical_kl_forward: logits must share a shape (..., G, K); "
                          f"got {post_logits.shape} and {prior_logits.shape}")
-    lq, q = _log_softmax(post_logits)
-    lp, p = _log_softmax(prior_logits)
-    diff = lq - lp                                # (..., G, K)
-    kl_g = np.einsum("...k,...k->...", q, diff)   # (..., G)
-    return kl_g.sum(axis=-1), (q, p, diff, kl_g)
+    lq, q = _log_softmax_T(_class_major(post_logits))   # (K, R) each
+    lp, p = _log_softmax_T(_class_major(prior_logits))
+    diff = lq - lp
+    kl_g = np.add.reduce(q * diff, axis=0)        # (R,) = (..., G) flattened
+    G = post_logits.shape[-2]
+    kl = np.matmul(kl_g.reshape(-1, G), np.ones(G, kl_g.dtype))   # sum over the groups
+    return kl.reshape(post_logits.shape[:-2]), (q, p, diff, kl_g, post_logits.shape)
 
 
 def categorical_kl_backward(cache: tuple, dkl: np.ndarray, post: bool = True, prior: bool = True
                             ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """d KL (...,) -> (d post_logits, d prior_logits); pass post/prior=False for a stop-gradient."""
-    q, p, diff, kl_g = cache
-    g = np.asarray(dkl)
-    g = g if g.ndim == 0 else g[..., None, None]  # a scalar scales every element alike
+    q, p, diff, kl_g, shape = cache
+    g = np.asarray(dkl, q.dtype)
+    if g.ndim:                                    # a scalar scales every element alike
+        g = np.repeat(g.reshape(-1), shape[-2])   # (R,): each group gets its sample's dKL
     dpost = dprior = None
     if post:
-        dpost = diff - kl_g[..., None]
+        dpost = diff - kl_g
         dpost *= q
         dpost *= g
+        dpost = _row_major(dpost, shape)
     if prior:
         dprior = p - q
         dprior *= g
+        dprior = _row_major(dprior, shape)
     return dpost, dprior
 
 
@@ -137,9 +157,9 @@ def kl_balanced_forward(post_logits: np.ndarray, prior_logits: np.ndarray, balan
 def kl_balanced_backward(cache: tuple, dloss: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """d loss -> (d post_logits, d prior_logits): prior gets `balance`, posterior `1 - balance`."""
     c, n, active, balance = cache
-    q = c[0]
+    q, shape = c[0], c[-1]
     if not active:
-        return np.zeros_like(q), np.zeros_like(q)
+        return np.zeros(shape, q.dtype), np.zeros(shape, q.dtype)
     w = dloss / n                                 # d mean / d element
     dpost, _ = categorical_kl_backward(c, np.asarray(w * (1.0 - balance), q.dtype), prior=False)
     _, dprior = categorical_kl_backward(c, np.asarray(w * balance, q.dtype), post=False)
