@@ -1,19 +1,28 @@
-"""The safe-state triggers of docs/protocol.md section 4, each run against the emulator over a pty.
+"""The fault matrix of reference/reliability.md section 9: one check per row, each asserting its outcome.
 
-Every scenario arms a fresh emulated rig through `SafetyWrapper(RigEnv)`, drives it with a
-constant policy, injects one fault at step `AT`, and records what happened: the safe-state
-reason, the message, whether the device ended vented, how many transitions the caller kept,
-and the time from injection to the safe state. tests/hw/test_safe_states.py asserts on these
-outcomes; `python -m tests.fault_report` prints them as a table. Test code: nothing in tracker_lite imports it.
+A row's check injects its fault (into an emulated rig over a real pty, a file in a temporary
+folder, a learner update, an input file) and asserts what the row promises: the safe state, who
+vented (the host's VENT as the device saw it, or the device's own watchdog / range / sensor
+check), the time from injection to vented against the row's bound, the data kept and the
+message. It returns a `Row` with the figures; tests/hw/test_matrix.py runs every row and
+`python -m tests.fault_report` prints them. Test code only: nothing in tracker_lite imports it.
+
+Times are device milliseconds (the emulator's clock, which slows down rather than jumps when the
+test machine is busy), from the moment of injection to the first moment the muscles went to
+exhaust as the firmware recorded it (`Firmware.vent_log`), read right after the host's safe
+state. Rows whose timing is the point run at speed 1 (device time = wall time); the others at
+speed 5 (the device's 300 ms watchdog is then 60 ms of wall time, so a host that could not
+send VENT is still caught in time).
 """
 from __future__ import annotations
 
 import errno
 import os
 import struct
+import threading
 import time
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -24,7 +33,11 @@ from tracker_lite.hw import protocol as P
 from tracker_lite.hw.emulator import Emulator, ToyPlant
 from tracker_lite.hw.rig_env import open_rig_env
 
-AT = 5          # step at which the fault is injected
+AT = 5          # step at which a link fault is injected
+STEPS = 30      # steps of a scenario without a safe state
+SPEED = 5.0
+ACTION = np.array([100.0, 20.0])
+PERIOD_MS, WATCHDOG_MS, TTL_MS = 100, 300, 250
 
 
 def _frame(mtype: int = P.TELEM, payload: bytes | None = None, ver: int = P.VERSION, crc_xor: int = 0,
@@ -36,7 +49,7 @@ def _frame(mtype: int = P.TELEM, payload: bytes | None = None, ver: int = P.VERS
 
 
 GOOD_FRAME = _frame()
-# One frame per drop rule of docs/protocol.md section 2, device -> host, for n = 1, m = 2.
+# One frame per drop rule of docs/protocol.md section 2.3, device -> host, for n = 1, m = 2.
 BAD_FRAMES = {
     "crc": _frame(crc_xor=1),
     "cobs": b"\x05\x01\x02\x00",                                   # COBS code runs past the end
@@ -46,19 +59,6 @@ BAD_FRAMES = {
     "type": _frame(mtype=0x7F, payload=b""),
     "length": _frame(payload=b"\x01\x02\x03"),
 }
-STEPS = 30      # steps of a scenario without a safe state
-ACTION = np.array([100.0, 20.0])
-
-
-@dataclass
-class Outcome:
-    name: str
-    reason: str | None            # safe_state tag, None if the loop ran to the end
-    message: str
-    vented: bool | None           # device vented and disarmed at the end (None: device gone)
-    kept: int                     # transitions the caller kept
-    ms_to_safe: float | None      # injection -> safe state, host wall time
-    dropped: int                  # frames the host dropped
 
 
 def fill_output(path: str, quiet_s: float = 0.03) -> int:
@@ -80,93 +80,587 @@ def fill_output(path: str, quiet_s: float = 0.03) -> int:
         os.close(fd)
 
 
-class _Policy:
-    """Constant pressures; can misbehave at step AT (NaN, exception, Ctrl-C)."""
-
-    def __init__(self, kind: str = "ok"):
-        self.kind = kind
-
-    def __call__(self, k: int, obs: np.ndarray) -> np.ndarray:
-        if k == AT and self.kind == "nan":
-            return np.array([np.nan, 20.0])
-        if k == AT and self.kind == "raise":
-            raise ZeroDivisionError("policy bug (injected)")
-        if k == AT and self.kind == "ctrl_c":
-            raise KeyboardInterrupt
-        return ACTION
-
-
-def _inject(name: str, emu: Emulator) -> Callable[[], None] | None:
-    return {
-        "telemetry stops": lambda: emu.set_silent(True),
-        "device vanishes (pty closed)": emu.vanish,
-        "write timeout (device not reading)": lambda: (emu.set_reading(False), fill_output(emu.path)),
-        "burst of bad frames": lambda: emu.write_raw(b"\x05\x01\x02\x03\x04\x00" * 12),
-        "new boot_id (device reset)": emu.reboot,
-        "fault bit in TELEM": lambda: emu.inject(P.F_ANGLE_SENSOR),
-    }.get(name)
-
-
-SCENARIOS: dict[str, dict] = {
-    # name: emulator kwargs, policy kind, expected reason (None: no safe state)
-    "telemetry stops": dict(expect="telemetry_stopped"),
-    "device vanishes (pty closed)": dict(expect="link_down"),
-    # at speed 1 the device watchdog (300 ms) is far slower than the host's write timeout (50 ms)
-    "write timeout (device not reading)": dict(expect="write_timeout", speed=1.0),
-    "burst of bad frames": dict(expect="bad_frames"),
-    "new boot_id (device reset)": dict(expect="device_reset"),
-    "fault bit in TELEM": dict(expect="fault"),
-    "non-finite action": dict(policy="nan", expect="non_finite_action"),
-    "exception in the control loop": dict(policy="raise", expect="exception"),
-    "Ctrl-C (KeyboardInterrupt)": dict(policy="ctrl_c", expect="interrupted"),
-    "--fault stall (device stops reading)": dict(emu=dict(fault="stall", fault_after_s=0.5), expect="fault"),
-    "--fault silent (device stops sending)": dict(emu=dict(fault="silent", fault_after_s=0.5),
-                                                  expect="telemetry_stopped"),
-    "--fault reset": dict(emu=dict(fault="reset", fault_after_s=0.5), expect="device_reset"),
-    "--fault bitflip (5% of frames)": dict(emu=dict(fault="bitflip"), expect=None),
-    "--fault garbage (boot-log junk, 0x00 runs)": dict(emu=dict(fault="garbage"), expect=None),
-}
-
-
-def run_scenario(name: str, *, speed: float = 5.0, seed: int = 0, log=None) -> Outcome:
-    """Run one scenario of SCENARIOS on a fresh emulator; always cleans up."""
-    spec = SCENARIOS[name]
-    speed = spec.get("speed", speed)
-    lines: list[str] = []
-    log = log or lines.append
-    cfg = make_config()
-    emu = Emulator(ToyPlant(), speed=speed, seed=seed, **spec.get("emu", {})).start()
-    env = None
-    kept, t_inject, t_safe, reason, message = [], None, None, None, ""
+def write_as_host(path: str, data: bytes) -> None:
+    """Bytes into the host->device direction from a second fd (a proxy replaying frames)."""
+    fd = os.open(path, os.O_WRONLY | os.O_NOCTTY | os.O_NONBLOCK)
     try:
-        env = open_rig_env(emu.path, cfg, log=log)
-        policy, inject = _Policy(spec.get("policy", "ok")), _inject(name, emu)
+        os.write(fd, data)
+    finally:
+        os.close(fd)
+
+
+# ----------------------------------------------------------------------------- results
+
+@dataclass
+class Row:
+    """What one row's check saw. `ms_to_safe` is device ms from injection to vented (None: nothing to vent)."""
+    row: str
+    fault: str
+    outcome: str
+    vented_by: str = "-"
+    ms_to_safe: float | None = None
+    bound_ms: float | None = None
+    kept: str = "-"
+    message: str = ""
+
+    def check_bound(self) -> None:
+        if self.bound_ms is not None:
+            assert self.ms_to_safe is not None, f"{self.row}: no time to safe measured"
+            assert self.ms_to_safe <= self.bound_ms, f"{self.row}: {self.ms_to_safe:.0f} ms > bound {self.bound_ms:.0f} ms"
+
+
+@dataclass
+class Drive:
+    """One emulated episode with a fault injected at step `at`."""
+    reason: str | None = None
+    message: str = ""
+    kept: int = 0
+    truncated: bool = False
+    t_inject_ms: int | None = None
+    vents: list | None = None            # [(device ms, cause)] at or after injection; None: device gone
+    snapshot: dict = field(default_factory=dict)
+    counters: dict = field(default_factory=dict)
+    safe_counters: dict = field(default_factory=dict)
+    dropped: dict = field(default_factory=dict)
+    sent: list = field(default_factory=list)         # host -> device messages (the host's own record)
+    replies: list = field(default_factory=list)      # device -> host non-TELEM messages
+    step_s: list = field(default_factory=list)       # wall duration of each step
+    timing: dict = field(default_factory=dict)
+    logs: list = field(default_factory=list)
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def ms_to_vent(self) -> float | None:
+        if not self.vents or self.t_inject_ms is None:
+            return None
+        return float(self.vents[0][0] - self.t_inject_ms)
+
+    @property
+    def vented_by(self) -> str:
+        if self.vents is None:
+            return "device gone (unpowered: exhausts open)"
+        if not self.vents:
+            return "none"
+        if len(self.vents) == 1 or self.t_inject_ms is None:
+            return self.vents[0][1]
+        return ", then ".join(f"{c} at {t - self.t_inject_ms} ms" for t, c in self.vents[:2])
+
+
+def constant(k: int, obs: np.ndarray) -> np.ndarray:
+    return ACTION
+
+
+def drive(inject: Callable | None = None, *, policy: Callable = constant, speed: float = SPEED,
+          steps: int = STEPS, at: int = AT, emu_kw: dict | None = None, cfg_over: dict | None = None,
+          after: Callable | None = None, plant=None) -> Drive:
+    """Arm a fresh emulated rig through SafetyWrapper(RigEnv), run `policy`, call `inject(emu, env, safe)`
+    before step `at`, stop at the first safe state; then read who vented, and when."""
+    out = Drive()
+    cfg = make_config("default", cfg_over or {})
+    emu = Emulator(plant or ToyPlant(), speed=speed, seed=0, **(emu_kw or {})).start()
+    env = None
+    try:
+        env = open_rig_env(emu.path, cfg, log=out.logs.append)
+        env.settle_s = 0.1
+        safe = SafetyWrapper(env, log=out.logs.append)
         try:
-            with SafetyWrapper(env, log=log) as safe:
+            with safe:
                 obs, _ = safe.reset()
-                for k in range(STEPS):
-                    if k == AT:
-                        t_inject = time.perf_counter()
+                for k in range(steps):
+                    if k == at:
+                        out.t_inject_ms = emu.mark()[0]
                         if inject is not None:
-                            inject()
+                            inject(emu, env, safe)
                     a = policy(k, obs)
+                    t0 = time.perf_counter()
                     obs, _, _, truncated, info = safe.step(a)
-                    kept.append((obs, a, truncated))
+                    out.step_s.append(time.perf_counter() - t0)
                     if truncated:
-                        reason, message = info["safe_state"], info["safe_state_message"]
-                        t_safe = time.perf_counter()
+                        out.truncated = True
+                        out.reason, out.message = info["safe_state"], info["safe_state_message"]
                         break
+                    out.kept += 1
+                out.vents = _await_vent(emu, out.t_inject_ms, speed) if out.reason else []
+                out.snapshot = emu.snapshot() if emu.master is not None else {}
+                if after is not None:
+                    after(emu, env, safe, out)
         except (KeyboardInterrupt, ZeroDivisionError, SafeStateError):
-            t_safe = time.perf_counter()
-            reason, message = safe.events[0] if safe.events else ("?", "")
-        if t_safe is None and safe.events:
-            reason, message = safe.events[0]
-        dropped = env.link.decoder.dropped
+            out.reason, out.message = safe.events[0] if safe.events else ("?", "")
+            out.vents = _await_vent(emu, out.t_inject_ms, speed)
+            out.snapshot = emu.snapshot() if emu.master is not None else {}
+        out.counters, out.safe_counters = dict(env.counters), dict(safe.counters)
+        out.dropped = {k: v for k, v in env.link.decoder.counts.items() if v and k not in ("ok", "before_hello")}
+        out.sent = [m for _, _, m in env.link.sent]
+        out.timing = env.timing()
     finally:
         if env is not None:
             env.link.close()
-        time.sleep(0.5 / speed)      # let the last VENT (or the watchdog) act in device time
-        vented = None if emu.master is None else not emu.snapshot()["armed"]
+        out.replies = list(emu.replies)
         emu.close()
-    ms = None if t_safe is None or t_inject is None else (t_safe - t_inject) * 1000.0
-    return Outcome(name, reason, message, vented, len(kept), ms, dropped)
+    return out
+
+
+def _await_vent(emu: Emulator, t_ms: int | None, speed: float) -> list | None:
+    """The device's vents since `t_ms`, read as soon as there is one (up to watchdog + 2 periods)."""
+    if emu.master is None:
+        return None
+    if t_ms is None:
+        return []
+    deadline = time.monotonic() + (WATCHDOG_MS + 2 * PERIOD_MS) / 1000.0 / speed + 0.5
+    while time.monotonic() < deadline:
+        vents = emu.vents_after(t_ms)
+        if vents:
+            return vents
+        time.sleep(0.002)
+    return []
+
+
+def _kept(d: Drive) -> str:
+    return f"{d.kept} transitions"
+
+
+def link_row(row: str, fault: str, d: Drive, bound: float | None, outcome: str | None = None) -> Row:
+    r = Row(row, fault, outcome or (f"S: {d.reason}" if d.reason else "ran on"), d.vented_by, d.ms_to_vent,
+            bound, _kept(d), d.message)
+    r.check_bound()
+    return r
+
+
+def _assert_safe(d: Drive, reason: str, word: str, *, by: tuple[str, ...] | None = None,
+                 then: str | None = None) -> None:
+    """The safe state `reason` with `word` in its message; the first vent by one of `by`, and `then` among them."""
+    assert d.reason == reason, (d.reason, d.message, d.logs[-3:])
+    assert word in d.message, d.message
+    assert d.truncated or reason in ("interrupted", "exception", "operator_stop")
+    if then is not None:
+        assert any(c == then for _, c in d.vents or []), f"no {then!r} among the device's vents {d.vents}"
+    if by is not None:
+        assert d.vents, f"the device never vented after the injection ({d.snapshot})"
+        assert d.vents[0][1] in by, f"vented by {d.vents[0][1]!r}, expected one of {by}"
+    if d.vents is not None and d.snapshot:
+        assert not d.snapshot["armed"]
+    assert d.kept >= AT, f"transitions before the fault were lost: {d.kept}"
+
+
+# ----------------------------------------------------------------------------- link rows (L)
+
+def row_l1() -> Row:
+    d = drive(lambda emu, env, safe: emu.write_raw(BAD_FRAMES["crc"]))
+    assert d.reason is None and d.kept == STEPS, d.message
+    assert d.dropped.get("crc") == 1 and sum(d.dropped.get(r, 0) for r in P.DROP_REASONS) == 1
+    return Row("L1", "single flipped bit in a frame", "dropped, crc counter +1, control went on", "-", None, None,
+               _kept(d), f"dropped {d.dropped}")
+
+
+def row_l2() -> Row:
+    d = drive(lambda emu, env, safe: emu.write_raw(BAD_FRAMES["crc"] * 12))
+    _assert_safe(d, "bad_frames", "burst of bad frames", by=("host VENT",))
+    assert d.dropped.get("crc") == 12
+    return link_row("L2", "burst of CRC errors (12 in one period)", d, 2 * PERIOD_MS)
+
+
+def row_l3() -> Row:
+    emu = Emulator(ToyPlant(), speed=SPEED, seed=0)
+    try:
+        emu.write_raw(b"ets Jun  8 2016 00:22:57\r\nrst:0x1 (POWERON_RESET),boot:0x13\r\n" * 20 + os.urandom(64))
+        emu.start()
+        env = open_rig_env(emu.path, make_config(), log=lambda m: None)
+        try:
+            assert env.hello.boot_id == emu.fw.boot_id and not env.armed
+            time.sleep(0.05)
+            assert not emu.snapshot()["armed"] and not any(isinstance(m, P.Arm) for _, _, m in emu.received)
+        finally:
+            env.link.close()
+    finally:
+        emu.close()
+    return Row("L3", "boot log / garbage before HELLO", "garbage ignored, HELLO accepted, stays DISARMED",
+               "- (never armed)", None, None, "-", "")
+
+
+def row_l4() -> Row:
+    telem = P.encode(P.Telem(1, 1, 0, 0, (0,), (0, 0)), 9)
+    d = drive(lambda emu, env, safe: emu.write_raw(telem[:len(telem) // 2]))
+    assert d.reason is None and d.kept == STEPS, d.message
+    assert sum(d.dropped.get(r, 0) for r in P.DROP_REASONS) == 1, d.dropped
+    return Row("L4", "truncated frame, missing 0x00", "dropped at the next delimiter, the next frame parsed", "-",
+               None, None, _kept(d), f"dropped {d.dropped}")
+
+
+def row_l5() -> Row:
+    d = drive(lambda emu, env, safe: emu.write_raw(BAD_FRAMES["oversize"] + BAD_FRAMES["length"] + b"\x01" * 300))
+    assert d.reason is None and d.kept == STEPS, d.message
+    assert d.dropped.get("oversize", 0) >= 1 and d.dropped.get("length") == 1
+    return Row("L5", "oversized frame / length field lies", "dropped, resync, counters +1, no exception",
+               "-", None, None, _kept(d), f"dropped {d.dropped}")
+
+
+def row_l6() -> Row:
+    d = drive(lambda emu, env, safe: emu.write_raw(b"\x00" * 200))
+    assert d.reason is None and d.kept == STEPS, d.message
+    assert d.dropped.get("empty", 0) >= 200 and not any(d.dropped.get(r) for r in P.DROP_REASONS)
+    return Row("L6", "runs of 0x00 / empty frames", "ignored (counted as empty, not as errors)", "-", None, None,
+               _kept(d), f"empty frames {d.dropped['empty']}")
+
+
+def row_l7() -> Row:
+    def replay(emu, env, safe):
+        old = next(seq for _, seq, m in env.link.sent if isinstance(m, P.Cmd))
+        write_as_host(emu.path, P.encode(P.Cmd(TTL_MS, emu.now_ms(), (3000, 3000)), old))
+    d = drive(replay)
+    _assert_safe(d, "nack", "NACK 2 (stale", by=("host VENT",))
+    assert any(isinstance(m, P.Nack) and m.reason == P.R_STALE_SEQ for m in d.replies)
+    return link_row("L7", "old-seq CMD replayed", d, 2 * PERIOD_MS, "NACK 2 (stale), pressure unchanged; host S")
+
+
+def row_l8() -> Row:
+    msgs = []
+    for kw in (dict(proto_version=P.VERSION - 1), dict(fw_version=1)):
+        emu = Emulator(ToyPlant(), speed=SPEED, seed=0, **kw).start()
+        try:
+            try:
+                open_rig_env(emu.path, make_config(), log=lambda m: None, hello_timeout=1.0)
+            except Exception as e:  # noqa: BLE001 - the row asserts on the type and message
+                msgs.append(str(e))
+                assert type(e).__name__ == "ProtocolMismatchError", repr(e)
+            else:
+                raise AssertionError(f"{kw}: a mismatched device was accepted")
+            assert not any(isinstance(m, P.Arm) for _, _, m in emu.received)
+        finally:
+            emu.close()
+    assert all("protocol mismatch" in m for m in msgs)
+    return Row("L8", "wrong protocol version / old firmware", "E 'protocol mismatch', ARM refused (never sent)",
+               "- (never armed)", None, None, "-", msgs[0])
+
+
+def row_l9() -> Row:
+    def reconnect(emu, env, safe, d):
+        emu.set_silent(False)
+        safe.acknowledge()                       # the operator: re-handshake, then the next reset arms
+        safe.reset()
+        d.extra["after"] = not safe.step(ACTION)[3]
+    d = drive(lambda emu, env, safe: emu.set_silent(True), speed=1.0, steps=AT + 5, after=reconnect)
+    _assert_safe(d, "telemetry_stopped", "no valid TELEM", by=("ttl", "host VENT", "device watchdog"),
+                 then="host VENT")                                   # the host's own VENT arrived
+    assert d.extra["after"], "the reconnect path did not drive the rig again"
+    return link_row("L9", "telemetry stops", d, WATCHDOG_MS + PERIOD_MS,
+                    "S: telemetry_stopped, episode truncated; operator re-armed after reconnect")
+
+
+def row_l11() -> Row:
+    def wait_nack(emu, env, safe, d):
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end and not any(isinstance(m, P.Nack) for m in emu.replies):
+            time.sleep(0.01)
+    d = drive(lambda emu, env, safe: emu.delay_host_frames(400), speed=1.0, steps=AT + 8, after=wait_nack)
+    _assert_safe(d, "fault", "watchdog", by=("ttl",), then="device watchdog")
+    late = [m for m in d.replies if isinstance(m, P.Nack)]
+    assert late and all(m.ack_type == P.CMD and m.reason in (P.R_STALE_SEQ, P.R_NOT_ARMED) for m in late), late
+    first = link_row("L11", "all host frames delayed 400 ms (a stalled USB stack)", d, TTL_MS,
+                     "ttl vents the muscles, the watchdog disarms, the late CMDs are refused; host S")
+    d = drive(lambda emu, env, safe: emu.delay_host_frames(400, once=True), speed=1.0, steps=AT + 8)
+    _assert_safe(d, "nack", "NACK 2 (stale", by=("host VENT",))
+    return [first, link_row("L11", "one CMD delayed 400 ms (overtaken)", d, 400 + PERIOD_MS,
+                            "the late CMD is NACK 2 (stale), never applied; host S")]
+
+
+def row_l12() -> Row:
+    d = drive(lambda emu, env, safe: emu.vanish())
+    _assert_safe(d, "link_down", "vanished")
+    assert d.vents is None
+    return Row("L12", "USB unplug (pty closed)", "E 'vanished (unplugged)', S; reconnect via by-id (test_link)",
+               d.vented_by, None, None, _kept(d), d.message)
+
+
+def row_l13() -> Row:
+    d = drive(lambda emu, env, safe: emu.reboot())
+    _assert_safe(d, "device_reset", "rebooted", by=("device reset",))
+    assert sum(isinstance(m, P.Arm) for m in d.sent) == 1 and not d.snapshot["armed"]   # never re-armed
+    return link_row("L13", "ESP32 reset (new boot_id)", d, PERIOD_MS, "E 'rebooted', no auto re-arm")
+
+
+def row_l14() -> Row:
+    from tracker_lite.hw.serial_link import PortBusyError, SerialLink
+    emu = Emulator(ToyPlant(), speed=SPEED, seed=0).start()
+    try:
+        with SerialLink(emu.path) as first:
+            first.handshake()
+            before = len(emu.received)
+            try:
+                SerialLink(emu.path)
+            except PortBusyError as e:
+                msg = str(e)
+            else:
+                raise AssertionError("a second host opened the port")
+            assert "port busy" in msg and emu.path in msg and first.alive
+            assert len(emu.received) == before                   # the second host wrote nothing
+    finally:
+        emu.close()
+    return Row("L14", "port held by another process", "E 'port busy' naming the port; nothing written",
+               "- (never armed)", None, None, "-", msg)
+
+
+def row_l15() -> Row:
+    d = drive(lambda emu, env, safe: (emu.set_reading(False), fill_output(emu.path)), speed=1.0)
+    _assert_safe(d, "write_timeout", "not reading", by=("ttl", "device watchdog"), then="device watchdog")
+    assert max(d.step_s) < 0.5, f"the control loop blocked {max(d.step_s):.3f} s"
+    return link_row("L15", "device stops reading (host writes block)", d, WATCHDOG_MS + PERIOD_MS,
+                    f"S: write_timeout; longest step {max(d.step_s) * 1000:.0f} ms")
+
+
+def row_l16() -> Row:
+    from tracker_lite.hw.serial_link import NoHelloError
+    emu = Emulator(ToyPlant(), speed=SPEED)            # never started: a port that is not a rig
+    try:
+        t0 = time.monotonic()
+        try:
+            open_rig_env(emu.path, make_config(), log=lambda m: None, hello_timeout=0.5)
+        except NoHelloError as e:
+            msg = str(e)
+        else:
+            raise AssertionError("a port without HELLO was accepted")
+        assert "no HELLO" in msg and time.monotonic() - t0 < 2.0
+        assert not any(isinstance(m, P.Arm) for _, _, m in emu.received)
+    finally:
+        emu.close()
+    return Row("L16", "wrong port (never sends HELLO)", "E 'no HELLO', stays DISARMED", "- (never armed)",
+               None, None, "-", msg)
+
+
+def row_l10() -> Row:
+    """The host process frozen (SIGSTOP) mid-episode: only the device's watchdog can vent."""
+    import select
+    import signal
+    import subprocess
+    import sys
+    emu = Emulator(ToyPlant(), speed=1.0, seed=0).start()
+    proc = subprocess.Popen([sys.executable, os.path.join(os.path.dirname(__file__), "host_proc.py"), emu.path, "40"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+    lines: list[str] = []
+    try:
+        deadline = time.monotonic() + 20.0
+        while not any(ln.startswith(f"step {AT}") for ln in lines):
+            assert time.monotonic() < deadline and proc.poll() is None, lines
+            if select.select([proc.stdout], [], [], 0.5)[0]:
+                lines.append(proc.stdout.readline().strip())
+        proc.send_signal(signal.SIGSTOP)
+        t_ms = emu.mark()[0]
+        vents = _await_vent(emu, t_ms, 1.0)
+        snap = emu.snapshot()
+        proc.send_signal(signal.SIGCONT)
+        out, _ = proc.communicate(timeout=20)
+        lines += out.splitlines()
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGCONT)
+            proc.kill()
+            proc.wait()
+        emu.close()
+    assert vents and vents[0][1] in ("ttl", "device watchdog") and "device watchdog" in [c for _, c in vents], vents
+    assert not snap["armed"] and snap["faults"] & P.F_WATCHDOG              # FAULT(watchdog) latched
+    safe_line = next(ln for ln in lines if ln.startswith("SAFE"))
+    kept = int(next(ln for ln in lines if ln.startswith("kept")).split()[1])
+    assert kept >= AT + 1 and proc.returncode == 0, lines[-5:]
+    r = Row("L10", "host frozen (SIGSTOP) mid-episode", "device vents at its watchdog, FAULT(watchdog) latched; "
+            "the host, resumed, reports it", ", then ".join(f"{c} at {t - t_ms} ms" for t, c in vents[:2]),
+            float(vents[0][0] - t_ms), WATCHDOG_MS + PERIOD_MS,
+            f"{kept} transitions", safe_line.split(" ", 2)[-1])
+    r.check_bound()
+    return r
+
+
+# ----------------------------------------------------------------------------- firmware rows (F)
+
+def row_f1() -> Row:
+    from tracker_lite.hw.emulator import Firmware
+    d = drive(policy=lambda k, obs: np.array([1e9, -5.0]) if k >= AT else ACTION, steps=AT + 6)
+    assert d.reason is None, d.message
+    limit = P.pressure_limit_to_wire(make_config().env.p_limit_kpa)
+    cmds = [m.pressure for m in d.sent if isinstance(m, P.Cmd)]
+    assert max(max(p) for p in cmds) == limit and min(min(p) for p in cmds) == 0 and d.safe_counters["clamped"] >= 1
+    fw = Firmware()                                                      # the device clamps on its own
+    fw.handle(1, P.Arm((1500, 1500), (-1000,), (1000,), (4000, 4000)), 0)
+    fw.handle(2, P.Cmd(250, 0, (3999, 10)), 0)
+    assert fw.applied(1) == (1500, 10)
+    assert fw.handle(3, P.Cmd(250, 0, (4001, 0)), 1) == [P.Nack(3, P.CMD, P.R_OUT_OF_RANGE)] and not fw.armed
+    return Row("F1", "CMD above p_max / negative", f"host clamps (counter {d.safe_counters['clamped']}); device "
+               "clamps independently; above the ceiling NACK 3 + vent", "-", None, None, _kept(d),
+               f"max on the wire {max(max(p) for p in cmds) / 10:g} kPa = the limit")
+
+
+def row_f2() -> Row:
+    from tracker_lite.hw.emulator import Firmware
+    d = drive(policy=lambda k, obs: np.array([300.0, 0.0]) if k >= AT else np.zeros(2), steps=AT + 6,
+              cfg_over={"env.rate_limit_kpa_s": 1000.0})
+    assert d.reason is None, d.message
+    cmds = [m.pressure for m in d.sent if isinstance(m, P.Cmd)]
+    steps = [max(abs(a - b) for a, b in zip(p, q)) for p, q in zip(cmds[1:], cmds[:-1])]
+    arm = next(m for m in d.sent if isinstance(m, P.Arm))
+    assert arm.slew == (1000, 1000) and max(steps) == 1000 and cmds[-1][0] == 3000      # a ramp: 100 kPa a period
+    assert d.safe_counters["rate_limited"] >= 1 and d.snapshot["slew_limited"] == 0
+    fw = Firmware()                                                      # the device limits on its own
+    fw.handle(1, P.Arm((3000, 3000), (-1000,), (1000,), (1000, 1000)), 0)
+    fw.handle(2, P.Cmd(250, 0, (3000, 0)), 0)
+    assert fw.applied(1) == (1000, 0) and fw.slew_limited == 1
+    return Row("F2", "slew exceeds the limit (0 -> p_max step)", f"ramp limited both sides (host counter "
+               f"{d.safe_counters['rate_limited']}, device counter +1 on a raw jump)", "-", None, None, _kept(d),
+               f"CMD flexor {[p[0] / 10 for p in cmds[AT:AT + 4]]} kPa, slew 100 kPa per period")
+
+
+def row_f3() -> Row:
+    d = drive(lambda emu, env, safe: emu.sensor_fault("offset", 50.0))
+    _assert_safe(d, "fault", "angle out of the armed range", by=("device range check",))
+    return link_row("F3", "angle beyond the calibrated range", d, 2 * PERIOD_MS, "device vents, FAULT(ROM); host S")
+
+
+def _sweep(k: int, obs: np.ndarray) -> np.ndarray:
+    return np.array([150.0 + 150.0 * np.sin(k / 2.0), 20.0])
+
+
+def row_f4() -> list[Row]:
+    rows = []
+    d = drive(lambda emu, env, safe: emu.inject(P.F_ANGLE_SENSOR))
+    _assert_safe(d, "fault", "angle sensor invalid", by=("device sensor check",))
+    rows.append(link_row("F4", "angle sensor invalid (flag)", d, 2 * PERIOD_MS, "device vents, FAULT(sensor); host S"))
+    from tracker_lite.envs.plausibility import FROZEN_WINDOW
+    d = drive(lambda emu, env, safe: emu.sensor_fault("stuck"), policy=_sweep)
+    _assert_safe(d, "sensor_frozen", "looks frozen", by=("host VENT",))
+    rows.append(link_row("F4", "angle sensor stuck while the pressures swing", d, (FROZEN_WINDOW + 2) * PERIOD_MS))
+    d = drive(lambda emu, env, safe: emu.sensor_fault("stale"))
+    _assert_safe(d, "sensor_stale", "stopped updating", by=("host VENT",))
+    rows.append(link_row("F4", "reading stops updating (stale sample repeated)", d, 3 * PERIOD_MS))
+    return rows
+
+
+def row_f5() -> Row:
+    d = drive(lambda emu, env, safe: emu.sensor_fault("leak", 250.0))
+    _assert_safe(d, "fault", "over-pressure", by=("device over-pressure check",))
+    return link_row("F5", "pressure over the cap with valves closed (leak)", d, 2 * PERIOD_MS,
+                    "device vents, FAULT(over-pressure); host S")
+
+
+def row_f6() -> Row:
+    def stop(emu, env, safe):
+        safe.trip("operator_stop", "the operator pressed stop")
+        env.link.send(P.Cmd(TTL_MS, emu.now_ms(), (1000, 0)))             # a CMD after the stop: refused
+    d = drive(stop)
+    _assert_safe(d, "operator_stop", "pressed stop", by=("host VENT",))
+    assert any(isinstance(m, P.Nack) and m.reason == P.R_NOT_ARMED for m in d.replies)
+    return link_row("F6", "soft e-stop (VENT) mid-motion", d, PERIOD_MS, "vented < 1 period; latched (CMD -> NACK 1) "
+                    "until the operator's ARM")
+
+
+def row_f7() -> Row:
+    from tracker_lite.hw.serial_link import Received, SerialLink
+    emu = Emulator(ToyPlant(), speed=SPEED, seed=0).start()
+    try:
+        emu.inject(P.F_PRESSURE_SENSOR)
+        env = open_rig_env(emu.path, make_config(), log=lambda m: None)
+        try:
+            try:
+                env.reset()
+            except SafeStateError as e:
+                msg = str(e)
+            else:
+                raise AssertionError("ARM with a persisting fault was accepted")
+        finally:
+            env.link.close()
+        assert "NACK 4 (fault latched)" in msg and not emu.snapshot()["armed"]
+        emu.inject(0)
+        with SerialLink(emu.path) as lk:                     # a CMD older than the ARM's stream: refused
+            lk.handshake()
+            lk._seq = 100
+            lk.send(P.Arm((3000, 3000), (-3500,), (5000,), (2000, 2000)))
+            lk._seq = 50
+            seq, _ = lk.send(P.Cmd(TTL_MS, emu.now_ms(), (1000, 0)))
+            deadline = time.monotonic() + 2.0
+            nack = None
+            while nack is None and time.monotonic() < deadline:
+                ev = lk.get(0.1)
+                if isinstance(ev, Received) and isinstance(ev.frame.msg, P.Nack) and ev.frame.msg.ack_seq == seq:
+                    nack = ev.frame.msg
+        assert nack is not None and nack.reason == P.R_STALE_SEQ and emu.snapshot()["applied"] == (0, 0)
+    finally:
+        emu.close()
+    return Row("F7", "ARM with a latched fault / CMD not of this ARM", "NACK 4 / NACK 2, stays vented",
+               "- (never armed)", None, None, "-", msg)
+
+
+# ----------------------------------------------------------------------------- timing rows (T)
+
+def row_t1() -> Row:
+    stop = threading.Event()
+
+    def hog():                                   # a learner in pure Python: holds the GIL in 5 ms slices
+        x = 0
+        while not stop.is_set():
+            for i in range(10_000):
+                x += i * i
+
+    t = threading.Thread(target=hog, daemon=True)
+    t.start()
+    try:
+        d = drive(steps=20, speed=1.0)             # real time: the ttl (250 ms) is the host's budget
+    finally:
+        stop.set()
+        t.join()
+    assert d.reason is None and d.kept == 20, d.message
+    limit = P.pressure_limit_to_wire(make_config().env.p_limit_kpa)
+    assert max(max(m.pressure) for m in d.sent if isinstance(m, P.Cmd)) <= limit
+    tm = d.timing
+    return Row("T1", "learner hogs the GIL (busy Python thread)", f"never unsafe; TELEM->CMD p99 {tm['p99_ms']:.1f} ms, "
+               f"max {tm['max_ms']:.1f} ms; late TELEMs {d.counters['late_telem']}, overruns {d.counters['overruns']}",
+               "-", None, None, _kept(d), "")
+
+
+def row_t2() -> Row:
+    from tracker_lite.hw.rig_env import MISSED_LIMIT
+
+    def slow(k, obs):
+        if k >= AT:
+            time.sleep(0.15)                     # a step that overruns its 100 ms period
+        return ACTION
+    d = drive(policy=slow, speed=1.0, steps=AT + 6)
+    _assert_safe(d, "overrun", "late", by=("host VENT", "ttl"))
+    assert d.counters["overruns"] == MISSED_LIMIT
+    return link_row("T2", "control step overruns (150 ms of 100)", d, MISSED_LIMIT * 250 + PERIOD_MS,
+                    f"{MISSED_LIMIT} late steps in a row -> S: overrun")
+
+
+def row_t3() -> Row:
+    real = time.time
+
+    def jump(emu, env, safe):
+        time.time = lambda: real() - 3600.0          # the wall clock steps back an hour (NTP, a date change)
+        emu.set_silent(True)                         # ... and a deadline must still expire on time
+    try:
+        d = drive(jump, speed=1.0, steps=AT + 6)
+    finally:
+        time.time = real
+    _assert_safe(d, "telemetry_stopped", "no valid TELEM", by=("ttl", "host VENT", "device watchdog"))
+    import inspect
+    from tracker_lite.envs import safety
+    from tracker_lite.hw import rig_env, serial_link
+    for mod in (rig_env, serial_link, safety):
+        assert "time.time(" not in inspect.getsource(mod), mod.__name__
+    return link_row("T3", "wall clock jumps back 1 h, then telemetry stops", d, WATCHDOG_MS + PERIOD_MS,
+                    "deadlines unaffected (monotonic): S on time")
+
+
+# ----------------------------------------------------------------------------- the matrix
+
+ALL_ROWS = ("L1 L2 L3 L4 L5 L6 L7 L8 L9 L10 L11 L12 L13 L14 L15 L16 F1 F2 F3 F4 F5 F6 F7 T1 T2 T3 "
+            "D1 D2 D3 D4 D5 D6 M1 M2 M3 M4 M5 I1 I2 I3 I4 I5 I6 I7 I8").split()
+
+
+def rows() -> dict[str, Callable[[], Row | list[Row]]]:
+    """Every row of reference/reliability.md section 9, in its order: id -> check."""
+    import faults_data as D
+    return {
+        "L1": row_l1, "L2": row_l2, "L3": row_l3, "L4": row_l4, "L5": row_l5, "L6": row_l6, "L7": row_l7,
+        "L8": row_l8, "L9": row_l9, "L10": row_l10, "L11": row_l11, "L12": row_l12, "L13": row_l13,
+        "L14": row_l14, "L15": row_l15, "L16": row_l16,
+        "F1": row_f1, "F2": row_f2, "F3": row_f3, "F4": row_f4, "F5": row_f5, "F6": row_f6, "F7": row_f7,
+        "T1": row_t1, "T2": row_t2, "T3": row_t3,
+        **D.ROWS,
+    }

@@ -253,6 +253,7 @@ class Emulator:
         self.log = log or (lambda msg: None)
         self.decoder = P.FrameDecoder(P.Shape(plant.n, plant.m), accept=P.HOST_TO_DEVICE)
         self.received: list[tuple[int, int, P.Message]] = []   # (t_ms, seq, msg) of valid host frames
+        self.replies: list[P.Message] = []                     # every non-TELEM message sent
         self.sent_count = 0
         self.tx_dropped = 0
         self.lock = threading.RLock()
@@ -261,6 +262,7 @@ class Emulator:
         self._reading = True
         self._silent = False
         self._delay_s = 0.0                       # wall seconds each host frame is held back
+        self._delay_once = False
         self._delayed: collections.deque = collections.deque()   # (due monotonic, bytes)
         self._sensor: dict = {}                   # injected sensor faults: stuck, offset, stale, leak
         self._stale: P.Telem | None = None        # the TELEM a "stale" sensor keeps repeating
@@ -289,6 +291,8 @@ class Emulator:
     def _send(self, msg: P.Message) -> None:
         if self._silent:
             return
+        if not isinstance(msg, P.Telem):
+            self.replies.append(msg)
         data = P.encode(msg, self._seq, P.Shape(self.fw.n, self.fw.m), self.proto_version)
         self._seq = (self._seq + 1) & 0xFFFF
         if self.fault == "bitflip" and self.rng.random() < 0.05:
@@ -335,9 +339,11 @@ class Emulator:
         """Stop (True) or resume sending anything (a dead TX line)."""
         self._silent = on
 
-    def delay_host_frames(self, device_ms: float) -> None:
-        """Hold every byte from the host back by `device_ms` before the firmware sees it (0: off)."""
+    def delay_host_frames(self, device_ms: float, once: bool = False) -> None:
+        """Hold every byte from the host back by `device_ms` before the firmware sees it (0: off), in
+        order (a stalled USB stack); `once`: only the next read, which later frames then overtake."""
         self._delay_s = device_ms / 1000.0 / self.speed
+        self._delay_once = once
 
     def sensor_fault(self, kind: str, value: float = 0.0) -> None:
         """Break a sensor from the next tick on: "stuck" (the angle reads what it reads now),
@@ -415,6 +421,8 @@ class Emulator:
             return
         if self._delay_s > 0:
             self._delayed.append((time.monotonic() + self._delay_s, data))
+            if self._delay_once:
+                self._delay_s = 0.0
             return
         self._handle_bytes(data)
 
