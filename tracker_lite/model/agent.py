@@ -51,6 +51,18 @@ def widen_fitting_input(path: Path, d: WM.Dims) -> None:
     save_params(path, params, opt_state=opt, extra=extra)
 
 
+
+def _check_extra(path, name: str, flat: dict, like_tree: dict) -> None:
+    """extra/<name>/... holds a finite copy of `like_tree`, key by key and shape by shape."""
+    like = flatten(like_tree)
+    if set(flat) != set(like):
+        raise ValueError(f"{path}: extra/{name} keys do not match the model's ({sorted(set(flat) ^ set(like))[:3]})")
+    for k, v in flat.items():
+        if v.shape != like[k].shape:
+            raise ValueError(f"{path}: key 'extra/{name}/{k}' has shape {v.shape}, the model has {like[k].shape}")
+        if v.dtype.kind != "f" or not np.all(np.isfinite(v)):
+            raise ValueError(f"{path}: key 'extra/{name}/{k}' is not a finite float array")
+
 class Agent:
     """Tracker: RSSM world model with tau-conditioned reward, actor and critic on (h, z, tau)."""
 
@@ -202,14 +214,18 @@ class Agent:
         params, opt, extra = load_params(path, like=self.state_tree())
         if opt is None:
             raise ValueError(f"{path}: checkpoint holds no optimiser state")
-        self.wm, self.actor, self.critic = (params[k] for k in ("wm", "actor", "critic"))
         slow = {k[len("slow_critic/"):]: v for k, v in extra.items() if k.startswith("slow_critic/")}
-        if set(slow) != set(flatten(self.critic)):
-            raise ValueError(f"{path}: slow critic keys do not match the critic's")
-        self.slow_critic = unflatten({k: np.array(v, np.float32) for k, v in slow.items()})
         avg = {k[len("actor_avg/"):]: v for k, v in extra.items() if k.startswith("actor_avg/")}
-        if avg and set(avg) != set(flatten(self.actor)):
-            raise ValueError(f"{path}: averaged actor keys do not match the actor's")
+        # every extra/ key is checked before anything is replaced, so a refused file leaves this agent whole
+        _check_extra(path, "slow_critic", slow, params["critic"])
+        if avg:
+            _check_extra(path, "actor_avg", avg, params["actor"])
+        for k in ("t_wm", "t_actor", "t_critic", "updates"):
+            v = extra.get(k)
+            if v is None or np.shape(v) != () or v.dtype.kind not in "iu" or int(v) < 0:
+                raise ValueError(f"{path}: key 'extra/{k}' missing or not a non-negative integer")
+        self.wm, self.actor, self.critic = (params[k] for k in ("wm", "actor", "critic"))
+        self.slow_critic = unflatten({k: np.array(v, np.float32) for k, v in slow.items()})
         if self.cfg.ac.actor_ema <= 0:
             self.actor_avg = None
         elif avg:

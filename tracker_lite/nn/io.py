@@ -50,6 +50,9 @@ def _split_keys(path: Path, data: dict) -> tuple[dict, dict, dict]:
             raise DamagedFileError(f"{path}: unexpected key {k!r}; not a tracker-lite parameter file")
     if not params:
         raise DamagedFileError(f"{path}: no 'params/...' keys; not a tracker-lite parameter file")
+    fmt = data.get("meta/format")
+    if fmt is None or np.shape(fmt) != () or np.asarray(fmt).dtype.kind not in "iu" or int(fmt) != FORMAT:
+        raise DamagedFileError(f"{path}: key 'meta/format' missing or not {FORMAT}; not a tracker-lite parameter file")
     return params, opt, extra
 
 
