@@ -307,7 +307,7 @@ def pick_reattach(a, out: Path, first: int = 1, last: int = 30) -> int:
     if path.is_file():
         return int(json.loads(path.read_text())["seed"])
     from tracker_lite.config import make_config, with_overrides
-    from tracker_lite.envs.factory import make_env_for
+    from tracker_lite.hw.factory import make_env_for
     from tracker_lite.users.calibrate import measure_zero_offset
     from tracker_lite.users.profile import load_profile
     from tracker_lite.users.ranges import apply_profile

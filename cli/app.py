@@ -9,6 +9,7 @@ import click
 
 from tracker_lite import __version__
 from tracker_lite.config import ConfigError, make_config, parse_set
+from tracker_lite.config import with_overrides
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "show_default": True})
@@ -62,7 +63,6 @@ def sim_options(fn):
                   help="Simulated re-attachment (glove off and on again) with this seed.")
     @functools.wraps(fn)
     def wrapper(*args, cfg, participant, reattach, **kwargs):
-        from tracker_lite.config import with_overrides
         over = {}
         if participant is not None:
             over["env.participant"] = participant

@@ -6,6 +6,7 @@ import json
 import click
 
 from .app import config_options, main
+from tracker_lite.bench import run_bench
 
 
 @main.command()
@@ -23,7 +24,6 @@ def bench(cfg, as_json, no_kernels, updates):
       OPENBLAS_NUM_THREADS=1 tracker-lite bench --json
       tracker-lite bench --preset debug
     """
-    from tracker_lite.bench import run_bench
     res = run_bench(cfg, updates=updates)
     if as_json:
         res["targets"] = {name: {"target": target, "met": met} for name, _, target, met in bench_rows(res, cfg)}

@@ -13,6 +13,7 @@ A script can tell a run cut short from a complete one by the status alone; the p
 from __future__ import annotations
 
 import click
+from tracker_lite.users.ranges import frame_record
 
 EXIT_SAFE_STATE = 3
 EXIT_INTERRUPTED = 130
@@ -37,7 +38,6 @@ def end(stopped_by: str | None) -> None:
 
 
 def frame_of(cfg) -> dict | None:
-    from tracker_lite.users.ranges import frame_record
     return frame_record(cfg)
 
 

@@ -13,6 +13,21 @@ from tracker_lite.config import ConfigError, make_config, parse_set, save_config
 from .app import config_options, main, port_option, runs_root, sim_options
 from .endings import end, frame_of, measured_where, stopped_line
 from .users_cmd import user_eval_config, user_option, user_play_setup, user_policy_run
+import numpy as np
+from . import tune_cmd
+from .tune_cmd import pid_gains_dir
+from tracker_lite.envs.tracking import TrackingEnv
+from tracker_lite.files import atomic_write_json
+from tracker_lite.hw.factory import make_env_for
+from tracker_lite.report.episode_log import write_episode_csv, write_episode_svg
+from tracker_lite.resources import user_path
+from tracker_lite.run.controllers import CONTROLLERS, build_controller
+from tracker_lite.run.driver import EpisodeInterrupted, run_episode
+from tracker_lite.run.evaluate import SuiteInterrupted, evaluate_suite, format_table
+from tracker_lite.run.wm_check import check_run, format_report
+from tracker_lite.task.reward import mse
+from tracker_lite.task.suites import SUITE_PRESET
+from tracker_lite.task.trajectory import TrajectoryError, load_csv
 
 
 def _status(msg: str) -> None:
@@ -26,7 +41,6 @@ def _new_run_dir(run_dir: str | None, prefix: str) -> Path:
 
 
 def _controller_choice():
-    from tracker_lite.run.controllers import CONTROLLERS
     return click.Choice(sorted(CONTROLLERS))
 
 
@@ -54,15 +68,7 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
       tracker-lite play trajectories/manip/08_sine_slow.csv --run-dir runs/sine
       tracker-lite play trajectories/slow.csv --preset finger --user alice
     """
-    from tracker_lite.run.controllers import build_controller
-    from tracker_lite.envs.factory import make_env_for
-    from tracker_lite.envs.tracking import TrackingEnv
-    from tracker_lite.report.episode_log import write_episode_csv, write_episode_svg
-    from tracker_lite.run.driver import EpisodeInterrupted, run_episode
-    from tracker_lite.task.trajectory import TrajectoryError, load_csv
-    from tracker_lite.files import atomic_write_json
 
-    from tracker_lite.resources import user_path
     trajectory = user_path(trajectory)           # as typed (cwd) first, else the shipped copy
     if not trajectory.is_file():
         raise click.BadParameter(f"{trajectory}: no such file (nor among the shipped trajectories: "
@@ -70,7 +76,6 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
     if user is not None:
         cfg, from_run, run_dir = user_play_setup(cfg, user, controller, from_run, run_dir)
     if controller in ("pid", "pid-zn"):                 # the user's tuned gains (tune-pid --user), said if not this fitting's
-        from .tune_cmd import pid_gains_dir
         from_run = pid_gains_dir(cfg, user, from_run)
     try:
         env = make_env_for(cfg, port=port, seed=seed)
@@ -129,9 +134,7 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
 
 def _true_mse(log) -> float | None:
     """MSE of the simulator's true angle against the targets (None on a rig, where it is unknown)."""
-    import numpy as np
 
-    from tracker_lite.task.reward import mse
     true = log.true_angle_deg[1:]
     return float(mse(true, log.target_deg[1:])) if true.size and np.all(np.isfinite(true)) else None
 
@@ -142,7 +145,6 @@ def suite_config_options(fn):
     @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="Override one config value (repeatable).")
     @functools.wraps(fn)
     def wrapper(*args, preset, sets, suite, **kwargs):
-        from tracker_lite.task.suites import SUITE_PRESET
         try:
             cfg = make_config(preset or SUITE_PRESET.get(suite, "default"), parse_set(sets))
         except ConfigError as e:
@@ -194,7 +196,6 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
       tracker-lite eval --world-model runs/train-20261213-080000
     """
     if world_model:
-        from tracker_lite.run.wm_check import check_run, format_report
         try:
             rep = check_run(Path(world_model), seed=seed + 1234)
         except (FileNotFoundError, ValueError) as e:
@@ -204,15 +205,11 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
         return
     if suite is None:
         raise click.UsageError("give --suite manip|finger (or --world-model RUN)")
-    from tracker_lite.run.evaluate import evaluate_suite, format_table
-    from tracker_lite.task.trajectory import TrajectoryError
     if user is not None:
         cfg = user_eval_config(cfg, user)
         if controller == "policy" and from_run is None and run_dir is None:
             from_run = str(user_policy_run(user))
             _status(f"user {user}: policy from {from_run}")
-    from . import tune_cmd
-    from tracker_lite.run.evaluate import SuiteInterrupted
     if controller in ("pid", "pid-zn") and from_run is None:    # the user's tuned gains (tune-pid --user)
         from_run = tune_cmd.pid_gains_dir(cfg, user, run_dir)
     try:

@@ -8,6 +8,10 @@ import time
 import click
 
 from .app import main
+from serial.tools import list_ports
+from tracker_lite.config import ConfigError, make_config
+from tracker_lite.envs.safety import sigterm_as_interrupt
+from tracker_lite.hw.emulator import Emulator, make_plant
 
 
 def _status(msg: str) -> None:
@@ -46,9 +50,6 @@ def emulate(preset, participant, reattach, speed, fault, fault_after, p_ceiling,
       tracker-lite play trajectories/slow.csv --port /dev/pts/3 --controller pid
       tracker-lite emulate --preset finger --participant p2 --fault bitflip --link /tmp/finger-rig
     """
-    from tracker_lite.config import ConfigError, make_config
-    from tracker_lite.envs.safety import sigterm_as_interrupt
-    from tracker_lite.hw.emulator import Emulator, make_plant
 
     sigterm_as_interrupt()                 # kill / systemd stop: clean up the pty and the --link like Ctrl-C
 
@@ -98,7 +99,6 @@ def candidate_ports() -> list[tuple[str, str]]:
         out.append((link, f"-> {target} (stable name: use this)"))
         seen.add(target)
     try:
-        from serial.tools import list_ports
         ports = sorted(list_ports.comports(), key=lambda p: p.device)
     except Exception:  # noqa: BLE001 - listing is best effort
         ports = []

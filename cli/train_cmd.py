@@ -10,6 +10,14 @@ from tracker_lite.config import ConfigError, with_overrides
 
 from .app import config_options, main, port_option, runs_root
 from .users_cmd import check_user_fitting, config_for_user, user_option, user_runs
+from tracker_lite.config import load_config
+from tracker_lite.run.evaluate import format_table
+from tracker_lite.run.runtime import ThreadFailed, train_threaded
+from tracker_lite.run.train_loop import train as run_train
+import shutil
+from tracker_lite.hw.factory import make_env_for
+from tracker_lite.hw.serial_link import LinkError
+from tracker_lite.run.runtime import ThreadFailed
 
 
 @main.command()
@@ -45,8 +53,6 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
       tracker-lite train --realtime --minutes 10          # collector and learner threads
       tracker-lite train --preset finger --user alice     # alice's profile; runs/alice/
     """
-    from tracker_lite.config import load_config
-    from tracker_lite.run.train_loop import train as run_train
 
     over = {}
     if steps is not None:
@@ -73,7 +79,6 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
     if user is not None and not resume and port is None:
         check_user_fitting(cfg, user)          # the profile's zero offset belongs to the simulated fitting
     if port is None:                           # the simulator refuses what the config cannot know (participant names)
-        from tracker_lite.envs.factory import make_env_for
         try:
             make_env_for(cfg, port=None, seed=cfg.train.seed)
         except (ValueError, OSError) as e:
@@ -85,13 +90,10 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
     fresh = not resume and not run_dir.exists()
     try:
         if realtime or port is not None:
-            from tracker_lite.run.runtime import train_threaded
             summary = train_threaded(cfg, run_dir, resume=resume, port=port, minutes=minutes, speed=speed)
         else:
             summary = run_train(cfg, run_dir, resume=resume, port=port, minutes=minutes)
     except RuntimeError as e:
-        from tracker_lite.hw.serial_link import LinkError
-        from tracker_lite.run.runtime import ThreadFailed
         if not isinstance(e, (ThreadFailed, LinkError)):
             raise
         if fresh and isinstance(e, LinkError):
@@ -99,7 +101,6 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
         raise click.ClickException(str(e)) from None
     except KeyboardInterrupt:
         raise click.ClickException(f"interrupted; data and a checkpoint are in {run_dir} (resume with --resume)") from None
-    from tracker_lite.run.evaluate import format_table
     click.echo(format_table(summary["eval"]))
     click.echo(f"env steps {summary['env_steps']}, updates {summary['updates']}, wall {summary['wall_s'] / 60:.1f} min; "
                f"eval MSE {summary['eval_mse_mean']:.1f} +/- {summary['eval_mse_std']:.1f} deg^2; run: {run_dir}")
@@ -114,5 +115,4 @@ def _drop_stub(run_dir: Path) -> None:
     """Remove a run folder this command made if the rig never answered: only its config.json, no data."""
     files = [p for p in run_dir.rglob("*") if p.is_file()] if run_dir.is_dir() else []
     if all(p.name == "config.json" for p in files):
-        import shutil
         shutil.rmtree(run_dir, ignore_errors=True)

@@ -10,6 +10,14 @@ import click
 
 from .app import config_options, main, port_option, runs_root, sim_options
 from .users_cmd import user_eval_config, user_option, user_runs
+from tracker_lite.config import save_config
+from tracker_lite.control import GAINS_FILE, shipped_gains_path
+from tracker_lite.control.tune import TuningStopped, same_fitting, tune_pid, tune_relay
+from tracker_lite.hw.factory import make_env_for
+from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
+from tracker_lite.files import atomic_write_json
+from tracker_lite.run.evaluate import evaluate_suite, format_table
+from tracker_lite.run.rollout import run_episode
 
 
 def _status(msg: str) -> None:
@@ -33,8 +41,6 @@ def pid_gains_dir(cfg, user: str | None, from_run) -> str | None:
 
     Says on stderr when the gains found were tuned for another plant, participant or fitting.
     """
-    from tracker_lite.control import GAINS_FILE, shipped_gains_path
-    from tracker_lite.control.tune import same_fitting
     if from_run is not None:
         d = Path(from_run)
     elif user is not None and (user_gains_dir(user) / GAINS_FILE).is_file():
@@ -52,7 +58,6 @@ def pid_gains_dir(cfg, user: str | None, from_run) -> str | None:
 
 def with_baseline(res: dict, cfg, suite: str, user: str | None, from_run, port, seed: int, only, limit_steps) -> dict:
     """`res` (a policy's eval) with the tuned PID's eval on the same trajectories and seeds, and the ratio."""
-    from tracker_lite.run.evaluate import evaluate_suite
     gains_dir = pid_gains_dir(cfg, user, from_run if from_run and (Path(from_run) / "pid_gains.json").is_file() else None)
     base = evaluate_suite(cfg, "pid", suite, seed=seed, port=port, only=only, limit_steps=limit_steps,
                           controller_run_dir=gains_dir)
@@ -63,7 +68,6 @@ def with_baseline(res: dict, cfg, suite: str, user: str | None, from_run, port, 
 
 def format_with_baseline(res: dict) -> str:
     """The eval table with the tuned PID's column and the headline ratio."""
-    from tracker_lite.run.evaluate import format_table
     base = res["baseline"]
     text = format_table([res, base])
     return (text + f"\n\n{res['controller']} / tuned PID: {res['ratio_to_baseline']:.2f} "
@@ -104,13 +108,6 @@ def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir,
       tracker-lite tune-pid --preset finger --save-default
       tracker-lite tune-pid --preset finger --user alice --port /dev/serial/by-id/usb-XX
     """
-    from tracker_lite.control import GAINS_FILE, shipped_gains_path
-    from tracker_lite.control.tune import TuningStopped, tune_pid, tune_relay
-    from tracker_lite.config import save_config
-    from tracker_lite.envs.factory import make_env_for
-    from tracker_lite.envs.safety import SafetyWrapper, SafeStateError
-    from tracker_lite.files import atomic_write_json
-    from tracker_lite.run.rollout import run_episode
 
     method = method or ("relay" if port else "sweep")
     if method == "sweep" and port:

@@ -8,6 +8,18 @@ import click
 
 from .app import main, port_option
 from .endings import end, stopped_line
+import dataclasses
+from tracker_lite.config import ConfigError, make_config, parse_set, with_overrides
+from tracker_lite.envs import make_env
+from tracker_lite.envs.safety import SafetyWrapper
+from tracker_lite.files import atomic_write_json, atomic_write_text
+from tracker_lite.hw import protocol as P
+from tracker_lite.hw.rig_env import open_rig_env
+from tracker_lite.run.policy import latest_run
+from tracker_lite.users.calibrate import CalibrationError, Procedure, build_profile, planned_steps, ramps_svg, run_procedure, summary_lines
+from tracker_lite.users.finetune import check_knobs, finetune as run_finetune, user_runs_dir
+from tracker_lite.users.profile import CONFIG_MAX_KPA, ProfileError, UserNameError, calibration_dir, check_user_name, inside, load_profile, profile_path, save_profile
+from tracker_lite.users.ranges import apply_profile, check_fitting
 
 
 def _status(msg: str) -> None:
@@ -18,7 +30,6 @@ def _check_user(ctx, param, value):
     """Click callback: refuse a user name that is not a plain identifier before anything touches a file."""
     if value is None:
         return None
-    from tracker_lite.users.profile import UserNameError, check_user_name
     try:
         return check_user_name(value)
     except UserNameError as e:
@@ -33,7 +44,6 @@ def user_option(required: bool = False, help: str = "Calibrated user (calibratio
 
 def load_user_profile(user: str):
     """The user's validated profile, or a ClickException saying what is wrong and how to fix it."""
-    from tracker_lite.users.profile import ProfileError, UserNameError, load_profile
     try:
         return load_profile(user)
     except (ProfileError, UserNameError) as e:
@@ -42,8 +52,6 @@ def load_user_profile(user: str):
 
 def config_for_user(cfg, user: str):
     """`cfg` with the user's profile applied (limits, zero offset, target range, simulated participant)."""
-    from tracker_lite.config import ConfigError
-    from tracker_lite.users.ranges import apply_profile
     profile = load_user_profile(user)
     try:
         cfg = apply_profile(cfg, profile)
@@ -61,13 +69,11 @@ def config_for_user(cfg, user: str):
 
 def user_runs(user: str) -> Path:
     """runs/NAME/ (checked to stay inside the runs root)."""
-    from tracker_lite.users.finetune import user_runs_dir
     return user_runs_dir(user)
 
 
 def user_policy_run(user: str) -> Path:
     """The user's most recent run with a policy snapshot, or a ClickException."""
-    from tracker_lite.run.policy import latest_run
     root = user_runs(user)
     found = latest_run(root) if root.is_dir() else None
     if found is None:
@@ -81,7 +87,6 @@ def user_eval_config(cfg, user: str):
     cfg = config_for_user(cfg, user)
     over = click.get_current_context().meta.get("sim_overrides") or {}
     if over:
-        from tracker_lite.config import with_overrides
         cfg = with_overrides(cfg, over)
     check_user_fitting(cfg, user)
     return cfg
@@ -89,8 +94,6 @@ def user_eval_config(cfg, user: str):
 
 def check_user_fitting(cfg, user: str) -> None:
     """On the simulator, the run's fitting must be the one the profile's zero offset was measured in."""
-    from tracker_lite.config import ConfigError
-    from tracker_lite.users.ranges import check_fitting
     try:
         check_fitting(cfg, load_user_profile(user))
     except ConfigError as e:
@@ -111,15 +114,11 @@ def user_play_setup(cfg, user: str, controller: str, from_run, run_dir):
 # ----------------------------------------------------------------------------------- calibrate
 def _device_ceiling(cfg, port) -> tuple[float, dict]:
     """The pressure ceiling (kPa) of the simulator or of the rig on `port`, and a description of it."""
-    import dataclasses
     if port is None:
-        from tracker_lite.envs import make_env
         env = make_env(cfg.env, 0)
         return float(env.params.p_max) / 1e3, {"kind": "simulator", "preset": cfg.env.preset,
                                                 "participant": cfg.env.participant,
                                                 "reattach_seed": cfg.env.reattach_seed}
-    from tracker_lite.hw import protocol as P
-    from tracker_lite.hw.rig_env import open_rig_env
     probe = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, p_limit_kpa=1.0))
     rig = open_rig_env(port, probe)
     try:
@@ -132,7 +131,6 @@ def _device_ceiling(cfg, port) -> tuple[float, dict]:
 
 
 def _ask_limit(max_kpa, yes: bool, port, ceiling: float, cfg) -> float:
-    from tracker_lite.users.profile import CONFIG_MAX_KPA
     top = min(ceiling, CONFIG_MAX_KPA)
     if max_kpa is None:
         default = min(cfg.env.p_limit_kpa, top)
@@ -169,14 +167,7 @@ def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg,
       tracker-lite calibrate --user alice --participant p2 --yes      # simulator, no prompts
       tracker-lite calibrate --user alice --port /dev/serial/by-id/usb-XX --max-kpa 250
     """
-    import dataclasses
 
-    from tracker_lite.config import ConfigError, make_config
-    from tracker_lite.envs.safety import SafetyWrapper
-    from tracker_lite.files import atomic_write_text
-    from tracker_lite.users.calibrate import (CalibrationError, Procedure, build_profile, planned_steps, ramps_svg,
-                                              run_procedure, summary_lines)
-    from tracker_lite.users.profile import ProfileError, profile_path, save_profile
 
     over = {}
     if participant is not None:
@@ -204,10 +195,8 @@ def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg,
     hard = (stop[0] - 5.0, stop[1] + 5.0)
     try:
         if port is None:
-            from tracker_lite.envs import make_env
             env = SafetyWrapper(make_env(cfg.env, seed), angle_range_deg=hard)
         else:
-            from tracker_lite.hw.rig_env import open_rig_env
             env = SafetyWrapper(open_rig_env(port, cfg, angle_range_deg=stop, safe_range_deg=hard))
     except (ValueError, RuntimeError, OSError) as e:
         raise click.ClickException(str(e)) from None
@@ -243,8 +232,6 @@ def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg,
 
 def _write_partial_calibration(user: str, stopped_by: str, trace: list, planned: int) -> None:
     """A stopped calibration writes no profile, only the steps it read (calibration/NAME.partial.json)."""
-    from tracker_lite.files import atomic_write_json
-    from tracker_lite.users.profile import calibration_dir, inside
     path = inside(calibration_dir(), user, ".partial.json")      # names hold no dots: never a profile's name
     atomic_write_json(path, {"user": user, "stopped_by": stopped_by, "steps_completed": len(trace),
                              "steps_planned": planned, "columns": ["t_s", "flexor_kpa", "extensor_kpa", "angle_deg",
@@ -291,14 +278,9 @@ def finetune(user, port, minutes, steps, base, preset, participant, reattach, ru
       tracker-lite finetune --user alice --minutes 15
       tracker-lite finetune --user p1 --reattach 3 --steps 9000          # simulator re-fitting
     """
-    from tracker_lite.config import ConfigError
-    from tracker_lite.users.finetune import finetune as run_finetune
-    from tracker_lite.users.profile import ProfileError, UserNameError
     if minutes is not None and steps is not None:
         raise click.UsageError("give --minutes or --steps, not both")
     try:
-        from tracker_lite.config import parse_set
-        from tracker_lite.users.finetune import check_knobs
         knobs = check_knobs(parse_set(sets))
     except ConfigError as e:
         raise click.BadParameter(str(e), param_hint="--set") from None

@@ -13,6 +13,7 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
+from .files import atomic_write_json
 
 
 class ConfigError(ValueError):
@@ -32,6 +33,8 @@ class EnvConfig:
     user: str = ""                     # calibrated user (calibration/<user>.json) whose frame and range apply; "" none
     zero_offset_deg: float = 0.0       # that user's sensor zero offset, subtracted from every measured angle
     zero_offset_source: str = ""       # where that offset comes from (the profile, when it was measured, how sure)
+    hard_min_deg: float = 0.0          # that user's hard angle range (the safety supervisor's and ARM's), in the
+    hard_max_deg: float = 0.0          # user's frame; both 0: the target range widened by 10 deg
 
 
 @dataclass(frozen=True)
@@ -265,6 +268,8 @@ def validate(cfg: Config) -> None:
                                             and cfg.env.user.replace("-", "").replace("_", "").isalnum()),
          "must be empty or a plain name (letters, digits, '-', '_', at most 32)"),
         ("env.zero_offset_deg", abs(cfg.env.zero_offset_deg) <= 30, "must be in [-30, 30] deg (and finite)"),
+        ("env.hard_max_deg", (cfg.env.hard_min_deg == cfg.env.hard_max_deg == 0.0)
+         or cfg.env.hard_min_deg < cfg.env.hard_max_deg, "must exceed env.hard_min_deg (or both 0: the default)"),
         ("task.lookahead", cfg.task.lookahead >= 1, "must be >= 1"),
         ("task.angle_max_deg", cfg.task.angle_max_deg > cfg.task.angle_min_deg, "must exceed task.angle_min_deg"),
         ("model.deter", cfg.model.deter >= 1, "must be >= 1"),
@@ -346,7 +351,6 @@ def from_dict(d: Mapping[str, Any]) -> Config:
 
 
 def save_config(cfg: Config, run_dir: Path) -> Path:
-    from .files import atomic_write_json
     return atomic_write_json(Path(run_dir) / "config.json", to_dict(cfg))
 
 

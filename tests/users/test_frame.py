@@ -3,10 +3,11 @@ import numpy as np
 import pytest
 
 from tracker_lite.config import ConfigError, make_config, with_overrides
-from tracker_lite.envs.factory import make_env_for
+from tracker_lite.hw.factory import make_env_for
 from tracker_lite.run.evaluate import evaluate_suite
 from tracker_lite.task.trajectory import from_angles
-from tracker_lite.users.frame import UserFrame
+from tracker_lite.envs.user_frame import UserFrame
+from tracker_lite.users.frame import hard_range
 from tracker_lite.users.profile import save_profile, validate
 from tracker_lite.users.ranges import apply_profile, check_fitting, clip_trajectory
 
@@ -90,11 +91,13 @@ def test_suite_is_clipped_into_a_narrow_user_range(dirs, good_profile):
         load_suite("finger", (10.0, 28.0))
 
 
-def test_user_env_needs_the_profile(dirs, good_profile):
-    from tracker_lite.users.profile import ProfileError
-    cfg = apply_profile(make_config("finger"), validate(good_profile()))
-    with pytest.raises(ProfileError, match="calibrate --user alice"):
-        make_env_for(cfg)
+def test_user_env_is_built_from_the_config_alone(dirs, good_profile):
+    """The profile's frame travels in the config (apply_profile): the env factory reads no file."""
+    prof = validate(good_profile())
+    cfg = apply_profile(make_config("finger"), prof)                          # alice's profile is not saved
+    env = make_env_for(cfg, seed=0)
+    assert env.safe_range_deg == (cfg.env.hard_min_deg, cfg.env.hard_max_deg) == (-25.0, 50.0)
+    assert env.zero_offset_deg == prof.zero_offset_deg
 
 
 def test_realtime_training_under_the_supervisor_does_not_trip_at_the_reach(dirs, good_profile):
@@ -113,7 +116,7 @@ def test_realtime_training_under_the_supervisor_does_not_trip_at_the_reach(dirs,
 
 
 def test_rig_hard_range_covers_the_calibrated_reach(dirs, good_profile):
-    from tracker_lite.users.frame import hard_range
+
     save_profile(validate(good_profile()))                     # reach -20..45 deg
     assert hard_range("alice", (0.0, 40.0)) == (-25.0, 50.0)
     assert hard_range("alice", (10.0, 30.0)) == (-25.0, 50.0)

@@ -12,6 +12,7 @@ from typing import Protocol
 import numpy as np
 
 from .pid import PIDController, PIDGains
+from ..resources import pid_gains_file
 
 GAINS_FILE = "pid_gains.json"            # name of the gains file inside a run directory
 
@@ -23,7 +24,6 @@ class Controller(Protocol):
 
 def shipped_gains_path(cfg) -> Path:
     """The default gains file shipped for the config's simulator preset (made by tune-pid)."""
-    from ..resources import pid_gains_file
     return pid_gains_file(cfg.env.preset)
 
 

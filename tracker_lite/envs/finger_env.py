@@ -17,10 +17,12 @@ the true state: true_angle_deg (n,), true_velocity_dps (n,), true_pressure_kpa (
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
+from ..config import EnvConfig
 from .params import (RAD, MountDraw, SimParams, apply_mount, draw_mount, participant_params,
                      streams, to_dict)
 from .sim import MuscleSim, Sensors, safe_dt
@@ -182,9 +184,6 @@ class FingerEnv:
 
 def make_env(cfg=None, seed: int = 0, **overrides: Any) -> FingerEnv:
     """Build the simulator env from an EnvConfig (preset, participant, reattach_seed, ...)."""
-    from dataclasses import replace
-
-    from tracker_lite.config import EnvConfig
     cfg = EnvConfig() if cfg is None else getattr(cfg, "env", cfg)    # a whole Config is fine too
     if not isinstance(cfg, EnvConfig):
         raise TypeError(f"make_env expects an EnvConfig (cfg.env), got {type(cfg).__name__}")

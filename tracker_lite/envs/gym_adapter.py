@@ -33,6 +33,8 @@ from ..task.generate import training_set
 from ..task.trajectory import Trajectory, load_csv
 from .finger_env import make_env
 from .tracking import TrackingEnv
+import dataclasses
+from ..resources import user_path
 
 ENV_IDS = {"tracker_lite/Finger-v0": "finger", "tracker_lite/Manip-v0": "manip"}   # id -> config preset
 TRAIN_SET_SIZE = 200                 # targets in the drawn-from training set (run/train_loop.py's size)
@@ -56,7 +58,6 @@ def _as_config(cfg: Any) -> Config:
     if isinstance(cfg, Config):
         return cfg
     if isinstance(cfg, EnvConfig):
-        import dataclasses
         return dataclasses.replace(make_config(cfg.preset), env=cfg)
     raise TypeError(f"expected a preset name, a Config or an EnvConfig, got {type(cfg).__name__}")
 
@@ -110,8 +111,7 @@ def _adapter_class():
                 raise ValueError(f"render_mode={render_mode!r}: choose None or 'rgb_array'")
             self.cfg = _as_config(cfg)
             if env_overrides:
-                import dataclasses
-                self.cfg = dataclasses.replace(self.cfg, env=dataclasses.replace(self.cfg.env, **env_overrides))
+                            self.cfg = dataclasses.replace(self.cfg, env=dataclasses.replace(self.cfg.env, **env_overrides))
             self.render_mode = render_mode
             self.sim = make_env(self.cfg.env, seed=0)
             self.task = TrackingEnv(self.sim, self.cfg.task)
@@ -141,8 +141,7 @@ def _adapter_class():
             if isinstance(t, Trajectory):
                 return t
             if isinstance(t, (str, Path)):
-                from ..resources import user_path
-                return load_csv(user_path(t), self.sim.angle_range_deg, self.cfg.task.max_speed_dps,
+                            return load_csv(user_path(t), self.sim.angle_range_deg, self.cfg.task.max_speed_dps,
                                 n_joints=self._n)
             raise TypeError(f"options['trajectory'] must be a Trajectory or a CSV path, got {type(t).__name__}")
 

@@ -39,6 +39,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from . import protocol as P
+from ..envs import make_env
 
 FAULT_MODES = ("none", "bitflip", "garbage", "stall", "silent", "reset")
 FW_VERSION = 2
@@ -525,5 +526,4 @@ class Emulator:
 
 def make_plant(cfg_env, seed: int | None = None) -> Plant:
     """The project's simulator (`tracker_lite.envs.make_env`) as the emulator's plant."""
-    from tracker_lite.envs import make_env
     return EnvPlant(make_env(cfg_env, 0 if seed is None else int(seed)), seed=seed)

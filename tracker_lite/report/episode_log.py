@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..files import atomic_write_text
+from .svg import episode_figure
 
 
 def episode_columns(n: int, m: int) -> list[str]:
@@ -54,5 +55,4 @@ def write_episode_csv(log, path) -> Path:
 
 def write_episode_svg(log, path, title: str | None = None) -> Path:
     """Write the episode figure (angle, error, pressures) to `path` atomically."""
-    from .svg import episode_figure
     return atomic_write_text(path, episode_figure(log, title))

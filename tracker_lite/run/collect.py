@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import Config
-from ..envs import factory
+from ..hw import factory
 from ..envs.tracking import TrackingEnv
 from .driver import draw_episode, prefill_behaviour, run_episode, training_trajectories
 from .replay import KEYS

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Config
-from ..envs import factory
+from ..hw import factory
 from ..envs.tracking import TrackingEnv
 from ..files import atomic_write_json
 from ..report.episode_log import write_episode_csv, write_episode_svg

@@ -22,7 +22,7 @@ from typing import Callable
 
 
 from ..config import Config
-from ..envs import factory
+from ..hw import factory
 from ..envs.safety import SafetyWrapper, sigterm_as_interrupt
 from ..envs.tracking import TrackingEnv
 from .collector import BackgroundWriter, Collector, Handoff, PacedEnv, Shared, timing_summary

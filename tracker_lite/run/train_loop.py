@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..config import Config
-from ..envs import factory
+from ..hw import factory
 from ..envs.tracking import TrackingEnv
 from .driver import draw_episode, prefill_behaviour, run_episode
 from .learner import LearnerCore

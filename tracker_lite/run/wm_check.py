@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..envs import factory
+from ..hw import factory
 from ..envs.spaces import action_to_kpa, kpa_to_action
 from ..envs.tracking import TrackingEnv
 from ..files import atomic_write_text

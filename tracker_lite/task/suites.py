@@ -5,6 +5,7 @@ import os
 from pathlib import Path
 
 from .trajectory import Trajectory, load_csv
+from ..resources import shipped_dir
 
 SUITES = {
     "manip": ("manip/*.csv", "manip"),                    # experiment I: ten files, two-link manipulator
@@ -21,7 +22,6 @@ def trajectories_dir() -> Path:
             raise FileNotFoundError(f"TRACKER_LITE_TRAJECTORIES={env}: no manip/ folder there; point it at a "
                                     "folder laid out like the shipped trajectories/, or unset it")
         return Path(env)
-    from ..resources import shipped_dir
     return shipped_dir("trajectories")
 
 

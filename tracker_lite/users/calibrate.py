@@ -28,6 +28,7 @@ from typing import Callable
 import numpy as np
 
 from .profile import MUSCLES, Profile, now_iso
+from ..report.svg import Panel, Series, render
 
 
 class CalibrationError(RuntimeError):
@@ -433,7 +434,6 @@ def offset_lines(profile: Profile) -> list[str]:
 
 def ramps_svg(profile: Profile) -> str:
     """An SVG of each ramp's static pressure-to-angle map (up and down)."""
-    from ..report.svg import Panel, Series, render
     panels = []
     for r in profile.measured.get("ramps", []):
         ser = [Series(f"{r['muscle']} up", np.array(r["up"]["pressure_kpa"]), np.array(r["up"]["angle_deg"])),

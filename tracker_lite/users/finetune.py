@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 
 from ..config import PRESETS, Config, ConfigError, config_value, load_config, make_config, with_overrides
-from ..envs.factory import make_env_for
+from ..hw.factory import make_env_for
 from ..files import atomic_write_json
 from ..model.agent import Agent, widen_fitting_input
 from ..model.world_model import Dims

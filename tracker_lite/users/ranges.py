@@ -5,6 +5,7 @@ import numpy as np
 
 from ..config import Config, ConfigError, with_overrides
 from ..task.trajectory import Trajectory, clip_trajectory, finite_difference_velocity  # noqa: F401 (re-exported)
+from .frame import hard_range_from
 from .profile import MIN_RANGE_WIDTH_DEG, Profile
 
 TARGET_MARGIN_DEG = 2.0     # targets stay this far inside the reachable range (full pressure is needed at its edge)
@@ -51,9 +52,11 @@ def apply_profile(cfg: Config, profile: Profile) -> Config:
     """`cfg` for this user: pressure limit, zero offset, target range; on the simulator, the profile's participant
     and the fitting its zero offset was measured in (`profile_fitting`)."""
     lo, hi = target_range(profile, (cfg.task.angle_min_deg, cfg.task.angle_max_deg))
+    h_lo, h_hi = hard_range_from(profile.reachable_range_deg, (lo, hi))
     over = {"env.user": profile.user, "env.zero_offset_deg": float(profile.zero_offset_deg),
             "env.zero_offset_source": offset_source(profile),
-            "env.p_limit_kpa": profile.p_limit, "task.angle_min_deg": lo, "task.angle_max_deg": hi}
+            "env.p_limit_kpa": profile.p_limit, "task.angle_min_deg": lo, "task.angle_max_deg": hi,
+            "env.hard_min_deg": h_lo, "env.hard_max_deg": h_hi}
     if profile.rate_limit_kpa_s is not None:
         over["env.rate_limit_kpa_s"] = float(profile.rate_limit_kpa_s)
     rig = profile.rig

@@ -1,0 +1,30 @@
+"""Build the env a command runs on: the simulator, or the rig when a serial port is given.
+
+A config that names a calibrated user (`env.user`) gets the user's frame, range and limits
+(envs/user_frame.py) from the config itself: `users.ranges.apply_profile` puts them there.
+"""
+from __future__ import annotations
+
+from ..envs import make_env
+from ..envs.safety import SafetyWrapper
+from ..envs.user_frame import UserFrame, user_ranges
+from .rig_env import open_rig_env
+
+
+def make_env_for(cfg, port: str | None = None, seed: int | None = None):
+    """The simulator (`tracker_lite.envs.make_env(cfg.env, seed)`) when port is None, else the rig on `port`.
+
+    The rig always runs under the safety supervisor (docs/protocol.md 4): clamps, ROM gate, VENT on
+    every trigger; link errors (port busy, no HELLO, ...) are RuntimeErrors with clear messages.
+    """
+    sim_seed = 0 if seed is None else int(seed)
+    if cfg.env.user:
+        off = float(cfg.env.zero_offset_deg)
+        (lo, hi), safe = user_ranges(cfg)
+        if port is None:
+            return UserFrame(make_env(cfg.env, sim_seed), off, (lo, hi), safe)
+        rig = open_rig_env(port, cfg, angle_range_deg=(lo + off, hi + off), safe_range_deg=(safe[0] + off, safe[1] + off))
+        return SafetyWrapper(UserFrame(rig, off, (lo, hi), safe))
+    if port is None:
+        return make_env(cfg.env, sim_seed)
+    return SafetyWrapper(open_rig_env(port, cfg))
