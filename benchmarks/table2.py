@@ -205,7 +205,7 @@ def not_rezeroed(a, runs: Path, r: int) -> dict:
     path = runs / f"not-rezeroed-r{r}-{a.train_steps}{_x(score_repeats(a))}.json"
     if path.is_file():
         return json.loads(path.read_text())
-    from tracker_lite.config import load_config, with_overrides
+    from tracker_lite.config import load_config
     from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
     cfg = with_overrides(load_config(runs / f"train-{a.train_steps}" / "config.json"), {"env.reattach_seed": r})
     res = evaluate_checkpoint(cfg, latest_checkpoint(runs / f"train-{a.train_steps}"), limit_steps=a.limit_steps,
@@ -248,7 +248,7 @@ def pid_reference(a, runs: Path, r: int) -> dict:
 
 
 def finetune_scores(a, runs: Path, r: int, ft: dict) -> dict:
-    """The fine-tune stage's before / after (and last-actor) scores: its own finetune.json, or re-scored.
+    """The fine-tune stage's before / after scores: its own finetune.json, or re-scored.
 
     With --score-repeats other than the stage's --eval-repeats, the same two checkpoints (the base run's
     final one and the fine-tune's last) are scored again in-process with that many passes, in the
@@ -256,14 +256,14 @@ def finetune_scores(a, runs: Path, r: int, ft: dict) -> dict:
     them; cached in the fine-tune folder as scores-x<N>.json. `ft` is the stage's finetune.json.
     """
     new = finetune_dir(a, runs, r)
-    own = {"before": ft["before"], "after": ft["after"], "after_last_actor": ft.get("after_last_actor")}
+    own = {"before": ft["before"], "after": ft["after"]}
     n = score_repeats(a)
     if n == ft.get("eval_repeats", a.eval_repeats):
         return own
     path = new / f"scores{_x(score_repeats(a))}.json"
     if path.is_file():
         return json.loads(path.read_text())
-    from tracker_lite.config import load_config, with_overrides
+    from tracker_lite.config import load_config
     from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint, score_record
     cfg = load_config(new / "config.json")
     base_ckpt = Path(ft["base_run"]) / "checkpoints" / f"ckpt-{int(ft['base_env_steps']):08d}.npz"
@@ -276,9 +276,7 @@ def finetune_scores(a, runs: Path, r: int, ft: dict) -> dict:
             base_ckpt = Path(shutil.copy(base_ckpt, Path(tmp) / base_ckpt.name))
             widen_fitting_input(base_ckpt, Dims.from_config(cfg))
         before = score(cfg, base_ckpt)
-    out = {"before": before, "after": score(cfg, latest_checkpoint(new)), "after_last_actor": None}
-    if cfg.ac.actor_ema > 0:
-        out["after_last_actor"] = score(with_overrides(cfg, {"ac.actor_ema": 0.0}), latest_checkpoint(new))
+    out = {"before": before, "after": score(cfg, latest_checkpoint(new))}
     atomic_write_text(path, json.dumps(out) + "\n")
     return out
 
@@ -352,7 +350,6 @@ def collect(a, participants, reattach) -> list[dict]:
         rows.append({"participant": p, "reattach_seed": r, "first": first,
                      "first_env_steps": summary["env_steps"], "reattached": sc["before"], "finetuned": sc["after"],
                      "reattached_not_rezeroed": stale, "pid": pid_reference(a, runs, r),
-                     "finetuned_last_actor": sc.get("after_last_actor"),
                      "finetune_env_steps": ft["finetune_env_steps"], "zero_offset_deg": ft["zero_offset_deg"],
                      "reachable_range_deg": prof["reachable_range_deg"],
                      "ok": sc["after"]["mean"] < sc["before"]["mean"] and sc["after"]["mean"] <= 1.1 * first["mean"]})
@@ -392,15 +389,10 @@ def format_table(rows: list[dict], command: str, a) -> str:
              "re-attached and within 10 % of first | (re-attached, zero offset not re-measured) | "
              "(shipped PID: first fitting / re-fitting) |",
              "|---|---|---|---|---|---|---|"]
-    last = any(r.get("finetuned_last_actor") for r in rows)
-    if last:                                   # the deployed policy is an average: show the last actor too
-        lines[2] += " (fine-tuned, the last actor instead of its average) |"
-        lines[3] += "---|"
     for r in rows:
         lines.append(f"| {r['participant']} (reattach seed {r['reattach_seed']}) | {_cell(r['first'])} | "
                      f"{_cell(r['reattached'])} | {_cell(r['finetuned'])} | {'yes' if r['ok'] else 'NO'} | "
-                     f"{_cell(r['reattached_not_rezeroed'])} | {r['pid']['first']:.1f} / {r['pid']['refit']:.1f} |"
-                     + (f" {_cell(r['finetuned_last_actor'])} |" if r.get("finetuned_last_actor") else (" - |" if last else "")))
+                     f"{_cell(r['reattached_not_rezeroed'])} | {r['pid']['first']:.1f} / {r['pid']['refit']:.1f} |")
     shares = ", ".join(f"{r['participant']} " + ("-" if recovered(r) is None else f"{100 * recovered(r):.0f} %")
                        for r in rows)
     lines += ["", f"target met for {sum(r['ok'] for r in rows)} of {len(rows)}; share of the re-attachment loss "

@@ -299,7 +299,7 @@ def validate(cfg: Config) -> None:
             raise ConfigError(f"{key}: {why}")
 
 
-SIGNED = {"env.zero_offset_deg", "task.angle_min_deg", "task.angle_max_deg"}   # may be below 0
+SIGNED = {"env.zero_offset_deg", "env.hard_min_deg", "env.hard_max_deg", "task.angle_min_deg", "task.angle_max_deg"}   # may be below 0
 POSITIVE = {"model.stoch_groups", "model.stoch_classes", "model.hidden", "ac.hidden", "train.keep_checkpoints",
             "train.replay_capacity"}                                         # sizes; 0 makes no model or no file
 

@@ -35,8 +35,6 @@ def test_table2_smoke(tmp_path, monkeypatch):
     assert f"target met for {int(row['ok'])} of 1" in res.stdout
     assert len(row["first"]["repeat_means"]) == 3 and len(row["finetuned"]["repeat_means"]) == 3
     assert (out / "runs" / "table2-p2" / "finetune-r3-100-x3-ema0.003-sr1-fg1-fi1-lrf0-rf0.5-tr0.1" / "finetune.json").is_file()
-    # the finetune preset deploys the averaged actor; the last actor is scored beside it
-    assert row["finetuned_last_actor"]["mean"] > 0 and "the last actor instead of its average" in res.stdout
     # --reattach auto: seeds 1 and 2 fail the feasibility rule for p2 (the PID loses > 25 %), 3 passes
     pick = json.loads((out / "reattach-auto-lim40.json").read_text())
     assert pick["seed"] == 3 and [t["seed"] for t in pick["tried"]] == [1, 2, 3]
@@ -54,7 +52,7 @@ def test_table2_smoke(tmp_path, monkeypatch):
     assert more.returncode == 0, more.stderr[-2000:]
     assert "start" not in more.stderr and "mean of 4 pass(es)" in more.stdout
     (row4,) = json.loads((out / "table2.json").read_text())["rows"]
-    assert all(len(row4[k]["repeat_means"]) == 4 for k in ("first", "reattached", "finetuned", "finetuned_last_actor"))
+    assert all(len(row4[k]["repeat_means"]) == 4 for k in ("first", "reattached", "finetuned"))
     # ... scored exactly as the fine-tune stage scores them: with its 3 passes, re-scoring gives its own figures
     t2 = _table2()
     monkeypatch.setenv("TRACKER_LITE_CALIBRATION_DIR", str(out / "calibration"))
@@ -64,7 +62,7 @@ def test_table2_smoke(tmp_path, monkeypatch):
     a = argparse.Namespace(out=str(out), train_steps=300, finetune_steps=100, eval_repeats=3, score_repeats=None,
                            limit_steps=40, finetune_preset="finetune+tiny", finetune_sets=[])
     again3 = t2.finetune_scores(a, out / "runs" / "table2-p2", 3, json.loads((ft_dir / "finetune.json").read_text()))
-    for key in ("before", "after", "after_last_actor"):
+    for key in ("before", "after"):
         assert again3[key]["repeat_means"] == rec[key]["repeat_means"]
     # benchmarks/reward_check.py reads the same folder: one row per finished run, its figures printed
     check = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "reward_check.py"), "--out", str(out),

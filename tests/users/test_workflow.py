@@ -103,7 +103,6 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     # the fine-tune's own ratio (tiny: 0.1 in the base run) counts from the resume: 0.2 x 600 more updates
     base_updates = json.loads((base / "summary.json").read_text())["updates"]
     assert json.loads((new / "summary.json").read_text())["updates"] == base_updates + 120
-    assert rec["after_last_actor"]["mean"] != rec["after"]["mean"]         # the average and the last actor differ
     assert "with the averaged actor (ac.actor_ema 0.05)" in res.output
     listed = set(json.loads((new / "episodes" / "base-chunks.json").read_text())["chunks"])
     assert listed == {p.name for p in (base / "episodes").glob("*.npz")}  # base chunks marked, the new ones not
