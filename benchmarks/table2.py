@@ -205,7 +205,7 @@ def not_rezeroed(a, runs: Path, r: int) -> dict:
     path = runs / f"not-rezeroed-r{r}-{a.train_steps}{_x(score_repeats(a))}.json"
     if path.is_file():
         return json.loads(path.read_text())
-    from tracker_lite.config import load_config
+    from tracker_lite.config import load_config, with_overrides
     from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint
     cfg = with_overrides(load_config(runs / f"train-{a.train_steps}" / "config.json"), {"env.reattach_seed": r})
     res = evaluate_checkpoint(cfg, latest_checkpoint(runs / f"train-{a.train_steps}"), limit_steps=a.limit_steps,

@@ -25,6 +25,14 @@ def user_ranges(cfg) -> tuple[tuple[float, float], tuple[float, float]]:
     return (lo, hi), (h_lo, h_hi)
 
 
+def frame_record(cfg) -> dict | None:
+    """The angle frame of a --user run (zero offset and its source) for config.json, logs and summaries."""
+    if not getattr(cfg.env, "user", ""):
+        return None
+    return {"user": cfg.env.user, "zero_offset_deg": float(cfg.env.zero_offset_deg),
+            "source": cfg.env.zero_offset_source or f"calibration/{cfg.env.user}.json"}
+
+
 class UserFrame:
     """Subtract a zero offset from the angle readings of `env`; report the user's ranges."""
 

@@ -6,16 +6,16 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Config
-from ..hw import factory
 from ..envs.tracking import TrackingEnv
+from ..envs.user_frame import frame_record
 from ..files import atomic_write_json
+from ..hw import factory
 from ..report.episode_log import write_episode_csv, write_episode_svg
 from ..task.suites import load_suite, suite_for
 from ..task.trajectory import Trajectory, clip_trajectory
 from .controllers import build_controller
 from .driver import EpisodeInterrupted, run_episode
 from .policy import PolicyController
-from ..users.ranges import frame_record
 
 
 class SuiteInterrupted(KeyboardInterrupt):

@@ -5,6 +5,7 @@ import numpy as np
 
 from ..config import Config, ConfigError, with_overrides
 from ..task.trajectory import Trajectory, clip_trajectory, finite_difference_velocity  # noqa: F401 (re-exported)
+from ..envs.user_frame import frame_record  # noqa: F401 (callers import it from here too)
 from .frame import hard_range_from
 from .profile import MIN_RANGE_WIDTH_DEG, Profile
 
@@ -84,12 +85,3 @@ def offset_source(profile: Profile) -> str:
     sure = (f", rest band {profile.rest_band_deg[0]:.1f}..{profile.rest_band_deg[1]:.1f} deg, centre +/- "
             f"{profile.rest_uncertainty_deg:.2f} deg" if profile.rest_band_deg is not None else ", one-sided rest")
     return f"calibration/{profile.user}.json: {how}{sure}"
-
-
-def frame_record(cfg) -> dict | None:
-    """The angle frame of a --user run (zero offset and its source) for config.json, logs and summaries."""
-    if not getattr(cfg.env, "user", ""):
-        return None
-    return {"user": cfg.env.user, "zero_offset_deg": float(cfg.env.zero_offset_deg),
-            "source": cfg.env.zero_offset_source or f"calibration/{cfg.env.user}.json"}
-
