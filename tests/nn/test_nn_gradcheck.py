@@ -22,10 +22,10 @@ def _gru_check(rng):
     return check_grads(lambda: np.sum(w * gru_forward(p, x, h)[0]), arrays, analytic)
 
 
-def _pre_activation_tanh_bug(p, cache, dh_new):
+def _pre_activation_tanh_bug(p, cache, dh_new, need_grads=True):
     """The classic ported-GRU bug: tanh' evaluated with the pre-activation a instead of c = tanh(a)."""
-    cl, r, pc, c, u, h = cache
-    S = h.shape[-1]
+    cl, ru, pc, c, h = cache
+    r, u = ru[:, 0], ru[:, 1]
     dc = u * dh_new
     du = (c - h) * dh_new * u * (1 - u)
     a = r * pc

@@ -20,13 +20,14 @@ LN_EPS = 1e-3
 UPDATE_BIAS = -1.0
 
 
-def sigmoid(x: np.ndarray, shift: float = 0.0) -> np.ndarray:
-    """Logistic function of x + shift, 1 / (1 + exp(-x - shift)), with the exponent capped at 80.
+def sigmoid(x: np.ndarray, shift=0.0) -> np.ndarray:
+    """Logistic function of x + shift (a float or an array broadcasting against x), 1 / (1 + exp(-x - shift)),
+    with the exponent capped at 80.
 
     One np.exp costs about half of np.tanh (the 0.5 (1 + tanh(x / 2)) form); the cap keeps
     float32's exp finite, and sigmoid(-80) ~ 2e-35 is zero for every use here.
     """
-    e = np.subtract(-shift, x)
+    e = np.subtract(np.negative(shift), x)
     np.minimum(e, 80.0, out=e)
     np.exp(e, out=e)
     e += 1.0
@@ -49,35 +50,49 @@ def _check(p: dict, x: np.ndarray, h: np.ndarray, where: str) -> tuple[int, int]
     return n_in, S
 
 
+_SHIFT = np.array([0.0, UPDATE_BIAS])[:, None]   # (2, 1): the reset gate unshifted, the update gate by -1
+
+
 def _cell_forward(p: dict, q: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, tuple]:
-    """From gate pre-activations q (B, 3S) and the old state h (B, S) to h' (B, S)."""
-    S = h.shape[-1]
+    """From gate pre-activations q (B, 3S) and the old state h (B, S) to h' (B, S).
+
+    The reset and update gates (the 1st and 3rd thirds of the LayerNorm output) go through one
+    sigmoid as a strided (B, 2, S) view: at these sizes the number of NumPy calls is the cost.
+    """
+    B, S = h.shape
     pn, cl = layernorm_forward(p["ln"], q, LN_EPS)
-    r = sigmoid(pn[:, :S])
-    pc = pn[:, S:2 * S]
-    c = np.tanh(r * pc)
-    u = sigmoid(pn[:, 2 * S:], UPDATE_BIAS)
+    pn3 = pn.reshape(B, 3, S)
+    ru = sigmoid(pn3[:, ::2], _SHIFT.astype(pn.dtype))   # (B, 2, S): r = sigmoid(p_r), u = sigmoid(p_u - 1)
+    r, u = ru[:, 0], ru[:, 1]
+    pc = pn3[:, 1]
+    c = r * pc
+    np.tanh(c, out=c)
     h_new = c - h
     h_new *= u
     h_new += h                                    # h + u (c - h) = u c + (1 - u) h
-    return h_new, (cl, r, pc, c, u, h)
+    return h_new, (cl, ru, pc, c, h)
 
 
-def _cell_backward(p: dict, cache: tuple, dh_new: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Returns dq (B, 3S), the direct part of dh (B, S) and the LayerNorm grads."""
-    cl, r, pc, c, u, h = cache
+def _cell_backward(p: dict, cache: tuple, dh_new: np.ndarray, need_grads: bool = True
+                   ) -> tuple[np.ndarray, np.ndarray, dict | None]:
+    """Returns dq (B, 3S), the direct part of dh (B, S) and the LayerNorm grads (None if not needed)."""
+    cl, ru, pc, c, h = cache
     B, S = h.shape
+    r, u = ru[:, 0], ru[:, 1]
+    dpre = np.empty((B, 3, S), dtype=np.result_type(dh_new, c))
     dc = u * dh_new                               # through u * c
-    dpre = np.empty((B, 3 * S), dtype=np.result_type(dh_new, c))
-    du = (c - h) * dh_new                         # through u * (c - h)
-    du *= u * (1 - u)                             # through sigmoid(p_u - 1)
-    dpre[:, 2 * S:] = du
-    da = dc * (1 - c * c)                         # through tanh
-    dpre[:, S:2 * S] = da * r                     # through r * p_c, to p_c
-    da *= pc
-    da *= r * (1 - r)                             # to p_r, through sigmoid
-    dpre[:, :S] = da
-    dq, gln = layernorm_backward(p["ln"], cl, dpre)
+    da = c * c
+    np.subtract(1.0, da, out=da)
+    da *= dc                                      # through tanh
+    np.multiply(da, r, out=dpre[:, 1])            # through r * p_c, to p_c
+    g = np.empty_like(ru)                         # (B, 2, S): d r, d u
+    np.multiply(da, pc, out=g[:, 0])              # through r * p_c, to r
+    np.subtract(c, h, out=g[:, 1])
+    g[:, 1] *= dh_new                             # through u * (c - h)
+    dsig = 1.0 - ru
+    dsig *= ru                                    # sigmoid' = s (1 - s), both gates at once
+    np.multiply(g, dsig, out=dpre[:, ::2])
+    dq, gln = layernorm_backward(p["ln"], cl, dpre.reshape(B, 3 * S), need_grads)
     dh_direct = dh_new - dc                       # (1 - u) * dh'
     return dq, dh_direct, gln
 
@@ -95,7 +110,7 @@ def gru_backward(p: dict, cache: tuple, dh_new: np.ndarray, need_grads: bool = T
                  ) -> tuple[np.ndarray, np.ndarray, dict | None]:
     """One step back: dh_new (B, S) -> dx (B, n_in), dh (B, S), grads keyed like p (None if not needed)."""
     cd, cc, n_in = cache
-    dq, dh, gln = _cell_backward(p, cc, dh_new)
+    dq, dh, gln = _cell_backward(p, cc, dh_new, need_grads)
     dxh, gd = dense_backward(p["dense"], cd, dq, need_grads=need_grads)  # (B, n_in + S)
     dh += dxh[:, n_in:]                           # through W_h
     return dxh[:, :n_in], dh, ({"dense": gd, "ln": gln} if need_grads else None)

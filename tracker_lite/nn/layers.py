@@ -111,13 +111,16 @@ def layernorm_forward(p: dict, x: np.ndarray, eps: float = 1e-3) -> tuple[np.nda
     return y, (xhat, s)
 
 
-def layernorm_backward(p: dict, cache: tuple, dy: np.ndarray) -> tuple[np.ndarray, dict]:
-    """dx = s * (dxhat - mean(dxhat) - xhat * mean(dxhat * xhat)), dxhat = g * dy."""
+def layernorm_backward(p: dict, cache: tuple, dy: np.ndarray, need_grads: bool = True
+                       ) -> tuple[np.ndarray, dict | None]:
+    """dx = s * (dxhat - mean(dxhat) - xhat * mean(dxhat * xhat)), dxhat = g * dy; grads None if not needed."""
     xhat, s = cache
     n = xhat.shape[-1]
-    dy2 = dy.reshape(-1, n)
-    xh2 = xhat.reshape(-1, n)
-    grads = {"g": np.einsum("ij,ij->j", dy2, xh2), "b": np.add.reduce(dy2, axis=0)}
+    grads = None
+    if need_grads:
+        dy2 = dy.reshape(-1, n)
+        xh2 = xhat.reshape(-1, n)
+        grads = {"g": np.einsum("ij,ij->j", dy2, xh2), "b": np.add.reduce(dy2, axis=0)}
     dxhat = dy * p["g"]                           # back through the gain
     m1 = np.add.reduce(dxhat, axis=-1, keepdims=True)
     m1 *= 1.0 / n
