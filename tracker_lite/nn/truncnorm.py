@@ -46,12 +46,19 @@ def _stats(raw: np.ndarray, where: str) -> dict:
     phi *= -0.5
     np.exp(phi, out=phi)
     phi *= _INV_SQRT_2PI                          # phi(alpha), phi(beta)
-    return dict(mu=mu, tq=tq, sigma=sigma, ab=ab, alpha=ab[0], beta=ab[1], cdf_a=tails[0], sf_b=tails[1], Z=Z,
+    return dict(mu=mu, tq=tq, sigma=sigma, ab=ab, alpha=ab[0], beta=ab[1], tails=tails, cdf_a=tails[0], sf_b=tails[1], Z=Z,
                 phi=phi, phi_a=phi[0], phi_b=phi[1], dtype=raw.dtype)
 
 
+_SCALES: dict = {}
+
+
 def _scales(m: int) -> np.ndarray:
-    return np.repeat([1.0, 0.25], m)              # tanh(m_raw), tanh(s_raw / 4)
+    """(2m,) = [1] * m + [0.25] * m: tanh(m_raw), tanh(s_raw / 4); made once per m."""
+    if m not in _SCALES:
+        _SCALES[m] = np.repeat([1.0, 0.25], m)
+        _SCALES[m].flags.writeable = False
+    return _SCALES[m]
 
 
 _PM1 = np.array([-1.0, 1.0])
@@ -93,19 +100,26 @@ def actor_dist_forward(raw: np.ndarray, noise: np.ndarray) -> tuple[np.ndarray, 
     st = _stats(raw, "actor_dist_forward")
     if np.shape(noise) != st["mu"].shape:
         raise ValueError(f"actor_dist_forward: noise has shape {np.shape(noise)}, expected {st['mu'].shape}")
-    u = np.clip(np.asarray(noise, np.float64), 0.0, 1.0)
-    uu = np.stack([1.0 - u, u])                   # (2, ..., m): weights of the lower and upper bound
-    lo = st["cdf_a"] + u * st["Z"]                # Phi(xi)
-    hi = st["sf_b"] + uu[0] * st["Z"]             # 1 - Phi(xi)
-    lower = lo <= 0.5
-    q = np.where(lower, lo, hi)
+    shape = st["mu"].shape
+    uu = np.empty((2,) + shape)                   # (2, ..., m): weights of the lower and upper bound
+    u = uu[1]
+    np.maximum(noise, 0.0, out=u)
+    np.minimum(u, 1.0, out=u)
+    np.subtract(1.0, u, out=uu[0])
+    lohi = uu[::-1] * st["Z"]                     # [u Z, (1-u) Z]
+    lohi += st["tails"]                           # + [Phi(alpha), 1 - Phi(beta)]
+    lo, hi = lohi                                 # Phi(xi), 1 - Phi(xi): lo + hi = 1
+    upper = lo > hi                               # invert on the smaller tail, by symmetry on the upper side
+    q = np.minimum(lo, hi)
     np.maximum(q, 1e-300, out=q)
     xi = _lower_ppf(q, 1 if st["dtype"] == np.float32 else 2)
-    np.negative(xi, out=xi, where=~lower)
-    np.clip(xi, st["alpha"], st["beta"], out=xi)
+    np.negative(xi, out=xi, where=upper)
+    np.maximum(xi, st["alpha"], out=xi)
+    np.minimum(xi, st["beta"], out=xi)
     a = xi * st["sigma"]
     a += st["mu"]
-    np.clip(a, -CLIP, CLIP, out=a)
+    np.maximum(a, -CLIP, out=a)
+    np.minimum(a, CLIP, out=a)
     st.update(uu=uu, xi=xi)
     return a.astype(st["dtype"], copy=False), st
 
