@@ -205,14 +205,28 @@ def check_area_monotone_in_h(P: SimParams, hs, period_s: float = 10.0, check: bo
 
 
 # --------------------------------------------------------------------------- 11. joint limits
+HELD_PAST_LIMIT_DEG = 2.0     # where the stop holds the joint against P_max (the stop's design, sim.py)
+IMPACT_PAST_LIMIT_DEG = 4.0   # how far the joint may run into the soft stop on arrival at speed: up to
+                              # 3.03 deg (manip) and 2.28 deg (finger) over 802 random participants each,
+                              # sampled every 10 ms; the hold itself stays within 1.2 deg
+
+
 def check_joint_limits(P: SimParams, check: bool = True) -> None:
-    """(P_max, 0) or (0, P_max) held 5 s keeps theta within [theta_min - 2, theta_max + 2] deg."""
+    """(P_max, 0) or (0, P_max) held 5 s: the joint runs at most 4 deg into the stop and settles within 2 deg.
+
+    Sampled every 10 ms: the impact's peak lasts a few tens of ms, so 100 ms samples catch it or not
+    depending on the participant's timing.
+    """
     j = P.joints[0]
     pm = P.p_max / 1e3
+    lo, hi = j.theta_min * DEG, j.theta_max * DEG
     for a in ((pm, 0.0), (0.0, pm)):
-        x = run(MuscleSim(P, check=check), [a] * 50)
-        assert x[:, 0].max() <= j.theta_max * DEG + 2 and x[:, 0].min() >= j.theta_min * DEG - 2, \
-            f"angle {x[:, 0].min():.1f}..{x[:, 0].max():.1f} deg beyond the limits +- 2 deg"
+        th = run(MuscleSim(P, check=check), [a] * 500, period=0.01)[:, 0]      # (500,) deg, 5 s
+        assert th.max() <= hi + IMPACT_PAST_LIMIT_DEG and th.min() >= lo - IMPACT_PAST_LIMIT_DEG, \
+            f"angle {th.min():.2f}..{th.max():.2f} deg ran more than {IMPACT_PAST_LIMIT_DEG} deg past the limits"
+        held = th[-100:]                                                       # the last second
+        assert held.max() <= hi + HELD_PAST_LIMIT_DEG and held.min() >= lo - HELD_PAST_LIMIT_DEG, \
+            f"held angle {held.min():.2f}..{held.max():.2f} deg beyond the limits +- {HELD_PAST_LIMIT_DEG} deg"
 
 
 # ---------------------------------------------------------------------- 12. time-step convergence
