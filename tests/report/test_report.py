@@ -55,3 +55,24 @@ def test_episode_csv(tmp_path):
     last = dict(zip(rows[0], rows[-1]))
     assert last["u1_kpa"] == "" and float(last["angle_deg"]) == 4.0
     assert dict(zip(rows[0], rows[1]))["reward"] == ""
+
+
+def test_play_plot_shows_measured_over_true_with_a_legend(tmp_path):
+    log = small_log()                                    # true angle = measured here: the worst case for overlap
+    root = ET.fromstring(write_episode_svg(log, tmp_path / "e.svg").read_text())
+    texts = [t.text or "" for t in root.iter(f"{SVG}text")]
+    assert "measured (what the controller sees)" in texts and "true (simulator only)" in texts
+    lines = [p.get("stroke") for p in root.iter(f"{SVG}polyline")]
+    assert lines.index("#7f7f7f") < lines.index("#d62728")     # the grey true line is drawn first, measured on top
+    width = float(root.get("width"))
+    legend = [t for t in root.iter(f"{SVG}text") if (t.text or "").startswith(("measured (", "true ("))]
+    # the longest label (about 6.5 px a character at 12 px sans-serif) fits inside the figure
+    assert all(float(t.get("x")) + 6.5 * len(t.text) <= width for t in legend)
+
+
+def test_a_rig_plot_has_no_true_line(tmp_path):
+    log = small_log()
+    log.true_angle_deg[:] = np.nan
+    root = ET.fromstring(write_episode_svg(log, tmp_path / "e.svg").read_text())
+    texts = [t.text or "" for t in root.iter(f"{SVG}text")]
+    assert "measured (what the controller sees)" in texts and not any(t.startswith("true") for t in texts)

@@ -8,6 +8,8 @@ from html import escape
 import numpy as np
 
 COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#7f7f7f")
+MEASURED_LABEL = "measured (what the controller sees)"   # the sensor's angle, noise and latency included
+TRUE_LABEL = "true (simulator only)"                     # the simulated joint's angle; a rig has none
 
 
 @dataclass
@@ -80,7 +82,7 @@ def _polyline(s: Series, sx, sy, colour: str) -> str:
 def render(panels: list[Panel], title: str, caption: str = "", xlabel: str = "time [s]",
            width: int = 900, panel_height: int = 220) -> str:
     """An SVG document: `panels` stacked vertically sharing the x label, with a title and caption."""
-    left, right, top, gap, bottom = 70, 170, 40, 45, 60
+    left, right, top, gap, bottom = 70, 280, 40, 45, 60      # right: room for the legend's labels
     height = top + len(panels) * (panel_height + gap) + bottom
     w_plot = width - left - right
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {width} {height}" width="{width}" '
@@ -125,10 +127,10 @@ def episode_figure(log, title: str | None = None) -> str:
     err = Panel("tracking error (measured - target)", "error [deg]")
     for j in range(n):
         suffix = f" {j}" if n > 1 else ""
-        ang.series += [Series("target" + suffix, t, log.target_deg[:, j], "#1f77b4", "5 3"),
-                       Series("measured" + suffix, t, log.angle_deg[:, j], "#d62728")]
-        if np.isfinite(log.true_angle_deg[:, j]).any():
-            ang.series.append(Series("true" + suffix, t, log.true_angle_deg[:, j], "#7f7f7f"))
+        ang.series.append(Series("target" + suffix, t, log.target_deg[:, j], "#1f77b4", "5 3"))
+        if np.isfinite(log.true_angle_deg[:, j]).any():   # drawn before the measured line, which stays on top
+            ang.series.append(Series(TRUE_LABEL + suffix, t, log.true_angle_deg[:, j], "#7f7f7f"))
+        ang.series.append(Series(MEASURED_LABEL + suffix, t, log.angle_deg[:, j], "#d62728"))
         err.series.append(Series("error" + suffix, t, log.angle_deg[:, j] - log.target_deg[:, j], "#d62728"))
     prs = Panel("muscle pressure", "pressure [kPa]")
     names = ["flexor", "extensor"] if m == 2 else [f"muscle {i}" for i in range(m)]

@@ -47,7 +47,8 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
     try:
         tracking = TrackingEnv(env, cfg.task)
         if callable(controller_name_or_factory):
-            ctrl, label = controller_name_or_factory(cfg, run_dir=controller_run_dir, env=env), "custom"
+            ctrl = controller_name_or_factory(cfg, run_dir=controller_run_dir, env=env)
+            label = getattr(controller_name_or_factory, "label", "custom")       # the table's column name
         else:
             ctrl = build_controller(controller_name_or_factory, cfg, run_dir=controller_run_dir, env=env)
             label = controller_name_or_factory
@@ -104,6 +105,7 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
 def evaluate_policy(cfg: Config, agent, run_dir: Path | None, seed: int, limit_steps: int | None = None) -> dict:
     """An agent's (or acting policy's) mean action on the preset's suite, on the simulator; evaluate_suite's dict."""
     make = lambda c, run_dir=None, env=None: PolicyController(agent, cfg.env.p_limit_kpa)   # noqa: E731
+    make.label = "tracker"
     return evaluate_suite(cfg, make, suite_for(cfg), seed=seed, run_dir=run_dir, limit_steps=limit_steps)
 
 
