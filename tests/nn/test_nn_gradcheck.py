@@ -22,7 +22,7 @@ def _gru_check(rng):
     return check_grads(lambda: np.sum(w * gru_forward(p, x, h)[0]), arrays, analytic)
 
 
-def _pre_activation_tanh_bug(p, cache, dh_new, need_grads=True):
+def _pre_activation_tanh_bug(p, cache, dh_new, need_grads=True, sink=None):
     """The classic ported-GRU bug: tanh' evaluated with the pre-activation a instead of c = tanh(a)."""
     cl, ru, pc, c, h = cache
     r, u = ru[:, 0], ru[:, 1]

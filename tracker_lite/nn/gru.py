@@ -73,7 +73,7 @@ def _cell_forward(p: dict, q: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, tu
     return h_new, (cl, ru, pc, c, h)
 
 
-def _cell_backward(p: dict, cache: tuple, dh_new: np.ndarray, need_grads: bool = True
+def _cell_backward(p: dict, cache: tuple, dh_new: np.ndarray, need_grads: bool = True, sink=None
                    ) -> tuple[np.ndarray, np.ndarray, dict | None]:
     """Returns dq (B, 3S), the direct part of dh (B, S) and the LayerNorm grads (None if not needed)."""
     cl, ru, pc, c, h = cache
@@ -92,7 +92,7 @@ def _cell_backward(p: dict, cache: tuple, dh_new: np.ndarray, need_grads: bool =
     dsig = 1.0 - ru
     dsig *= ru                                    # sigmoid' = s (1 - s), both gates at once
     np.multiply(g, dsig, out=dpre[:, ::2])
-    dq, gln = layernorm_backward(p["ln"], cl, dpre.reshape(B, 3 * S), need_grads)
+    dq, gln = layernorm_backward(p["ln"], cl, dpre.reshape(B, 3 * S), need_grads, sink)
     dh_direct = dh_new - dc                       # (1 - u) * dh'
     return dq, dh_direct, gln
 
@@ -106,11 +106,13 @@ def gru_forward(p: dict, x: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, tupl
     return h_new, (cd, cc, n_in)
 
 
-def gru_backward(p: dict, cache: tuple, dh_new: np.ndarray, need_grads: bool = True
+def gru_backward(p: dict, cache: tuple, dh_new: np.ndarray, need_grads: bool = True, sink=None
                  ) -> tuple[np.ndarray, np.ndarray, dict | None]:
-    """One step back: dh_new (B, S) -> dx (B, n_in), dh (B, S), grads keyed like p (None if not needed)."""
+    """One step back: dh_new (B, S) -> dx (B, n_in), dh (B, S), grads keyed like p (None if not needed,
+    or handed to a `layers.GradSink` to be formed once over all steps)."""
     cd, cc, n_in = cache
-    dq, dh, gln = _cell_backward(p, cc, dh_new, need_grads)
-    dxh, gd = dense_backward(p["dense"], cd, dq, need_grads=need_grads)  # (B, n_in + S)
+    need_grads = need_grads and sink is None
+    dq, dh, gln = _cell_backward(p, cc, dh_new, need_grads, sink)
+    dxh, gd = dense_backward(p["dense"], cd, dq, need_grads=need_grads, sink=sink)  # (B, n_in + S)
     dh += dxh[:, n_in:]                           # through W_h
     return dxh[:, :n_in], dh, ({"dense": gd, "ln": gln} if need_grads else None)

@@ -43,13 +43,18 @@ def dense_forward(p: dict, x: np.ndarray) -> tuple[np.ndarray, tuple]:
 
 
 def dense_backward(p: dict, cache: tuple, dy: np.ndarray, need_dx: bool = True,
-                   need_grads: bool = True) -> tuple[np.ndarray | None, dict | None]:
+                   need_grads: bool = True, sink: "GradSink | None" = None) -> tuple[np.ndarray | None, dict | None]:
     """dx = dy @ w.T, dw = x.T @ dy, db = sum(dy); `need_dx=False` skips dx (input is data),
-    `need_grads=False` skips dw, db (frozen weights, e.g. the world model during imagination)."""
+    `need_grads=False` skips dw, db (frozen weights, e.g. the world model during imagination);
+    with a `sink` the layer's (x, dy) go there and its grads are formed later, once for all steps."""
     x2, lead = cache
     w = p["w"]
     dy2 = dy if lead is None else dy.reshape(-1, w.shape[1])   # (N, n_out)
-    grads = {"w": np.matmul(x2.T, dy2), "b": np.add.reduce(dy2, axis=0)} if need_grads else None
+    grads = None
+    if sink is not None:
+        sink.dense(p, x2, dy2)
+    elif need_grads:
+        grads = {"w": np.matmul(x2.T, dy2), "b": np.add.reduce(dy2, axis=0)}
     if not need_dx:
         return None, grads
     # (N, n_in): back through the weights. w @ dy.T (then a transposed view) runs ~1.5x faster
@@ -111,13 +116,16 @@ def layernorm_forward(p: dict, x: np.ndarray, eps: float = 1e-3) -> tuple[np.nda
     return y, (xhat, s)
 
 
-def layernorm_backward(p: dict, cache: tuple, dy: np.ndarray, need_grads: bool = True
-                       ) -> tuple[np.ndarray, dict | None]:
-    """dx = s * (dxhat - mean(dxhat) - xhat * mean(dxhat * xhat)), dxhat = g * dy; grads None if not needed."""
+def layernorm_backward(p: dict, cache: tuple, dy: np.ndarray, need_grads: bool = True,
+                       sink: "GradSink | None" = None) -> tuple[np.ndarray, dict | None]:
+    """dx = s * (dxhat - mean(dxhat) - xhat * mean(dxhat * xhat)), dxhat = g * dy; grads None if not
+    needed or handed to a `sink` (see `dense_backward`)."""
     xhat, s = cache
     n = xhat.shape[-1]
     grads = None
-    if need_grads:
+    if sink is not None:
+        sink.layernorm(p, xhat.reshape(-1, n), dy.reshape(-1, n))
+    elif need_grads:
         dy2 = dy.reshape(-1, n)
         xh2 = xhat.reshape(-1, n)
         grads = {"g": np.einsum("ij,ij->j", dy2, xh2), "b": np.add.reduce(dy2, axis=0)}
@@ -167,14 +175,57 @@ def mlp_forward(p: dict, x: np.ndarray) -> tuple[np.ndarray, list]:
 
 
 def mlp_backward(p: dict, cache: list, dy: np.ndarray, need_dx: bool = True,
-                 need_grads: bool = True) -> tuple[np.ndarray | None, dict | None]:
+                 need_grads: bool = True, sink: "GradSink | None" = None) -> tuple[np.ndarray | None, dict | None]:
     """Back through output layer, then each ELU and Dense in reverse; grads keyed like p
-    (None with `need_grads=False`, when only the input gradient is wanted)."""
+    (None with `need_grads=False`, when only the input gradient is wanted, or with a `sink`)."""
     L = _mlp_depth(p)
     grads = {}
-    dh, grads["out"] = dense_backward(p["out"], cache[L], dy, need_dx=need_dx or L > 0, need_grads=need_grads)
+    need_grads = need_grads and sink is None
+    dh, grads["out"] = dense_backward(p["out"], cache[L], dy, need_dx or L > 0, need_grads, sink)
     for i in range(L - 1, -1, -1):
         cd, ce = cache[i]
         dh = elu_backward(ce, dh)
-        dh, grads[f"l{i}"] = dense_backward(p[f"l{i}"], cd, dh, need_dx=need_dx or i > 0, need_grads=need_grads)
+        dh, grads[f"l{i}"] = dense_backward(p[f"l{i}"], cd, dh, need_dx or i > 0, need_grads, sink)
     return dh, ({k: grads[k] for k in p} if need_grads else None)   # same key order as params
+
+
+# --------------------------------------------------------------------------- gradients over a loop
+
+
+class GradSink:
+    """Parameter gradients of layers applied at every step of a loop, formed once after the loop.
+
+    A backward pass through T steps would form each step's dW = x_t.T @ dy_t and db = sum(dy_t)
+    and add them up: 3 NumPy calls per layer per step. Handed a sink, the dense and LayerNorm
+    backward passes only keep references to (x_t, dy_t); `grads(p)` then stacks them and forms
+    the sum over all steps in one matmul and one reduction per leaf. Keyed by the parameter
+    dicts' identity, so one sink serves every layer of a backward pass.
+    """
+
+    def __init__(self) -> None:
+        self._pairs: dict[int, tuple[str, list, list]] = {}
+
+    def _add(self, kind: str, p: dict, x: np.ndarray, dy: np.ndarray) -> None:
+        entry = self._pairs.setdefault(id(p), (kind, [], []))
+        entry[1].append(x)
+        entry[2].append(dy)
+
+    def dense(self, p: dict, x2: np.ndarray, dy2: np.ndarray) -> None:
+        self._add("dense", p, x2, dy2)            # (N, n_in), (N, n_out)
+
+    def layernorm(self, p: dict, xhat2: np.ndarray, dy2: np.ndarray) -> None:
+        self._add("ln", p, xhat2, dy2)            # (N, n), (N, n)
+
+    def grads(self, p: dict) -> dict:
+        """Grads keyed like the parameter tree `p` (zeros for a layer that saw no step)."""
+        entry = self._pairs.get(id(p))
+        if entry is None:
+            if all(isinstance(v, np.ndarray) for v in p.values()):
+                return {k: np.zeros_like(v) for k, v in p.items()}
+            return {k: self.grads(v) for k, v in p.items()}
+        kind, xs, dys = entry
+        x = xs[0] if len(xs) == 1 else np.concatenate(xs)       # (sum N, n_in)
+        dy = dys[0] if len(dys) == 1 else np.concatenate(dys)   # (sum N, n_out)
+        if kind == "dense":
+            return {"w": np.matmul(x.T, dy), "b": np.add.reduce(dy, axis=0)}
+        return {"g": np.einsum("ij,ij->j", dy, x), "b": np.add.reduce(dy, axis=0)}
