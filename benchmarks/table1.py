@@ -1,14 +1,18 @@
-"""The paper's Table I on the simulator: Tracker vs ZN-tuned PID (and the DreamerV2 ablation).
+"""The paper's Table I on the simulator: Tracker vs the tuned PID and the ZN-PID (and the DreamerV2 ablation).
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/table1.py --seeds 0 1 2 --steps 24000 --out runs/table1
+    OPENBLAS_NUM_THREADS=1 python benchmarks/table1.py --seeds 0 1 2 --steps 9000 --jobs 3 --out runs/table1
 
 For each seed it trains Tracker with `tracker-lite train` (one process per run, `--jobs`
 at a time), and with `--ablation` also plain DreamerV2 with the target given as part of the
-observation (model.condition_on_tau=false). Every policy, the Ziegler-Nichols PID and the
-refined PID are then evaluated on the ten manip trajectories of the nominal manipulator
-simulator. The Markdown table (per-trajectory MSE in deg^2, mean +/- std over trajectories),
-the seeds, environment steps, wall-clock per run and this exact command go to OUT/table1.md.
-Existing finished runs in OUT are reused, so an interrupted table can be completed.
+observation (model.condition_on_tau=false). Every policy, the Ziegler-Nichols PID (the paper's
+column) and the tuned PID (ZN + refinement, tuned for this plant: the shipped gains when they were
+tuned for it, else `tune-pid`'s procedure run here, cached in OUT) are then evaluated on the ten
+manip trajectories of the nominal manipulator simulator. The headline is Tracker / tuned PID, the
+ratio of mean MSEs over seeds and trajectories, with its standard error (benchmarks/ratio.py: a
+paired bootstrap over trajectories and seeds), and per seed. The Markdown table (per-trajectory MSE
+in deg^2, mean +/- std over trajectories), the seeds, environment steps, wall-clock per run and this
+exact command go to OUT/table1.md. Existing finished runs in OUT are reused, so an interrupted table
+can be completed.
 """
 from __future__ import annotations
 
@@ -26,6 +30,42 @@ from tracker_lite.config import make_config, parse_set
 from tracker_lite.run.evaluate import evaluate_suite
 from tracker_lite.run.policy import policy_from_run
 from tracker_lite.run.evaluate import evaluate_policy
+
+
+from ratio import fmt_ratio, ratio_with_se                  # this folder
+
+
+def tuned_pid_dir(cfg, out: Path) -> Path | None:
+    """Where the PID tuned for cfg's plant and fitting keeps its gains: None for the shipped file when it was
+    tuned for them, else OUT/pid-tuned/ (tuned here once with tune-pid's procedure, then reused)."""
+    from tracker_lite.control import GAINS_FILE, shipped_gains_path
+    from tracker_lite.control.tune import same_fitting, tune_pid
+    from tracker_lite.envs.factory import make_env_for
+    from tracker_lite.files import atomic_write_json
+    from tracker_lite.run.rollout import run_episode
+    if same_fitting(json.loads(shipped_gains_path(cfg).read_text()), cfg):
+        return None
+    d = out / "pid-tuned"
+    if not (d / GAINS_FILE).is_file() or not same_fitting(json.loads((d / GAINS_FILE).read_text()), cfg):
+        print(f"tuning the PID for {cfg.env.preset}/{cfg.env.participant} ...", file=sys.stderr, flush=True)
+        rec = tune_pid(cfg, lambda: make_env_for(cfg, seed=0), run_episode, log=lambda m: None)
+        atomic_write_json(d / GAINS_FILE, rec)
+    return d
+
+
+def headline(columns: dict[str, dict], pid_key: str, zn_key: str, label: str = "Tracker") -> list[str]:
+    """Tracker / tuned PID over all seeds (+/- its standard error) and per seed; Tracker / ZN-PID beside."""
+    runs = {k: c for k, c in columns.items() if k.startswith(label + " s")}
+    per = lambda c: [t["mse"] for t in c["trajectories"]]               # noqa: E731
+    tr = np.array([per(c) for c in runs.values()])                        # (S, N)
+    r, se = ratio_with_se(tr, per(columns[pid_key]))
+    rz, sez = ratio_with_se(tr, per(columns[zn_key]))
+    seeds = ", ".join(f"{k[len(label) + 1:]} {c['mean'] / columns[pid_key]['mean']:.2f}" for k, c in runs.items())
+    return [f"**{label} / tuned PID: {fmt_ratio(r, se)}** (mean MSE {tr.mean():.2f} vs {columns[pid_key]['mean']:.2f} "
+            f"deg^2; +/- one standard error, paired bootstrap over the {tr.shape[1]} trajectories and {tr.shape[0]} "
+            f"seed(s)); per seed: {seeds}.",
+            f"{label} / ZN-PID (the paper's comparison): {fmt_ratio(rz, sez)} (ZN-PID {columns[zn_key]['mean']:.1f}; "
+            f"paper: 86 vs 461, 0.19 x)."]
 
 
 def train_cmd(run_dir: Path, seed: int, steps: int, preset: str, sets: list[str]) -> list[str]:
@@ -70,7 +110,7 @@ def table(columns: dict[str, dict], names: list[str]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--steps", type=int, default=24000)
+    ap.add_argument("--steps", type=int, default=9000)
     ap.add_argument("--preset", default="default")
     ap.add_argument("--set", dest="sets", action="append", default=[])
     ap.add_argument("--ablation", action="store_true", help="also train DreamerV2 with the target in the observation")
@@ -100,14 +140,15 @@ def main() -> None:
         columns[f"{label} s{s}"] = res
         info.append(f"- {label} seed {s}: {summ['env_steps']} env steps, {summ['updates']} updates, "
                     f"{summ['wall_s'] / 60:.1f} min wall-clock, run `{run_dir}`")
-    for name in ("pid-zn", "pid"):
-        columns["ZN-PID" if name == "pid-zn" else "PID (ZN + refined)"] = evaluate_suite(eval_cfg, name, "manip", seed=100)
+    gains = tuned_pid_dir(eval_cfg, a.out)
+    columns["ZN-PID (paper)"] = evaluate_suite(eval_cfg, "pid-zn", "manip", seed=100, controller_run_dir=gains)
+    columns["tuned PID"] = evaluate_suite(eval_cfg, "pid", "manip", seed=100, controller_run_dir=gains)
     names = [t["name"] for t in next(iter(columns.values()))["trajectories"]]
-    tr = [c["mean"] for k, c in columns.items() if k.startswith("Tracker")]
-    zn = columns["ZN-PID"]["mean"]
-    text = ["# Table I on the simulator (nominal manipulator, MSE in deg^2)", "", table(columns, names), "",
-            f"Tracker mean over seeds: {np.mean(tr):.1f} deg^2 = {np.mean(tr) / zn:.2f} x the ZN-PID's {zn:.1f} "
-            f"(paper: 86 vs 461, 0.19 x); refined PID {columns['PID (ZN + refined)']['mean']:.1f}.", "",
+    lines = headline(columns, "tuned PID", "ZN-PID (paper)")
+    if a.ablation:
+        lines += headline(columns, "tuned PID", "ZN-PID (paper)", "DreamerV2 (target in obs)")
+    text = ["# Table I on the simulator (nominal manipulator, MSE in deg^2)", "", *lines, "", table(columns, names), "",
+            f"tuned PID gains: {gains / 'pid_gains.json' if gains else 'shipped (tuned for this plant)'}", "",
             *info, "", f"Command: `{command}`", f"Evaluation seed 100 (sensor noise); training seeds {a.seeds}.", ""]
     out = a.out / "table1.md"
     out.write_text("\n".join(text))

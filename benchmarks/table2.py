@@ -16,6 +16,12 @@ can be completed):
   4. in-process, for reference: the base policy in the new fitting with the calibration's zero
      offset, i.e. what re-attachment costs when the zero offset is not re-measured; and the shipped
      PID on both fittings (what the re-fitting does to the task itself).
+  5. in-process, the baseline a lab would use: the PID tuned for the participant in the first fitting
+     (tune-pid's procedure on the user's range and limit), scored there against the first training;
+     in the re-fitting the same gains left untouched, and the PID re-tuned for the re-fitting, both
+     against the fine-tuned policy. Headline: Tracker / tuned PID per participant, +/- its standard
+     error (benchmarks/ratio.py: a paired bootstrap over the suite's trajectories; each trajectory's
+     MSE is already the mean of its passes).
 Each cell is the finger suite's MSE (deg^2) mean +/- std over its four trajectories (ddof 0), each
 trajectory's MSE the mean of --eval-repeats passes (default 3).
 The paper's budgets are N1 <= 36,000 steps (60 min) and N2 <= 9,000 steps (15 min); smaller
@@ -281,6 +287,53 @@ def finetune_scores(a, runs: Path, r: int, ft: dict) -> dict:
     return out
 
 
+def _pid_cell(cfg, gains_dir, limit_steps, repeats: int) -> dict:
+    """A PID (gains from gains_dir/pid_gains.json) on the user's suite: per-trajectory MSE, mean over passes."""
+    from tracker_lite.run.evaluate import evaluate_suite
+    from tracker_lite.users.finetune import REPEAT_SEED_STRIDE
+    passes = [evaluate_suite(cfg, "pid", "finger", seed=cfg.train.seed + REPEAT_SEED_STRIDE * k,
+                             limit_steps=limit_steps, controller_run_dir=gains_dir) for k in range(repeats)]
+    trajs = [{"name": t["name"], "mse": sum(p["trajectories"][i]["mse"] for p in passes) / repeats}
+             for i, t in enumerate(passes[0]["trajectories"])]
+    return {"mean": sum(t["mse"] for t in trajs) / len(trajs), "trajectories": trajs,
+            "repeat_means": [p["mean"] for p in passes]}
+
+
+def _tuned_gains(cfg, folder: Path, budget_s: float) -> Path:
+    """folder/pid_gains.json: the PID tuned with tune-pid's procedure for cfg's participant and fitting; cached."""
+    from tracker_lite.control import GAINS_FILE
+    from tracker_lite.control.tune import same_fitting, tune_pid
+    from tracker_lite.envs.factory import make_env_for
+    from tracker_lite.run.rollout import run_episode
+    path = folder / GAINS_FILE
+    if not path.is_file() or not same_fitting(json.loads(path.read_text()), cfg):
+        print(f"table2: tuning the PID for {cfg.env.user or cfg.env.participant} (fitting "
+              f"{cfg.env.reattach_seed}) ...", file=sys.stderr, flush=True)
+        rec = tune_pid(cfg, lambda: make_env_for(cfg, seed=0), run_episode, budget_s=budget_s, log=lambda m: None)
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, json.dumps(rec, indent=2, sort_keys=True) + "\n")
+    return folder
+
+
+def tuned_pid(a, runs: Path, r: int) -> dict:
+    """The PID tuned per participant: first fitting; in the re-fitting untouched (the first's gains) and re-tuned."""
+    path = runs / f"pid-tuned-r{r}-{a.train_steps}-{a.finetune_steps}{_x(score_repeats(a))}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    from tracker_lite.config import load_config
+    first_cfg = load_config(runs / f"train-{a.train_steps}" / "config.json")
+    refit_cfg = load_config(finetune_dir(a, runs, r) / "config.json")
+    g_first = _tuned_gains(first_cfg, runs / "pid-first", a.pid_budget_s)
+    g_refit = _tuned_gains(refit_cfg, runs / f"pid-refit-r{r}", a.pid_budget_s)
+    n = score_repeats(a)
+    out = {"first": _pid_cell(first_cfg, g_first, a.limit_steps, n),
+           "untouched": _pid_cell(refit_cfg, g_first, a.limit_steps, n),
+           "retuned": _pid_cell(refit_cfg, g_refit, a.limit_steps, n),
+           "gains": {"first": str(g_first / "pid_gains.json"), "refit": str(g_refit / "pid_gains.json")}}
+    atomic_write_text(path, json.dumps(out) + "\n")
+    return out
+
+
 FEASIBLE_PID_RATIO = 1.25      # a re-fitting may cost the shipped PID at most 25 % to count as feasible
 
 
@@ -350,6 +403,7 @@ def collect(a, participants, reattach) -> list[dict]:
         rows.append({"participant": p, "reattach_seed": r, "first": first,
                      "first_env_steps": summary["env_steps"], "reattached": sc["before"], "finetuned": sc["after"],
                      "reattached_not_rezeroed": stale, "pid": pid_reference(a, runs, r),
+                     "tuned_pid": tuned_pid(a, runs, r),
                      "finetune_env_steps": ft["finetune_env_steps"], "zero_offset_deg": ft["zero_offset_deg"],
                      "reachable_range_deg": prof["reachable_range_deg"],
                      "ok": sc["after"]["mean"] < sc["before"]["mean"] and sc["after"]["mean"] <= 1.1 * first["mean"]})
@@ -382,6 +436,36 @@ def ratio_noise(row: dict) -> tuple[float, float | None]:
     return ratio, ratio * math.sqrt(sum(x * x for x in rel))
 
 
+def _vs(cell: dict, pid: dict) -> str:
+    """cell / pid, +/- its standard error (paired over the suite's trajectories)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from ratio import fmt_ratio, ratio_with_se
+    return fmt_ratio(*ratio_with_se([[t["mse"] for t in cell["trajectories"]]], [t["mse"] for t in pid["trajectories"]]))
+
+
+def tuned_pid_table(rows: list[dict]) -> list[str]:
+    """Tracker against the PID tuned for each participant and fitting (item 1 of issue 26)."""
+    lines = ["Tracker against the PID tuned for each participant and fitting (tune-pid's procedure on the user's "
+             "range and limit); mean MSE [deg^2]; ratios +/- one standard error, paired bootstrap over the suite's "
+             "trajectories:", "",
+             "| participant | first training | tuned PID | **Tracker / tuned PID** | fine-tuned | PID untouched | "
+             "PID re-tuned | fine-tuned / untouched | fine-tuned / re-tuned |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        t = r["tuned_pid"]
+        lines.append(f"| {r['participant']} | {r['first']['mean']:.2f} | {t['first']['mean']:.2f} | "
+                     f"**{_vs(r['first'], t['first'])}** | {r['finetuned']['mean']:.2f} | {t['untouched']['mean']:.2f} | "
+                     f"{t['retuned']['mean']:.2f} | {_vs(r['finetuned'], t['untouched'])} | "
+                     f"{_vs(r['finetuned'], t['retuned'])} |")
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from ratio import fmt_ratio, ratio_with_se
+    if len(rows) > 1:
+        both = ratio_with_se([[x["mse"] for r in rows for x in r["first"]["trajectories"]]],
+                             [x["mse"] for r in rows for x in r["tuned_pid"]["first"]["trajectories"]])
+        lines += ["", f"first training over all participants: Tracker / tuned PID {fmt_ratio(*both)} "
+                      "(the target: <= 0.7 each)"]
+    return lines
+
+
 def format_table(rows: list[dict], command: str, a) -> str:
     lines = ["Table II on the finger simulator: finger-suite MSE [deg^2], mean +/- std over its 4 trajectories "
              "(ddof 0)", "",
@@ -400,6 +484,7 @@ def format_table(rows: list[dict], command: str, a) -> str:
     noise = [(r["participant"], *ratio_noise(r)) for r in rows]
     lines += ["", "fine-tuned / first (the target: <= 1.10), +/- its standard error from the passes' spread: "
               + ", ".join(f"{p} {q:.2f}" + ("" if se is None else f" +/- {se:.2f}") for p, q, se in noise)]
+    lines += ["", *tuned_pid_table(rows)]
     lines += ["", "per trajectory (first / re-attached / fine-tuned):"]
     for r in rows:
         names = [t["name"] for t in r["reattached"]["trajectories"]]
@@ -437,6 +522,8 @@ def main() -> None:
     ap.add_argument("--finetune-set", dest="finetune_sets", action="append", default=[],
                     help="fine-tune knob override (finetune --set), e.g. ac.actor_ema=0.003")
     ap.add_argument("--jobs", type=int, default=1, help="participants trained at the same time")
+    ap.add_argument("--pid-budget-s", type=float, default=120.0,
+                    help="wall-clock budget of each tuned PID's refinement (tune-pid --budget-s)")
     ap.add_argument("--eval-repeats", type=int, default=3,
                     help="passes over the suite per cell; each trajectory's MSE is their mean (evaluation noise)")
     ap.add_argument("--score-repeats", type=int, default=None,

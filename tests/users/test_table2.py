@@ -22,7 +22,7 @@ def test_table2_smoke(tmp_path, monkeypatch):
     out = tmp_path / "t2"
     cmd = [sys.executable, str(ROOT / "benchmarks" / "table2.py"), "--out", str(out), "--participants", "p2",
            "--preset", "finger+tiny", "--finetune-preset", "finetune+tiny", "--train-steps", "300",
-           "--finetune-steps", "100", "--limit-steps", "40"]
+           "--finetune-steps", "100", "--limit-steps", "40", "--pid-budget-s", "3"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path,
                          env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})
     assert res.returncode == 0, res.stderr[-2000:]
@@ -32,6 +32,12 @@ def test_table2_smoke(tmp_path, monkeypatch):
     assert row["first_env_steps"] == 300 and row["finetune_env_steps"] == 100
     assert set(row["pid"]) == {"first", "refit"} and all(v > 0 for v in row["pid"].values())
     assert "shipped PID: first fitting / re-fitting" in res.stdout and "mean of 3 pass(es)" in res.stdout
+    # the PID tuned for p2 in each fitting: scored in the first, and untouched / re-tuned in the re-fitting
+    assert set(row["tuned_pid"]) == {"first", "untouched", "retuned", "gains"}
+    assert all(row["tuned_pid"][k]["mean"] > 0 for k in ("first", "untouched", "retuned"))
+    tuned = [json.loads(Path(row["tuned_pid"]["gains"][k]).read_text())["fitting"] for k in ("first", "refit")]
+    assert tuned[0]["reattach_seed"] == -1 and tuned[1]["reattach_seed"] == 3 and tuned[0]["user"] == "table2-p2"
+    assert re.search(r"\| p2 \| [\d.]+ \| [\d.]+ \| \*\*[\d.]+ \+/- [\d.]+\*\* \|", res.stdout), res.stdout
     assert f"target met for {int(row['ok'])} of 1" in res.stdout
     assert len(row["first"]["repeat_means"]) == 3 and len(row["finetuned"]["repeat_means"]) == 3
     assert (out / "runs" / "table2-p2" / "finetune-r3-100-x3-ema0.003-sr1-fg1-fi1-lrf0-rf0.5-tr0.1" / "finetune.json").is_file()
