@@ -40,7 +40,7 @@ def tuned_pid_dir(cfg, out: Path) -> Path | None:
     tuned for them, else OUT/pid-tuned/ (tuned here once with tune-pid's procedure, then reused)."""
     from tracker_lite.control import GAINS_FILE, shipped_gains_path
     from tracker_lite.control.tune import same_fitting, tune_pid
-    from tracker_lite.envs.factory import make_env_for
+    from tracker_lite.hw.factory import make_env_for
     from tracker_lite.files import atomic_write_json
     from tracker_lite.run.rollout import run_episode
     if same_fitting(json.loads(shipped_gains_path(cfg).read_text()), cfg):

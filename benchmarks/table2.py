@@ -303,7 +303,7 @@ def _tuned_gains(cfg, folder: Path, budget_s: float) -> Path:
     """folder/pid_gains.json: the PID tuned with tune-pid's procedure for cfg's participant and fitting; cached."""
     from tracker_lite.control import GAINS_FILE
     from tracker_lite.control.tune import same_fitting, tune_pid
-    from tracker_lite.envs.factory import make_env_for
+    from tracker_lite.hw.factory import make_env_for
     from tracker_lite.run.rollout import run_episode
     path = folder / GAINS_FILE
     if not path.is_file() or not same_fitting(json.loads(path.read_text()), cfg):
