@@ -87,8 +87,13 @@ def actor_mean(raw: np.ndarray) -> np.ndarray:
     a bound, so it summarises what the sampled policy does on average.
     """
     st = _stats(raw, "actor_mean")
-    mean = st["mu"] + st["sigma"] * (st["phi_a"] - st["phi_b"]) / st["Z"]
-    return np.clip(mean, -CLIP, CLIP).astype(st["dtype"], copy=False)
+    mean = st["phi_a"] - st["phi_b"]
+    mean *= st["sigma"]
+    mean /= st["Z"]
+    mean += st["mu"]
+    np.maximum(mean, -CLIP, out=mean)
+    np.minimum(mean, CLIP, out=mean)
+    return mean.astype(st["dtype"], copy=False)
 
 
 def actor_dist_forward(raw: np.ndarray, noise: np.ndarray) -> tuple[np.ndarray, dict]:

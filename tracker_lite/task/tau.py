@@ -10,6 +10,8 @@ velocity: "stay where the trajectory ends".
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .trajectory import Trajectory
@@ -31,9 +33,17 @@ def tau_windows(traj: Trajectory, lookahead: int) -> np.ndarray:
 
 
 def tau_scale(task_cfg, n_joints: int) -> np.ndarray:
-    """(2*l*n,) divisors: angle_scale_deg for angle entries, velocity_scale_dps for velocities."""
-    one = np.concatenate([np.full(n_joints, task_cfg.angle_scale_deg), np.full(n_joints, task_cfg.velocity_scale_dps)])
-    return np.tile(one, task_cfg.lookahead)
+    """(2*l*n,) divisors: angle_scale_deg for angle entries, velocity_scale_dps for velocities; read-only
+    and made once per setting (every control step normalises its tau)."""
+    return _tau_scale(task_cfg.angle_scale_deg, task_cfg.velocity_scale_dps, task_cfg.lookahead, n_joints)
+
+
+@functools.lru_cache(maxsize=32)
+def _tau_scale(angle_scale: float, velocity_scale: float, lookahead: int, n_joints: int) -> np.ndarray:
+    one = np.concatenate([np.full(n_joints, angle_scale), np.full(n_joints, velocity_scale)])
+    out = np.tile(one, lookahead)
+    out.flags.writeable = False
+    return out
 
 
 def normalise_tau(tau_raw: np.ndarray, task_cfg) -> np.ndarray:
