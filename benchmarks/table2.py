@@ -334,6 +334,9 @@ def tuned_pid(a, runs: Path, r: int) -> dict:
     return out
 
 
+# Five simulated persons no tuning has used (random3, random4 and random7 appear in the docs and tests), fixed
+# here before any of them was run or calibrated; `--unseen` reports Tracker against the tuned PID on each.
+UNSEEN_PARTICIPANTS = ("random101", "random202", "random303", "random404", "random505")
 FEASIBLE_PID_RATIO = 1.25      # a re-fitting may cost the shipped PID at most 25 % to count as feasible
 
 
@@ -507,6 +510,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="runs/table2", help="output folder (calibration/, runs/, logs/, table2.md)")
     ap.add_argument("--participants", nargs="+", default=["p1", "p2", "p3"])
+    ap.add_argument("--unseen", action="store_true",
+                    help=f"the five unseen random participants ({', '.join(UNSEEN_PARTICIPANTS)}) instead of --participants")
     ap.add_argument("--train-steps", type=int, default=36000, help="first training budget (paper: <= 36000)")
     ap.add_argument("--finetune-steps", type=int, default=9000, help="fine-tuning budget (paper: <= 9000)")
     ap.add_argument("--reattach", nargs="+", default=["auto"],
@@ -530,6 +535,8 @@ def main() -> None:
                     help="passes per cell of the table [--eval-repeats]: other than the fine-tune stage's, the same "
                          "checkpoints are scored again in-process with this many (a sharper figure, no retraining)")
     a = ap.parse_args()
+    if a.unseen:
+        a.participants = list(UNSEEN_PARTICIPANTS)
     if min(a.eval_repeats, a.score_repeats or 1) < 1:
         ap.error("--eval-repeats and --score-repeats must be >= 1")
     if len(a.reattach) not in (1, len(a.participants)):

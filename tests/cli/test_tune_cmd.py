@@ -77,3 +77,20 @@ def test_fault_mid_tuning_vents_and_keeps_the_gains_so_far(tmp_path):
     res = CliRunner().invoke(main, ["play", str(csv), "--preset", "finger", "--controller", "pid", "--from-run",
                                     str(out), "--run-dir", str(tmp_path / "play")])
     assert res.exit_code == 0, res.output
+
+
+def test_a_users_gains_are_what_play_and_eval_use(tmp_path, monkeypatch):
+    monkeypatch.setenv("TRACKER_LITE_RUNS", str(tmp_path / "runs"))
+    monkeypatch.setenv("TRACKER_LITE_CALIBRATION_DIR", str(tmp_path / "cal"))
+    run = CliRunner().invoke
+    assert run(main, ["calibrate", "--user", "ann", "--participant", "p2", "--yes"]).exit_code == 0
+    ev = ["eval", "--suite", "finger", "--controller", "pid", "--user", "ann", "--limit-steps", "20", "--json"]
+    before = run(main, ev)
+    assert before.exit_code == 0 and "tuned for another plant, participant or fitting" in before.stderr
+    res = run(main, ["tune-pid", "--preset", "finger", "--user", "ann", "--method", "relay", "--minutes", "0.6"])
+    assert res.exit_code == 0, res.output
+    rec = json.loads((tmp_path / "runs" / "ann" / "pid_gains.json").read_text())
+    assert rec["fitting"]["user"] == "ann" and rec["fitting"]["participant"] == "p2"
+    after = run(main, ev)
+    assert after.exit_code == 0 and "tuned for another" not in after.stderr
+    assert json.loads(after.stdout)["mean"] != json.loads(before.stdout)["mean"]     # other gains, same seeds

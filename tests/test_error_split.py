@@ -1,0 +1,47 @@
+"""benchmarks/error_split.py: the MSE split is exact and puts a known error in its own part."""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from error_split import split_error, typed_trajectories   # noqa: E402
+sys.path.pop(0)
+
+T = 200
+TARGET = 20 + 10 * np.sin(2 * np.pi * np.arange(T) * 0.1 / 4.0)                 # (T,) a 4 s sine
+
+
+def _parts(s):
+    return s["sensor"] + s["offset2"] + s["lag"] + s["oscillation"]
+
+
+def test_a_pure_offset_is_offset():
+    s = split_error(TARGET + 1.5, TARGET + 1.5, TARGET)
+    assert s["offset2"] == pytest.approx(2.25) and s["offset_deg"] == pytest.approx(1.5)
+    assert s["lag"] == pytest.approx(0, abs=1e-9) and s["oscillation"] == pytest.approx(0, abs=1e-9)
+
+
+def test_a_pure_delay_is_lag():
+    late = np.interp(np.arange(T) - 3, np.arange(T), TARGET)                     # 0.3 s behind
+    s = split_error(late, late, TARGET, skip=5)
+    assert s["lag_s"] == pytest.approx(0.3) and s["lag"] == pytest.approx(s["mse"], rel=1e-6)
+    assert s["offset2"] < 1e-9 and s["oscillation"] < 1e-9
+
+
+def test_ringing_is_oscillation_and_sensor_noise_is_sensor():
+    rng = np.random.default_rng(0)
+    true = TARGET + 0.8 * np.sin(2 * np.pi * np.arange(T) * 0.1 / 0.3)          # fast ringing
+    measured = true + rng.normal(0, 0.5, T)
+    s = split_error(measured, true, TARGET)
+    assert _parts(s) == pytest.approx(s["mse"])                                 # exact
+    assert s["sensor"] == pytest.approx(s["mse"] - np.mean((true[1:] - TARGET[1:]) ** 2))
+    assert s["oscillation"] > 0.9 * (s["mse"] - s["sensor"]) and s["offset2"] < 0.01
+
+
+def test_the_types_stay_inside_the_range():
+    for kind, trajs in typed_trajectories(0.0, 40.0).items():
+        assert len(trajs) == 2, kind
+        for tr in trajs:
+            assert tr.angle_deg.min() >= 0.0 and tr.angle_deg.max() <= 40.0, (kind, tr.name)
