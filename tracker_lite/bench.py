@@ -15,6 +15,7 @@ from .config import Config, EnvConfig
 from .envs import make_env
 from .model.agent import Agent
 from .nn.tree import tree_size
+from .run.budget import synthetic_batch
 from .run.driver import training_trajectories
 
 
@@ -31,13 +32,7 @@ def bench_model(cfg: Config, updates: int = 5, steps: int = 300) -> dict:
     """Sizes and median timings of the learner's parts for `cfg`, on synthetic replay data."""
     agent = Agent(cfg, training_trajectories(cfg, 0), seed=0)
     B, T, d = cfg.train.batch, cfg.train.seq_len, agent.d
-    rng = np.random.default_rng(0)
-    batch = {"obs": (rng.normal(size=(B, T, d.obs)) * [20, 100, 80, 80] + [0, 0, 150, 150]).astype(np.float32),
-             "action": rng.uniform(-1, 1, (B, T, d.act)).astype(np.float32),
-             "reward": (-rng.random((B, T)) * 0.1).astype(np.float32),
-             "target": np.zeros((B, T, 2), np.float32), "tau": rng.normal(size=(B, T, d.tau)).astype(np.float32) * 20,
-             "tau_prev": rng.normal(size=(B, T, d.tau)).astype(np.float32) * 20,
-             "is_first": np.zeros((B, T), bool), "is_last": np.zeros((B, T), bool)}
+    batch = synthetic_batch(cfg, d)
     post: list = []
     agent.train(batch)                                                   # warm-up
     wm_ms = _median_ms(lambda: post.append(agent.train_world_model(batch)[1]), updates)

@@ -25,6 +25,7 @@ from ..config import Config
 from ..hw import factory
 from ..envs.safety import SafetyWrapper, sigterm_as_interrupt
 from ..envs.tracking import TrackingEnv
+from .budget import measure_update_s, ratio_note
 from .collector import BackgroundWriter, Collector, Handoff, PacedEnv, Shared, timing_summary
 from .learner import Learner
 from .policy import SNAPSHOT, save_snapshot
@@ -86,6 +87,9 @@ class Runtime:
         old_switch = sys.getswitchinterval()
         old_term = signal.getsignal(signal.SIGTERM) if threading.current_thread() is threading.main_thread() else None
         self._build()
+        note = ratio_note(measure_update_s(self.agent), self.cfg, self.speed if self.port is None else 1.0)
+        if note:
+            self.log(note)
         sh, tc = self.shared, self.cfg.train
         t_start, steps_start = time.monotonic(), sh.env_steps
         deadline = None if self.minutes is None else t_start + 60.0 * self.minutes

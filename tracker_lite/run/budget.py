@@ -1,0 +1,71 @@
+"""Can this machine's learner hold the recipe's update ratio at the control rate? Measured at start-up.
+
+The threaded runtime trains at most `train.train_ratio` updates per environment step. At a control
+period P (and a simulator speed-up s) that asks for train_ratio * s / P updates per second; a learner
+whose update takes U seconds manages 1 / U. When it cannot, the run still goes on, and
+`train.ratio_floor` decides how: above 0 the collector holds (vented) between episodes until the
+learner catches up, so the person in the glove waits; at 0 it never waits and the run trains on
+fewer updates per step than the recipe's.
+"""
+from __future__ import annotations
+
+import copy
+import time
+
+import numpy as np
+
+from ..config import Config
+
+
+def synthetic_batch(cfg: Config, d, seed: int = 0) -> dict:
+    """A replay batch (B, T, ...) in raw units of the agent's sizes `d`, for timing only."""
+    B, T = cfg.train.batch, cfg.train.seq_len
+    rng = np.random.default_rng(seed)
+    n = (d.obs - d.act) // 2                      # joints: [angle (n), velocity (n), pressure (m)]
+    scale = [20.0] * n + [100.0] * (d.obs - d.act - n) + [80.0] * d.act
+    offset = [0.0] * (d.obs - d.act) + [150.0] * d.act
+    return {"obs": (rng.normal(size=(B, T, d.obs)) * scale + offset).astype(np.float32),
+            "action": rng.uniform(-1, 1, (B, T, d.act)).astype(np.float32),
+            "reward": (-rng.random((B, T)) * 0.1).astype(np.float32),
+            "target": np.zeros((B, T, 2), np.float32),
+            "tau": (rng.normal(size=(B, T, d.tau)) * 20).astype(np.float32),
+            "tau_prev": (rng.normal(size=(B, T, d.tau)) * 20).astype(np.float32),
+            "is_first": np.zeros((B, T), bool), "is_last": np.zeros((B, T), bool)}
+
+
+def measure_update_s(agent, updates: int = 3) -> float:
+    """Median seconds of one full update (world model + actor-critic) on a copy of `agent`, after a warm-up.
+
+    The copy trains on a synthetic batch, so the agent itself (weights, optimiser, update count,
+    random stream) is untouched.
+    """
+    twin = copy.deepcopy(agent)
+    batch = synthetic_batch(twin.cfg, twin.d)
+    twin.train(batch)                             # first-call costs: page faults, the tau bank's first draw
+    times = []
+    for _ in range(max(1, updates)):
+        t0 = time.perf_counter()
+        twin.train(batch)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def ratio_note(update_s: float, cfg: Config, speed: float = 1.0) -> str | None:
+    """The start-up warning when an update of `update_s` seconds cannot hold train.train_ratio; else None."""
+    tc = cfg.train
+    steps_per_s = speed / cfg.env.control_period_s
+    needed = tc.train_ratio * steps_per_s                                  # updates per second asked for
+    if update_s <= 0 or needed <= 0 or 1.0 / update_s >= needed:
+        return None
+    held = 1.0 / (update_s * steps_per_s)                                  # updates per env step managed
+    head = (f"warning: one learner update takes {1e3 * update_s:.0f} ms here (measured at start-up), so at "
+            f"{steps_per_s:g} control steps/s the learner holds about {held:.2f} updates per step, below "
+            f"train.train_ratio {tc.train_ratio:g}")
+    if tc.ratio_floor <= 0:
+        return (head + "; train.ratio_floor is 0, so the collector never waits and the run trains on fewer "
+                "updates per step than the recipe's (set train.ratio_floor to make it wait instead)")
+    if held >= tc.ratio_floor:
+        return head + f"; that is above train.ratio_floor {tc.ratio_floor:g}, so the collector will not wait"
+    return (head + f"; below train.ratio_floor {tc.ratio_floor:g} the collector holds (vented) between episodes "
+            f"until the learner catches up, so collection runs at about {100 * held / tc.ratio_floor:.0f} % of "
+            f"real time")
