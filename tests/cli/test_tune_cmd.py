@@ -9,7 +9,10 @@ from tracker_lite.cli import main
 from tracker_lite.config import make_config
 from tracker_lite.hw.emulator import Emulator, make_plant
 
-SPEED = 5.0          # device time runs 5x faster than wall time (as tests/hw)
+# Device time runs 4x faster than wall time. A CMD must answer a TELEM at most its ttl (250 ms device
+# time) old, or the firmware refuses it and the host vents: 62 ms of wall time is margin enough for a
+# loaded test machine, where 5x (50 ms) has cut a tuning short.
+SPEED = 4.0
 
 
 def _finger_emulator(**kw) -> Emulator:
@@ -62,7 +65,7 @@ def test_relay_over_the_emulator_matches_the_simulator(tmp_path):
 def test_fault_mid_tuning_vents_and_keeps_the_gains_so_far(tmp_path):
     """The emulator goes silent during the refinement: the host vents, exits non-zero, keeps the gains."""
     out = tmp_path / "rig"
-    with _finger_emulator(fault="silent", fault_after_s=42.0) as emu:
+    with _finger_emulator(fault="silent", fault_after_s=52.0) as emu:
         res = CliRunner().invoke(main, ["tune-pid", "--preset", "finger", "--port", emu.path, "--run-dir", str(out)])
         snap = emu.snapshot()
     assert res.exit_code != 0

@@ -121,3 +121,11 @@ def test_the_pid_maths_and_search_do_not_import_the_episode_driver():
         names = [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
         names += [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
         assert not [m for m in names if m.startswith(("run", "..run", "tracker_lite.run"))], (mod.__name__, names)
+
+
+def test_a_fault_while_scoring_the_start_keeps_the_relays_gains():
+    identification = 7 * 20 + 20 + 120
+    env = SafetyWrapper(FaultyPlant(fail_at=identification + 50))
+    rec = tune_relay(make_config("manip"), env, run_episode, log=lambda s: None)
+    assert not rec["complete"] and rec["refine"]["stopped_by"] == "safe_state: exception"
+    assert rec["gains"] == rec["start_gains"] and env.counters["safe_states"] == 1

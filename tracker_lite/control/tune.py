@@ -520,20 +520,28 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
         on_progress(dict(record))
     bounds = (lo - GUARD_MARGIN_DEG, hi + GUARD_MARGIN_DEG)
     tracking = TrackingEnv(clock, cfg.task)
-    start_mse = None
-    for _ in range(4):                 # a start that leaves the range: back off the feedback before searching
-        if clock.used_s + cost > rig_s:
-            break
-        start_mse = mean_mse(tracking, start, [traj], p_lim, rollout, bounds=bounds)
-        if np.isfinite(start_mse):
-            break
-        start = start.replace(kp=0.5 * start.kp, ki=0.5 * start.ki, kd=0.5 * start.kd)
-        start_mse = None
-        log(f"start gains left the range: feedback halved (kp {start.kp:.3g})")
+    start_mse, stopped = None, None
+    try:
+        for _ in range(4):             # a start that leaves the range: back off the feedback before searching
+            if clock.used_s + cost > rig_s:
+                break
+            start_mse = mean_mse(tracking, start, [traj], p_lim, rollout, bounds=bounds)
+            if np.isfinite(start_mse):
+                break
+            start = start.replace(kp=0.5 * start.kp, ki=0.5 * start.ki, kd=0.5 * start.kd)
+            start_mse = None
+            log(f"start gains left the range: feedback halved (kp {start.kp:.3g})")
+    except (TuningStopped, SafeStateError) as e:
+        stopped = f"safe_state: {e.reason}"
+        log(f"refine: stopped by a safe state ({e}); keeping the relay's start gains")
     record["start_gains"] = start.to_dict()
-    gains, ref = refine(tracking, start, [traj], p_lim, rollout, float("inf"), log, max_evals, accept_rel,
-                        out_of_budget=lambda: clock.used_s + cost > rig_s, on_improve=progress, bounds=bounds,
-                        start_mse=start_mse if start_mse is not None else float("inf"))
+    if stopped is None:
+        gains, ref = refine(tracking, start, [traj], p_lim, rollout, float("inf"), log, max_evals, accept_rel,
+                            out_of_budget=lambda: clock.used_s + cost > rig_s, on_improve=progress, bounds=bounds,
+                            start_mse=start_mse if start_mse is not None else float("inf"))
+    else:
+        gains, ref = start, {"mse_before": None, "mse_after": None, "evaluations": 0, "history": [],
+                             "stopped_by": stopped}
     record.update(gains=gains.to_dict(), refine=ref, rig_s_used=round(clock.used_s, 1),
                   complete=not ref["stopped_by"].startswith("safe_state"),
                   made_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
