@@ -274,6 +274,13 @@ def test_frozen_angle_while_the_pressures_swing_is_a_latched_safe_state(timed):
         safe.step([0.0, 0.0])
 
 
+def test_a_slow_wind_up_against_a_frozen_reading_is_caught_too(timed):
+    env, safe = timed
+    obs = [[13.4, 0.0, 100.0 + 3.0 * k, 0.0] for k in range(60)]          # +3 kPa a period, as a PID integrates
+    *_, truncated, info = _feed(safe, env, obs)
+    assert truncated and info["safe_state"] == "sensor_frozen" and "over 50 periods" in info["safe_state_message"]
+
+
 def test_a_moving_or_a_quiet_joint_is_not_frozen(timed):
     env, safe = timed
     moving = [[13.4 + 0.03 * k, 0.0, 30.0 * k, 0.0] for k in range(12)]

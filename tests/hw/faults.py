@@ -526,6 +526,14 @@ def row_f4() -> list[Row]:
     d = drive(lambda emu, env, safe: emu.sensor_fault("stuck"), policy=_sweep)
     _assert_safe(d, "sensor_frozen", "looks frozen", by=("host VENT",))
     rows.append(link_row("F4", "angle sensor stuck while the pressures swing", d, (FROZEN_WINDOW + 2) * PERIOD_MS))
+    from tracker_lite.control.pid import PIDController, PIDGains
+    from tracker_lite.envs.plausibility import FROZEN_LONG
+    pid = PIDController(PIDGains(), 1, 2, 300.0)
+    d = drive(lambda emu, env, safe: emu.sensor_fault("stuck"), policy=lambda k, obs: pid.act(obs, np.array([30.0, 0.0])),
+              steps=AT + FROZEN_LONG + 5)
+    _assert_safe(d, "sensor_frozen", "looks frozen", by=("host VENT",))
+    rows.append(link_row("F4", "angle stuck mid-run under the PID (it winds up slowly)", d,
+                         (FROZEN_LONG + 2) * PERIOD_MS))
     d = drive(lambda emu, env, safe: emu.sensor_fault("stale"))
     _assert_safe(d, "sensor_stale", "stopped updating", by=("host VENT",))
     rows.append(link_row("F4", "reading stops updating (stale sample repeated)", d, 3 * PERIOD_MS))

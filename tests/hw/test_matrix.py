@@ -16,7 +16,7 @@ ROW_IDS = list(rows())
 
 def test_rows_are_the_reference_rows_in_order():
     assert len(ALL_ROWS) == 45 and len(set(ALL_ROWS)) == 45
-    assert ROW_IDS == [r for r in ALL_ROWS if r in ROW_IDS]
+    assert ROW_IDS == list(ALL_ROWS)
 
 
 @pytest.mark.parametrize("row", ROW_IDS)

@@ -4,7 +4,8 @@ A sensor can fail without saying so: an IMU or encoder that freezes keeps report
 value, a loose connector or a wrapped counter jumps, a stalled sensor task resends an old
 sample. The range protection trusts the reading, so each of these must end in the safe state:
 
-- frozen: over the last `FROZEN_WINDOW` periods the measured pressure difference (flexor minus
+- frozen: over the last `FROZEN_WINDOW` periods, or 2, 3 times that, or the last `FROZEN_LONG`
+  (a controller that winds up slowly against a frozen reading: the sooner the faster it winds), the measured pressure difference (flexor minus
   extensor) spread over more than `FROZEN_DP_KPA` while the angle stayed within
   `FROZEN_EPS_DEG`. 120 kPa is above the two muscles' dead-zones together (each pulls only
   above about 37 kPa, muscle_sim.md 2.3), so a real joint moves; even pinned at a hard stop the
@@ -23,6 +24,7 @@ from collections import deque
 import numpy as np
 
 FROZEN_WINDOW = 10          # periods
+FROZEN_LONG = 50            # periods
 FROZEN_DP_KPA = 120.0
 FROZEN_EPS_DEG = 0.02
 MAX_JUMP_DEG = 80.0         # per period
@@ -33,8 +35,8 @@ class SensorCheck:
 
     def __init__(self, n: int, m: int):
         self.n, self.m = n, m
-        self._angles: deque = deque(maxlen=FROZEN_WINDOW + 1)      # (n,) each
-        self._dp: deque = deque(maxlen=FROZEN_WINDOW + 1)          # pressure difference, kPa
+        self._angles: deque = deque(maxlen=FROZEN_LONG + 1)        # (n,) each
+        self._dp: deque = deque(maxlen=FROZEN_LONG + 1)            # pressure difference, kPa
         self._t: float | None = None
 
     def reset(self, obs: np.ndarray, t_s: float | None = None) -> None:
@@ -62,12 +64,15 @@ class SensorCheck:
                                        f"({self._angles[-1]} -> {angle} deg), more than the {MAX_JUMP_DEG:g} deg "
                                        f"the finger can move; check the angle sensor")
         self._push(obs, t_s)
-        if len(self._angles) > FROZEN_WINDOW:
-            a = np.stack(self._angles)                                 # (W+1, n)
+        for w in (FROZEN_WINDOW, 2 * FROZEN_WINDOW, 3 * FROZEN_WINDOW, FROZEN_LONG):
+            if len(self._angles) <= w:
+                break
+            a = np.stack(list(self._angles)[-(w + 1):])                # (w+1, n)
+            dp = list(self._dp)[-(w + 1):]
             spread_a = float((a.max(axis=0) - a.min(axis=0)).max())
-            spread_p = max(self._dp) - min(self._dp)
+            spread_p = max(dp) - min(dp)
             if spread_a <= FROZEN_EPS_DEG and spread_p > FROZEN_DP_KPA:
                 return ("sensor_frozen", f"the angle sensor looks frozen at {angle} deg: it moved "
-                                         f"{spread_a:.3f} deg over {FROZEN_WINDOW} periods while the pressure "
+                                         f"{spread_a:.3f} deg over {w} periods while the pressure "
                                          f"difference changed by {spread_p:.0f} kPa; check the angle sensor")
         return None

@@ -127,12 +127,19 @@ class RigEnv:
 
     # ------------------------------------------------------------------ events
     def _next_telem(self, after: float | None = None) -> tuple[float, P.Telem]:
-        """Next TELEM (arrived after `after`), checking every event on the way; raises on triggers."""
+        """Newest TELEM (arrived after `after`), checking every event on the way; raises on triggers.
+        If several are queued (the host was slow), the newest is answered, so a CMD's `ref_t_ms` is as
+        recent as the host can make it; the older ones count as late."""
         wait = STALE_PERIODS * self.period_s
         deadline = time.monotonic() + wait
+        found: tuple[float, P.Telem] | None = None
         while True:
+            if found is not None and not self.link.pending():
+                return found
             left = deadline - time.monotonic()
-            ev = self.link.get(max(0.0, left)) if left > 0 else None
+            ev = self.link.get(0.0 if found is not None else max(0.0, left)) if found or left > 0 else None
+            if ev is None and found is not None:
+                return found
             if ev is None:
                 raise self._safe("telemetry_stopped",
                                  f"no valid TELEM from {self.link.path} for {wait * 1000:.0f} ms "
@@ -158,7 +165,9 @@ class RigEnv:
             if after is not None and ev.t < after:
                 self.counters["late_telem"] += 1     # arrived while the policy was still thinking
                 continue
-            return ev.t, msg
+            if found is not None:
+                self.counters["late_telem"] += 1     # a newer one was queued behind it
+            found = (ev.t, msg)
 
     def _check_telem(self, msg: P.Telem) -> None:
         dropped = self.link.decoder.dropped

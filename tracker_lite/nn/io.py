@@ -5,6 +5,12 @@ Layout of the file (flat keys): "params/<tree key>", "opt/m/<tree key>", "opt/v/
 rename, via `tracker_lite.files`); reads never unpickle. A file that is truncated, holds a
 pickled object, lacks or adds a key, or has a wrong shape, dtype or a non-finite value is
 refused with `DamagedFileError` naming the file and the key.
+
+Every save is verified before it replaces anything: the temp file is reloaded and each array
+compared bit for bit with what was meant (a checkpoint that does not read back is never
+promoted), then a manifest `<file>.sha256` (sha256) is written beside it. A load checks
+the manifest when there is one (a changed file is refused) and, with `require_manifest`, refuses
+a file without one.
 """
 from __future__ import annotations
 
@@ -14,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..files import DamagedFileError, atomic_save_npz, load_npz
+from ..files import DamagedFileError, atomic_save_npz, check_manifest, load_npz, write_manifest
 from .tree import flatten, unflatten
 
 FORMAT = 1
@@ -33,7 +39,18 @@ def save_params(path: str | os.PathLike, params: dict, opt_state: dict | None = 
         arrays["opt/t"] = np.array(int(opt_state["t"]), np.int64)
     for k, v in (extra or {}).items():
         arrays[f"extra/{k}"] = np.asarray(v)
-    return atomic_save_npz(path, arrays)
+
+    def verify(tmp: Path) -> None:
+        back = load_npz(tmp)
+        for k, v in arrays.items():
+            if k not in back or back[k].dtype != v.dtype or back[k].shape != v.shape \
+                    or back[k].tobytes() != np.ascontiguousarray(v).tobytes():
+                raise DamagedFileError(f"{path}: key {k!r} did not read back as written; not saved, the previous "
+                                       f"checkpoint is kept (check the storage)")
+
+    out = atomic_save_npz(path, arrays, verify)
+    write_manifest(out, format=FORMAT, keys=len(arrays))
+    return out
 
 
 def _split_keys(path: Path, data: dict) -> tuple[dict, dict, dict]:
@@ -104,7 +121,8 @@ def _truncation_site(path: Path) -> str | None:
     return f"truncated after key {last!r}"
 
 
-def load_params(path: str | os.PathLike, like: dict | None = None) -> tuple[dict, dict | None, dict]:
+def load_params(path: str | os.PathLike, like: dict | None = None,
+                require_manifest: bool = False) -> tuple[dict, dict | None, dict]:
     """Load (params, opt_state or None, extra); with `like`, every key, shape and dtype must match."""
     path = Path(path)
     try:
@@ -114,6 +132,7 @@ def load_params(path: str | os.PathLike, like: dict | None = None) -> tuple[dict
         if site is None:
             raise
         raise DamagedFileError(f"{path}: {site}; {e}") from e
+    check_manifest(path, required=require_manifest)     # what the zip's own CRCs cannot see
     fp, fo, extra = _split_keys(path, data)
     if like is not None:
         _check_against(path, fp, flatten(like), "params/")

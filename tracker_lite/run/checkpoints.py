@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..files import DamagedFileError, atomic_write_json
+from ..files import DamagedFileError, atomic_write_json, check_manifest, manifest_path
 from ..model.agent import Agent
 
 
@@ -41,11 +41,13 @@ class Checkpoints:
         for old in sorted(self.dir.glob("ckpt-*.npz"))[:-self.keep]:
             old.unlink(missing_ok=True)
             old.with_suffix(".json").unlink(missing_ok=True)
+            manifest_path(old).unlink(missing_ok=True)
         return path
 
     def restore_latest(self, agent: Agent, log: Callable[[str], None]) -> Progress | None:
         for path in sorted(self.dir.glob("ckpt-*.npz"), reverse=True):
             try:
+                check_manifest(path, required=any(self.dir.glob("*.sha256")))   # a run that writes manifests
                 agent.restore(path)
                 meta = json.loads(path.with_suffix(".json").read_text())
             except (DamagedFileError, ValueError, OSError, KeyError) as e:

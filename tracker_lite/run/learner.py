@@ -19,6 +19,7 @@ import threading
 import time
 
 from .collector import Handoff, Shared
+from .guard import UpdateGuard
 from .policy import SNAPSHOT, ActingPolicy, save_snapshot
 from .schedules import Clock, Every, Ratio, lr_scale
 from .session import TrainingRun, evaluate_now
@@ -32,11 +33,13 @@ class LearnerCore:
         self.ratio = Ratio(tc.train_ratio, tc.prefill_steps, run.ratio_start_steps, run.agent.updates)
         self.evals = Every(tc.eval_every, run.progress.env_steps)
         self.saves = Every(tc.checkpoint_every, run.progress.env_steps)
+        self.guard = UpdateGuard(run.log)          # bad updates roll back to the last verified state
+        self.guard.keep(run.agent)
 
     def due(self, steps: int) -> int:
         """Updates to run now after `steps` env steps (0 while the replay holds no full window)."""
         tc = self.run.cfg.train
-        n = self.ratio.due(steps, self.run.agent.updates)
+        n = 0 if self.guard.paused else self.ratio.due(steps, self.run.agent.updates)
         return n if n and self.run.replay.num_windows(tc.seq_len) else 0
 
     def update(self, steps: int, stop: threading.Event | None = None) -> dict:
@@ -50,7 +53,7 @@ class LearnerCore:
                     return run.last_metrics
                 run.last_metrics, _ = agent.train_world_model(run.replay.sample(tc.batch, tc.seq_len))
         agent.lr_scale = lr_scale(tc, steps)
-        run.last_metrics = agent.train(run.replay.sample(tc.batch, tc.seq_len))
+        run.last_metrics = self.guard.update(agent, lambda: agent.train(run.replay.sample(tc.batch, tc.seq_len)))
         return run.last_metrics
 
     def periodic(self, steps: int, episodes: int) -> None:
@@ -65,7 +68,8 @@ class LearnerCore:
         """Checkpoint (agent, optimisers, counters) and, once the agent has learnt, the snapshot file."""
         run = self.run
         run.progress.env_steps, run.progress.episodes = steps, episodes
-        run.ckpts.save(run.agent, run.progress)
+        run.ckpts.save(run.agent, run.progress)      # read back and verified before it replaces anything
+        self.guard.keep(run.agent)
         if run.agent.updates > 0:
             save_snapshot(run.agent, run.run_dir / SNAPSHOT, run.agent.updates, steps)
 

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ..files import DamagedFileError, atomic_save_npz, atomic_write_json, load_npz
+from .guard import finite_row
 
 BASE_LIST = "base-chunks.json"     # in the episodes dir: file names of chunks linked from an earlier run
 KEYS = ("obs", "action", "reward", "target", "tau", "tau_prev", "is_first", "is_last")
@@ -188,12 +189,22 @@ class ChunkWriter:
     def __init__(self, replay: Replay, chunk_len: int) -> None:
         self.replay, self.chunk_len = replay, chunk_len
         self._buf: dict[str, list] = {k: [] for k in KEYS}
+        self.dropped_rows = 0                  # rows with a non-finite value, dropped (run/guard.py)
+        self._restart = False
 
     def __len__(self) -> int:
         return len(self._buf["obs"])
 
     def add(self, step: dict[str, np.ndarray]) -> Path | None:
-        """Add one step (dict of KEYS); flush when the episode ends or the chunk is full."""
+        """Add one step (dict of KEYS); flush when the episode ends or the chunk is full. A row with a
+        non-finite value is dropped and counted; the rows before it are flushed as one chunk and the
+        next row starts a new sequence (is_first), so no training window spans the gap."""
+        if not finite_row(step):
+            self.dropped_rows += 1
+            self._restart = True
+            return self.flush()
+        if self._restart:
+            step, self._restart = {**step, "is_first": np.asarray(True)}, False
         for k in KEYS:
             self._buf[k].append(np.asarray(step[k]))
         if bool(step["is_last"]) or len(self) >= self.chunk_len:

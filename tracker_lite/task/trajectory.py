@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +33,11 @@ import numpy as np
 from ..files import atomic_write_text
 
 PERIOD_S = 0.1                       # one row per control step (paper: 100 ms)
+MAX_CSV_BYTES = 10_000_000           # ~ a day of 100 ms rows; a bigger file is not a trajectory
+MAX_ACCEL_DPS2 = 4000.0              # from rest to the 400 deg/s speed limit within one period
+# A plain decimal number, ASCII only: Python's float() also takes 'nan', 'inf', '1e309' (-> inf),
+# '1_000' and full-width digits, none of which a person means in a trajectory file.
+_NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d{1,3})?", re.ASCII)
 _SPACING_TOL = 1e-3                  # relative tolerance on the row spacing before resampling
 
 
@@ -156,6 +162,8 @@ def _parse_cells(path: str, cols: list[str], rows: list[tuple[int, list[str]]]) 
             raise TrajectoryError(f"{path}: row {lineno}, column {len(cols) + 1}: extra cell "
                                   f"(row has {len(cells)} cells, header has {len(cols)})")
         for c, cell in enumerate(cells):
+            if not cell.strip():
+                raise TrajectoryError(f"{path}: row {lineno}, column {c + 1} ({cols[c]}): empty cell")
             try:
                 v = float(cell)
             except ValueError:
@@ -164,6 +172,9 @@ def _parse_cells(path: str, cols: list[str], rows: list[tuple[int, list[str]]]) 
             if not math.isfinite(v):
                 raise TrajectoryError(f"{path}: row {lineno}, column {c + 1} ({cols[c]}): "
                                       f"not a finite number: {cell.strip()!r}")
+            if not _NUMBER.fullmatch(cell.strip()):
+                raise TrajectoryError(f"{path}: row {lineno}, column {c + 1} ({cols[c]}): not a plain decimal "
+                                      f"number: {cell.strip()!r} (write e.g. 12.5 or -3e-2)")
             out[r, c] = v
     return out
 
@@ -197,6 +208,13 @@ def _check_values(path: str, cols: list[str], joints, rows, data: np.ndarray,
             r = bad[0] + 1
             raise TrajectoryError(f"{path}: row {rows[r][0]}, column {cd + 1} ({cols[cd]}): moving {implied[r - 1]:g} "
                                   f"deg/s since the previous row, beyond the allowed {max_speed_dps:g} deg/s")
+        vel = np.diff(a) / np.diff(t)                                                    # (T-1,)
+        accel = np.abs(np.diff(vel)) / np.maximum(t[2:] - t[:-2], 1e-12) * 2.0         # (T-2,)
+        bad = np.flatnonzero(accel > MAX_ACCEL_DPS2 * (1 + 1e-9))
+        if bad.size:
+            r = bad[0] + 2
+            raise TrajectoryError(f"{path}: row {rows[r][0]}, column {cd + 1} ({cols[cd]}): accelerating "
+                                  f"{accel[r - 2]:g} deg/s^2, beyond the allowed {MAX_ACCEL_DPS2:g} deg/s^2")
 
 
 def _resample(t: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -215,9 +233,16 @@ def load_csv(path, angle_range_deg=None, max_speed_dps: float = 400.0, n_joints:
     """
     p = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8-sig")
+        size = Path(path).stat().st_size
+        if size > MAX_CSV_BYTES:
+            raise TrajectoryError(f"{p}: row 1, column 1: the file is {size} bytes, more than the "
+                                  f"{MAX_CSV_BYTES} a trajectory may have")
+        text = Path(path).read_text(encoding="utf-8-sig")        # a leading BOM is dropped
     except (OSError, UnicodeDecodeError) as e:
-        raise TrajectoryError(f"{p}: row 1, column 1: cannot read the file ({e})") from None
+        raise TrajectoryError(f"{p}: row 1, column 1: cannot read the file ({e}); a trajectory is UTF-8 text") from None
+    if "\x00" in text:
+        line = text[:text.index("\x00")].count("\n") + 1
+        raise TrajectoryError(f"{p}: row {line}, column 1: a NUL byte: this is a binary file, not a CSV")
     header, header_row, rows, comments = _read_rows(p, text)
     cols, joints = _parse_header(p, header_row, header)
     if n_joints is not None and len(joints) != n_joints:
