@@ -5,7 +5,8 @@ import pytest
 from tracker_lite.config import make_config
 from tracker_lite.control.pid import PIDGains
 from tracker_lite.control.tune import (GuardedPID, TuningStopped, identify_feedforward, relay_experiment, tune_pid,
-                                       tune_relay, ultimate_gain_sweep)
+                                       ultimate_gain_sweep)
+from tracker_lite.control.tune_rig import tune_relay
 from tracker_lite.envs.safety import SafetyWrapper
 from tracker_lite.run.rollout import run_episode
 
@@ -116,7 +117,8 @@ def test_the_pid_maths_and_search_do_not_import_the_episode_driver():
 
     import tracker_lite.control.pid as pid_mod
     import tracker_lite.control.tune as tune_mod
-    for mod in (pid_mod, tune_mod):
+    import tracker_lite.control.tune_rig as rig_mod
+    for mod in (pid_mod, tune_mod, rig_mod):
         tree = ast.parse(Path(mod.__file__).read_text(encoding="utf-8"))
         names = [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
         names += [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
