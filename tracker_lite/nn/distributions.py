@@ -57,6 +57,28 @@ def _log_softmax_T(lT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return z, e
 
 
+_EYES: dict = {}
+
+
+def _eye(K: int, dtype) -> np.ndarray:
+    """The (K, K) identity, made once per size and dtype: row k is the one-hot of class k."""
+    key = (K, np.dtype(dtype))
+    if key not in _EYES:
+        _EYES[key] = np.eye(K, dtype=dtype)
+        _EYES[key].flags.writeable = False        # shared: indexing copies, nobody writes it
+    return _EYES[key]
+
+
+def _cumsum0(pT: np.ndarray) -> np.ndarray:
+    """np.cumsum(pT, axis=0) of class-major (K, R), as K - 1 whole-row additions in the same order
+    (NumPy's accumulate over the first axis runs element by element)."""
+    out = np.empty_like(pT)
+    out[0] = pT[0]
+    for k in range(1, pT.shape[0]):
+        np.add(out[k - 1], pT[k], out=out[k])
+    return out
+
+
 def _softmax(l: np.ndarray) -> np.ndarray:
     """Softmax over the last axis, (..., K)."""
     return _row_major(_softmax_T(_class_major(l)), l.shape)
@@ -76,15 +98,11 @@ def onehot_sample_forward(logits: np.ndarray, uniform: np.ndarray, unimix: float
     K = logits.shape[-1]
     sT = _softmax_T(_class_major(logits))         # (K, R)
     pT = sT if unimix == 0.0 else (1.0 - unimix) * sT + unimix / K
-    cdf = np.cumsum(pT, axis=0)                   # non-decreasing: a sum of non-negative terms, in order
-    # The sample is the first class whose cdf exceeds u (the last class if rounding leaves
-    # cdf[-1] below u). below[k] = cdf[k-1] <= u is True up to that class and False after it,
-    # with below[0] = True and below[K] = False, so the one-hot is below[k] and not below[k+1].
-    below = np.empty((K + 1, cdf.shape[1]), bool)
-    below[0] = True
-    below[K] = False
-    np.less_equal(cdf[:-1], np.asarray(uniform).reshape(-1), out=below[1:K])
-    sample = _row_major(np.greater(below[:K], below[1:]), logits.shape, logits.dtype)
+    cdf = _cumsum0(pT)                            # non-decreasing: a sum of non-negative terms, in order
+    # The sample is the first class whose cdf exceeds u: the number of classes k < K-1 with
+    # cdf[k] <= u (so the last class when rounding leaves cdf[-1] just below u).
+    k = np.add.reduce(np.less_equal(cdf[:-1], np.asarray(uniform).reshape(-1)), axis=0)   # (R,)
+    sample = np.take(_eye(K, logits.dtype), k, axis=0).reshape(logits.shape)
     probs = pT.T.reshape(logits.shape)            # a view (..., G, K)
     return sample, probs, (sT, unimix)
 
