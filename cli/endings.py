@@ -43,7 +43,6 @@ def frame_of(cfg) -> dict | None:
 
 def measured_where(cfg, port: str | None) -> str:
     """Where an MSE was measured: "on the rig at PORT" or "on the simulator, participant NAME"."""
-    if port:
-        return f"on the rig at {port}"
-    return f"on the simulator, participant {cfg.env.participant}"
+    from tracker_lite.run.evaluate import measured_where as where
+    return where(cfg, port)
 

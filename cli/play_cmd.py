@@ -207,6 +207,9 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
         raise click.UsageError("give --suite manip|finger (or --world-model RUN)")
     if user is not None:
         cfg = user_eval_config(cfg, user)
+        if suite != cfg.env.preset:
+            raise click.UsageError(f"user {user!r} has a {cfg.env.preset} profile: evaluate them on --suite "
+                                   f"{cfg.env.preset}, not {suite}")
         if controller == "policy" and from_run is None and run_dir is None:
             from_run = str(user_policy_run(user))
             _status(f"user {user}: policy from {from_run}")

@@ -103,7 +103,8 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
         raise click.ClickException(f"interrupted; data and a checkpoint are in {run_dir} (resume with --resume)") from None
     click.echo(format_table(summary["eval"]))
     click.echo(f"env steps {summary['env_steps']}, updates {summary['updates']}, wall {summary['wall_s'] / 60:.1f} min; "
-               f"eval MSE {summary['eval_mse_mean']:.1f} +/- {summary['eval_mse_std']:.1f} deg^2; run: {run_dir}")
+               f"eval MSE {summary['eval_mse_mean']:.1f} +/- {summary['eval_mse_std']:.1f} deg^2 measured "
+               f"{summary['eval'].get('measured', 'on the simulator')}; run: {run_dir}")
     if "timing" in summary:
         t = summary["timing"]
         click.echo(f"control loop: latency median {t['median_ms']:.2f} ms, p99 {t['p99_ms']:.2f} ms, max "

@@ -6,8 +6,6 @@ from pathlib import Path
 
 import click
 
-from .app import main, port_option
-from .endings import end, stopped_line
 import dataclasses
 from tracker_lite.config import ConfigError, make_config, parse_set, with_overrides
 from tracker_lite.envs import make_env
@@ -20,6 +18,9 @@ from tracker_lite.users.calibrate import CalibrationError, Procedure, build_prof
 from tracker_lite.users.finetune import check_knobs, finetune as run_finetune, user_runs_dir
 from tracker_lite.users.profile import CONFIG_MAX_KPA, ProfileError, UserNameError, calibration_dir, check_user_name, inside, load_profile, profile_path, save_profile
 from tracker_lite.users.ranges import apply_profile, check_fitting
+
+from .app import main, port_option
+from .endings import end, stopped_line
 
 
 def _status(msg: str) -> None:
@@ -50,9 +51,38 @@ def load_user_profile(user: str):
         raise click.ClickException(str(e)) from None
 
 
+def profile_preset(profile) -> str:
+    """The simulator preset a profile belongs to: the one it was calibrated with (a person's joint: finger)."""
+    return str(profile.rig.get("preset") or "finger")
+
+
+def preset_for_user(cfg, profile):
+    """`cfg` on the profile's preset: a finger profile means the finger preset (and suite), simulator or rig.
+
+    Without --preset, the command's default preset gives way to the profile's (its --set overrides kept); an
+    explicit --preset that contradicts the profile is refused, naming both."""
+    want = profile_preset(profile)
+    if cfg.env.preset == want:
+        return cfg
+    from click.core import ParameterSource
+    ctx = click.get_current_context()
+    src = ctx.get_parameter_source("preset") if "preset" in ctx.params else None
+    if src in (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT):
+        raise click.UsageError(f"user {profile.user!r} was calibrated on a {want} ({profile.rig.get('kind')}), but "
+                               f"--preset {cfg.preset} is a {cfg.env.preset} preset: drop --preset (the profile's "
+                               f"{want} preset applies) or give a {want} one, e.g. --preset {want}+debug")
+    try:
+        cfg = make_config(want, parse_set(ctx.params.get("sets") or ()))
+    except ConfigError as e:
+        raise click.BadParameter(str(e), param_hint="--set") from None
+    _status(f"user {profile.user}: the {want} preset (from the profile)")
+    return cfg
+
+
 def config_for_user(cfg, user: str):
-    """`cfg` with the user's profile applied (limits, zero offset, target range, simulated participant)."""
+    """`cfg` with the user's profile applied (its preset, limits, zero offset, target range, simulated participant)."""
     profile = load_user_profile(user)
+    cfg = preset_for_user(cfg, profile)
     try:
         cfg = apply_profile(cfg, profile)
     except ConfigError as e:
@@ -125,7 +155,7 @@ def _device_ceiling(cfg, port) -> tuple[float, dict]:
         h = rig.hello
         return min(P.pressure_from_wire(c) for c in h.p_ceiling), {
             "kind": "rig", "port": str(port), "boot_id": f"0x{h.boot_id:08x}", "fw_version": int(h.fw_version),
-            "period_ms": int(h.period_ms)}
+            "period_ms": int(h.period_ms), "preset": cfg.env.preset}
     finally:
         rig.close()
 
@@ -295,4 +325,5 @@ def finetune(user, port, minutes, steps, base, preset, participant, reattach, ru
         raise click.ClickException("interrupted; the new run keeps its data and a checkpoint") from None
     b, a = rec["before"], rec["after"]
     click.echo(f"user {user}: MSE before fine-tuning {b['mean']:.2f} +/- {b['std']:.2f} deg^2, after "
-               f"{a['mean']:.2f} +/- {a['std']:.2f} deg^2 ({rec['finetune_env_steps']} env steps; run {rec['run_dir']})")
+               f"{a['mean']:.2f} +/- {a['std']:.2f} deg^2, measured {a.get('measured', 'on the simulator')} "
+               f"({rec['finetune_env_steps']} env steps; run {rec['run_dir']})")

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from tracker_lite.envs.range_gate import GateParams
 from tracker_lite.envs.safety import SafeStateError, SafetyWrapper, safe_range, sigterm_as_interrupt
 
 
@@ -46,8 +47,13 @@ def fake():
     return env, safe
 
 
+# for tests of the clamp and the rate limit: the range gate (tests/envs/test_range_gate.py) wide open
+WIDE_OPEN = GateParams(margin_deg=0.0, lag_s=0.0, decel_dps2=1e12, ramp_deg=1e-9, kpa_per_deg=1e9)
+
+
 def test_every_command_is_clamped_to_the_limit(fake):
     env, safe = fake
+    safe.gate = WIDE_OPEN
     safe.step([1e9, -5.0])
     safe.step([1e9, -5.0])
     safe.step([299.0, 300.5])
@@ -122,15 +128,17 @@ def test_angle_outside_the_hard_range_is_a_trigger(fake):
     assert env.vents == 1
 
 
-def test_rom_gate_does_not_push_further_past_an_edge(fake):
+def test_rom_gate_brakes_at_an_edge(fake):
     env, safe = fake
     safe.step([100.0, 50.0])                               # last command
     env.next_obs = np.array([49.0, 5.0, 100.0, 50.0])      # 1 deg from the upper edge, moving up
     safe.step([100.0, 50.0])
     safe.step([250.0, 0.0])                                 # wants more flexion, less extension
-    assert np.array_equal(env.actions[-1], [100.0, 50.0])
+    assert env.actions[-1][0] == 0.0 and env.actions[-1][1] > 50.0    # flexor vented, extensor brakes
     assert safe.counters["rom_gated"] >= 1
-    safe.step([20.0, 200.0])                                # moving away from the edge is allowed
+    env.next_obs = np.array([30.0, -5.0, 20.0, 150.0])     # well inside, moving away from the edge
+    safe.step([20.0, 150.0])
+    safe.step([20.0, 200.0])                                # more drive away from the edge is allowed
     assert np.array_equal(env.actions[-1], [20.0, 200.0])
 
 
@@ -188,6 +196,7 @@ def test_around_the_simulator():
     cfg = make_config()
     sim = make_env(cfg.env, 0)
     safe = SafetyWrapper(sim, log=lambda m: None)
+    safe.gate = WIDE_OPEN
     obs, _ = safe.reset(seed=0)
     for k in range(5):
         obs, _, _, truncated, info = safe.step([1e6, -1.0])
@@ -202,6 +211,7 @@ def test_around_the_simulator():
 
 def test_rate_limit_per_muscle_both_ways(fake):
     env, safe = fake
+    safe.gate = WIDE_OPEN
     step = safe.max_step_kpa                                 # (m,) default 2000 kPa/s x 0.1 s
     assert np.array_equal(step, [200.0, 200.0])
     for a in ([300.0, 300.0], [300.0, 300.0], [0.0, 300.0], [0.0, 0.0]):

@@ -4,8 +4,9 @@
 - the action is checked for finiteness and shape, clamped to [0, p_limit_kpa] per muscle, and
   gated against the hard angle range (`safe_range(env)`: the env's `safe_range_deg`, from the
   user's calibration on a rig, else its target range `angle_range_deg` widened by 10 deg,
-  since a tracking controller may overshoot a target at the edge): near an edge (or heading
-  past it within one period) it may not raise the drive that pushes the joint further out;
+  since a tracking controller may overshoot a target at the edge): near an edge, scaled by the
+  angular velocity and the plant's lag, the range gate (range_gate.py) lowers the pushing muscle
+  and raises its antagonist so the joint stops a margin inside;
 - then each muscle's command moves at most `rate_limit_kpa_s` x period from the previous one
   (row F2: the pressure, and so the joint, may not change faster than that);
 - the observation is checked for finiteness, for the angle leaving the hard range, and for
@@ -37,6 +38,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from . import range_gate
+
 from .plausibility import SensorCheck
 
 
@@ -49,7 +52,6 @@ class SafeStateError(RuntimeError):
         self.message = message
 
 
-ROM_MARGIN_DEG = 2.0   # within this of an edge, drive towards that edge may not increase
 SAFE_MARGIN_DEG = 10.0  # hard range = target range widened by this, unless the env gives one
 # Commanded-pressure slew, per muscle: the slowest pressure supply of muscle_sim.md 5 (R_max 2 MPa/s)
 # still follows it, so the measured pressure tracks the command; 0 -> 300 kPa takes two periods.
@@ -96,6 +98,7 @@ class SafetyWrapper:
         self.log = log or _stderr
         self.latched: SafeStateError | None = None
         self.counters = {"clamped": 0, "rom_gated": 0, "rate_limited": 0, "safe_states": 0}
+        self.gate = range_gate.GateParams()
         self.events: list[tuple[str, str]] = []                 # (reason, message) of every trigger
         self._obs: np.ndarray | None = None
         self._last_cmd = np.zeros(self.m)
@@ -184,18 +187,10 @@ class SafetyWrapper:
         return q
 
     def _rom_gate(self, p: np.ndarray) -> np.ndarray:
-        """Flexor (0) raises the angle, extensor (1) lowers it: near an edge, don't push further out."""
-        angle, vel = self._obs[0], self._obs[1]
-        ahead = angle + vel * float(getattr(self.env, "period_s", 0.1))
-        q = p.copy()
-        if angle >= self.hi - ROM_MARGIN_DEG or ahead > self.hi:
-            q[0] = min(q[0], self._last_cmd[0])
-            q[1] = max(q[1], min(self._last_cmd[1], self.p_limit[1]))
-        if angle <= self.lo + ROM_MARGIN_DEG or ahead < self.lo:
-            q[1] = min(q[1], self._last_cmd[1])
-            q[0] = max(q[0], min(self._last_cmd[0], self.p_limit[0]))
-        q = np.clip(q, 0.0, self.p_limit)
-        if np.any(q != p):
+        """Near an edge, scaled by speed and the plant's lag, brake: pushing muscle down, antagonist up (range_gate)."""
+        q, changed = range_gate.brake(self._obs[0], self._obs[1], p, self.lo, self.hi, self.p_limit, self.gate,
+                                      self._obs[2:4])
+        if changed:
             self.counters["rom_gated"] += 1
         return q
 

@@ -23,6 +23,8 @@ from typing import Callable
 import numpy as np
 
 from ..config import Config, TaskConfig
+from ..envs.range_gate import GateParams, within
+from ..envs.safety import safe_range
 from ..envs.spaces import kpa_to_action
 from ..task.generate import training_set
 from ..task.reward import mse as task_mse
@@ -180,9 +182,19 @@ def training_trajectories(cfg: Config, seed: int) -> list:
 def prefill_behaviour(cfg: Config, env, episode: int, rng: np.random.Generator):
     """Exploratory prefill: random pressures on even episodes, a noisy tuned PID on odd ones."""
     p_lim = cfg.env.p_limit_kpa
+    gate = range_envelope(env, p_lim)
     if episode % 2 == 0:
-        return RandomPressures(rng, int(env.n_muscles), p_lim)
-    return NoisyController(build_controller("pid", cfg, env=env), rng, p_lim, sigma=0.15)
+        return RandomPressures(rng, int(env.n_muscles), p_lim, envelope=gate)
+    return NoisyController(build_controller("pid", cfg, env=env), rng, p_lim, sigma=0.15, envelope=gate)
+
+
+def range_envelope(env, p_limit_kpa: float):
+    """(obs, kPa) -> kPa inside the range gate's envelope for env's safe range (one joint, two muscles), or None."""
+    if int(env.n_joints) != 1 or int(env.n_muscles) != 2:
+        return None
+    lo, hi = safe_range(env)
+    params = getattr(env, "gate", None) or GateParams()
+    return lambda obs, p: within(obs, p, lo, hi, p_limit_kpa, params)
 
 
 def draw_episode(trajs: list, rng: np.random.Generator) -> tuple[Trajectory, int]:

@@ -26,6 +26,11 @@ class SuiteInterrupted(KeyboardInterrupt):
         self.results = results
 
 
+def measured_where(cfg, port: str | None) -> str:
+    """Where an evaluation ran: "on the rig at PORT" or "on the simulator, participant NAME"."""
+    return f"on the rig at {port}" if port else f"on the simulator, participant {cfg.env.participant}"
+
+
 def _truncate(traj: Trajectory, steps: int | None) -> Trajectory:
     if steps is None or steps >= traj.n_steps:
         return traj
@@ -94,7 +99,8 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
                "mean": float(mses.mean()) if done else None, "std": float(mses.std()) if done else None,
                "stopped_by": stop, "trajectories_completed": len(done), "trajectories_planned": len(trajs),
                "steps_completed": int(sum(r["steps_completed"] for r in rows)),
-               "steps_planned": int(sum(_truncate(t, limit_steps).n_steps - 1 for t in trajs))}
+               "steps_planned": int(sum(_truncate(t, limit_steps).n_steps - 1 for t in trajs)),
+               "measured": measured_where(cfg, port)}
     if out_dir is not None:
         atomic_write_json(out_dir / "results.json", results)
     if stop == "interrupted":
@@ -102,11 +108,13 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
     return results
 
 
-def evaluate_policy(cfg: Config, agent, run_dir: Path | None, seed: int, limit_steps: int | None = None) -> dict:
-    """An agent's (or acting policy's) mean action on the preset's suite, on the simulator; evaluate_suite's dict."""
+def evaluate_policy(cfg: Config, agent, run_dir: Path | None, seed: int, limit_steps: int | None = None,
+                    port: str | None = None) -> dict:
+    """An agent's (or acting policy's) mean action on the preset's suite, on the simulator or (`port`) the rig it
+    trains on, opened afresh with the same settle and re-arm as `eval --port`; evaluate_suite's dict."""
     make = lambda c, run_dir=None, env=None: PolicyController(agent, cfg.env.p_limit_kpa)   # noqa: E731
     make.label = "tracker"
-    return evaluate_suite(cfg, make, suite_for(cfg), seed=seed, run_dir=run_dir, limit_steps=limit_steps)
+    return evaluate_suite(cfg, make, suite_for(cfg), seed=seed, run_dir=run_dir, limit_steps=limit_steps, port=port)
 
 
 def _fmt(v: float) -> str:
@@ -121,7 +129,8 @@ def format_table(results) -> str:
     cols = [results] if isinstance(results, dict) else list(results)
     r = cols[0]
     head = (f"suite {r['suite']} (preset {r['preset']}, env {r['env_preset']}/{r['participant']}, "
-            f"seed {r['seed']}; std over trajectories, ddof 0)")
+            f"seed {r['seed']}; std over trajectories, ddof 0)"
+            + (f", measured {r['measured']}" if r.get("measured") else ""))
     lines = [head, "", "| MSE [deg^2] | " + " | ".join(c["controller"] for c in cols) + " |",
              "|---|" + "---|" * len(cols)]
     for k, row in enumerate(r["trajectories"]):

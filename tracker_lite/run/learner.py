@@ -32,6 +32,7 @@ class LearnerCore:
         self.run, tc = run, run.cfg.train
         self.ratio = Ratio(tc.train_ratio, tc.prefill_steps, run.ratio_start_steps, run.agent.updates)
         self.evals = Every(tc.eval_every, run.progress.env_steps)
+        self.said_no_rig_eval = False
         self.saves = Every(tc.checkpoint_every, run.progress.env_steps)
         self.guard = UpdateGuard(run.log)          # bad updates roll back to the last verified state
         self.guard.keep(run.agent)
@@ -60,7 +61,11 @@ class LearnerCore:
         """The evaluation and the checkpoint, when their schedules say so (and the agent has learnt)."""
         run = self.run
         if self.evals(steps) and run.agent.updates > 0:
-            evaluate_now(run, steps)
+            if run.port is None:
+                evaluate_now(run, steps)
+            elif not self.said_no_rig_eval:       # the rig is busy collecting; train.eval_every is the simulator's
+                self.said_no_rig_eval = True
+                run.log(f"no periodic evaluation on the rig at {run.port} (it is collecting); the final one runs there")
         if self.saves(steps) and run.agent.updates > 0:
             self.checkpoint(steps, episodes)
 

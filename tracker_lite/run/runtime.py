@@ -67,6 +67,7 @@ class Runtime:
         self.tracking = TrackingEnv(self.safety, cfg.task)
         self.run_ = open_run(cfg, self.run_dir, int(self.safety.n_joints), int(self.safety.n_muscles),
                              self.resume, log, self.eval_limit_steps)
+        self.run_.port = self.port             # evaluate where it trains (session.TrainingRun.evaluate)
         self.agent, self.replay, progress = self.run_.agent, self.run_.replay, self.run_.progress
         self.shared.env_steps, self.shared.episodes = progress.env_steps, progress.episodes
         self.shared.updates = self.agent.updates

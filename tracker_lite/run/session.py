@@ -114,10 +114,11 @@ class TrainingRun:
     ratio_start_steps: int = 0            # env steps at which the restored update count was reached
     recovered: dict = field(default_factory=dict)
     last_metrics: dict = field(default_factory=dict)
+    port: str | None = None               # the rig it trains on: the final evaluation runs there, none periodically
 
     def evaluate(self, out_dir: Path | None = None) -> dict:
-        """The policy's mean action on the preset's suite, on the simulator (evaluate_policy)."""
-        return evaluate_policy(self.cfg, self.agent, out_dir, self.cfg.train.seed, self.eval_limit_steps)
+        """The policy's mean action on the preset's suite, where it trains: the simulator or the rig (evaluate_policy)."""
+        return evaluate_policy(self.cfg, self.agent, out_dir, self.cfg.train.seed, self.eval_limit_steps, self.port)
 
 
 def open_run(cfg: Config, run_dir: Path, n_joints: int, n_muscles: int, resume: bool = False,
@@ -197,7 +198,7 @@ def evaluate_now(run: TrainingRun, steps: int) -> dict:
     run.metrics({"step": steps, "wall_time": time.time(), "updates": run.agent.updates,
                  "eval/mse_mean": res["mean"], "eval/mse_std": res["std"]})
     run.log(f"eval at {steps} env steps, {run.agent.updates} updates: MSE {res['mean']:.1f} +/- {res['std']:.1f} "
-            f"deg^2 (simulator, {res['suite']} suite)")
+            f"deg^2 ({res['suite']} suite, measured {res['measured']})")
     return res
 
 

@@ -168,7 +168,7 @@ def evaluate_checkpoint(cfg: Config, ckpt: Path, out: Path | None = None, limit_
 
 def score_record(res: dict) -> dict:
     """What finetune.json keeps of an evaluation: the figures, per trajectory, and each pass's mean."""
-    return {k: res[k] for k in ("mean", "std", "trajectories", "repeat_means") if k in res}
+    return {k: res[k] for k in ("mean", "std", "trajectories", "repeat_means", "measured") if k in res}
 
 
 def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, minutes: float | None = None,
@@ -227,14 +227,14 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     repeats = (1 if port is not None else 3) if eval_repeats is None else int(eval_repeats)
     before = evaluate_checkpoint(cfg, new / "checkpoints" / seeded["checkpoint"], new / "before", eval_limit_steps, port,
                                  repeats)
-    log(f"before fine-tuning: MSE {before['mean']:.2f} +/- {before['std']:.2f} deg^2")
+    log(f"before fine-tuning: MSE {before['mean']:.2f} +/- {before['std']:.2f} deg^2 measured {before['measured']}")
     if port is None:
         summary = train(cfg, new, resume=True, minutes=minutes, log=log, eval_limit_steps=eval_limit_steps)
     else:                                           # the rig: collector and learner threads
         summary = train_threaded(cfg, new, resume=True, port=port, minutes=minutes, log=log,
                                  eval_limit_steps=eval_limit_steps)
     after = evaluate_checkpoint(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port, repeats)
-    log(f"after fine-tuning: MSE {after['mean']:.2f} +/- {after['std']:.2f} deg^2")
+    log(f"after fine-tuning: MSE {after['mean']:.2f} +/- {after['std']:.2f} deg^2 measured {after['measured']}")
     record = {"user": user, "base_run": str(base), "run_dir": str(new), "base_env_steps": base_steps,
               "finetune_env_steps": summary["env_steps"] - base_steps, "zero_offset_deg": profile.zero_offset_deg,
               "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,
