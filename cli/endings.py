@@ -13,6 +13,8 @@ A script can tell a run cut short from a complete one by the status alone; the p
 from __future__ import annotations
 
 import click
+
+from tracker_lite.run.evaluate import measured_where
 from tracker_lite.users.ranges import frame_record
 
 EXIT_SAFE_STATE = 3
@@ -38,11 +40,10 @@ def end(stopped_by: str | None) -> None:
 
 
 def frame_of(cfg) -> dict | None:
+    """The angle frame of a --user run (zero offset and its source); None without --user."""
     return frame_record(cfg)
 
 
-def measured_where(cfg, port: str | None) -> str:
-    """Where an MSE was measured: "on the rig at PORT" or "on the simulator, participant NAME"."""
-    from tracker_lite.run.evaluate import measured_where as where
-    return where(cfg, port)
+__all__ = ["EXIT_INTERRUPTED", "EXIT_SAFE_STATE", "end", "exit_status", "frame_of", "measured_where", "stopped_line"]
+
 

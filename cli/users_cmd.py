@@ -5,6 +5,7 @@ import time
 from pathlib import Path
 
 import click
+from click.core import ParameterSource
 
 import dataclasses
 from tracker_lite.config import ConfigError, make_config, parse_set, with_overrides
@@ -64,7 +65,6 @@ def preset_for_user(cfg, profile):
     want = profile_preset(profile)
     if cfg.env.preset == want:
         return cfg
-    from click.core import ParameterSource
     ctx = click.get_current_context()
     src = ctx.get_parameter_source("preset") if "preset" in ctx.params else None
     if src in (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT):
