@@ -10,6 +10,7 @@ from click.core import ParameterSource
 import dataclasses
 from tracker_lite.config import ConfigError, make_config, parse_set, with_overrides
 from tracker_lite.envs import make_env
+from tracker_lite.envs.range_gate import GateParams
 from tracker_lite.envs.safety import SafetyWrapper
 from tracker_lite.files import atomic_write_json, atomic_write_text
 from tracker_lite.hw import protocol as P
@@ -222,7 +223,9 @@ def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg,
                       f"{angle_min:g}..{angle_max:g} deg)? Keep the hand relaxed", abort=True)
     cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, p_limit_kpa=limit))
     stop = (float(angle_min), float(angle_max))
-    hard = (stop[0] - 5.0, stop[1] + 5.0)
+    gate = GateParams()          # the hard range lies beyond the stop limits by the range gate's margin and ramp (+1 deg),
+    beyond = gate.margin_deg + gate.ramp_deg + 1.0     # so the gate brakes only past them and the ramps' stops still work
+    hard = (stop[0] - beyond, stop[1] + beyond)
     try:
         if port is None:
             env = SafetyWrapper(make_env(cfg.env, seed), angle_range_deg=hard)

@@ -8,6 +8,7 @@ from click.testing import CliRunner
 from tracker_lite.cli import main
 from tracker_lite.config import make_config
 from tracker_lite.envs import make_env
+from tracker_lite.envs.range_gate import GateParams
 from tracker_lite.envs.safety import SafetyWrapper
 from tracker_lite.users.calibrate import CalibrationError, Procedure, build_profile, rezero, run_procedure
 from tracker_lite.users.profile import load_profile, validate
@@ -116,8 +117,11 @@ def test_ramp_stops_at_the_angle_limit_and_lowers_that_limit():
 
 def test_safe_state_aborts_and_cli_writes_no_profile(dirs):
     env = make_env(make_config("finger", {"env.participant": "p1"}).env, 0)
-    with pytest.raises(CalibrationError, match="safe range"):
-        run_procedure(SafetyWrapper(env, angle_range_deg=(-5.0, 40.0), log=lambda m: None), Procedure(300.0))
+    safe = SafetyWrapper(env, angle_range_deg=(-5.0, 40.0), log=lambda m: None)
+    safe.gate = GateParams(margin_deg=0.0, lag_s=0.0, decel_dps2=1e12, ramp_deg=1e-9, kpa_per_deg=1e9)  # no brake:
+    with pytest.raises(CalibrationError, match="safe range") as err:                                   # the hard trip
+        run_procedure(safe, Procedure(300.0))
+    assert err.value.safe_state == "angle_out_of_range"
     res = CliRunner().invoke(main, ["calibrate", "--user", "p1", "--participant", "p1", "--yes", "--angle-min", "-2",
                                     "--angle-max", "60"])
     assert res.exit_code == 0, res.output         # stop limits inside the hard range: stops, does not trip
