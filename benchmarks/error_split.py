@@ -13,11 +13,11 @@ Per type and controller, the MSE against the measured angle (the product's figur
     MSE = sensor + offset^2 + lag + oscillation
 - sensor: measured-angle MSE - true-angle MSE (the simulator's sensor error; below 0 when the sensor's error
   runs against the tracking error, e.g. a sensor bias the controller steers on); the rest is of the true angle;
-- lag: what delaying the target by the best d in [-0.5, 2] s removes from the true-angle MSE (a phase
-  lag, a slow rise after a step); on a ramp a constant lag and a constant offset are the same thing
-  and are counted as lag;
-- offset^2: the squared mean of what is left (a steady offset), signed offset in deg beside it;
-- oscillation: the rest (overshoot, ringing, jitter).
+- offset^2: the squared mean error (a steady offset; signed, in deg, beside it);
+- lag: what delaying the target by the best d in [-0.5, 2] s removes from the error's variance (a phase
+  lag, a slow rise after a step; d < 0: the angle leads). On one constant-speed ramp a lag is a constant
+  error, i.e. offset: the ramps here are triangles, whose turns make a lag change sign;
+- oscillation: the variance that no delay explains (overshoot, ringing, jitter).
 For the policy it also separates the model's error from the policy's: "in model" is the MSE the
 policy reaches in its own world model (closed loop in imagination from the first observation, the
 prior's mode each step, the trajectory's tau), i.e. the task as the actor was trained on it. Plant
@@ -73,17 +73,14 @@ def split_error(measured, true, target, skip: int = 1, dt: float = PERIOD_S, lag
     if not np.all(np.isfinite(x)):
         x = m
     grid = np.arange(lags_s[0], lags_s[1] + 1e-9, 0.05) / dt                    # candidate delays, steps
-    shifted = [float(np.mean((x[skip:] - _delayed(r, d)[skip:]) ** 2)) for d in grid]
-    k = int(np.argmin(shifted))
-    if shifted[k] >= np.mean((x[skip:] - r[skip:]) ** 2):                        # no delay helps: none
-        k = int(np.argmin(np.abs(grid)))
+    grid = grid[np.argsort(np.abs(grid))]                                        # ties go to the smallest delay
     e0 = x[skip:] - r[skip:]                                                     # (T - skip,)
-    e = x[skip:] - _delayed(r, grid[k])[skip:]
-    total_true = float(np.mean(e0 ** 2))
-    offset = float(e.mean())
+    spread = [float(np.var(x[skip:] - _delayed(r, d)[skip:])) for d in grid]
+    k = int(np.argmin(spread))                                                   # grid[0] = 0: lag >= 0
+    offset = float(e0.mean())
     measured_mse = float(np.mean((m[skip:] - r[skip:]) ** 2))
-    return {"mse": measured_mse, "sensor": measured_mse - total_true, "lag": total_true - float(np.mean(e ** 2)),
-            "offset2": offset ** 2, "oscillation": float(np.var(e)), "offset_deg": offset,
+    return {"mse": measured_mse, "sensor": measured_mse - float(np.mean(e0 ** 2)), "offset2": offset ** 2,
+            "lag": float(np.var(e0)) - spread[k], "oscillation": spread[k], "offset_deg": offset,
             "lag_s": float(grid[k] * dt)}
 
 

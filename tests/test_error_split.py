@@ -24,10 +24,10 @@ def test_a_pure_offset_is_offset():
 
 
 def test_a_pure_delay_is_lag():
-    late = np.interp(np.arange(T) - 3, np.arange(T), TARGET)                     # 0.3 s behind
-    s = split_error(late, late, TARGET, skip=5)
-    assert s["lag_s"] == pytest.approx(0.3) and s["lag"] == pytest.approx(s["mse"], rel=1e-6)
-    assert s["offset2"] < 1e-9 and s["oscillation"] < 1e-9
+    late = np.interp(np.arange(T) - 3, np.arange(T), TARGET)                     # 0.3 s behind, 5 whole periods
+    s = split_error(late, late, TARGET, skip=1)
+    assert s["lag_s"] == pytest.approx(0.3) and s["oscillation"] < 1e-9
+    assert s["lag"] + s["offset2"] == pytest.approx(s["mse"]) and s["lag"] > 0.95 * s["mse"]
 
 
 def test_ringing_is_oscillation_and_sensor_noise_is_sensor():
