@@ -498,13 +498,32 @@ def row_f2() -> Row:
     arm = next(m for m in d.sent if isinstance(m, P.Arm))
     assert arm.slew == (1000, 1000) and max(steps) == 1000 and cmds[-1][0] == 3000      # a ramp: 100 kPa a period
     assert d.safe_counters["rate_limited"] >= 1 and d.snapshot["slew_limited"] == 0
+    from tracker_lite.users.profile import FORMAT, VERSION, validate
+    from tracker_lite.users.ranges import apply_profile
+    ramp = {"command_kpa": [0.0, 300.0], "pressure_kpa": [0.1, 299.5], "angle_deg": [20.0, 45.0]}
+    prof = validate({"format": FORMAT, "version": VERSION, "user": "ann", "created_at": "2026-12-13T08:00:00Z",
+                     "rig": {"kind": "rig", "port": "x"}, "rest_angle_deg": 20.0, "zero_offset_deg": 0.5,
+                     "reachable_range_deg": [-20.0, 45.0], "p_limit_kpa": [300.0, 300.0], "device_ceiling_kpa": 400.0,
+                     "hysteresis_deg": [5.0, 6.0], "measured": {"ramps": [{"muscle": "flexor", "up": ramp, "down": ramp}]},
+                     "history": [], "rate_limit_kpa_s": 600.0})
+    emu = Emulator(ToyPlant(), speed=SPEED, seed=0).start()
+    try:
+        env = open_rig_env(emu.path, apply_profile(make_config(), prof), log=lambda m: None)
+        try:
+            env.reset()
+            assert next(m for _, _, m in emu.received if isinstance(m, P.Arm)).slew == (600, 600)
+        finally:
+            env.close()
+    finally:
+        emu.close()
     fw = Firmware()                                                      # the device limits on its own
     fw.handle(1, P.Arm((3000, 3000), (-1000,), (1000,), (1000, 1000)), 0)
     fw.handle(2, P.Cmd(250, 0, (3000, 0)), 0)
     assert fw.applied(1) == (1000, 0) and fw.slew_limited == 1
     return Row("F2", "slew exceeds the limit (0 -> p_max step)", f"ramp limited both sides (host counter "
                f"{d.safe_counters['rate_limited']}, device counter +1 on a raw jump)", "-", None, None, _kept(d),
-               f"CMD flexor {[p[0] / 10 for p in cmds[AT:AT + 4]]} kPa, slew 100 kPa per period")
+               f"CMD flexor {[p[0] / 10 for p in cmds[AT:AT + 4]]} kPa, slew 100 kPa per period; a profile's "
+               f"600 kPa/s reaches ARM as 60 kPa")
 
 
 def row_f3() -> Row:

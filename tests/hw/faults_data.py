@@ -308,24 +308,29 @@ def row_m1() -> Row:
 
 
 def row_m2() -> Row:
+    import tracker_lite.run.learner as learner
     with _tmp() as d:
         run, core, logs = _learner(d)
         for _ in range(12):
             core.update(0)
         core.checkpoint(0, 0)
-        real = run.replay.sample
-
-        def exploding(batch, seq_len, rng=None):
-            b = real(batch, seq_len, rng)
-            b["reward"] = b["reward"] * np.float32(1e6)            # the reward loss blows up
-            return b
-        run.replay.sample = exploding
-        m = core.update(0)
-        assert m["guard/bad_updates"] == 1 and m["guard/rollbacks"] == 1 and _finite_agent(run.agent)
+        good = {k: v.copy() for k, v in run.agent.snapshot().items()}
+        real = learner.lr_scale
+        learner.lr_scale = lambda tc, steps: 1000.0 * real(tc, steps)      # the learning rate x 1000
+        try:
+            for n in range(1, 21):
+                m = core.update(0)
+                if m["guard/bad_updates"]:
+                    break
+        finally:
+            learner.lr_scale = real
+        assert m["guard/bad_updates"] == 1 and m["guard/rollbacks"] == 1, m
+        assert all(np.array_equal(v, good[k]) for k, v in run.agent.snapshot().items())
         said = next(ln for ln in logs if ln.startswith("learner: bad update"))
-        assert "above its median" in said or "not finite" in said, said
-    return Row("M2", "diverging loss (rewards x 1e6)", "detected against the loss's own history; rolled back to "
-               "the last verified state, counted, said", "-", None, None, "weights of the last checkpoint", said[:110])
+        assert "above its median" in said or "finite" in said, said
+    return Row("M2", "diverging loss (learning rate x 1000)", f"caught at the {n}th update against the loss's own "
+               "history; rolled back to the last verified checkpoint, counted, said", "-", None, None,
+               "weights of the last checkpoint", said[:110])
 
 
 def row_m3() -> Row:

@@ -2,8 +2,9 @@
 
 `UpdateGuard.after(agent, metrics)` runs after every update. An update is bad when a metric
 (losses, gradient norms, imagined values and returns) or a parameter is not finite, or when a
-loss exceeds `DIVERGE_FACTOR` times the median of its last `HISTORY` good values (after
-`WARMUP` good updates; a loss this far above its own history is a divergence, not learning).
+loss of `DIVERGE_KEYS` exceeds `DIVERGE_FACTOR` times the median of its last `HISTORY` good
+values (after `WARMUP` good updates; a loss this far above its own history is a divergence, not
+learning; the actor's loss is left out, it changes sign).
 On a bad update the agent goes back to the last verified state (`keep`: at the start and after
 every checkpoint that was written and read back), the event is counted in the metrics
 (`guard/bad_updates`, `guard/rollbacks`) and said once with its reason. `PAUSE_AFTER` bad
@@ -25,6 +26,7 @@ import numpy as np
 from ..nn.tree import flatten
 
 DIVERGE_FACTOR = 1000.0
+DIVERGE_KEYS = ("wm/loss", "critic/loss")
 HISTORY = 50
 WARMUP = 10
 PAUSE_AFTER = 3
@@ -72,7 +74,7 @@ class UpdateGuard:
 
     def _diverged(self, metrics: dict) -> str | None:
         for k, v in metrics.items():
-            if not k.endswith("/loss"):
+            if k not in DIVERGE_KEYS:
                 continue
             hist = self._losses.get(k)
             if hist is not None and len(hist) >= WARMUP:
@@ -96,7 +98,7 @@ class UpdateGuard:
         if why is None:
             self.in_a_row = 0
             for k, v in metrics.items():
-                if k.endswith("/loss"):
+                if k in DIVERGE_KEYS:
                     self._losses.setdefault(k, deque(maxlen=HISTORY)).append(float(v))
             return {**metrics, **{f"guard/{k}": v for k, v in self.counts.items()}}
         self.counts["bad_updates"] += 1

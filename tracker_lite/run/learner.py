@@ -52,7 +52,8 @@ class LearnerCore:
             for _ in range(tc.pretrain_updates):
                 if stop is not None and stop.is_set():
                     return run.last_metrics
-                run.last_metrics, _ = agent.train_world_model(run.replay.sample(tc.batch, tc.seq_len))
+                run.last_metrics = self.guard.update(
+                    agent, lambda: agent.train_world_model(run.replay.sample(tc.batch, tc.seq_len))[0])
         agent.lr_scale = lr_scale(tc, steps)
         run.last_metrics = self.guard.update(agent, lambda: agent.train(run.replay.sample(tc.batch, tc.seq_len)))
         return run.last_metrics
