@@ -57,9 +57,9 @@ def dense_backward(p: dict, cache: tuple, dy: np.ndarray, need_dx: bool = True,
         grads = {"w": np.matmul(x2.T, dy2), "b": np.add.reduce(dy2, axis=0)}
     if not need_dx:
         return None, grads
-    # (N, n_in): back through the weights. w @ dy.T (then a transposed view) runs ~1.5x faster
-    # in OpenBLAS than dy @ w.T at small N, which picks a slow transposed-B kernel.
-    dx = np.matmul(w, dy2.T).T
+    # (N, n_in): back through the weights, C-ordered, so the ELU backward that usually follows
+    # runs over contiguous rows (the transposed view of w @ dy.T cost it up to 2x at 256 rows).
+    dx = np.matmul(dy2, w.T)
     return (dx if lead is None or len(lead) == 1 else dx.reshape(*lead, w.shape[0])), grads
 
 
