@@ -10,7 +10,10 @@ each per round, and the figures are per-round medians: the machine is shared, so
 blocks measured seconds apart is the figure to read, not either absolute time.
 
 Speed-up = old / new (above 1: today's learner is faster). Sizes: `default` is the default preset;
-`large` is deter 128, 16x16 latents, 2x128 MLPs, 256 imagination starts.
+`large` is deter 128, 16x16 latents, 2x128 MLPs, 256 imagination starts. At the default size it also
+prints the Pi budget: the updates per env step a Pi 4 core (about 1/7 of this x86 core) and a Pi 5
+core (about 1/4) sustain at 10 Hz, from this run's update times and from 9ae33cf's quiet-core
+figure scaled by this run's speed-up.
 """
 from __future__ import annotations
 
@@ -179,6 +182,23 @@ def report(size: str, old: Side, new: Side) -> list[str]:
     return lines
 
 
+PI_CORES = {"Pi 4": 1 / 7, "Pi 5": 1 / 4}        # a Pi core's speed against this x86 core (published figures)
+QUIET_9AE33CF_MS = 20.1 + 68.6                    # 9ae33cf's default update on a quiet core (docs/results.md)
+
+
+def pi_budget(old: Side, new: Side, rate_hz: float = 10.0, ratio: float = 0.5) -> list[str]:
+    """Updates per env step a Pi core sustains at `rate_hz` with the default preset, old and new."""
+    a = _med([r["total"] for r in old.rounds])
+    b = _med([r["total"] for r in new.rounds])
+    quiet_new = QUIET_9AE33CF_MS * b / a                  # the quiet-core figure scaled by this run's ratio
+    lines = [f"Pi budget at {rate_hz:g} Hz, default preset (the recipe asks for {ratio:g} updates per step):",
+             f"  {'':<34}{'update ms':>10}" + "".join(f"{k + ' upd/step':>16}" for k in PI_CORES)]
+    for label, ms in (("9ae33cf, this run", a), ("today, this run", b),
+                      (f"9ae33cf, quiet core (docs)", QUIET_9AE33CF_MS), ("today, quiet core (scaled)", quiet_new)):
+        lines.append(f"  {label:<34}{ms:>10.1f}" + "".join(f"{1e3 / ms * c / rate_hz:>16.2f}" for c in PI_CORES.values()))
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--old", default="9ae33cf", help="commit to compare against [9ae33cf]")
@@ -212,6 +232,8 @@ def main() -> None:
                 old.close()
                 new.close()
             print("\n".join(report(size, old, new)), flush=True)
+            if size == "default":
+                print("\n".join(pi_budget(old, new)), flush=True)
 
 
 if __name__ == "__main__":
