@@ -16,6 +16,28 @@ import numpy as np
 # --------------------------------------------------------------------------- dense
 
 
+def colsum(a: np.ndarray) -> np.ndarray:
+    """Sum over the rows of a 2-D array, (N, n) -> (n,), as ones @ a.
+
+    NumPy's reduction over the first axis pays per row: 70 us for 800 x 64 against 5 us for the
+    matrix-vector product (the bias gradients of the batched heads, over B*T or starts*horizon rows).
+    """
+    return np.matmul(_ones(a.shape[0], a.dtype), a)
+
+
+_ONES: dict = {}
+
+
+def _ones(n: int, dtype) -> np.ndarray:
+    key = (n, np.dtype(dtype))
+    if key not in _ONES:
+        if len(_ONES) > 64:                       # a bounded cache: row counts repeat from update to update
+            _ONES.clear()
+        _ONES[key] = np.ones(n, dtype)
+        _ONES[key].flags.writeable = False
+    return _ONES[key]
+
+
 def dense_init(rng: np.random.Generator, n_in: int, n_out: int, scale: float = 1.0) -> dict:
     """Glorot-uniform weights (n_in, n_out) times `scale`, zero bias (n_out,), float32."""
     if n_in < 1 or n_out < 1:
@@ -54,7 +76,7 @@ def dense_backward(p: dict, cache: tuple, dy: np.ndarray, need_dx: bool = True,
     if sink is not None:
         sink.dense(p, x2, dy2)
     elif need_grads:
-        grads = {"w": np.matmul(x2.T, dy2), "b": np.add.reduce(dy2, axis=0)}
+        grads = {"w": np.matmul(x2.T, dy2), "b": colsum(dy2)}
     if not need_dx:
         return None, grads
     # (N, n_in): back through the weights, C-ordered, so the ELU backward that usually follows
@@ -128,7 +150,7 @@ def layernorm_backward(p: dict, cache: tuple, dy: np.ndarray, need_grads: bool =
     elif need_grads:
         dy2 = dy.reshape(-1, n)
         xh2 = xhat.reshape(-1, n)
-        grads = {"g": np.einsum("ij,ij->j", dy2, xh2), "b": np.add.reduce(dy2, axis=0)}
+        grads = {"g": np.einsum("ij,ij->j", dy2, xh2), "b": colsum(dy2)}
     dxhat = dy * p["g"]                           # back through the gain
     m1 = np.add.reduce(dxhat, axis=-1, keepdims=True)
     m1 *= 1.0 / n
@@ -227,5 +249,5 @@ class GradSink:
         x = xs[0] if len(xs) == 1 else np.concatenate(xs)       # (sum N, n_in)
         dy = dys[0] if len(dys) == 1 else np.concatenate(dys)   # (sum N, n_out)
         if kind == "dense":
-            return {"w": np.matmul(x.T, dy), "b": np.add.reduce(dy, axis=0)}
-        return {"g": np.einsum("ij,ij->j", dy, x), "b": np.add.reduce(dy, axis=0)}
+            return {"w": np.matmul(x.T, dy), "b": colsum(dy)}
+        return {"g": np.einsum("ij,ij->j", dy, x), "b": colsum(dy)}
