@@ -89,7 +89,7 @@ def test_relay_tuning_keeps_to_the_limit_range_and_rig_time():
 
 def test_a_fault_in_the_refinement_vents_and_keeps_the_best_gains():
     identification = 7 * 20 + 20 + 120                     # steps of the holds and the relay test
-    env = SafetyWrapper(FaultyPlant(fail_at=identification + 250))
+    env = SafetyWrapper(FaultyPlant(fail_at=identification + 4 * 99 + 250))   # after the start and its back-offs
     saved = []
     rec = tune_relay(make_config("manip"), env, run_episode, rig_s=300.0, log=lambda s: None, on_progress=saved.append)
     assert not rec["complete"] and rec["refine"]["stopped_by"] == "safe_state: exception"
@@ -125,9 +125,10 @@ def test_the_pid_maths_and_search_do_not_import_the_episode_driver():
         assert not [m for m in names if m.startswith(("run", "..run", "tracker_lite.run"))], (mod.__name__, names)
 
 
-def test_a_fault_while_scoring_the_start_keeps_the_relays_gains():
+def test_a_fault_while_scoring_the_start_keeps_the_best_start():
     identification = 7 * 20 + 20 + 120
-    env = SafetyWrapper(FaultyPlant(fail_at=identification + 50))
-    rec = tune_relay(make_config("manip"), env, run_episode, log=lambda s: None)
-    assert not rec["complete"] and rec["refine"]["stopped_by"] == "safe_state: exception"
-    assert rec["gains"] == rec["start_gains"] and env.counters["safe_states"] == 1
+    for fail_at in (identification + 50, identification + 2 * 99 + 50):      # the start's score, a back-off's
+        env, saved = SafetyWrapper(FaultyPlant(fail_at=fail_at)), []
+        rec = tune_relay(make_config("manip"), env, run_episode, log=lambda s: None, on_progress=saved.append)
+        assert not rec["complete"] and rec["refine"]["stopped_by"] == "safe_state: exception"
+        assert rec["gains"] == rec["start_gains"] == saved[-1]["gains"] and env.counters["safe_states"] == 1

@@ -145,23 +145,29 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
     tracking = TrackingEnv(clock, cfg.task)
     start_mse, stopped = None, None
     try:
-        for _ in range(4):             # a start that leaves the range: back off the feedback before searching
-            if clock.used_s + cost > rig_s:
-                break
+        if clock.used_s + cost <= rig_s:
             start_mse = mean_mse(tracking, start, [traj], p_lim, rollout, bounds=bounds)
             if np.isfinite(start_mse):
-                break
-            start = start.replace(kp=0.5 * start.kp, ki=0.5 * start.ki, kd=0.5 * start.kd)
-            start_mse = None
-            log(f"start gains left the range: feedback halved (kp {start.kp:.3g})")
+                progress(start, start_mse)
+        base = start                   # the feedback x1/2, x1/4, x1/8, the best kept: a start that leaves the range
+        for f in (0.5, 0.25, 0.125):   # or rings (a rig with more delay than the relay shows) can be far from where
+            if start_mse is None or clock.used_s + cost > rig_s:     # one gain at a time helps, and half the
+                break                                                # feedback may ring still where a quarter does not
+            cand = base.replace(kp=f * base.kp, ki=f * base.ki, kd=f * base.kd)
+            m = mean_mse(tracking, cand, [traj], p_lim, rollout, bounds=bounds)
+            if m < start_mse * (1 - accept_rel) or not np.isfinite(start_mse):
+                start, start_mse = cand, m
+                log(f"start: feedback x{f:g} (kp {start.kp:.3g}): tuning MSE {m:.2f}")
+                if np.isfinite(m):
+                    progress(start, m)
     except (TuningStopped, SafeStateError) as e:
         stopped = f"safe_state: {e.reason}"
-        log(f"refine: stopped by a safe state ({e}); keeping the relay's start gains")
+        log(f"refine: stopped by a safe state ({e}); keeping the best start gains so far")
     record["start_gains"] = start.to_dict()
     if stopped is None:
         gains, ref = refine(tracking, start, [traj], p_lim, rollout, float("inf"), log, max_evals, accept_rel,
                             out_of_budget=lambda: clock.used_s + cost > rig_s, on_improve=progress, bounds=bounds,
-                            start_mse=start_mse if start_mse is not None else float("inf"))
+                            start_mse=start_mse if start_mse is not None and np.isfinite(start_mse) else float("inf"))
     else:
         gains, ref = start, {"mse_before": None, "mse_after": None, "evaluations": 0, "history": [],
                              "stopped_by": stopped}
