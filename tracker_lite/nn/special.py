@@ -21,10 +21,24 @@ _SQRT2 = math.sqrt(2.0)
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 
 
+_CHUNK = 1024                                     # elements per C-level pass (about 0.1 ms)
+
+
 def erfc(x) -> np.ndarray:
-    """Complementary error function in float64, elementwise."""
+    """Complementary error function in float64, elementwise.
+
+    A pass of `map(math.erfc, ...)` holds the GIL from start to end, so large arrays (the entropy
+    over all imagined steps) go in chunks: the collector thread gets its turn between them.
+    """
     x = np.asarray(x, np.float64)
-    return np.fromiter(map(math.erfc, x.ravel().tolist()), np.float64, count=x.size).reshape(x.shape)
+    flat = x.ravel().tolist()
+    if len(flat) <= _CHUNK:
+        return np.fromiter(map(math.erfc, flat), np.float64, count=len(flat)).reshape(x.shape)
+    out = np.empty(len(flat))
+    for i in range(0, len(flat), _CHUNK):
+        part = flat[i:i + _CHUNK]
+        out[i:i + len(part)] = np.fromiter(map(math.erfc, part), np.float64, count=len(part))
+    return out.reshape(x.shape)
 
 
 def norm_pdf(x) -> np.ndarray:
