@@ -137,10 +137,9 @@ def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir,
             env = make_env_for(cfg, port=port, seed=seed)
         except (RuntimeError, OSError, ValueError) as e:
             raise click.ClickException(str(e)) from None
-        scope = env                                        # a rig: vents on any exception and Ctrl-C, and at the end
-        if not isinstance(env, SafetyWrapper):             # the simulator gets the same supervisor (nothing to close)
-            env = SafetyWrapper(env)
-            scope = contextlib.nullcontext(env)
+        # A rig comes wrapped in the safety supervisor (vents on any exception and Ctrl-C, and at the end);
+        # the simulator runs as play and eval run it, so its gains are tuned for the plant they drive.
+        scope = env if isinstance(env, SafetyWrapper) else contextlib.nullcontext(env)
         saved = []
 
         def keep(rec: dict) -> None:
