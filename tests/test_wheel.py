@@ -80,7 +80,9 @@ def test_the_package_comes_from_the_wheel_with_its_data(installed, tmp_path):
 
 
 def test_train_eval_play_from_an_empty_folder(installed, tmp_path):
-    train = _cli(installed, ["train", "--preset", "tiny", "--steps", "300", "--run-dir", "runs/t"], tmp_path)
+    # the final evaluation reads the shipped manip suite (the periodic ones would read it again)
+    train = _cli(installed, ["train", "--preset", "tiny", "--steps", "300", "--set", "train.eval_every=0",
+                             "--run-dir", "runs/t"], tmp_path)
     assert train.returncode == 0, train.stderr
     assert "mean +/- std" in train.stdout and (tmp_path / "runs" / "t" / "snapshot.npz").is_file()
 

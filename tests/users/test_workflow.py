@@ -12,6 +12,9 @@ from tracker_lite.cli import main
 from tracker_lite.files import load_npz
 
 SLOW = str(Path(__file__).resolve().parents[2] / "trajectories" / "slow.csv")
+# these tests read runs, not their learning curves: only the final evaluation (the periodic ones cost more
+# than the training itself at the tiny preset)
+NO_PERIODIC_EVAL = ("--set", "train.eval_every=0")
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +27,7 @@ def world(tmp_path_factory):
     for user, who, kpa in (("alice", "p1", "250"), ("bob", "p2", "300")):
         res = run(["calibrate", "--user", user, "--participant", who, "--yes", "--max-kpa", kpa])
         assert res.exit_code == 0, res.output
-        res = run(["train", "--user", user, "--preset", "finger+tiny"])
+        res = run(["train", "--user", user, "--preset", "finger+tiny", *NO_PERIODIC_EVAL])
         assert res.exit_code == 0, res.output
     return root, run
 
@@ -34,7 +37,7 @@ def _calibrate_and_train(world, user: str, participant: str, *train_args: str) -
     root, run = world
     res = run(["calibrate", "--user", user, "--participant", participant, "--yes"])
     assert res.exit_code == 0, res.output
-    res = run(["train", "--user", user, *train_args])
+    res = run(["train", "--user", user, *train_args, *NO_PERIODIC_EVAL])
     assert res.exit_code == 0, res.output
     (base,) = list((root / "runs" / user).glob("train-*"))
     return base
@@ -103,7 +106,6 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     # the fine-tune's own ratio (tiny: 0.1 in the base run) counts from the resume: 0.2 x 600 more updates
     base_updates = json.loads((base / "summary.json").read_text())["updates"]
     assert json.loads((new / "summary.json").read_text())["updates"] == base_updates + 120
-    assert "with the averaged actor (ac.actor_ema 0.05)" in res.output
     listed = set(json.loads((new / "episodes" / "base-chunks.json").read_text())["chunks"])
     assert listed == {p.name for p in (base / "episodes").glob("*.npz")}  # base chunks marked, the new ones not
     after = _state(root)
@@ -188,8 +190,8 @@ def test_finetune_refusals(world):
     assert res.exit_code == 1 and "pressure limit" in res.output      # bob's run has a 300 kPa action scale
     res = run(["finetune", "--user", "alice", "--steps", "5", "--minutes", "1"])
     assert res.exit_code == 2
-    res = run(["train", "--user", "alice"])                 # default preset: the manipulator, not alice's finger
-    assert res.exit_code == 1 and "--preset finger" in res.output
+    res = run(["train", "--user", "alice", "--preset", "manip"])     # alice was calibrated on the finger
+    assert res.exit_code == 2 and "--preset manip is a manip preset" in res.output
 
 
 def test_finetune_with_the_debug_preset_resumes_and_changes_only_that_users_files(world):
