@@ -254,7 +254,7 @@ class Emulator:
         self.log = log or (lambda msg: None)
         self.decoder = P.FrameDecoder(P.Shape(plant.n, plant.m), accept=P.HOST_TO_DEVICE)
         self.received: list[tuple[int, int, P.Message]] = []   # (t_ms, seq, msg) of valid host frames
-        self.replies: list[P.Message] = []                     # every non-TELEM message sent
+        self.replies: collections.deque = collections.deque(maxlen=10_000)   # the latest non-TELEM messages sent
         self.sent_count = 0
         self.tx_dropped = 0
         self.lock = threading.RLock()
