@@ -10,9 +10,9 @@ message. It returns a `Row` with the figures; tests/hw/test_matrix.py runs every
 Times are device milliseconds (the emulator's clock, which slows down rather than jumps when the
 test machine is busy), from the moment of injection to the first moment the muscles went to
 exhaust as the firmware recorded it (`Firmware.vent_log`), read right after the host's safe
-state. Rows whose timing is the point run at speed 1 (device time = wall time); the others at
-speed 5 (the device's 300 ms watchdog is then 60 ms of wall time, so a host that could not
-send VENT is still caught in time).
+state. Rows where the host's own reaction is timed run at speed 1 (device time = wall time, so
+a busy test machine does not shrink the host's budget); the others at speed 5 (the device's
+300 ms watchdog is then 60 ms of wall time, so a host that could not send VENT is still caught).
 """
 from __future__ import annotations
 
@@ -253,7 +253,7 @@ def row_l1() -> Row:
 
 
 def row_l2() -> Row:
-    d = drive(lambda emu, env, safe: emu.write_raw(BAD_FRAMES["crc"] * 12))
+    d = drive(lambda emu, env, safe: emu.write_raw(BAD_FRAMES["crc"] * 12), speed=1.0)
     _assert_safe(d, "bad_frames", "burst of bad frames", by=("host VENT",))
     assert d.dropped.get("crc") == 12
     return link_row("L2", "burst of CRC errors (12 in one period)", d, 2 * PERIOD_MS)
@@ -306,7 +306,7 @@ def row_l7() -> Row:
     def replay(emu, env, safe):
         old = next(seq for _, seq, m in env.link.sent if isinstance(m, P.Cmd))
         write_as_host(emu.path, P.encode(P.Cmd(TTL_MS, emu.now_ms(), (3000, 3000)), old))
-    d = drive(replay)
+    d = drive(replay, speed=1.0)
     _assert_safe(d, "nack", "NACK 2 (stale", by=("host VENT",))
     assert any(isinstance(m, P.Nack) and m.reason == P.R_STALE_SEQ for m in d.replies)
     return link_row("L7", "old-seq CMD replayed", d, 2 * PERIOD_MS, "NACK 2 (stale), pressure unchanged; host S")
@@ -553,7 +553,7 @@ def row_f4() -> list[Row]:
     _assert_safe(d, "sensor_frozen", "looks frozen", by=("host VENT",))
     rows.append(link_row("F4", "angle stuck mid-run under the PID (it winds up slowly)", d,
                          (FROZEN_LONG + 2) * PERIOD_MS))
-    d = drive(lambda emu, env, safe: emu.sensor_fault("stale"))
+    d = drive(lambda emu, env, safe: emu.sensor_fault("stale"), speed=1.0)
     _assert_safe(d, "sensor_stale", "stopped updating", by=("host VENT",))
     rows.append(link_row("F4", "reading stops updating (stale sample repeated)", d, 3 * PERIOD_MS))
     return rows
@@ -570,7 +570,7 @@ def row_f6() -> Row:
     def stop(emu, env, safe):
         safe.trip("operator_stop", "the operator pressed stop")
         env.link.send(P.Cmd(TTL_MS, emu.now_ms(), (1000, 0)))             # a CMD after the stop: refused
-    d = drive(stop)
+    d = drive(stop, speed=1.0)
     _assert_safe(d, "operator_stop", "pressed stop", by=("host VENT",))
     assert any(isinstance(m, P.Nack) and m.reason == P.R_NOT_ARMED for m in d.replies)
     return link_row("F6", "soft e-stop (VENT) mid-motion", d, PERIOD_MS, "vented < 1 period; latched (CMD -> NACK 1) "

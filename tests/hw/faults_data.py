@@ -334,7 +334,7 @@ def row_m2() -> Row:
 
 
 def row_m3() -> Row:
-    d = drive(policy=lambda k, obs: np.array([np.nan, 20.0]) if k == AT else np.array([100.0, 20.0]))
+    d = drive(policy=lambda k, obs: np.array([np.nan, 20.0]) if k == AT else np.array([100.0, 20.0]), speed=1.0)
     _assert_safe(d, "non_finite_action", "non-finite", by=("host VENT",))
     assert all(np.isfinite(m.pressure).all() for m in d.sent if isinstance(m, P.Cmd))
     assert sum(isinstance(m, P.Cmd) for m in d.sent) == AT                  # the NaN step sent nothing
