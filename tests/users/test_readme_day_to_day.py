@@ -82,6 +82,10 @@ def test_readme_commands_over_the_emulator(dirs):
         emu.close()
     _check_runs(runs, "on the rig at")
     assert json.loads((cal / "p1.json").read_text())["rig"]["preset"] == "finger"
+    (train,) = list((runs / "p1").glob("train-*"))                  # the range gate's interventions are counted
+    records = [json.loads(ln) for ln in (train / "metrics.jsonl").read_text().splitlines()]
+    assert any("safety/rom_gated" in r for r in records)
+    assert "rom_gated" in json.loads((train / "summary.json").read_text())["safety"]
 
 
 @pytest.mark.parametrize("suite", ["manip"])

@@ -170,7 +170,8 @@ class Runtime:
                "control/latency_p50_ms": recent["median_ms"], "control/latency_p99_ms": recent["p99_ms"],
                "control/latency_max_ms": recent["max_ms"], "control/missed": overall["missed"],
                "control/steps": overall["n"], "replay/steps": self.replay.steps, "replay/chunks_written": self.writer.chunks,
-               "collector/floor_wait_s": sh.floor_waits_s, "collector/safe_states": sh.safe_states}
+               "collector/floor_wait_s": sh.floor_waits_s, "collector/safe_states": sh.safe_states,
+               "safety/rom_gated": self.safety.counters.get("rom_gated", 0)}     # range-gate interventions so far
         rec.update({k: float(v) for k, v in self.run_.last_metrics.items()})
         self.run_.metrics(rec)
         extra = (f"  ratio {ratio:.3f} (cap {tc.train_ratio:g})  snapshot v{sh.policy_version}"
