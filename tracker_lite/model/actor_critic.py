@@ -28,8 +28,7 @@ import numpy as np
 
 from ..config import Config
 from ..nn import distributions as D
-from ..nn.layers import mlp_backward, mlp_forward, mlp_init
-from ..nn.tree import tree_add_, zeros_like
+from ..nn.layers import GradSink, mlp_backward, mlp_forward, mlp_init
 from .world_model import Dims, prior_sample_backward, prior_sample_forward, transition_backward, transition_forward
 
 
@@ -43,29 +42,37 @@ def init_critic(rng: np.random.Generator, d: Dims, cfg: Config) -> dict:
     return mlp_init(rng, d.feat + d.tau, cfg.ac.hidden, cfg.ac.layers, 1)
 
 
+def _discount_matrix(H: int, decay: float, dtype) -> np.ndarray:
+    """(H, H) upper-triangular M[k, j] = decay^(j - k) for j >= k: the lambda-return recursion as one matmul."""
+    k = np.arange(H)
+    e = k[None, :] - k[:, None]                                      # j - k
+    return np.where(e >= 0, decay ** np.maximum(e, 0), 0.0).astype(dtype)
+
+
 def lambda_returns(rewards: np.ndarray, values: np.ndarray, discount: float, lam: float) -> np.ndarray:
-    """R_k for k = 0..H-1 from rewards r_{k+1} (N, H) and values v_k (N, H+1); see the module table."""
+    """R_k for k = 0..H-1 from rewards r_{k+1} (N, H) and values v_k (N, H+1); see the module table.
+
+    Unrolled, R_k = sum_{j >= k} (gamma lambda)^(j-k) a_j + (gamma lambda)^(H-k) v_H with
+    a_j = r_{j+1} + gamma (1 - lambda) v_{j+1}: one matmul instead of H passes of the recursion.
+    """
     N, H = rewards.shape
     assert values.shape == (N, H + 1), f"values must be (N, H+1) = {(N, H + 1)}, got {values.shape}"
-    R = np.empty_like(rewards)
-    nxt = values[:, H]
-    for k in range(H - 1, -1, -1):
-        nxt = rewards[:, k] + discount * ((1 - lam) * values[:, k + 1] + lam * nxt)
-        R[:, k] = nxt
+    decay = discount * lam
+    a = values[:, 1:] * (discount * (1 - lam))
+    a += rewards                                                     # (N, H)
+    R = np.matmul(a, _discount_matrix(H, decay, a.dtype).T)
+    R += values[:, H:] * (decay ** (H - np.arange(H))).astype(a.dtype)
     return R
 
 
 def lambda_returns_backward(dR: np.ndarray, discount: float, lam: float):
     """Given dL/dR_k (N, H) (direct terms), return (dr (N, H), dv (N, H+1))."""
     N, H = dR.shape
-    G = np.empty_like(dR)
-    acc = np.zeros(N, dR.dtype)
-    for k in range(H):
-        acc = dR[:, k] + discount * lam * acc          # R_k feeds R_{k-1} with weight gamma*lambda
-        G[:, k] = acc
+    decay = discount * lam
+    G = np.matmul(dR, _discount_matrix(H, decay, dR.dtype))         # dL/da_j = sum_{k <= j} decay^(j-k) dR_k
     dv = np.zeros((N, H + 1), dR.dtype)
     dv[:, 1:] = discount * (1 - lam) * G
-    dv[:, H] += discount * lam * G[:, H - 1]           # R_H = v_H
+    dv[:, H] += decay * G[:, H - 1]                                  # R_H = v_H
     return G, dv
 
 
@@ -137,7 +144,7 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
     dfeat = dfv[..., :d.feat].copy()
     dfeat[:, 1:] += dfr[..., :d.feat]
     draw_ent = D.actor_entropy_backward(c_ent, cfg.ac.entropy * dR)    # (N, H, 2m)
-    grads = zeros_like(actor)
+    sink = GradSink()                                                  # the actor's grads, formed after the loop
     dh_next = np.zeros((N, d.deter), dfeat.dtype)
     dz_next = np.zeros((N, d.stoch), dfeat.dtype)
     for k in range(H - 1, -1, -1):                                     # back through s_{k+1} = f(s_k, a_k)
@@ -146,10 +153,10 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
         dh = dfeat[:, k + 1, d.stoch:] + dh_next
         dh = dh + prior_sample_backward(wm, c_pr, dz, d, None)
         dh_next, dz_next, da = transition_backward(wm, c_tr, dh, None, d.stoch, d.act)
-        draw = D.actor_dist_backward(c_dist, da) + draw_ent[:, k]
-        _, g = mlp_backward(actor, c_act, draw, need_dx=False)
-        tree_add_(grads, g)
-    return grads
+        draw = D.actor_dist_backward(c_dist, da)
+        draw += draw_ent[:, k]
+        mlp_backward(actor, c_act, draw, need_dx=False, sink=sink)
+    return sink.grads(actor)
 
 
 def critic_loss_and_grads(critic: dict, img: Imagined):
