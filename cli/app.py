@@ -19,7 +19,7 @@ def main() -> None:
 
     \b
     Examples:
-      tracker-lite train --preset debug          # a whole run on the simulator in seconds
+      tracker-lite train --preset debug          # a whole run on the simulator: about 30 s of CPU
       tracker-lite play trajectories/slow.csv --controller pid
       tracker-lite eval --suite manip --controller pid
       tracker-lite bench
