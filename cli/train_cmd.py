@@ -9,6 +9,7 @@ import click
 from tracker_lite.config import ConfigError, with_overrides
 
 from .app import config_options, main, port_option, runs_root
+from .endings import end, stopped_line
 from .users_cmd import check_user_fitting, config_for_user, user_option, user_runs
 from tracker_lite.config import load_config
 from tracker_lite.run.evaluate import format_table
@@ -101,15 +102,22 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
         raise click.ClickException(str(e)) from None
     except KeyboardInterrupt:
         raise click.ClickException(f"interrupted; data and a checkpoint are in {run_dir} (resume with --resume)") from None
-    click.echo(format_table(summary["eval"]))
-    click.echo(f"env steps {summary['env_steps']}, updates {summary['updates']}, wall {summary['wall_s'] / 60:.1f} min; "
-               f"eval MSE {summary['eval_mse_mean']:.1f} +/- {summary['eval_mse_std']:.1f} deg^2 measured "
-               f"{summary['eval'].get('measured', 'on the simulator')}; run: {run_dir}")
+    if summary.get("stopped_by"):
+        click.echo(stopped_line(summary["stopped_by"], summary["steps_completed"], summary["steps_planned"]))
+    if summary["eval_mse_mean"] is None:
+        click.echo(f"env steps {summary['env_steps']}, updates {summary['updates']}; no evaluation: measured "
+                   f"{summary['eval']['measured']}; run: {run_dir} (--resume continues it)")
+    else:
+        click.echo(format_table(summary["eval"]))
+        click.echo(f"env steps {summary['env_steps']}, updates {summary['updates']}, wall {summary['wall_s'] / 60:.1f} "
+                   f"min; eval MSE {summary['eval_mse_mean']:.1f} +/- {summary['eval_mse_std']:.1f} deg^2 measured "
+                   f"{summary['eval'].get('measured', 'on the simulator')}; run: {run_dir}")
     if "timing" in summary:
         t = summary["timing"]
         click.echo(f"control loop: latency median {t['median_ms']:.2f} ms, p99 {t['p99_ms']:.2f} ms, max "
                    f"{t['max_ms']:.2f} ms over {t['n']} steps, {t['missed']} missed periods; train ratio reached "
                    f"{summary['ratio_reached'] or 0:.3f} (cap {cfg.train.train_ratio:g})")
+    end(summary.get("stopped_by"))
 
 
 def _drop_stub(run_dir: Path) -> None:

@@ -11,7 +11,7 @@ import dataclasses
 from tracker_lite.config import ConfigError, make_config, parse_set, with_overrides
 from tracker_lite.envs import make_env
 from tracker_lite.envs.range_gate import GateParams
-from tracker_lite.envs.safety import SafetyWrapper
+from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
 from tracker_lite.files import atomic_write_json, atomic_write_text
 from tracker_lite.hw import protocol as P
 from tracker_lite.hw.rig_env import open_rig_env
@@ -321,6 +321,10 @@ def finetune(user, port, minutes, steps, base, preset, participant, reattach, ru
         rec = run_finetune(user, preset=preset, steps=steps, minutes=minutes, base=base, port=port,
                            participant=participant, reattach=reattach, run_dir=run_dir,
                            eval_limit_steps=limit_steps, eval_repeats=eval_repeats, overrides=knobs, log=_status)
+    except SafeStateError as e:                 # vented; the data and a checkpoint are kept
+        click.echo(str(e))
+        end(e.reason)
+        return
     except (ConfigError, ProfileError, UserNameError, FileNotFoundError, FileExistsError, ValueError,
             RuntimeError) as e:
         raise click.ClickException(str(e)) from None

@@ -153,3 +153,15 @@ def test_ctrl_c_during_calibrate_vents_and_keeps_the_steps(emulator, tmp_path):
     part = json.loads((cal / "bob.partial.json").read_text())
     assert part["stopped_by"] == "interrupted" and part["steps_completed"] >= 4 and not (cal / "bob.json").exists()
     assert f"stopped by interrupted after {part['steps_completed']} of {part['steps_planned']}" in out
+
+
+def test_train_stopped_by_a_safe_state_exits_3_and_does_not_re_arm_to_evaluate(emulator, tmp_path):
+    """The rig waits for the operator after a safe state: the final evaluation would open it and ARM it again."""
+    emu = emulator(fault="reset", fault_after_s=5.0)
+    res = CliRunner().invoke(main, ["train", "--preset", "tiny", "--port", emu.path, "--run-dir", str(tmp_path / "t")])
+    assert res.exit_code == EXIT_SAFE_STATE, res.output
+    summary = json.loads((tmp_path / "t" / "summary.json").read_text())
+    assert summary["stopped_by"] == "device_reset" and 0 < summary["steps_completed"] < summary["steps_planned"]
+    assert f"stopped by device_reset after {summary['steps_completed']} of {summary['steps_planned']} steps" in res.stdout
+    assert "no evaluation: measured nowhere: the rig stopped in a safe state" in res.stdout
+    assert sum(isinstance(m, P.Arm) for _, _, m in emu.received) == 1          # armed once, never again

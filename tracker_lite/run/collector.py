@@ -47,6 +47,7 @@ class Shared:
     swaps: int = 0                # collector: snapshots swapped in
     floor_waits_s: float = 0.0    # collector: time held between episodes by the ratio floor
     safe_states: int = 0          # collector
+    stopped_by: str | None = None  # collector: the safe state that stopped a rig run (it waits for the operator)
     events: list = field(default_factory=list)  # shutdown order ("vent", "flush", ...), for tests and logs
     errors: list = field(default_factory=list)  # (thread name, exception)
 
@@ -301,4 +302,5 @@ class Collector(threading.Thread):
             self.log(f"simulator: safe state ({reason}) acknowledged automatically; collection continues")
         else:
             self.log(f"collector: stopping after the safe state ({reason}); acknowledge on the rig and --resume")
+            self.shared.stopped_by = reason
             self.shared.stop.set()

@@ -185,12 +185,18 @@ class Runtime:
     def _finish(self, t_start: float) -> dict:
         sh, tc = self.shared, self.cfg.train
         self.run_.progress.env_steps = sh.env_steps
+        stop = {}
+        if self.port is not None and sh.stopped_by:   # opening the rig again to evaluate would re-arm it
+            self.run_.eval_skipped = (f"the rig stopped in a safe state ({sh.stopped_by}) and re-arming it needs the "
+                                      "operator, so the final evaluation did not run")
+            stop = {"stopped_by": sh.stopped_by, "steps_completed": sh.env_steps, "steps_planned": tc.steps}
         after_prefill = max(0, sh.env_steps - tc.prefill_steps)
         return finish(self.run_, t_start, {
             "runtime": "threaded", "timing": self.timing(),
             "ratio_reached": self.agent.updates / after_prefill if after_prefill else None,
             "learner_busy": self.learner.busy_fraction(), "snapshots_published": self.handoff.published,
-            "snapshot_swaps": sh.swaps, "chunks_written": self.writer.chunks, "safety": dict(self.safety.counters)})
+            "snapshot_swaps": sh.swaps, "chunks_written": self.writer.chunks, "safety": dict(self.safety.counters),
+            **stop})
 
 
 def train_threaded(cfg: Config, run_dir: Path, resume: bool = False, port: str | None = None,

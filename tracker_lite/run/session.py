@@ -25,6 +25,7 @@ from ..files import append_jsonl, atomic_write_json, atomic_write_text
 from ..model.agent import Agent
 from .checkpoints import Checkpoints, Progress
 from .driver import training_trajectories
+from ..task.suites import suite_for
 from .evaluate import evaluate_policy
 from .replay import Replay
 
@@ -115,9 +116,16 @@ class TrainingRun:
     recovered: dict = field(default_factory=dict)
     last_metrics: dict = field(default_factory=dict)
     port: str | None = None               # the rig it trains on: the final evaluation runs there, none periodically
+    eval_skipped: str | None = None       # why the final evaluation must not run (a rig stopped in a safe state)
 
     def evaluate(self, out_dir: Path | None = None) -> dict:
-        """The policy's mean action on the preset's suite, where it trains: the simulator or the rig (evaluate_policy)."""
+        """The policy's mean action on the preset's suite, where it trains: the simulator or the rig (evaluate_policy);
+        with `eval_skipped`, nowhere: an evaluate_suite-shaped result without figures that says why."""
+        if self.eval_skipped:
+            cfg = self.cfg
+            return {"suite": suite_for(cfg), "controller": "tracker", "preset": cfg.preset, "env_preset": cfg.env.preset,
+                    "participant": cfg.env.participant, "seed": cfg.train.seed, "trajectories": [], "mean": None,
+                    "std": None, "measured": f"nowhere: {self.eval_skipped}"}
         return evaluate_policy(self.cfg, self.agent, out_dir, self.cfg.train.seed, self.eval_limit_steps, self.port)
 
 

@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 
 from ..config import PRESETS, Config, ConfigError, config_value, load_config, make_config, with_overrides
+from ..envs.safety import SafeStateError
 from ..hw.factory import make_env_for
 from ..files import atomic_write_json
 from ..model.agent import Agent, widen_fitting_input
@@ -233,6 +234,10 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     else:                                           # the rig: collector and learner threads
         summary = train_threaded(cfg, new, resume=True, port=port, minutes=minutes, log=log,
                                  eval_limit_steps=eval_limit_steps)
+    if summary.get("stopped_by"):                   # evaluating would open the rig and re-arm it: the operator's call
+        raise SafeStateError(summary["stopped_by"], f"fine-tuning stopped by {summary['stopped_by']} after "
+                             f"{summary['steps_completed']} of {summary['steps_planned']} steps; the rig is vented and "
+                             f"waits for the operator; no 'after' evaluation; {new} keeps the data and a checkpoint")
     after = evaluate_checkpoint(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port, repeats)
     log(f"after fine-tuning: MSE {after['mean']:.2f} +/- {after['std']:.2f} deg^2 measured {after['measured']}")
     record = {"user": user, "base_run": str(base), "run_dir": str(new), "base_env_steps": base_steps,
