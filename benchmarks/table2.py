@@ -56,9 +56,9 @@ import time
 from pathlib import Path
 
 
-KNOB_TAGS = {"train.recent_fraction": "rf", "ac.actor_ema": "ema", "train.lr_final_fraction": "lrf",
-             "model.lr": "wmlr", "ac.actor_lr": "alr", "ac.critic_lr": "clr", "ac.start_recent": "sr",
-             "train.train_ratio": "tr", "model.fitting_input": "fi", "model.fitting_gain": "fg"}
+KNOB_TAGS = {"finetune.this_fitting_share": "rf", "ac.actor_ema": "ema", "train.lr_final_fraction": "lrf",
+             "model.lr": "wmlr", "ac.actor_lr": "alr", "ac.critic_lr": "clr", "finetune.start_in_this_fitting": "sr",
+             "train.train_ratio": "tr", "finetune.fitting_input": "fi", "finetune.fitting_gain": "fg"}
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -80,8 +80,11 @@ def finetune_knobs(a) -> dict:
 def finetune_dir(a, runs: Path, reattach: int) -> Path:
     """The fine-tune run's folder, named by its seed, budget, evaluation passes (x1 is left unnamed) and the
     values of its knobs, so a table with other knobs (a changed preset included) never reuses it."""
+    from tracker_lite.config import RENAMED_KEYS
     knobs = finetune_knobs(a)
-    tag = "".join(f"-{KNOB_TAGS.get(k, re.sub(r'[^A-Za-z0-9]+', '_', k))}{float(knobs[k]):g}" for k in sorted(knobs))
+    earlier = {new: old for old, new in RENAMED_KEYS.items()}       # ordered by the keys' earlier names, so
+    order = sorted(knobs, key=lambda k: earlier.get(k, k))            # folders made before the rename are reused
+    tag = "".join(f"-{KNOB_TAGS.get(k, re.sub(r'[^A-Za-z0-9]+', '_', k))}{float(knobs[k]):g}" for k in order)
     return runs / f"finetune-r{reattach}-{a.finetune_steps}{_x(a.eval_repeats)}{tag}"
 
 
@@ -276,8 +279,8 @@ def finetune_scores(a, runs: Path, r: int, ft: dict) -> dict:
     score = lambda c, ckpt: score_record(evaluate_checkpoint(c, ckpt, limit_steps=a.limit_steps,   # noqa: E731
                                                              repeats=n))
     with tempfile.TemporaryDirectory() as tmp:
-        if cfg.model.fitting_input:            # "before" is the base checkpoint widened as finetune widens its copy
-            from tracker_lite.model.agent import widen_fitting_input
+        if cfg.finetune.fitting_input:         # "before" is the base checkpoint widened as finetune widens its copy
+            from tracker_lite.model.fitting import widen_fitting_input
             from tracker_lite.model.world_model import Dims
             base_ckpt = Path(shutil.copy(base_ckpt, Path(tmp) / base_ckpt.name))
             widen_fitting_input(base_ckpt, Dims.from_config(cfg))

@@ -194,7 +194,7 @@ def wm_loss(wm, cfg, d, batch, uniform, dtype):
         k = keep[:, t, None]
         h = transition(wm, h * k, z * k, action[:, t] * k)
         logits = mlp(wm["post"], torch.cat([h, e[:, t]], -1)).reshape(B, d.groups, d.classes)
-        z = onehot_st(logits, uniform[:, t], m.unimix).reshape(B, d.stoch)
+        z = onehot_st(logits, uniform[:, t]).reshape(B, d.stoch)
         hs.append(h), zs.append(z), posts.append(logits)
     hs, zs, post = torch.stack(hs, 1), torch.stack(zs, 1), torch.stack(posts, 1)
     prior = mlp(wm["prior"], hs).reshape(B, T, d.groups, d.classes)         # once over all states
@@ -218,7 +218,7 @@ def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform):
         raw = mlp(actor, torch.cat([feats[k].detach(), taus[:, k]], -1))       # sg(s_k), tau drawn for step k
         a = trunc_sample(raw, noise[:, k])
         h = transition(wm, h, z, a)
-        z = onehot_st(mlp(wm["prior"], h).reshape(-1, d.groups, d.classes), uniform[:, k], cfg.model.unimix).reshape(-1, d.stoch)
+        z = onehot_st(mlp(wm["prior"], h).reshape(-1, d.groups, d.classes), uniform[:, k]).reshape(-1, d.stoch)
         feats.append(torch.cat([z, h], -1))
         raws.append(raw)
     feats, raws = torch.stack(feats, 1), torch.stack(raws, 1)
@@ -277,8 +277,8 @@ def rel(a, b) -> float:
 
 def trained_agent(size: str, updates: int):
     cfg = make_config("default", SIZES[size])
-    if cfg.model.fitting_input:
-        raise SystemExit("torch_anchor.py covers the preset without model.fitting_input")
+    if cfg.finetune.fitting_input:
+        raise SystemExit("torch_anchor.py covers the preset without finetune.fitting_input")
     agent = Agent(cfg, training_trajectories(cfg, 0), seed=0)
     slow_init = rel(np.concatenate([v.ravel() for v in leaves(agent.slow_critic)]),
                     np.concatenate([v.ravel() for v in leaves(agent.critic)]))
@@ -415,7 +415,7 @@ class TorchLearner:
         e = F.elu(mlp(wm["enc"], self.obs1))
         h = transition(wm, h * keep, z * keep, a * keep)
         logits = mlp(wm["post"], torch.cat([h, e], -1)).reshape(1, d.groups, d.classes)
-        z = onehot_st(logits, torch.rand(1, d.groups), self.cfg.model.unimix).reshape(1, d.stoch)
+        z = onehot_st(logits, torch.rand(1, d.groups)).reshape(1, d.stoch)
         a = trunc_mean(mlp(self.actor, torch.cat([z, h, self.tau1], -1)))
         self.carry = (h, z, a, torch.zeros(1))
 

@@ -293,11 +293,11 @@ def _write_partial_calibration(user: str, stopped_by: str, trace: list, planned:
               help="Passes over the evaluation suite before and after; each trajectory's MSE is their mean "
                    "[default: 3 on the simulator, 1 on the rig].")
 @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
-              help="Override a fine-tune knob (train.recent_fraction, model.lr, ac.actor_lr, ac.critic_lr, "
-                   "ac.actor_ema, train.lr_final_fraction, ac.start_recent, train.train_ratio, "
-                   "model.fitting_input: a 0/1 input telling the new fitting's data from the earlier ones', "
-                   "model.fitting_gain: with it, the new fitting's own action weights; the preset turns both "
-                   "on); the rest is the base run's.")
+              help="Override a fine-tune knob (finetune.this_fitting_share: the share of each batch from the "
+                   "new fitting's data; finetune.start_in_this_fitting; finetune.fitting_input: a 0/1 input telling "
+                   "the new fitting's data from the earlier ones'; finetune.fitting_gain: with it, the new "
+                   "fitting's own action weights; the preset turns these on; model.lr, ac.actor_lr, ac.critic_lr, "
+                   "ac.actor_ema, train.lr_final_fraction, train.train_ratio); the rest is the base run's.")
 def finetune(user, port, minutes, steps, base, preset, participant, reattach, run_dir, limit_steps, eval_repeats,
              sets):
     """Fine-tune a user's policy after the glove was taken off and put on again.

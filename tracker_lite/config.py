@@ -63,14 +63,8 @@ class ModelConfig:
     decoder_loss_scale: float = 100.0  # weight of the observation loss: a unit-variance Gaussian over 4 normalised
                                        # dims is too weak a signal for degree-level precision (benchmarks/bench_world_model.py)
     reward_loss_scale: float = 100.0   # weight of the reward head's loss (rewards are small numbers)
-    unimix: float = 0.0                # uniform mixing of latent probabilities
     condition_on_tau: bool = True      # Tracker; False = the paper's ablation: plain DreamerV2 with tau_t
                                        # appended to the observation, reward/actor/critic unconditioned
-    fitting_input: bool = False        # a 0/1 input to the transition: 1 on this run's own chunks (and when
-                                       # acting), 0 on a base run's (the earlier fitting). Fine-tuning: both
-                                       # fittings' data teach one model; its weights start at 0 (world_model.py)
-    fitting_gain: bool = False         # with fitting_input: also c * a_{t-1} as an input, the new fitting's own
-                                       # action weights (a re-fitting changes the muscles' moment arms)
     lr: float = 4e-4                   # paper: world-model learning rate
     eps: float = 1e-5
     clip: float = 100.0                # global-norm gradient clip
@@ -92,8 +86,6 @@ class ActorCriticConfig:
                                        # average of the actor with this rate per update; 0: the actor itself
     start_states: int = 64             # random subset of posterior start states (0: all B*T); sized for the
                                        # one-core learner budget (tracker-lite bench)
-    start_recent: bool = False         # start imagination only from batch rows of this run's fitting (rows from
-                                       # a base run's replay still train the world model); fine-tuning
     hidden: int = 64
     layers: int = 2
 
@@ -114,8 +106,6 @@ class TrainConfig:
     keep_checkpoints: int = 3
     replay_capacity: int = 1_000_000   # steps
     chunk_len: int = 100               # replay files hold at most this many steps
-    recent_fraction: float = 0.0       # share of each batch sampled from chunks collected in this run rather than
-                                       # those linked from a base run (fine-tuning: the new fitting); 0 = uniform
     lr_final_fraction: float = 1.0     # all three learning rates fall linearly from x1 to this fraction over the
     lr_decay_steps: int = 0            # last lr_decay_steps env steps of train.steps (all of them if fewer);
                                        # 1.0 or 0 steps = constant (the paper)
@@ -129,13 +119,37 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
+class FinetuneConfig:
+    """Fine-tuning after the glove was re-fitted: the run's replay holds this fitting's chunks and the
+    base run's (an earlier fitting); one model learns from both (model/fitting.py)."""
+
+    this_fitting_share: float = 0.0    # share of each batch drawn from this fitting's chunks rather than the
+                                       # earlier fittings' (run/replay.py); 0 = uniform over all chunks
+    start_in_this_fitting: bool = False   # imagination starts only from this fitting's posterior states (the
+                                       # world model still trains on every row)
+    fitting_input: bool = False        # a 0/1 input c to the transition: 1 on this fitting's sequences (and when
+                                       # acting), 0 on an earlier fitting's; its weights start at zero
+    fitting_gain: bool = False         # with fitting_input: also c * a_{t-1} as an input, this fitting's own
+                                       # action weights (a re-fitting changes the muscles' moment arms)
+
+
+@dataclass(frozen=True)
 class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     ac: ActorCriticConfig = field(default_factory=ActorCriticConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
     preset: str = "default"
+
+
+# Keys that moved into the finetune section: run directories and --set options that use the
+# earlier names keep working.
+RENAMED_KEYS = {"train.recent_fraction": "finetune.this_fitting_share",
+                "ac.start_recent": "finetune.start_in_this_fitting",
+                "model.fitting_input": "finetune.fitting_input",
+                "model.fitting_gain": "finetune.fitting_gain"}
 
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -148,12 +162,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train.lr_decay_steps": 9000,  # fall to 0 over the last 9,000 steps (the paper: constant), so the run
         "train.lr_final_fraction": 0.0,   # ends at its level, not on an oscillation's draw: docs/results.md, Table II
     },
-    "finetune": {"train.steps": 9000, "train.prefill_steps": 0, "train.recent_fraction": 0.5,
+    "finetune": {"train.steps": 9000, "train.prefill_steps": 0, "finetune.this_fitting_share": 0.5,
                  "ac.actor_ema": 0.003,     # deploy an average of the actor, let the learning rates fall to 0
                  "train.lr_final_fraction": 0.0,    # over the fine-tune, and dream only from the new fitting's
-                 "ac.start_recent": True,           # states (the world model keeps both): docs/results.md, Table II
-                 "model.fitting_input": True,       # tell the model which fitting each sequence comes from, and
-                 "model.fitting_gain": True},       # give the new one its own action weights: docs/results.md, Table II
+                 "finetune.start_in_this_fitting": True,           # states (the world model keeps both): docs/results.md, Table II
+                 "finetune.fitting_input": True,       # tell the model which fitting each sequence comes from, and
+                 "finetune.fitting_gain": True},       # give the new one its own action weights: docs/results.md, Table II
     "tiny": {                          # mechanics only (tests of loops, files, threads): seconds, learns nothing
         "model.deter": 16, "model.stoch_groups": 4, "model.stoch_classes": 4,
         "model.hidden": 16, "model.layers": 1, "ac.hidden": 16, "ac.layers": 1,
@@ -208,7 +222,7 @@ def _coerce(key: str, raw: Any, typ: type) -> Any:
 
 def config_value(cfg: Config, key: str) -> Any:
     """The value of a dotted key (`"ac.actor_ema"`) in `cfg`."""
-    sec, name = key.split(".", 1)
+    sec, name = RENAMED_KEYS.get(key, key).split(".", 1)
     return getattr(getattr(cfg, sec), name)
 
 
@@ -217,6 +231,7 @@ def with_overrides(cfg: Config, overrides: Mapping[str, Any]) -> Config:
     sections = {f.name: f for f in dataclasses.fields(Config) if f.name != "preset"}
     changes: dict[str, dict[str, Any]] = {}
     for key, raw in overrides.items():
+        key = RENAMED_KEYS.get(key, key)
         if "." not in key:
             raise ConfigError(f"unknown config key {key!r}: use section.key, sections are {sorted(sections)}")
         sec, name = key.split(".", 1)
@@ -275,12 +290,12 @@ def validate(cfg: Config) -> None:
         ("task.angle_max_deg", cfg.task.angle_max_deg > cfg.task.angle_min_deg, "must exceed task.angle_min_deg"),
         ("model.deter", cfg.model.deter >= 1, "must be >= 1"),
         ("model.kl_balance", 0 <= cfg.model.kl_balance <= 1, "must be in [0, 1]"),
-        ("model.fitting_gain", cfg.model.fitting_input or not cfg.model.fitting_gain,
-         "needs model.fitting_input=true (it gates the action by that input): set both, or also "
-         "--set model.fitting_gain=false"),
+        ("finetune.fitting_gain", cfg.finetune.fitting_input or not cfg.finetune.fitting_gain,
+         "needs finetune.fitting_input=true (it gates the action by that input): set both, or also "
+         "--set finetune.fitting_gain=false"),
         ("ac.horizon", cfg.ac.horizon >= 1, "must be >= 1"),
         ("ac.actor_ema", 0 <= cfg.ac.actor_ema < 1, "must be in [0, 1)"),
-        ("train.recent_fraction", 0 <= cfg.train.recent_fraction <= 1, "must be in [0, 1]"),
+        ("finetune.this_fitting_share", 0 <= cfg.finetune.this_fitting_share <= 1, "must be in [0, 1]"),
         ("train.lr_final_fraction", 0 <= cfg.train.lr_final_fraction <= 1, "must be in [0, 1]"),
         ("train.lr_decay_steps", cfg.train.lr_decay_steps >= 0, "must be >= 0"),
         ("ac.lam", 0 <= cfg.ac.lam <= 1, "must be in [0, 1]"),
@@ -347,6 +362,10 @@ def from_dict(d: Mapping[str, Any]) -> Config:
             raise ConfigError(f"train.lr_decay_start={start!r}: expected an integer, the env step "
                               "the learning rates start to fall at (or give train.lr_decay_steps instead)")
         flat.setdefault("train.lr_decay_steps", 0 if constant else max(0, steps - start))
+    share = flat.pop("train.mean_action_share", 0.0)   # a knob tracker-lite no longer has: harmless at 0
+    if share not in (0, 0.0):
+        raise ConfigError(f"train.mean_action_share={share!r}: this run acted part of its training episodes with the "
+                          "policy's mean action, which tracker-lite no longer does; train a new run")
     cfg = with_overrides(Config(), flat)
     return dataclasses.replace(cfg, preset=str(d.get("preset", "default")))
 

@@ -33,7 +33,7 @@ def tiny(entropy=1e-2, horizon=3, fitting=False, gain=False):
     cfg = make_config("default", {"model.deter": 4, "model.stoch_groups": 2, "model.stoch_classes": 3,
                                   "model.hidden": 4, "model.layers": 1, "task.lookahead": 1,
                                   "ac.hidden": 5, "ac.layers": 1, "ac.horizon": horizon, "ac.entropy": entropy,
-                                  "model.fitting_input": fitting, "model.fitting_gain": gain})
+                                  "finetune.fitting_input": fitting, "finetune.fitting_gain": gain})
     d = WM.Dims.from_config(cfg)
     rng = np.random.default_rng(3)
     wm = tree_astype(WM.init_params(rng, d), np.float64)
@@ -48,7 +48,7 @@ def tiny(entropy=1e-2, horizon=3, fitting=False, gain=False):
                   taus=rng.normal(size=(N, H + 1, d.tau)), noise=rng.uniform(0.05, 0.95, size=(N, H, d.act)),
                   uniform=rng.random((N, H, d.groups)))
     if fitting:
-        inputs["ctx"] = np.array([[0.0], [1.0], [1.0]])                   # (N, ctx) the start states' fittings
+        inputs["fitting"] = np.array([[0.0], [1.0], [1.0]])               # (N, 1) the start states' fittings
     return cfg, d, wm, actor, critic, inputs
 
 

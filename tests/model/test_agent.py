@@ -118,15 +118,15 @@ def test_averaged_actor_is_the_deployed_policy_and_survives_checkpoints(tmp_path
     assert d.actor_avg is None
 
 
-@pytest.mark.parametrize("start_recent", [True, False])
-def test_start_recent_keeps_imagination_to_this_fittings_rows(monkeypatch, start_recent):
-    """ac.start_recent: imagination starts only from rows marked recent; the world model sees every row."""
+@pytest.mark.parametrize("start_here", [True, False])
+def test_imagination_can_keep_to_this_fittings_rows(monkeypatch, start_here):
+    """finetune.start_in_this_fitting: imagination starts only from this fitting's rows; the world model sees every row."""
     from tracker_lite.model import agent as agent_mod
-    cfg = make_config("tiny", {"ac.start_recent": start_recent, "ac.start_states": 0})
+    cfg = make_config("tiny", {"finetune.start_in_this_fitting": start_here, "ac.start_states": 0})
     a = Agent(cfg, seed=0)
     B, T = 4, cfg.train.seq_len
     batch = fake_batch(np.random.default_rng(5), B, T)
-    batch["recent"] = np.array([False, True, False, True])
+    batch["this_fitting"] = np.array([False, True, False, True])
     seen = {}
     orig_wm, orig_img = a.train_world_model, agent_mod.AC.imagine_forward
 
@@ -144,23 +144,23 @@ def test_start_recent_keeps_imagination_to_this_fittings_rows(monkeypatch, start
     a.train(batch)
     assert seen["wm_rows"] == B
     rows = np.repeat(np.arange(B), T)                                             # row of each B*T state
-    expect = seen["h_all"][np.isin(rows, [1, 3])] if start_recent else seen["h_all"]
+    expect = seen["h_all"][np.isin(rows, [1, 3])] if start_here else seen["h_all"]
     np.testing.assert_array_equal(np.sort(seen["h_start"], axis=0), np.sort(expect, axis=0))
-    batch["recent"][:] = False                      # no row of this fitting in the batch: all rows, not none
+    batch["this_fitting"][:] = False                      # no row of this fitting in the batch: all rows, not none
     a.train(batch)
     assert seen["h_start"].shape[0] == B * T
 
 
 @pytest.mark.parametrize("gain", [False, True])
 def test_a_widened_checkpoint_acts_as_its_base_and_then_learns_the_fitting(tmp_path, gain):
-    """Fine-tuning with model.fitting_input: the base checkpoint gets c's row of W_in at zero (and, with
-    model.fitting_gain, the rows of c * a; zero Adam moments), so the policy acts as the base's did;
+    """Fine-tuning with finetune.fitting_input: the base checkpoint gets c's row of W_in at zero (and, with
+    finetune.fitting_gain, the rows of c * a; zero Adam moments), so the policy acts as the base's did;
     training on both fittings' rows then moves those rows."""
-    from tracker_lite.model.agent import widen_fitting_input
+    from tracker_lite.model.fitting import widen_fitting_input
     base = Agent(make_config("tiny"), seed=0)
     base.train(fake_batch(np.random.default_rng(1), 4, base.cfg.train.seq_len))
     base.save(tmp_path / "c.npz")
-    cfg = make_config("tiny", {"model.fitting_input": True, "model.fitting_gain": gain})
+    cfg = make_config("tiny", {"finetune.fitting_input": True, "finetune.fitting_gain": gain})
     with pytest.raises(ValueError, match="fitting_input"):
         widen_fitting_input(tmp_path / "c.npz", base.d)
     ft = Agent(cfg, seed=0)
@@ -181,7 +181,7 @@ def test_a_widened_checkpoint_acts_as_its_base_and_then_learns_the_fitting(tmp_p
         cb, a_ft = ft.act(cb, obs, tau)
         np.testing.assert_allclose(a_ft, a_base, atol=1e-6)
     batch = fake_batch(np.random.default_rng(4), 4, cfg.train.seq_len)
-    batch["recent"] = np.array([False, True, False, True])
+    batch["this_fitting"] = np.array([False, True, False, True])
     ft.train(batch)
     assert np.abs(ft.wm["img_in"]["w"][row:]).max(axis=1).min() > 0
     ft.save(tmp_path / "c2.npz")

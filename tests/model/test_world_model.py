@@ -6,6 +6,7 @@ import pytest
 
 from tracker_lite.config import make_config
 from tracker_lite.model import world_model as WM
+from tracker_lite.model.fitting import fitting_input
 from tracker_lite.nn.gradcheck import numerical_grad, rel_error
 from tracker_lite.nn.tree import flatten, tree_astype
 
@@ -30,16 +31,16 @@ def tiny_batch(rng, d, B=2, T=4):
 @pytest.mark.parametrize("free_nats,fitting,gain", [(0.0, False, False), (100.0, False, False), (0.0, True, False),
                                                     (0.0, True, True)])
 def test_world_model_loss_gradient_matches_finite_differences(frozen_st, free_nats, fitting, gain):
-    cfg = tiny_cfg(**{"model.free_nats": free_nats, "model.fitting_input": fitting, "model.fitting_gain": gain})
+    cfg = tiny_cfg(**{"model.free_nats": free_nats, "finetune.fitting_input": fitting, "finetune.fitting_gain": gain})
     d = WM.Dims.from_config(cfg)
-    assert d.ctx == int(fitting) and d.ctx_act == (d.act if gain else 0)
+    assert d.fitting == fitting and d.gated_action == gain and d.n_in == d.stoch + d.act * (2 if gain else 1) + fitting
     rng = np.random.default_rng(0)
     p = tree_astype(WM.init_params(rng, d), np.float64)
     for v in flatten(p).values():                      # non-zero biases and gains, so every path is exercised
         v += rng.normal(scale=0.3, size=v.shape)
     batch = tiny_batch(rng, d)
     if fitting:                                        # one sequence of each fitting: (B, 1)
-        batch["ctx"] = WM.fitting_context(d.ctx, np.array([False, True]), 2).astype(np.float64)
+        batch["fitting"] = fitting_input(d, np.array([False, True]), 2).astype(np.float64)
     uniform = rng.random((2, 4, d.groups))
     loss, _, cache = WM.loss_forward(p, d, cfg, batch, uniform)
     grads = WM.loss_backward(p, d, cfg, cache)
@@ -65,7 +66,7 @@ def test_world_model_loss_gradient_matches_finite_differences(frozen_st, free_na
 def test_the_fitting_input_changes_only_the_sequences_it_marks():
     """c enters the transition: with c's weights at zero both fittings' sequences are modelled alike; with
     weights, a sequence with c = 1 filters to other states, and c is checked against the model's dims."""
-    cfg = tiny_cfg(**{"model.fitting_input": True})
+    cfg = tiny_cfg(**{"finetune.fitting_input": True})
     d = WM.Dims.from_config(cfg)
     rng = np.random.default_rng(1)
     p = WM.init_params(rng, d)
@@ -73,29 +74,27 @@ def test_the_fitting_input_changes_only_the_sequences_it_marks():
     batch["is_first"] = batch["is_first"].astype(bool)
     batch["obs"][1], batch["action"][1], batch["is_first"][1] = batch["obs"][0], batch["action"][0], batch["is_first"][0]
     u = np.repeat(rng.random((1, 4, d.groups)).astype(np.float32), 2, axis=0)   # the same draws for both rows
-    ctx = WM.fitting_context(d.ctx, np.array([False, True]), 2)                   # (2, 1)
+    c = fitting_input(d, np.array([False, True]), 2)                               # (2, 1)
     p["img_in"]["w"][d.stoch + d.act] = 0.0
-    hs = WM.observe_forward(p, d, batch["obs"], batch["action"], batch["is_first"], u, ctx=ctx)[0]
+    hs = WM.observe_forward(p, d, batch["obs"], batch["action"], batch["is_first"], u, fitting=c)[0]
     np.testing.assert_allclose(hs[0], hs[1], atol=1e-6)
     p["img_in"]["w"][d.stoch + d.act] = 0.5
-    hs = WM.observe_forward(p, d, batch["obs"], batch["action"], batch["is_first"], u, ctx=ctx)[0]
+    hs = WM.observe_forward(p, d, batch["obs"], batch["action"], batch["is_first"], u, fitting=c)[0]
     assert np.abs(hs[0] - hs[1]).min() > 0
     with pytest.raises(ValueError, match="fitting_input"):
         WM.observe_forward(p, d, batch["obs"], batch["action"], batch["is_first"], u)
-    gated = WM.Dims.from_config(tiny_cfg(**{"model.fitting_input": True, "model.fitting_gain": True}))
+    gated = WM.Dims.from_config(tiny_cfg(**{"finetune.fitting_input": True, "finetune.fitting_gain": True}))
     pg = WM.init_params(rng, gated)                                               # c * a: one more row per muscle
     pg["img_in"]["w"][gated.stoch + gated.act:] = 0.0
-    hs = WM.observe_forward(pg, gated, batch["obs"], batch["action"], batch["is_first"], u, ctx=ctx)[0]
+    hs = WM.observe_forward(pg, gated, batch["obs"], batch["action"], batch["is_first"], u, fitting=c)[0]
     np.testing.assert_allclose(hs[0], hs[1], atol=1e-6)
     pg["img_in"]["w"][-gated.act:] = 0.5                                          # the gated action's rows alone
-    hs = WM.observe_forward(pg, gated, batch["obs"], batch["action"], batch["is_first"], u, ctx=ctx)[0]
+    hs = WM.observe_forward(pg, gated, batch["obs"], batch["action"], batch["is_first"], u, fitting=c)[0]
     assert np.abs(hs[0] - hs[1]).max() > 1e-3
     with pytest.raises(ValueError, match="fitting_gain"):
-        tiny_cfg(**{"model.fitting_gain": True})
-    prepared = WM.prepare_batch({"obs": np.zeros((3, 4, 4)), "action": np.zeros((3, 4, 2)), "is_first": np.zeros((3, 4)),
-                                 "reward": np.zeros((3, 4)), "tau": np.zeros((3, 4, d.tau)),
-                                 "tau_prev": np.zeros((3, 4, d.tau)), "recent": np.array([True, False, True])}, cfg)
-    np.testing.assert_array_equal(prepared["ctx"], [[1.0], [0.0], [1.0]])      # replay's "recent" is c
+        tiny_cfg(**{"finetune.fitting_gain": True})
+    np.testing.assert_array_equal(fitting_input(d, np.array([True, False, True]), 3), [[1.0], [0.0], [1.0]])
+    assert fitting_input(d, None, 2).tolist() == [[1.0], [1.0]] and fitting_input(WM.Dims.from_config(tiny_cfg()), None, 2) is None
 
 
 def test_wrong_backward_is_caught(frozen_st, monkeypatch):

@@ -135,53 +135,53 @@ def _seeded_from_base(tmp_path, n_old=30, n_new=3):
     return new_dir
 
 
-def _recent_share(r, rows=4000):
+def _this_fitting_share(r, rows=4000):
     b = r.sample(rows, 10)
     return float(np.mean(b["obs"][:, 0, 0] >= 100_000))
 
 
 @pytest.mark.parametrize("fraction", [0.25, 0.5, 0.9])
-def test_recent_fraction_holds_across_a_reload(tmp_path, fraction):
+def test_this_fitting_share_holds_across_a_reload(tmp_path, fraction):
     new_dir = _seeded_from_base(tmp_path)
-    r = Replay(new_dir, seed=3, recent_fraction=fraction)     # a resume: the new chunks come from disk too
-    assert r.recent_steps == 3 * 20 and r.steps == 33 * 20
-    share = _recent_share(r)
+    r = Replay(new_dir, seed=3, this_fitting_share=fraction)     # a resume: the new chunks come from disk too
+    assert r.this_fitting_steps == 3 * 20 and r.steps == 33 * 20
+    share = _this_fitting_share(r)
     assert abs(share - fraction) < 4 * np.sqrt(fraction * (1 - fraction) / 4000)   # ~4 sigma
     b = r.sample(64, 10)                                       # windows still well formed
     assert (np.diff(b["obs"][..., 0], axis=1) == 1).all() and b["is_first"][:, 0].all()
 
 
-def test_recent_fraction_zero_is_the_uniform_draw(tmp_path):
+def test_this_fitting_share_zero_is_the_uniform_draw(tmp_path):
     new_dir = _seeded_from_base(tmp_path)
     marked = Replay(new_dir, seed=5)
-    assert marked.recent_steps == 3 * 20
-    share = _recent_share(marked)
+    assert marked.this_fitting_steps == 3 * 20
+    share = _this_fitting_share(marked)
     assert abs(share - 3 / 33) < 0.03                          # uniform over chunks: 3 of 33 are new
-    marked = Replay(new_dir, seed=7, recent_fraction=0.0)
+    marked = Replay(new_dir, seed=7, this_fitting_share=0.0)
     (new_dir / BASE_LIST).unlink()
     plain = Replay(new_dir, seed=7)
-    assert plain.recent_steps == plain.steps
+    assert plain.this_fitting_steps == plain.steps
     a, b = marked.sample(32, 10), plain.sample(32, 10)
     for k in KEYS:                                             # same seed, same draws as without any marking
         np.testing.assert_array_equal(a[k], b[k])
 
 
-def test_recent_fraction_falls_back_to_uniform_without_both_groups(tmp_path):
-    r = Replay(tmp_path, seed=0, recent_fraction=0.5)         # nothing marked: every chunk is recent
+def test_this_fitting_share_falls_back_to_uniform_without_both_groups(tmp_path):
+    r = Replay(tmp_path, seed=0, this_fitting_share=0.5)         # nothing marked: every chunk is this fitting's
     for e in range(4):
         r.add(chunk(20, episode=e))
     assert r.sample(8, 10)["obs"].shape == (8, 10, 4)
-    with pytest.raises(ValueError, match="recent_fraction"):
-        Replay(tmp_path, recent_fraction=1.5)
+    with pytest.raises(ValueError, match="this_fitting_share"):
+        Replay(tmp_path, this_fitting_share=1.5)
 
 
-def test_sample_says_which_rows_are_recent(tmp_path):
+def test_sample_says_which_rows_are_this_fittings(tmp_path):
     new_dir = _seeded_from_base(tmp_path)
-    r = Replay(new_dir, seed=2, recent_fraction=0.5)
+    r = Replay(new_dir, seed=2, this_fitting_share=0.5)
     b = r.sample(256, 10)
-    assert b["recent"].shape == (256,) and b["recent"].dtype == bool
-    np.testing.assert_array_equal(b["recent"], b["obs"][:, 0, 0] >= 100_000)   # episodes 100.. are this run's
-    assert 0 < b["recent"].sum() < 256
+    assert b["this_fitting"].shape == (256,) and b["this_fitting"].dtype == bool
+    np.testing.assert_array_equal(b["this_fitting"], b["obs"][:, 0, 0] >= 100_000)   # episodes 100.. are this run's
+    assert 0 < b["this_fitting"].sum() < 256
     plain = Replay(tmp_path / "plain", seed=0)                 # a first training: every row is its own
     plain.add(chunk(20, episode=0))
-    assert plain.sample(4, 10)["recent"].all()
+    assert plain.sample(4, 10)["this_fitting"].all()

@@ -101,11 +101,12 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     cfg = json.loads((new / "config.json").read_text())
     assert cfg["env"]["reattach_seed"] == 3 and cfg["env"]["user"] == "alice" and cfg["train"]["steps"] == 1200
     assert cfg["train"]["lr_decay_steps"] == 600                  # a learning-rate decay would span the fine-tune only
-    assert cfg["train"]["recent_fraction"] == 0.5                  # the finetune preset's knob reaches the run
+    assert cfg["finetune"]["this_fitting_share"] == 0.5            # the finetune preset's knob reaches the run
     assert cfg["ac"]["actor_ema"] == 0.05 and rec["knobs"]["ac.actor_ema"] == 0.05     # and so does --set
     # the fine-tune's own ratio (tiny: 0.1 in the base run) counts from the resume: 0.2 x 600 more updates
     base_updates = json.loads((base / "summary.json").read_text())["updates"]
     assert json.loads((new / "summary.json").read_text())["updates"] == base_updates + 120
+    assert "after fine-tuning: MSE" in res.output and "(the averaged actor, ac.actor_ema 0.05)" in res.output
     listed = set(json.loads((new / "episodes" / "base-chunks.json").read_text())["chunks"])
     assert listed == {p.name for p in (base / "episodes").glob("*.npz")}  # base chunks marked, the new ones not
     after = _state(root)
@@ -174,7 +175,7 @@ def test_finetune_refusals(world):
     root, run = world
     before = _state(root)
     res = run(["finetune", "--user", "alice", "--set", "model.deter=8"])
-    assert res.exit_code == 2 and "only train.recent_fraction" in res.output and "model.deter" in res.output
+    assert res.exit_code == 2 and "only finetune.this_fitting_share" in res.output and "model.deter" in res.output
     assert _state(root) == before                                   # refused before anything was written
     from tracker_lite.users.finetune import FINETUNE_KNOBS
     helptext = " ".join(run(["finetune", "--help"]).output.split())
@@ -228,7 +229,8 @@ def test_eval_world_model_of_a_user_run_prints_the_reward_check(world):
 
 @pytest.mark.parametrize("gain", [False, True])
 def test_finetune_with_the_fitting_input(world, gain):
-    """--set model.fitting_input=true (and model.fitting_gain=true: also c * a): the base checkpoint is widened
+    """--set finetune.fitting_input=true (given here by its earlier name model.fitting_input, which still works;
+    and fitting_gain: also c * a): the base checkpoint is widened
     in the new run only, before scores as the base's policy, and the fine-tune trains c's weights; the base
     run's files are untouched."""
     root, run = world
@@ -240,8 +242,8 @@ def test_finetune_with_the_fitting_input(world, gain):
     assert res.exit_code == 0, res.output
     (new,) = list((root / "runs" / user).glob("finetune-*"))
     rec = json.loads((new / "finetune.json").read_text())
-    assert rec["knobs"]["model.fitting_input"] is True and rec["knobs"]["model.fitting_gain"] is gain
-    assert json.loads((new / "config.json").read_text())["model"]["fitting_input"] is True
+    assert rec["knobs"]["finetune.fitting_input"] is True and rec["knobs"]["finetune.fitting_gain"] is gain
+    assert json.loads((new / "config.json").read_text())["finetune"]["fitting_input"] is True
     w_base = load_npz(base / "checkpoints" / "ckpt-00000600.npz")["params/wm/img_in/w"]
     w_seed = load_npz(new / "checkpoints" / "ckpt-00000600.npz")["params/wm/img_in/w"]
     w_end = load_npz(new / "checkpoints" / "ckpt-00001200.npz")["params/wm/img_in/w"]

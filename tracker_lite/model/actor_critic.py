@@ -92,12 +92,12 @@ class Imagined:
 
 def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Config,
                     h0: np.ndarray, z0: np.ndarray, taus: np.ndarray, noise: np.ndarray, uniform: np.ndarray,
-                    ctx: np.ndarray | None = None):
+                    fitting: np.ndarray | None = None):
     """Roll the prior H steps with actions from the actor; returns (Imagined, cache).
 
     h0 (N, deter), z0 (N, stoch) start states; taus (N, H+1, tau) normalised; noise (N, H, act)
-    for the actor's reparameterised samples; uniform (N, H, G) for the prior samples; ctx (N, ctx)
-    the start states' fitting input (model.fitting_input), held over the horizon, None without it.
+    for the actor's reparameterised samples; uniform (N, H, G) for the prior samples; fitting (N, 1)
+    the start states' fitting input c (model/fitting.py), held over the horizon, None without it.
     """
     N = h0.shape[0]
     H = noise.shape[1]
@@ -112,8 +112,8 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
     for k in range(H):
         raw, c_act = mlp_forward(actor, np.concatenate([feats[:, k], taus[:, k]], axis=-1))  # sg(s_k): no grad to s_k
         a, c_dist = D.actor_dist_forward(raw, noise[:, k])
-        h, c_tr = transition_forward(wm, h, z, a, ctx)
-        z, _, c_pr = prior_sample_forward(wm, h, uniform[:, k], d, cfg.model.unimix)
+        h, c_tr = transition_forward(wm, h, z, a, fitting, d.gated_action)
+        z, _, c_pr = prior_sample_forward(wm, h, uniform[:, k], d)
         feats[:, k + 1] = np.concatenate([z, h], axis=-1)
         raws[:, k], actions[:, k] = raw, a
         steps.append((c_act, c_dist, c_tr, c_pr))

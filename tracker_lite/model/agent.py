@@ -23,33 +23,8 @@ from ..nn.tree import flatten, tree_copy, unflatten
 from . import actor_critic as AC
 from . import world_model as WM
 from .acting import act_step, initial_carry
+from .fitting import fitting_input, start_mask
 from .tau_bank import TauBank
-
-
-def widen_fitting_input(path: Path, d: WM.Dims) -> None:
-    """Give a checkpoint a fitting input (model.fitting_input) whose weights are zero, in place, atomically.
-
-    Fine-tuning starts here: the base run's transition weights W_in (stoch + act [+ 1 [+ act]], hidden)
-    get zero rows for c (and for c * a with model.fitting_gain), or have theirs zeroed, when the base had
-    them: c now marks this new fitting. Their Adam moments are zero too. With those rows at zero the
-    model computes what the base's did, for c = 0 or 1.
-    """
-    if d.ctx != 1:
-        raise ValueError(f"widen_fitting_input: the agent's dims have ctx={d.ctx}; set model.fitting_input")
-    params, opt, extra = load_params(path)
-    trees = [params["wm"]] + ([] if opt is None else [opt["m"]["wm"], opt["v"]["wm"]])
-    n_in, n_all = d.stoch + d.act, d.stoch + d.act + d.ctx + d.ctx_act
-    for tree in trees:
-        w = tree["img_in"]["w"]                                            # (n_in [+ 1 [+ act]], hidden)
-        if w.shape[1] != d.hidden or not n_in <= w.shape[0] <= n_in + 1 + d.act:
-            raise ValueError(f"{path}: wm/img_in/w has shape {w.shape}; this model needs ({n_in}[+1[+{d.act}]], "
-                             f"{d.hidden}) (a checkpoint of another model size)")
-        w = w[:n_all]                                                      # a gated base, fine-tuned without the gate
-        w = np.concatenate([w, np.zeros((n_all - w.shape[0], d.hidden), w.dtype)], axis=0)
-        w[n_in:] = 0.0
-        tree["img_in"]["w"] = w
-    save_params(path, params, opt_state=opt, extra=extra)
-
 
 
 def _check_extra(path, name: str, flat: dict, like_tree: dict) -> None:
@@ -62,6 +37,7 @@ def _check_extra(path, name: str, flat: dict, like_tree: dict) -> None:
             raise ValueError(f"{path}: key 'extra/{name}/{k}' has shape {v.shape}, the model has {like[k].shape}")
         if v.dtype.kind != "f" or not np.all(np.isfinite(v)):
             raise ValueError(f"{path}: key 'extra/{name}/{k}' is not a finite float array")
+
 
 class Agent:
     """Tracker: RSSM world model with tau-conditioned reward, actor and critic on (h, z, tau)."""
@@ -100,8 +76,9 @@ class Agent:
     def train(self, batch: dict) -> dict:
         """One update from a replay batch (raw units, (B, T, ...)): world model, then actor, then critic."""
         t0 = time.perf_counter()
-        metrics, (hs, zs, tau, ctx) = self.train_world_model(batch)
-        metrics.update(self._train_actor_critic(hs, zs, tau, self._start_mask(batch, hs.shape[0]), ctx))
+        metrics, (hs, zs, tau, fitting) = self.train_world_model(batch)
+        allowed = start_mask(self.cfg, batch.get("this_fitting"), hs.shape[0])
+        metrics.update(self._train_actor_critic(hs, zs, tau, allowed, fitting))
         self.updates += 1
         if self.updates % self.cfg.ac.slow_critic_every == 1 or self.cfg.ac.slow_critic_every == 1:
             self.slow_critic = tree_copy(self.critic)
@@ -113,6 +90,7 @@ class Agent:
         cfg, d = self.cfg, self.d
         data = WM.prepare_batch(batch, cfg, self.n_joints)
         B, T = data["obs"].shape[:2]
+        data["fitting"] = fitting_input(d, batch.get("this_fitting"), B)          # (B, 1) or None
         uniform = self.rng.random((B, T, d.groups)).astype(np.float32)
         _, metrics, cache = WM.loss_forward(self.wm, d, cfg, data, uniform)
         grads = WM.loss_backward(self.wm, d, cfg, cache)
@@ -120,25 +98,15 @@ class Agent:
         metrics["wm/grad_norm"] = adam_update(self.wm, grads, self.opt["wm"], m.lr * self.lr_scale, m.eps, m.clip,
                                                m.weight_decay)["grad_norm"]
         hs, zs = cache[-2], cache[-1]                                     # posterior states (B, T, ...)
-        ctx = None if data["ctx"] is None else np.repeat(data["ctx"], T, axis=0)   # (B*T, ctx), rows B-major
-        return metrics, (hs.reshape(B * T, -1), zs.reshape(B * T, -1), data["tau"].reshape(B * T, -1), ctx)
-
-    def _start_mask(self, batch: dict, N: int) -> np.ndarray | None:
-        """(B*T,) start states allowed by ac.start_recent, or None (all): rows of batch["recent"], if any."""
-        recent = batch.get("recent")
-        if not self.cfg.ac.start_recent or recent is None:
-            return None
-        recent = np.asarray(recent, bool)                                 # (B,)
-        if not recent.any() or recent.all():
-            return None
-        return np.repeat(recent, N // recent.shape[0])                    # (B*T,), rows are B-major
+        fitting = None if data["fitting"] is None else np.repeat(data["fitting"], T, axis=0)   # (B*T, 1), B-major
+        return metrics, (hs.reshape(B * T, -1), zs.reshape(B * T, -1), data["tau"].reshape(B * T, -1), fitting)
 
     def _train_actor_critic(self, h: np.ndarray, z: np.ndarray, tau_batch: np.ndarray,
-                            allowed: np.ndarray | None = None, ctx: np.ndarray | None = None) -> dict:
+                            allowed: np.ndarray | None = None, fitting: np.ndarray | None = None) -> dict:
         cfg, d = self.cfg, self.d
         if allowed is not None:                                           # keep to this fitting's states
             h, z, tau_batch = h[allowed], z[allowed], tau_batch[allowed]
-            ctx = None if ctx is None else ctx[allowed]
+            fitting = None if fitting is None else fitting[allowed]
         N = h.shape[0]
         n = cfg.ac.start_states if 0 < cfg.ac.start_states < N else N
         idx = self.rng.choice(N, size=n, replace=False) if n < N else np.arange(N)
@@ -152,7 +120,7 @@ class Agent:
         noise = D.actor_noise(self.rng, (n, H, d.act)).astype(np.float32)
         uniform = self.rng.random((n, H, d.groups)).astype(np.float32)
         img, cache = AC.imagine_forward(self.wm, d, self.actor, self.slow_critic, cfg,
-                                        h[idx], z[idx], taus, noise, uniform, None if ctx is None else ctx[idx])
+                                        h[idx], z[idx], taus, noise, uniform, None if fitting is None else fitting[idx])
         a_loss = AC.actor_loss(img, cfg)
         a_grads = AC.actor_backward(self.wm, d, self.actor, self.slow_critic, cfg, img, cache)
         ac = cfg.ac

@@ -6,7 +6,7 @@ needs, and the whole loss is checked against finite differences in the tests.
 Per step t of a (B, T) batch (replay convention, see `tracker_lite.run.replay`):
 
     e_t      = enc(o_t)                                  encoder MLP, then ELU
-    x_t      = ELU(W_in [z_{t-1}; a_{t-1}; c])            a_{t-1} is replay's action[t]; c the fitting input
+    x_t      = ELU(W_in [z_{t-1}; a_{t-1} (; c (; c a_{t-1}))])   a_{t-1} is replay's action[t]; c the fitting input
     h_t      = GRU(x_t, h_{t-1})                          DreamerV2's layer-norm GRU
     prior_t  = prior(h_t)            p(z_t | h_t)         logits (G, K)
     post_t   = post([h_t; e_t])      q(z_t | h_t, e_t)
@@ -17,11 +17,9 @@ Per step t of a (B, T) batch (replay convention, see `tracker_lite.run.replay`):
 is_first_t resets (h, z, a) to zero before the step. No discount head: the task has no
 terminal states, and a time limit is not a terminal.
 
-The fitting input c (model.fitting_input; absent by default) is 1 on the sequences of this run's
-own chunks and when acting, 0 on those linked from a base run. A fine-tune after the glove was
-re-fitted then trains one model on both fittings' data, with c saying which fitting a sequence
-comes from; the rows of W_in that c feeds start at zero on every fine-tune (`widen_fitting_input`),
-so the base run's model is where the fine-tune starts.
+The fitting input c (finetune.fitting_input; absent by default: model/fitting.py) is 1 on the
+sequences of this fitting and when acting, 0 on an earlier fitting's; with a gated action
+(finetune.fitting_gain) c * a_{t-1} is an input too.
 
 Loss (mean over B*T): KL balancing with free nats + s_o * 1/2 |o - o^|^2 + s_r * 1/2 (r - r^)^2.
 """
@@ -42,8 +40,8 @@ from ..nn.tree import tree_add_, zeros_like
 
 @dataclass(frozen=True)
 class Dims:
-    """Sizes of every part; `obs` = 2n + m, `act` = m, `tau` = 2 l n, `ctx` = 1 with the fitting input,
-    `ctx_act` = m when the fitting input also gates the action (model.fitting_gain: c * a_{t-1})."""
+    """Sizes of every part; `obs` = 2n + m, `act` = m, `tau` = 2 l n; `fitting`: the transition has the
+    fitting input c; `gated_action`: also c * a_{t-1} (model/fitting.py)."""
 
     obs: int
     act: int
@@ -53,8 +51,8 @@ class Dims:
     classes: int
     hidden: int
     layers: int
-    ctx: int = 0
-    ctx_act: int = 0
+    fitting: bool = False
+    gated_action: bool = False
 
     @property
     def stoch(self) -> int:
@@ -64,6 +62,11 @@ class Dims:
     def feat(self) -> int:
         return self.stoch + self.deter
 
+    @property
+    def n_in(self) -> int:
+        """Inputs of the transition's first layer: [z; a (; c (; c a))]."""
+        return self.stoch + self.act + int(self.fitting) + (self.act if self.gated_action else 0)
+
     @staticmethod
     def from_config(cfg: Config, n_joints: int = 1, n_muscles: int = 2) -> "Dims":
         """Tracker: heads conditioned on tau. Ablation (condition_on_tau False): tau is part of the observation."""
@@ -72,8 +75,8 @@ class Dims:
         obs, tau = (2 * n_joints + n_muscles, n_tau) if m.condition_on_tau else (2 * n_joints + n_muscles + n_tau, 0)
         return Dims(obs=obs, act=n_muscles, tau=tau,
                     deter=m.deter, groups=m.stoch_groups, classes=m.stoch_classes,
-                    hidden=m.hidden, layers=m.layers, ctx=1 if m.fitting_input else 0,
-                    ctx_act=n_muscles if m.fitting_input and m.fitting_gain else 0)
+                    hidden=m.hidden, layers=m.layers, fitting=cfg.finetune.fitting_input,
+                    gated_action=cfg.finetune.fitting_input and cfg.finetune.fitting_gain)
 
 
 # ----------------------------------------------------------------------------- preprocessing
@@ -100,7 +103,7 @@ def init_params(rng: np.random.Generator, d: Dims) -> dict:
     """All world-model parameters as one tree (one Adam)."""
     return {
         "enc": mlp_init(rng, d.obs, d.hidden, max(d.layers - 1, 0), d.hidden),
-        "img_in": dense_init(rng, d.stoch + d.act + d.ctx + d.ctx_act, d.hidden),
+        "img_in": dense_init(rng, d.n_in, d.hidden),
         "gru": gru_init(rng, d.hidden, d.deter),
         "prior": mlp_init(rng, d.deter, d.hidden, 1, d.stoch),
         "post": mlp_init(rng, d.deter + d.hidden, d.hidden, 1, d.stoch),
@@ -117,17 +120,16 @@ def initial_state(batch: int, d: Dims, dtype=np.float32) -> tuple[np.ndarray, np
 # ----------------------------------------------------------------------------- transition
 
 def transition_forward(p: dict, h_prev: np.ndarray, z_prev: np.ndarray, a: np.ndarray,
-                       ctx: np.ndarray | None = None):
-    """h_t = GRU(ELU(W_in [z_{t-1}; a_{t-1}; c (; c a_{t-1})]), h_{t-1}); (B, deter).
+                       fitting: np.ndarray | None = None, gated_action: bool = False):
+    """h_t = GRU(ELU(W_in [z_{t-1}; a_{t-1} (; c (; c a_{t-1}))]), h_{t-1}); (B, deter).
 
-    ctx (B, ctx) or None (no fitting input). The gated action c * a_{t-1} (model.fitting_gain: the
-    new fitting's own action weights) is an input when W_in has rows for it (read off its shape).
+    fitting: c (B, 1), or None (no fitting input); gated_action (Dims.gated_action): c * a_{t-1},
+    this fitting's own action weights, is an input too.
     """
-    parts = [z_prev, a] if ctx is None else [z_prev, a, ctx]
-    n_act = a.shape[-1]
+    parts = [z_prev, a] if fitting is None else [z_prev, a, fitting]
     gate = None
-    if ctx is not None and p["img_in"]["w"].shape[0] == z_prev.shape[-1] + n_act + ctx.shape[-1] + n_act:
-        gate = ctx[..., :1]                                                      # (B, 1)
+    if fitting is not None and gated_action:
+        gate = fitting                                                           # (B, 1)
         parts.append(gate * a)                                                   # (B, act)
     u, c_in = dense_forward(p["img_in"], np.concatenate(parts, axis=-1))        # (B, hidden)
     x, c_elu = elu_forward(u)
@@ -158,11 +160,11 @@ def onehot_mode(logits: np.ndarray) -> np.ndarray:
     return out
 
 
-def prior_sample_forward(p: dict, h: np.ndarray, uniform: np.ndarray, d: Dims, unimix: float = 0.0):
+def prior_sample_forward(p: dict, h: np.ndarray, uniform: np.ndarray, d: Dims):
     """z ~ p(z | h) with straight-through gradients; returns z (B, stoch), logits (B, G, K), cache."""
     logits, c_mlp = mlp_forward(p["prior"], h)
     logits = logits.reshape(-1, d.groups, d.classes)
-    z, _, c_st = D.onehot_sample_forward(logits, uniform, unimix)
+    z, _, c_st = D.onehot_sample_forward(logits, uniform)
     return z.reshape(-1, d.stoch), logits, (c_mlp, c_st)
 
 
@@ -183,30 +185,22 @@ def _check(name: str, x: np.ndarray, shape: tuple) -> None:
         raise ValueError(f"{name}: expected shape {shape}, got {x.shape}")
 
 
-def fitting_context(n_ctx: int, own: np.ndarray | None, batch: int) -> np.ndarray | None:
-    """The fitting input (B, n_ctx): 1 where `own` (rows of this run's own fitting; None: all); None if n_ctx is 0."""
-    if n_ctx == 0:
-        return None
-    own = np.ones(batch, bool) if own is None else np.asarray(own, bool)
-    return np.repeat(own.astype(np.float32)[:, None], n_ctx, axis=1)
-
-
 def observe_forward(p: dict, d: Dims, obs: np.ndarray, action: np.ndarray, is_first: np.ndarray,
-                    uniform: np.ndarray, unimix: float = 0.0, ctx: np.ndarray | None = None):
+                    uniform: np.ndarray, fitting: np.ndarray | None = None):
     """Posterior filtering over (B, T): returns hs (B,T,deter), zs (B,T,stoch), post/prior logits, cache.
 
     obs (B, T, obs) normalised; action (B, T, act) = a_{t-1}; is_first (B, T); uniform (B, T, G);
-    ctx (B, ctx) the fitting input of each sequence (`fitting_context`), None without it.
+    fitting (B, 1) the fitting input c of each sequence (model/fitting.py), None without it.
     """
     B, T = obs.shape[:2]
     _check("obs", obs, (B, T, d.obs))
     _check("action", action, (B, T, d.act))
     _check("is_first", is_first, (B, T))
     _check("uniform", uniform, (B, T, d.groups))
-    if (ctx is None) != (d.ctx == 0) or (ctx is not None and ctx.shape != (B, d.ctx)):
-        raise ValueError(f"ctx: expected {'None' if d.ctx == 0 else (B, d.ctx)}, got "
-                         f"{None if ctx is None else ctx.shape} (model.fitting_input)")
-    ctx = None if ctx is None else np.asarray(ctx, obs.dtype)
+    if (fitting is None) == d.fitting or (fitting is not None and fitting.shape != (B, 1)):
+        raise ValueError(f"fitting: expected {(B, 1) if d.fitting else 'None'}, got "
+                         f"{None if fitting is None else fitting.shape} (finetune.fitting_input)")
+    fitting = None if fitting is None else np.asarray(fitting, obs.dtype)
     e_pre, c_enc = mlp_forward(p["enc"], obs)                           # (B, T, hidden)
     e, c_enc_elu = elu_forward(e_pre)
     h, z = initial_state(B, d, obs.dtype)
@@ -216,10 +210,10 @@ def observe_forward(p: dict, d: Dims, obs: np.ndarray, action: np.ndarray, is_fi
     steps = []
     for t in range(T):
         keep = (1.0 - is_first[:, t].astype(obs.dtype))[:, None]        # (B, 1)
-        h, c_tr = transition_forward(p, h * keep, z * keep, action[:, t] * keep, ctx)
+        h, c_tr = transition_forward(p, h * keep, z * keep, action[:, t] * keep, fitting, d.gated_action)
         logits, c_post = mlp_forward(p["post"], np.concatenate([h, e[:, t]], axis=-1))
         logits = logits.reshape(B, d.groups, d.classes)
-        z3, _, c_st = D.onehot_sample_forward(logits, uniform[:, t], unimix)
+        z3, _, c_st = D.onehot_sample_forward(logits, uniform[:, t])
         z = z3.reshape(B, d.stoch)
         hs[:, t], zs[:, t], post_logits[:, t] = h, z, logits
         steps.append((keep, c_tr, c_post, c_st))
@@ -262,15 +256,15 @@ def loss_forward(p: dict, d: Dims, cfg: Config, batch: dict, uniform: np.ndarray
     """World-model loss on a preprocessed batch; returns (loss, metrics, cache).
 
     batch: obs (B,T,obs), action (B,T,act), is_first (B,T), reward (B,T), tau_prev (B,T,tau), all normalised;
-    with the fitting input also ctx (B, ctx).
+    with the fitting input also fitting (B, 1).
     """
     m = cfg.model
     obs, tau_prev = batch["obs"], batch["tau_prev"]
     B, T = obs.shape[:2]
     _check("tau_prev", tau_prev, (B, T, d.tau))
     _check("reward", batch["reward"], (B, T))
-    hs, zs, post, prior, c_obs = observe_forward(p, d, obs, batch["action"], batch["is_first"], uniform, m.unimix,
-                                                 batch.get("ctx"))
+    hs, zs, post, prior, c_obs = observe_forward(p, d, obs, batch["action"], batch["is_first"], uniform,
+                                                 batch.get("fitting"))
     feat = np.concatenate([zs, hs], axis=-1)                            # (B, T, feat)
     dec, c_dec = mlp_forward(p["dec"], feat)
     dec_loss, c_dl = D.gauss_nll_forward(dec, obs)
@@ -313,12 +307,11 @@ def model_inputs(obs: np.ndarray, tau: np.ndarray, cfg: Config, n_joints: int = 
 
 
 def prepare_batch(batch: dict, cfg: Config, n_joints: int = 1) -> dict:
-    """Replay batch (raw units) -> model inputs (normalised float32); `recent` (B,) is the fitting input."""
+    """Replay batch (raw units) -> model inputs (normalised float32); the fitting input is added by its caller
+    (model/fitting.py: `fitting_input` of the batch's `this_fitting` rows)."""
     obs, tau = model_inputs(batch["obs"], batch["tau"], cfg, n_joints)
     tau_prev = preprocess_tau(batch["tau_prev"], cfg, n_joints)
-    own = batch.get("recent")                                             # (B,) row of this run's fitting?
     return {
-        "ctx": fitting_context(1 if cfg.model.fitting_input else 0, own, obs.shape[0]),   # (B, ctx) or None
         "obs": obs,
         "action": np.asarray(batch["action"], np.float32),
         "is_first": np.asarray(batch["is_first"], bool),
@@ -330,8 +323,13 @@ def prepare_batch(batch: dict, cfg: Config, n_joints: int = 1) -> dict:
 
 # ----------------------------------------------------------------------------- acting and open loop
 
+def acting_fitting(d: Dims, batch: int) -> np.ndarray | None:
+    """The fitting input when acting or rolling out: a policy acts in its own run's fitting (c = 1)."""
+    return np.ones((batch, 1), np.float32) if d.fitting else None
+
+
 def obs_step(p: dict, d: Dims, h: np.ndarray, z: np.ndarray, a_prev: np.ndarray, obs: np.ndarray,
-             is_first: np.ndarray, uniform: np.ndarray | None, unimix: float = 0.0):
+             is_first: np.ndarray, uniform: np.ndarray | None):
     """One filtering step for the policy at run time: (h, z) after seeing normalised obs (B, obs).
 
     uniform=None takes the posterior's mode instead of a sample (deterministic evaluation). A policy
@@ -340,12 +338,12 @@ def obs_step(p: dict, d: Dims, h: np.ndarray, z: np.ndarray, a_prev: np.ndarray,
     B = obs.shape[0]
     keep = (1.0 - np.asarray(is_first, obs.dtype))[:, None]
     e, _ = elu_forward(mlp_forward(p["enc"], obs)[0])
-    h, _ = transition_forward(p, h * keep, z * keep, a_prev * keep, fitting_context(d.ctx, None, B))
+    h, _ = transition_forward(p, h * keep, z * keep, a_prev * keep, acting_fitting(d, B), d.gated_action)
     logits = mlp_forward(p["post"], np.concatenate([h, e], axis=-1))[0].reshape(B, d.groups, d.classes)
     if uniform is None:
         z = onehot_mode(logits).reshape(B, d.stoch)
     else:
-        z = D.onehot_sample_forward(logits, uniform, unimix)[0].reshape(B, d.stoch)
+        z = D.onehot_sample_forward(logits, uniform)[0].reshape(B, d.stoch)
     return h, z
 
 
@@ -359,9 +357,9 @@ def open_loop(p: dict, d: Dims, h: np.ndarray, z: np.ndarray, actions: np.ndarra
     """
     B, H = actions.shape[:2]
     out = np.empty((B, H, d.obs), np.float32)
-    ctx = fitting_context(d.ctx, None, B)
+    fitting = acting_fitting(d, B)
     for k in range(H):
-        h, _ = transition_forward(p, h, z, actions[:, k], ctx)
+        h, _ = transition_forward(p, h, z, actions[:, k], fitting, d.gated_action)
         logits = mlp_forward(p["prior"], h)[0].reshape(B, d.groups, d.classes)
         if rng is None:
             z = onehot_mode(logits).reshape(B, d.stoch)

@@ -80,14 +80,14 @@ def policy_from_run(run_dir: Path, cfg: Config | None = None) -> tuple[ActingPol
 def _with_model_of(cfg: Config, snap_cfg: Config) -> Config:
     """`cfg` with everything the trained networks depend on taken from the snapshot's config.
 
-    That is the model sizes, the lookahead and the normalisation (angle and velocity scales and
+    That is the model sizes (the fitting input among them), the lookahead and the normalisation (angle and velocity scales and
     the pressure limit that maps actions to kPa); the env's own limits still clamp every command.
     """
     task = dataclasses.replace(cfg.task, lookahead=snap_cfg.task.lookahead,
                                angle_scale_deg=snap_cfg.task.angle_scale_deg,
                                velocity_scale_dps=snap_cfg.task.velocity_scale_dps)
     env = dataclasses.replace(cfg.env, p_limit_kpa=snap_cfg.env.p_limit_kpa)
-    return dataclasses.replace(cfg, model=snap_cfg.model, ac=snap_cfg.ac, task=task, env=env)
+    return dataclasses.replace(cfg, model=snap_cfg.model, ac=snap_cfg.ac, finetune=snap_cfg.finetune, task=task, env=env)
 
 
 def build_policy(cfg: Config, run_dir=None, env=None) -> PolicyController:

@@ -13,12 +13,13 @@ the chunk being collected. Per step t (DreamerV2's convention):
 
 Thread-safe: the collector adds while the learner samples.
 
-Recent vs earlier chunks (fine-tuning): a run seeded with another run's episodes lists their file
-names in `episodes/base-chunks.json` (written by `mark_base_chunks`); every other chunk, whether
-added by this process or loaded at start-up after a resume, is "recent" (collected in this run).
-With `recent_fraction` f > 0 each batch row comes from the recent chunks with probability f and
-from the listed earlier ones otherwise (uniform over chunks within each group; uniform over all
-when either group has no eligible chunk). f = 0 (the default) samples exactly as before.
+This fitting vs earlier ones (fine-tuning, model/fitting.py): a run seeded with another run's
+episodes lists their file names in `episodes/base-chunks.json` (written by `mark_base_chunks`);
+every other chunk, whether added by this process or loaded at start-up after a resume, is of
+this fitting (collected in this run). With `this_fitting_share` f > 0 each batch row comes from
+this fitting's chunks with probability f and from the listed earlier ones otherwise (uniform over
+chunks within each group; uniform over all when either group has no eligible chunk). f = 0 (the
+default) is the plain uniform draw. Every batch says which rows are this fitting's: `this_fitting`.
 """
 from __future__ import annotations
 
@@ -68,9 +69,9 @@ def load_base_chunks(directory: Path) -> set[str]:
     try:
         names = json.loads(path.read_text(encoding="utf-8"))["chunks"]
     except (ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{path}: damaged list of base chunks ({e}); delete it to treat every chunk as recent") from None
+        raise ValueError(f"{path}: damaged list of base chunks ({e}); delete it to treat every chunk as this fitting's") from None
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
-        raise ValueError(f"{path}: 'chunks' must be a list of file names; delete it to treat every chunk as recent")
+        raise ValueError(f"{path}: 'chunks' must be a list of file names; delete it to treat every chunk as this fitting's")
     return set(names)
 
 
@@ -81,7 +82,7 @@ class Replay:
     directory: Path
     capacity: int = 1_000_000
     seed: int = 0
-    recent_fraction: float = 0.0       # share of each batch drawn from recent chunks (module doc); 0 = uniform
+    this_fitting_share: float = 0.0    # share of each batch drawn from this fitting's chunks (module doc); 0 = uniform
     chunks: list[dict[str, np.ndarray]] = field(default_factory=list, init=False)
     skipped: list[str] = field(default_factory=list, init=False)
     total_added: int = field(default=0, init=False)
@@ -89,9 +90,10 @@ class Replay:
     def __post_init__(self) -> None:
         self.directory = Path(self.directory)
         self.directory.mkdir(parents=True, exist_ok=True)
-        if not 0.0 <= float(self.recent_fraction) <= 1.0:
-            raise ValueError(f"recent_fraction={self.recent_fraction}: must be in [0, 1] (train.recent_fraction)")
-        self._recent: list[bool] = []          # parallel to self.chunks: collected in this run?
+        if not 0.0 <= float(self.this_fitting_share) <= 1.0:
+            raise ValueError(f"this_fitting_share={self.this_fitting_share}: must be in [0, 1] "
+                             "(finetune.this_fitting_share)")
+        self._this_fitting: list[bool] = []    # parallel to self.chunks: collected in this run (this fitting)?
         self._base_names = load_base_chunks(self.directory)
         self._lock = threading.Lock()
         self._rng = np.random.default_rng(self.seed)
@@ -107,7 +109,7 @@ class Replay:
             except (DamagedFileError, ValueError) as e:
                 self.skipped.append(f"{path.name}: {e}")
                 continue
-            self._append(data, recent=path.name not in self._base_names)
+            self._append(data, this_fitting=path.name not in self._base_names)
 
     def add(self, data: dict[str, np.ndarray]) -> Path:
         """Write one chunk atomically, then make it sampleable. Returns the file written."""
@@ -116,17 +118,17 @@ class Replay:
         name = f"{time.strftime('%Y%m%dT%H%M%S')}-{time.time_ns() % 10**9:09d}-{uuid.uuid4().hex[:6]}-{length}.npz"
         path = atomic_save_npz(self.directory / name, data)
         with self._lock:
-            self._append(data, recent=True)
+            self._append(data, this_fitting=True)
             self.total_added += length
         return path
 
-    def _append(self, data: dict[str, np.ndarray], recent: bool) -> None:
+    def _append(self, data: dict[str, np.ndarray], this_fitting: bool) -> None:
         self.chunks.append(data)
-        self._recent.append(bool(recent))
+        self._this_fitting.append(bool(this_fitting))
         self._steps += len(data["obs"])
         while self._steps > self.capacity and len(self.chunks) > 1:
             old = self.chunks.pop(0)
-            self._recent.pop(0)
+            self._this_fitting.pop(0)
             self._steps -= len(old["obs"])
 
     # -- sampling ------------------------------------------------------------------
@@ -135,10 +137,10 @@ class Replay:
         return self._steps
 
     @property
-    def recent_steps(self) -> int:
-        """Steps held in memory from chunks collected in this run (not listed as base chunks)."""
+    def this_fitting_steps(self) -> int:
+        """Steps held in memory from this fitting's chunks (collected in this run, not listed as base chunks)."""
         with self._lock:
-            return sum(len(c["obs"]) for c, r in zip(self.chunks, self._recent) if r)
+            return sum(len(c["obs"]) for c, r in zip(self.chunks, self._this_fitting) if r)
 
     def num_windows(self, seq_len: int) -> int:
         with self._lock:
@@ -147,12 +149,12 @@ class Replay:
     def sample(self, batch: int, seq_len: int, rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
         """(B, T) windows, each inside one chunk, with is_first forced at the window start.
 
-        Chunks are picked uniformly, or with `recent_fraction` of the rows from recent chunks (module doc).
-        `recent` (B,) says which rows come from recent chunks (actor-critic start states may keep to those).
+        Chunks are picked uniformly, or with `this_fitting_share` of the rows from this fitting's chunks (module
+        doc). `this_fitting` (B,) says which rows are this fitting's (imagination may start only from those).
         """
         rng = rng or self._rng
         with self._lock:
-            pairs = [(c, r) for c, r in zip(self.chunks, self._recent) if len(c["obs"]) >= seq_len]
+            pairs = [(c, r) for c, r in zip(self.chunks, self._this_fitting) if len(c["obs"]) >= seq_len]
             if not pairs:
                 raise ValueError(f"replay holds no chunk of at least {seq_len} steps yet ({self._steps} steps)")
             picked = self._pick(pairs, batch, rng)
@@ -164,12 +166,13 @@ class Replay:
         batch_data = {k: np.stack(v) for k, v in out.items()}       # (B, T, ...)
         batch_data["is_first"] = batch_data["is_first"].copy()
         batch_data["is_first"][:, 0] = True
-        batch_data["recent"] = np.array([r for _, r in picked], bool)   # (B,) row from this run?
+        batch_data["this_fitting"] = np.array([r for _, r in picked], bool)   # (B,) row of this fitting?
         return batch_data
 
     def _pick(self, pairs: list, batch: int, rng: np.random.Generator) -> list:
-        """`batch` (chunk, recent) pairs: uniform, or each row recent with probability recent_fraction (lock held)."""
-        f = float(self.recent_fraction)
+        """`batch` (chunk, this fitting?) pairs: uniform, or each row this fitting's with probability
+        this_fitting_share (lock held)."""
+        f = float(self.this_fitting_share)
         new = [pr for pr in pairs if pr[1]]
         old = [pr for pr in pairs if not pr[1]]
         if f <= 0.0 or not new or not old:

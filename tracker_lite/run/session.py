@@ -139,7 +139,7 @@ def open_run(cfg: Config, run_dir: Path, n_joints: int, n_muscles: int, resume: 
     save_config(cfg, run_dir)
     tc = cfg.train
     trajs = training_trajectories(cfg, tc.seed)
-    replay = Replay(run_dir / "episodes", tc.replay_capacity, tc.seed, tc.recent_fraction)
+    replay = Replay(run_dir / "episodes", tc.replay_capacity, tc.seed, cfg.finetune.this_fitting_share)
     run = TrainingRun(cfg, run_dir, log, trajs, replay, Agent(cfg, trajs, n_joints, n_muscles, seed=tc.seed),
                       Checkpoints(run_dir, tc.keep_checkpoints), Progress(), MetricsLog(run_dir / "metrics.jsonl"),
                       eval_limit_steps)

@@ -29,6 +29,7 @@ from ..envs.spaces import action_to_kpa, kpa_to_action
 from ..envs.tracking import TrackingEnv
 from ..files import atomic_write_text
 from ..model import world_model as WM
+from ..model.world_model import acting_fitting
 from ..nn.layers import mlp_forward
 from ..report.svg import Panel, Series, render
 from .collect import collect_episodes
@@ -170,8 +171,8 @@ def reward_report(agent, episodes: list[dict], skip: int = 10, seed: int = 0) ->
     target = np.stack([ep["target"][:T, :n] for ep in episodes])                # (B, T, n)
     b = WM.prepare_batch(raw, cfg, n)
     uniform = np.random.default_rng(seed).random((b["obs"].shape[0], T, d.groups)).astype(np.float32)
-    hs, zs, *_ = WM.observe_forward(agent.wm, d, b["obs"], b["action"], b["is_first"], uniform, cfg.model.unimix,
-                                    b["ctx"])
+    hs, zs, *_ = WM.observe_forward(agent.wm, d, b["obs"], b["action"], b["is_first"], uniform,
+                                    fitting=acting_fitting(d, b["obs"].shape[0]))
     feat = np.concatenate([zs, hs], axis=-1)                                    # (B, T, feat)
     r_hat = mlp_forward(agent.wm["rew"], np.concatenate([feat, b["tau_prev"]], axis=-1))[0][..., 0]  # (B, T)
     angle = raw["obs"][..., :n]                                                 # (B, T, n)

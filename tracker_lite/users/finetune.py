@@ -22,11 +22,12 @@ from typing import Callable
 
 import numpy as np
 
-from ..config import PRESETS, Config, ConfigError, config_value, load_config, make_config, with_overrides
+from ..config import PRESETS, RENAMED_KEYS, Config, ConfigError, config_value, load_config, make_config, with_overrides
 from ..envs.safety import SafeStateError
 from ..hw.factory import make_env_for
 from ..files import atomic_write_json
-from ..model.agent import Agent, widen_fitting_input
+from ..model.agent import Agent
+from ..model.fitting import widen_fitting_input
 from ..model.world_model import Dims
 from ..run.driver import training_trajectories
 from ..run.evaluate import evaluate_suite
@@ -82,14 +83,14 @@ def seed_run(base: Path, new: Path) -> dict:
     episodes = sorted((base / "episodes").glob("*.npz"))
     for ep in episodes:
         _link_or_copy(ep, new / "episodes" / ep.name)
-    mark_base_chunks(new / "episodes", [ep.name for ep in episodes])   # earlier fitting: see train.recent_fraction
+    mark_base_chunks(new / "episodes", [ep.name for ep in episodes])   # earlier fitting: model/fitting.py
     meta = json.loads(ckpt.with_suffix(".json").read_text(encoding="utf-8"))
     return {"checkpoint": ckpt.name, "env_steps": int(meta["env_steps"]), "episodes_linked": len(episodes)}
 
 
-FINETUNE_KNOBS = ("train.recent_fraction", "model.lr", "ac.actor_lr", "ac.critic_lr", "ac.actor_ema",
-                  "train.lr_final_fraction", "ac.start_recent", "train.train_ratio", "model.fitting_input",
-                  "model.fitting_gain")
+FINETUNE_KNOBS = ("finetune.this_fitting_share", "finetune.start_in_this_fitting", "finetune.fitting_input",
+                  "finetune.fitting_gain", "model.lr", "ac.actor_lr", "ac.critic_lr", "ac.actor_ema",
+                  "train.lr_final_fraction", "train.train_ratio")
 
 
 def preset_knobs(preset: str) -> dict:
@@ -103,6 +104,7 @@ def preset_knobs(preset: str) -> dict:
 
 def check_knobs(overrides: dict) -> dict:
     """Fine-tune overrides may set only FINETUNE_KNOBS: the rest (model sizes, task, limits) is the base run's."""
+    overrides = {RENAMED_KEYS.get(k, k): v for k, v in overrides.items()}     # the keys' earlier names too
     bad = sorted(set(overrides) - set(FINETUNE_KNOBS))
     if bad:
         raise ConfigError(f"finetune --set {bad[0]}: fine-tuning keeps the base run's config; only "
@@ -211,7 +213,7 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     if new.exists() and any(new.iterdir()):
         raise FileExistsError(f"{new}: exists and is not empty; choose another --run-dir")
     seeded = seed_run(base, new)
-    if cfg.model.fitting_input:                      # the new fitting's input starts at zero: see world_model.py
+    if cfg.finetune.fitting_input:                      # the new fitting's input starts at zero: see world_model.py
         widen_fitting_input(new / "checkpoints" / seeded["checkpoint"], Dims.from_config(cfg))
     profile.zero_offset_deg = float(z["zero_offset_deg"])
     simulated = port is None and profile.rig.get("kind") == "simulator"
@@ -239,7 +241,8 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
                              f"{summary['steps_completed']} of {summary['steps_planned']} steps; the rig is vented and "
                              f"waits for the operator; no 'after' evaluation; {new} keeps the data and a checkpoint")
     after = evaluate_checkpoint(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port, repeats)
-    log(f"after fine-tuning: MSE {after['mean']:.2f} +/- {after['std']:.2f} deg^2 measured {after['measured']}")
+    deployed = f" (the averaged actor, ac.actor_ema {cfg.ac.actor_ema:g})" if cfg.ac.actor_ema > 0 else ""
+    log(f"after fine-tuning: MSE {after['mean']:.2f} +/- {after['std']:.2f} deg^2 measured {after['measured']}{deployed}")
     record = {"user": user, "base_run": str(base), "run_dir": str(new), "base_env_steps": base_steps,
               "finetune_env_steps": summary["env_steps"] - base_steps, "zero_offset_deg": profile.zero_offset_deg,
               "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,
