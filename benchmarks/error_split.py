@@ -129,13 +129,13 @@ def in_model(policy, traj, obs0) -> np.ndarray:
     h, z = WM.initial_state(1, d)
     a = np.zeros((1, d.act), np.float32)
     h, z = WM.obs_step(wm, d, h, z, a, o, np.ones(1, bool), None)                # posterior mode
-    ctx = WM.fitting_context(d.ctx, None, 1)
+    fitting = WM.acting_fitting(d, 1)                                           # (1, 1) or None
     out = np.empty(traj.n_steps)
     out[0] = obs0[0]
     for k in range(traj.n_steps - 1):
         tau = WM.model_inputs(np.asarray(obs0, np.float64)[None], taus[k:k + 1], cfg, policy.n_joints)[1]
         a = np.asarray(D.actor_mean(mlp_forward(policy.actor, np.concatenate([z, h, tau], axis=-1))[0]), np.float32)
-        h, _ = WM.transition_forward(wm, h, z, a, ctx)
+        h, _ = WM.transition_forward(wm, h, z, a, fitting, d.gated_action)
         z = WM.onehot_mode(mlp_forward(wm["prior"], h)[0].reshape(1, d.groups, d.classes)).reshape(1, d.stoch)
         out[k + 1] = mlp_forward(wm["dec"], np.concatenate([z, h], axis=-1))[0][0, 0] * cfg.task.angle_scale_deg
     return out

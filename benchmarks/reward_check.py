@@ -11,7 +11,7 @@ says the optimum is, so the first two columns should agree; their square is the 
 MSE that the offset costs (docs/results.md, Table II). For a fine-tune it also drives the
 fine-tuned policy in the *first* fitting (the base run's env: no re-attachment, its zero offset)
 and prints the head's optimum there: a head that splits the difference between the two fittings
-has optima of opposite sign in them. (A fine-tune with model.fitting_input, which the finetune
+has optima of opposite sign in them. (A fine-tune with finetune.fitting_input, which the finetune
 preset sets, acts with its fitting input c = 1 there too, as it does everywhere: this column then is
 not the model's c = 0 view.)
 """
