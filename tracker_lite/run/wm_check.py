@@ -10,30 +10,19 @@ on episodes the run's own policy drives, the reward head's error against the tru
 regressed on the angle error, which gives the angle error at which the *head's* tracking term
 peaks. A policy trained in imagination settles where its head says the optimum is, so an offset
 in the head shows up as the same offset in the tracking (measured beside it).
-
-A third, `action_response`, asks whether the model gets the plant's response to the action right,
-which a policy trained through the model's gradients relies on and open-loop error along the
-policy's own actions does not show: at points of policy-driven episodes it holds the action, or the
-action with one muscle changed, for a few steps, in deep copies of the simulator and in the model's
-prior, and compares the angle changes the perturbation makes.
 """
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 
 import numpy as np
 
-from ..hw import factory
-from ..envs.spaces import action_to_kpa, kpa_to_action
-from ..envs.tracking import TrackingEnv
 from ..files import atomic_write_text
 from ..model import world_model as WM
 from ..model.world_model import acting_fitting
 from ..nn.layers import mlp_forward
 from ..report.svg import Panel, Series, render
 from .collect import collect_episodes
-from .driver import training_trajectories
 from .policy import PolicyController, policy_from_run
 from .replay import Replay
 
@@ -184,59 +173,6 @@ def reward_report(agent, episodes: list[dict], skip: int = 10, seed: int = 0) ->
     return {"steps": int(err.shape[0]), "tracking_bias_deg": err.mean(0).tolist(), "head_optimum_deg": opt.tolist(),
             "angle_code_bias_deg": code.mean(0).tolist(), "angle_code_rmse_deg": np.sqrt((code ** 2).mean(0)).tolist(),
             "reward_rmse": float(np.sqrt(np.mean((r_hat - r) ** 2)))}
-
-
-def action_response(agent, cfg, episodes: int = 4, hold: int = 3, delta: float = 0.3, every: int = 7,
-                    seed: int = 77) -> dict:
-    """The model's and the simulator's angle change (deg) after `hold` steps of a_t + delta e_j against a_t.
-
-    The run's policy (acting noise on) drives `episodes` training-target episodes of the simulator in
-    `cfg`'s fitting. Every `every` steps (after 10) each muscle j in turn gets `delta` (action units; taken
-    off instead where it would pass 1); both branches start from deep copies of the env, so they share
-    its noise draws, and from the same posterior state in the model (prior mode, open loop). Returns
-    per muscle: sim and model (N,) arrays of the change per unit sign of the perturbation, the
-    least-squares slope of model on sim, and the RMSE of model - sim relative to the sim's RMS.
-    """
-    if hold < 1 or delta <= 0 or delta >= 2:
-        raise ValueError(f"action_response: hold {hold} must be >= 1 and delta {delta} in (0, 2)")
-    rng = np.random.default_rng(seed)
-    trajs = training_trajectories(cfg, seed + 1000)
-    tracking = TrackingEnv(factory.make_env_for(cfg, seed=seed), cfg.task)
-    lim, m = cfg.env.p_limit_kpa, agent.d.act
-    sim, model = [], []                                                          # (N, m) each
-    for _ in range(episodes):
-        obs, info = tracking.reset(seed=int(rng.integers(2**31)),
-                                   options={"trajectory": trajs[int(rng.integers(len(trajs)))]})
-        ctrl = PolicyController(agent, lim, explore=True)
-        for t in range(cfg.env.episode_steps - hold - 1):
-            a_kpa = ctrl.act(obs, info["tau"])
-            if t >= 10 and t % every == 0:
-                a0 = kpa_to_action(a_kpa, lim)                                   # (m,)
-                held = np.repeat(a0[None], m + 1, axis=0)                        # row 0: a_t; row 1 + j: muscle j moved
-                for j in range(m):
-                    held[1 + j, j] += delta if a0[j] + delta <= 1.0 else -delta
-                sign = np.sign(np.diagonal(held[1:]) - a0)                       # (m,)
-                ends = []
-                for a in held:
-                    branch = copy.deepcopy(tracking)
-                    for _ in range(hold):
-                        o = branch.step(action_to_kpa(a, lim))[0]
-                    ends.append(float(o[0]))
-                sim.append(sign * (np.asarray(ends[1:]) - ends[0]))
-                acts = np.repeat(held[:, None], hold, axis=1).astype(np.float32)  # (m + 1, hold, m)
-                h, z = (np.repeat(ctrl.carry[k], m + 1, 0) for k in ("h", "z"))
-                pred = WM.open_loop(agent.wm, agent.d, h, z, acts)[:, -1, 0] * cfg.task.angle_scale_deg   # (m + 1,)
-                model.append(sign * (pred[1:] - pred[0]))
-            obs, _, _, truncated, info = tracking.step(a_kpa)
-            if truncated:
-                break
-    s, mo = np.asarray(sim), np.asarray(model)                                  # (N, m)
-    out = {"points": int(s.shape[0]), "hold": hold, "delta": delta, "muscles": []}
-    for j in range(m):
-        sj, mj = s[:, j], mo[:, j]
-        out["muscles"].append({"sim": sj, "model": mj, "slope": float((mj * sj).sum() / max((sj * sj).sum(), 1e-12)),
-                               "rel_error": float(np.sqrt(np.mean((mj - sj) ** 2)) / max(np.sqrt(np.mean(sj ** 2)), 1e-12))})
-    return out
 
 
 def policy_episodes(agent, cfg, n_steps: int, seed: int) -> list[dict]:
