@@ -47,7 +47,7 @@ from tracker_lite.nn import distributions as D
 from tracker_lite.nn.layers import mlp_forward
 from tracker_lite.run.controllers import build_controller
 from tracker_lite.run.policy import PolicyController, policy_from_run
-from tracker_lite.run.rollout import run_episode
+from tracker_lite.run.driver import run_episode
 from tracker_lite.task import generate as g
 from tracker_lite.task.tau import tau_windows
 from tracker_lite.task.trajectory import PERIOD_S, from_angles

@@ -42,7 +42,7 @@ def tuned_pid_dir(cfg, out: Path) -> Path | None:
     from tracker_lite.control.tune import same_fitting, tune_pid
     from tracker_lite.hw.factory import make_env_for
     from tracker_lite.files import atomic_write_json
-    from tracker_lite.run.rollout import run_episode
+    from tracker_lite.run.driver import run_episode
     if same_fitting(json.loads(shipped_gains_path(cfg).read_text()), cfg):
         return None
     d = out / "pid-tuned"

@@ -307,7 +307,7 @@ def _tuned_gains(cfg, folder: Path, budget_s: float) -> Path:
     from tracker_lite.control import GAINS_FILE
     from tracker_lite.control.tune import same_fitting, tune_pid
     from tracker_lite.hw.factory import make_env_for
-    from tracker_lite.run.rollout import run_episode
+    from tracker_lite.run.driver import run_episode
     path = folder / GAINS_FILE
     if not path.is_file() or not same_fitting(json.loads(path.read_text()), cfg):
         print(f"table2: tuning the PID for {cfg.env.user or cfg.env.participant} (fitting "

@@ -8,8 +8,7 @@ from pathlib import Path
 import click
 
 from tracker_lite import __version__
-from tracker_lite.config import ConfigError, make_config, parse_set
-from tracker_lite.config import with_overrides
+from tracker_lite.config import ConfigError, make_config, parse_set, with_overrides
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "show_default": True})

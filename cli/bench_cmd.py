@@ -5,8 +5,9 @@ import json
 
 import click
 
-from .app import config_options, main
 from tracker_lite.bench import run_bench
+
+from .app import config_options, main
 
 
 @main.command()

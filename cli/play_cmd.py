@@ -7,15 +7,9 @@ import time
 from pathlib import Path
 
 import click
+import numpy as np
 
 from tracker_lite.config import ConfigError, make_config, parse_set, save_config
-
-from .app import config_options, main, port_option, runs_root, sim_options
-from .endings import end, frame_of, measured_where, stopped_line
-from .users_cmd import user_eval_config, user_option, user_play_setup, user_policy_run
-import numpy as np
-from . import tune_cmd
-from .tune_cmd import pid_gains_dir
 from tracker_lite.envs.tracking import TrackingEnv
 from tracker_lite.files import atomic_write_json
 from tracker_lite.hw.factory import make_env_for
@@ -28,6 +22,12 @@ from tracker_lite.run.wm_check import check_run, format_report
 from tracker_lite.task.reward import mse
 from tracker_lite.task.suites import SUITE_PRESET
 from tracker_lite.task.trajectory import TrajectoryError, load_csv
+
+from . import tune_cmd
+from .app import config_options, main, port_option, runs_root, sim_options
+from .endings import end, frame_of, measured_where, stopped_line
+from .tune_cmd import pid_gains_dir
+from .users_cmd import user_eval_config, user_option, user_play_setup, user_policy_run
 
 
 def _status(msg: str) -> None:

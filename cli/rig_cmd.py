@@ -6,12 +6,13 @@ import os
 import time
 
 import click
-
-from .app import main
 from serial.tools import list_ports
+
 from tracker_lite.config import ConfigError, make_config
 from tracker_lite.envs.safety import sigterm_as_interrupt
 from tracker_lite.hw.emulator import Emulator, make_plant
+
+from .app import main
 
 
 def _status(msg: str) -> None:

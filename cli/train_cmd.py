@@ -1,24 +1,23 @@
 """Commands: train (Tracker on the simulator or the rig)."""
 from __future__ import annotations
 
+import shutil
 import time
 from pathlib import Path
 
 import click
 
-from tracker_lite.config import ConfigError, with_overrides
+from tracker_lite.config import ConfigError, load_config, with_overrides
+from tracker_lite.files import StorageError
+from tracker_lite.hw.factory import make_env_for
+from tracker_lite.hw.serial_link import LinkError
+from tracker_lite.run.evaluate import format_table
+from tracker_lite.run.runtime import ThreadFailed, train_threaded
+from tracker_lite.run.train_loop import train as run_train
 
 from .app import config_options, main, port_option, runs_root
 from .endings import end, stopped_line
 from .users_cmd import check_user_fitting, config_for_user, user_option, user_runs
-from tracker_lite.config import load_config
-from tracker_lite.run.evaluate import format_table
-from tracker_lite.run.runtime import ThreadFailed, train_threaded
-from tracker_lite.run.train_loop import train as run_train
-import shutil
-from tracker_lite.hw.factory import make_env_for
-from tracker_lite.hw.serial_link import LinkError
-from tracker_lite.run.runtime import ThreadFailed
 
 
 @main.command()
@@ -100,6 +99,9 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
         if fresh and isinstance(e, LinkError):
             _drop_stub(run_dir)
         raise click.ClickException(str(e)) from None
+    except StorageError as e:              # disk full or read-only: the previous files were kept (files.py)
+        raise click.ClickException(f"{e}; the data and checkpoints written before are in {run_dir} "
+                                   "(free some space, then resume with --resume)") from None
     except KeyboardInterrupt:
         raise click.ClickException(f"interrupted; data and a checkpoint are in {run_dir} (resume with --resume)") from None
     if summary.get("stopped_by"):

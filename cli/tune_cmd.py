@@ -8,17 +8,18 @@ from pathlib import Path
 
 import click
 
-from .app import config_options, main, port_option, runs_root, sim_options
-from .users_cmd import user_eval_config, user_option, user_runs
 from tracker_lite.config import save_config
 from tracker_lite.control import GAINS_FILE, shipped_gains_path
 from tracker_lite.control.tune import TuningStopped, same_fitting, tune_pid
 from tracker_lite.control.tune_rig import tune_relay
-from tracker_lite.hw.factory import make_env_for
 from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
 from tracker_lite.files import atomic_write_json
+from tracker_lite.hw.factory import make_env_for
+from tracker_lite.run.driver import run_episode
 from tracker_lite.run.evaluate import evaluate_suite, format_table
-from tracker_lite.run.rollout import run_episode
+
+from .app import config_options, main, port_option, runs_root, sim_options
+from .users_cmd import user_eval_config, user_option, user_runs
 
 
 def _status(msg: str) -> None:

@@ -1,13 +1,13 @@
 """Commands: calibrate (a user's profile) and finetune (after re-fitting); --user helpers for train and play."""
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
 import click
 from click.core import ParameterSource
 
-import dataclasses
 from tracker_lite.config import ConfigError, make_config, parse_set, with_overrides
 from tracker_lite.envs import make_env
 from tracker_lite.envs.range_gate import GateParams
@@ -16,9 +16,11 @@ from tracker_lite.files import atomic_write_json, atomic_write_text
 from tracker_lite.hw import protocol as P
 from tracker_lite.hw.rig_env import open_rig_env
 from tracker_lite.run.policy import latest_run
-from tracker_lite.users.calibrate import CalibrationError, Procedure, build_profile, planned_steps, ramps_svg, run_procedure, summary_lines
+from tracker_lite.users.calibrate import (CalibrationError, Procedure, build_profile, planned_steps, ramps_svg,
+                                          run_procedure, summary_lines)
 from tracker_lite.users.finetune import check_knobs, finetune as run_finetune, user_runs_dir
-from tracker_lite.users.profile import CONFIG_MAX_KPA, ProfileError, UserNameError, calibration_dir, check_user_name, inside, load_profile, profile_path, save_profile
+from tracker_lite.users.profile import (CONFIG_MAX_KPA, ProfileError, UserNameError, calibration_dir, check_user_name,
+                                        inside, load_profile, profile_path, save_profile)
 from tracker_lite.users.ranges import apply_profile, check_fitting
 
 from .app import main, port_option

@@ -8,7 +8,7 @@ from tracker_lite.control.tune import (GuardedPID, TuningStopped, identify_feedf
                                        ultimate_gain_sweep)
 from tracker_lite.control.tune_rig import tune_relay
 from tracker_lite.envs.safety import SafetyWrapper
-from tracker_lite.run.rollout import run_episode
+from tracker_lite.run.driver import run_episode
 
 
 class Plant:

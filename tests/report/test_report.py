@@ -6,7 +6,7 @@ import numpy as np
 
 from tracker_lite.report.episode_log import episode_columns, write_episode_csv, write_episode_svg
 from tracker_lite.report.svg import Panel, Series, nice_ticks, render
-from tracker_lite.run.rollout import EpisodeLog
+from tracker_lite.run.driver import EpisodeLog
 
 SVG = "{http://www.w3.org/2000/svg}"
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from click.testing import CliRunner
 
 from tracker_lite.cli import main
@@ -11,6 +12,7 @@ from tracker_lite.config import make_config
 from tracker_lite.model.agent import Agent
 from tracker_lite.run.policy import policy_from_run
 from tracker_lite.run.evaluate import evaluate_policy
+from tracker_lite.run.train_loop import train
 
 
 def test_train_debug_then_eval_beats_untrained(tmp_path, monkeypatch):
@@ -63,3 +65,28 @@ def test_same_seed_same_run_other_seed_another(tmp_path):
     assert a.keys() == b.keys() == c.keys() and a
     assert all(np.array_equal(a[k], b[k]) for k in a)               # bit for bit
     assert not all(np.array_equal(a[k], c[k]) for k in a)
+
+
+def test_sync_resume_continues_where_the_replay_is_without_repeating_metrics(tmp_path):
+    """Killed after its checkpoint at step 200 but with 350 steps in the replay, the synchronous trainer
+    resumes at 350 (the replay counts), not 200: no step is collected twice, no metrics step logged twice."""
+    run = tmp_path / "run"
+    cfg = make_config("tiny", {"train.steps": 400, "train.checkpoint_every": 200, "train.eval_every": 0})
+    lines = []
+
+    def stop_at_350(msg):
+        lines.append(msg)
+        if msg.startswith("step 350/"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, run, log=stop_at_350)
+    for p in (run / "checkpoints").glob("ckpt-00000350.*"):     # as if killed before the final checkpoint
+        p.unlink()
+    summary = train(cfg, run, resume=True, log=lines.append)
+    rec = summary["recovered"]
+    assert rec["checkpoint_env_steps"] == 200 and rec["replay_env_steps"] == 350
+    assert any("resumed at 350 env steps" in m for m in lines) and summary["env_steps"] == 400
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    progress = [r["step"] for r in records if "fps" in r]
+    assert progress == sorted(set(progress)) and 350 in progress and 400 in progress

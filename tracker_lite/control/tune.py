@@ -23,7 +23,7 @@ experiment instead of the sweep, and the same search bounded by the time on the 
 
 Whole episodes are stepped by a rollout function passed in by the caller,
 `rollout(tracking_env, controller, trajectory, seed) -> log` with `log.mse` and `log.n_steps`
-(`tracker_lite.run.rollout.run_episode`): control/ holds the maths and the search, not the driver.
+(`tracker_lite.run.driver.run_episode`): control/ holds the maths and the search, not the driver.
 """
 from __future__ import annotations
 

@@ -5,7 +5,7 @@ The wrapped env follows the FingerEnv contract: `reset(seed, options) -> (obs, i
 velocity_dps (n), pressure_kpa (m)] and `info["true_angle_deg"]`; attributes `n_joints`,
 `n_muscles`, `period_s`, `p_limit_kpa`, `angle_range_deg`.
 
-Index convention (the one place it is defined; tests/run/test_rollout.py checks it):
+Index convention (the one place it is defined; tests/run/test_driver.py checks it):
   * A trajectory of T rows gives an episode of T-1 steps, t = 0 .. T-2.
   * `reset` returns obs_0 and info with "tau" = tau_0 (targets of steps 1..l) and
     "target_deg" / "target_dps" of step 0.

@@ -8,7 +8,7 @@ threaded collector counts steps and watches its stop event). `play`, `eval`, PID
 diagnostic collection call it with a fixed controller. What differs between modes is who calls the
 learner, never how a step is recorded.
 
-Index convention (TrackingEnv, tracker_lite/envs/tracking.py, defines it; tests/run/test_rollout.py
+Index convention (TrackingEnv, tracker_lite/envs/tracking.py, defines it; tests/run/test_driver.py
 checks it): row t of an `EpisodeLog` is control step t: obs_t, the target of step t, the command a_t
 sent at step t (NaN in the last row: nothing is sent after the last observation) and the reward r_t
 that arrived with obs_t (NaN in row 0: reset gives no reward). The replay row of step t (see

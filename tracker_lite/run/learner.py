@@ -59,15 +59,15 @@ class LearnerCore:
         return run.last_metrics
 
     def periodic(self, steps: int, episodes: int) -> None:
-        """The evaluation and the checkpoint, when their schedules say so (and the agent has learnt)."""
+        """The evaluation (once the agent has learnt) and the checkpoint, when their schedules say so."""
         run = self.run
-        if self.evals(steps) and run.agent.updates > 0:
+        if self.evals(steps) and run.agent.updates > 0 and steps < run.cfg.train.steps:   # the last: finish()'s
             if run.port is None:
                 evaluate_now(run, steps)
             elif not self.said_no_rig_eval:       # the rig is busy collecting; train.eval_every is the simulator's
                 self.said_no_rig_eval = True
                 run.log(f"no periodic evaluation on the rig at {run.port} (it is collecting); the final one runs there")
-        if self.saves(steps) and run.agent.updates > 0:
+        if self.saves(steps):                  # also before the first update: a resume keeps the counters
             self.checkpoint(steps, episodes)
 
     def checkpoint(self, steps: int, episodes: int) -> None:

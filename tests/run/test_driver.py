@@ -4,7 +4,7 @@ import pytest
 
 from tracker_lite.config import make_config
 from tracker_lite.envs.tracking import TrackingEnv
-from tracker_lite.run.rollout import run_episode
+from tracker_lite.run.driver import run_episode
 from tracker_lite.task.reward import reward
 from tracker_lite.task.trajectory import Trajectory, from_angles
 
@@ -87,3 +87,49 @@ def test_pid_tracks_on_fake_plant(fake_env):
     pid = PIDController(PIDGains(kp=2.0, ki=10.0, kd=0.0, kff=5.0, floor_kpa=10.0), 1, 2, 300.0)
     log = run_episode(env, pid, tr)
     assert abs(log.angle_deg[-1, 0] - 10.0) < 0.2 and log.mse < 20
+
+
+class Clamp:
+    """An env wrapper that applies at most 5 kPa per muscle and says so, as the safety supervisor does."""
+
+    def __init__(self, env):
+        self.env = env
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self, seed=None, options=None):
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action):
+        applied = np.minimum(np.asarray(action, np.float64), 5.0)
+        obs, r, term, trunc, info = self.env.step(applied)
+        info = dict(info, action_applied_kpa=applied)
+        return obs, r, term, trunc, info
+
+
+class Rows(list):
+    def add(self, row):
+        self.append(row)
+
+
+def test_replay_rows_hold_the_applied_action_and_the_log_the_requested_one(fake_env):
+    env = TrackingEnv(Clamp(fake_env), TASK)
+    rows = Rows()
+    log = run_episode(env, Recorder((10.0, 0.0)), traj4(), replay=rows, p_limit_kpa=20.0)
+    assert len(rows) == 4 and rows[0]["is_first"] and rows[-1]["is_last"] and not rows[1]["is_last"]
+    np.testing.assert_array_equal(rows[0]["action"], [0.0, 0.0])               # nothing led to obs_0
+    for row in rows[1:]:
+        np.testing.assert_allclose(row["action"], [5.0 / 20.0 * 2 - 1, -1.0])    # 5 kPa applied, not the 10 asked
+    np.testing.assert_allclose(log.command_kpa[:3, 0], 10.0)                   # the log keeps what was asked
+    with pytest.raises(ValueError, match="p_limit_kpa"):
+        run_episode(env, Recorder(), traj4(), replay=rows)
+
+
+def test_after_step_can_stop_an_episode(fake_env):
+    env = TrackingEnv(fake_env, TASK)
+    calls = []
+    log = run_episode(env, Recorder(), traj4(), after_step=lambda: calls.append(1) or len(calls) < 2)
+    assert len(calls) == 2 and log.steps_completed == 2 and log.stopped_by == "stop" and log.planned_steps == 3
+    full = run_episode(env, Recorder(), traj4(), after_step=lambda: True)
+    assert full.stopped_by is None and full.steps_completed == 3
