@@ -149,10 +149,11 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
             start_mse = mean_mse(tracking, start, [traj], p_lim, rollout, bounds=bounds)
             if np.isfinite(start_mse):
                 progress(start, start_mse)
-        base = start                   # the feedback x1/2, x1/4, x1/8, the best kept: a start that leaves the range
-        for f in (0.5, 0.25, 0.125):   # or rings (a rig with more delay than the relay shows) can be far from where
-            if start_mse is None or clock.used_s + cost > rig_s:     # one gain at a time helps, and half the
-                break                                                # feedback may ring still where a quarter does not
+        base = start                   # the feedback x1/2, x1/4, x1/8, the best kept: a start that leaves the range,
+        for f in (0.5, 0.25, 0.125):   # or rings where the relay's small cycle did not (large commands reshaped by
+            if start_mse is None or clock.used_s + cost > rig_s:     # the safety wrapper's range gate, more loop
+                break                                                # delay), is far from where one gain at a
+                                                                     # time helps; half may ring where a quarter does not
             cand = base.replace(kp=f * base.kp, ki=f * base.ki, kd=f * base.kd)
             m = mean_mse(tracking, cand, [traj], p_lim, rollout, bounds=bounds)
             if m < start_mse * (1 - accept_rel) or not np.isfinite(start_mse):
