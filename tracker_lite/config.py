@@ -362,10 +362,10 @@ def from_dict(d: Mapping[str, Any]) -> Config:
             raise ConfigError(f"train.lr_decay_start={start!r}: expected an integer, the env step "
                               "the learning rates start to fall at (or give train.lr_decay_steps instead)")
         flat.setdefault("train.lr_decay_steps", 0 if constant else max(0, steps - start))
-    share = flat.pop("train.mean_action_share", 0.0)   # a knob tracker-lite no longer has: harmless at 0
+    share = flat.pop("train.mean_action_share", 0.0)   # not a key of this config: harmless at its 0 default
     if share not in (0, 0.0):
         raise ConfigError(f"train.mean_action_share={share!r}: this run acted part of its training episodes with the "
-                          "policy's mean action, which tracker-lite no longer does; train a new run")
+                          "policy's mean action, which this tracker-lite does not support; train a new run")
     cfg = with_overrides(Config(), flat)
     return dataclasses.replace(cfg, preset=str(d.get("preset", "default")))
 

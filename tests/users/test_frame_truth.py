@@ -1,6 +1,6 @@
 """A --user run logs its frame, and on the simulator its reported MSE is the true one (within the sensor's noise).
 
-The friction participant pf is where a one-sided rest used to invent an offset of several degrees; with the rest
+The friction participant pf is where a one-sided rest would invent an offset of several degrees; with the rest
 band, the frame is right and the measured angle's MSE matches the noise-free angle's."""
 from __future__ import annotations
 

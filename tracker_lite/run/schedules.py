@@ -40,7 +40,7 @@ class Ratio:
 
     A resumed run counts from where it resumed (`start_steps`, `start_updates`), so a fine-tune may set
     another ratio than its base run's without the base run's steps making updates due at once. A fresh run
-    (start_steps <= offset) counts from the end of prefill, as before.
+    (start_steps <= offset) counts from the end of prefill.
     """
 
     def __init__(self, ratio: float, offset: int = 0, start_steps: int = 0, start_updates: int = 0) -> None:
