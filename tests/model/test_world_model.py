@@ -108,7 +108,7 @@ def test_wrong_backward_is_caught(frozen_st, monkeypatch):
     _, _, cache = WM.loss_forward(p, d, cfg, batch, uniform)
     c_obs = cache[0]
     steps = c_obs[2]
-    broken = [(np.ones_like(keep), *rest) for keep, *rest in steps]   # forget the resets in backward
+    broken = [(None, *rest) for keep, *rest in steps]                 # forget the resets in backward
     cache = (( c_obs[0], c_obs[1], broken, c_obs[3]), *cache[1:])
     grads = WM.loss_backward(p, d, cfg, cache)
     frozen_st.start_replay()

@@ -25,6 +25,7 @@ Loss (mean over B*T): KL balancing with free nats + s_o * 1/2 |o - o^|^2 + s_r *
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,7 +34,7 @@ from ..config import Config
 from ..task.tau import normalise_tau
 from ..nn import distributions as D
 from ..nn.gru import gru_backward, gru_forward, gru_init
-from ..nn.layers import (dense_backward, dense_forward, dense_init, elu_backward, elu_forward,
+from ..nn.layers import (GradSink, dense_backward, dense_forward, dense_init, elu_backward, elu_forward,
                          mlp_backward, mlp_forward, mlp_init)
 from ..nn.tree import tree_add_, zeros_like
 
@@ -84,11 +85,15 @@ class Dims:
 def preprocess_obs(obs: np.ndarray, cfg: Config, n_joints: int = 1) -> np.ndarray:
     """Raw [angle_deg (n), vel_dps (n), pressure_kpa (m)] -> normalised float32 (same for acting and training)."""
     obs = np.asarray(obs, dtype=np.float32)
-    out = np.empty_like(obs)
-    n = n_joints
-    out[..., :n] = obs[..., :n] / cfg.task.angle_scale_deg
-    out[..., n:2 * n] = obs[..., n:2 * n] / cfg.task.velocity_scale_dps
-    out[..., 2 * n:] = obs[..., 2 * n:] / cfg.env.p_limit_kpa
+    return obs / _obs_scale(cfg.task.angle_scale_deg, cfg.task.velocity_scale_dps, cfg.env.p_limit_kpa,
+                            n_joints, obs.shape[-1] - 2 * n_joints)
+
+
+@functools.lru_cache(maxsize=32)
+def _obs_scale(angle: float, velocity: float, p_limit: float, n: int, m: int) -> np.ndarray:
+    """(2n + m,) float32 divisors of the observation, made once per setting (every control step uses them)."""
+    out = np.array([angle] * n + [velocity] * n + [p_limit] * m, np.float32)
+    out.flags.writeable = False
     return out
 
 
@@ -137,14 +142,16 @@ def transition_forward(p: dict, h_prev: np.ndarray, z_prev: np.ndarray, a: np.nd
     return h, (c_in, c_elu, c_gru, gate)
 
 
-def transition_backward(p: dict, cache, dh: np.ndarray, grads: dict | None, stoch: int, act: int):
-    """Back through the GRU and input layer; returns (dh_prev, dz_prev, da), accumulates into grads."""
+def transition_backward(p: dict, cache, dh: np.ndarray, grads: dict | None, stoch: int, act: int,
+                        sink: GradSink | None = None):
+    """Back through the GRU and input layer; returns (dh_prev, dz_prev, da), accumulates into grads
+    (or hands the layers' inputs and output gradients to `sink`, to form the grads after a loop)."""
     c_in, c_elu, c_gru, gate = cache
-    need = grads is not None
-    dx, dh_prev, g_gru = gru_backward(p["gru"], c_gru, dh, need_grads=need)
+    need = grads is not None and sink is None
+    dx, dh_prev, g_gru = gru_backward(p["gru"], c_gru, dh, need_grads=need, sink=sink)
     du = elu_backward(c_elu, dx)
-    dza, g_in = dense_backward(p["img_in"], c_in, du, need_grads=need)
-    if grads is not None:
+    dza, g_in = dense_backward(p["img_in"], c_in, du, need_grads=need, sink=sink)
+    if need:
         tree_add_(grads["gru"], g_gru)
         tree_add_(grads["img_in"], g_in)
     da = dza[..., stoch:stoch + act]
@@ -208,9 +215,13 @@ def observe_forward(p: dict, d: Dims, obs: np.ndarray, action: np.ndarray, is_fi
     zs = np.empty((B, T, d.stoch), obs.dtype)
     post_logits = np.empty((B, T, d.groups, d.classes), obs.dtype)
     steps = []
+    resets = np.asarray(is_first).any(axis=0)                           # (T,): a step where some row starts over
     for t in range(T):
-        keep = (1.0 - is_first[:, t].astype(obs.dtype))[:, None]        # (B, 1)
-        h, c_tr = transition_forward(p, h * keep, z * keep, action[:, t] * keep, fitting, d.gated_action)
+        keep = (1.0 - is_first[:, t].astype(obs.dtype))[:, None] if resets[t] else None   # (B, 1)
+        if keep is None:
+            h, c_tr = transition_forward(p, h, z, action[:, t], fitting, d.gated_action)
+        else:
+            h, c_tr = transition_forward(p, h * keep, z * keep, action[:, t] * keep, fitting, d.gated_action)
         logits, c_post = mlp_forward(p["post"], np.concatenate([h, e[:, t]], axis=-1))
         logits = logits.reshape(B, d.groups, d.classes)
         z3, _, c_st = D.onehot_sample_forward(logits, uniform[:, t])
@@ -234,17 +245,21 @@ def observe_backward(p: dict, d: Dims, cache, dhs: np.ndarray, dzs: np.ndarray,
     de = np.empty((B, T, d.hidden), dhs.dtype)
     dh_next = np.zeros((B, d.deter), dhs.dtype)
     dz_next = np.zeros((B, d.stoch), dhs.dtype)
+    sink = GradSink()                                                   # the per-step layers' grads, formed after the loop
     for t in range(T - 1, -1, -1):
         keep, c_tr, c_post, c_st = steps[t]
         dz = dzs[:, t] + dz_next
         dlogits = D.onehot_sample_backward(c_st, dz.reshape(B, d.groups, d.classes))
-        dlogits = dlogits + dpost[:, t]                                 # KL's gradient on the posterior
-        dhe, g = mlp_backward(p["post"], c_post, dlogits.reshape(B, d.stoch))
-        tree_add_(grads["post"], g)
+        dlogits += dpost[:, t]                                          # KL's gradient on the posterior
+        dhe, _ = mlp_backward(p["post"], c_post, dlogits.reshape(B, d.stoch), sink=sink)
         de[:, t] = dhe[:, d.deter:]
-        dh = dhs[:, t] + dhe[:, :d.deter] + dh_next
-        dh_prev, dz_prev, _ = transition_backward(p, c_tr, dh, grads, d.stoch, d.act)
-        dh_next, dz_next = dh_prev * keep, dz_prev * keep               # a reset cuts the gradient
+        dh = dhs[:, t] + dhe[:, :d.deter]
+        dh += dh_next
+        dh_next, dz_next, _ = transition_backward(p, c_tr, dh, grads, d.stoch, d.act, sink)
+        if keep is not None:                                            # a reset cuts the gradient
+            dh_next, dz_next = dh_next * keep, dz_next * keep
+    for name in ("post", "gru", "img_in"):
+        tree_add_(grads[name], sink.grads(p[name]))
     de_pre = elu_backward(c_enc_elu, de)
     _, g = mlp_backward(p["enc"], c_enc, de_pre, need_dx=False)
     tree_add_(grads["enc"], g)
@@ -336,9 +351,11 @@ def obs_step(p: dict, d: Dims, h: np.ndarray, z: np.ndarray, a_prev: np.ndarray,
     acts in its own run's fitting: the fitting input, if any, is 1.
     """
     B = obs.shape[0]
-    keep = (1.0 - np.asarray(is_first, obs.dtype))[:, None]
+    if np.any(is_first):
+        keep = (1.0 - np.asarray(is_first, obs.dtype))[:, None]
+        h, z, a_prev = h * keep, z * keep, a_prev * keep
     e, _ = elu_forward(mlp_forward(p["enc"], obs)[0])
-    h, _ = transition_forward(p, h * keep, z * keep, a_prev * keep, acting_fitting(d, B), d.gated_action)
+    h, _ = transition_forward(p, h, z, a_prev, acting_fitting(d, B), d.gated_action)
     logits = mlp_forward(p["post"], np.concatenate([h, e], axis=-1))[0].reshape(B, d.groups, d.classes)
     if uniform is None:
         z = onehot_mode(logits).reshape(B, d.stoch)
