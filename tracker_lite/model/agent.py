@@ -18,6 +18,7 @@ import numpy as np
 from ..config import Config
 from ..nn import distributions as D
 from ..nn.adam import adam_init, adam_update
+from ..nn.alloc import keep_freed_memory
 from ..nn.io import load_params, save_params
 from ..nn.tree import flatten, tree_copy, unflatten
 from . import actor_critic as AC
@@ -44,6 +45,7 @@ class Agent:
 
     def __init__(self, cfg: Config, train_trajectories=None, n_joints: int = 1, n_muscles: int = 2,
                  seed: int = 0) -> None:
+        keep_freed_memory()                     # the learner's per-update arrays reuse warm heap pages
         self.cfg, self.n_joints = cfg, n_joints
         self.d = WM.Dims.from_config(cfg, n_joints, n_muscles)
         self.rng = np.random.default_rng(seed)
