@@ -1,9 +1,7 @@
 """The reward check of `eval --world-model`: the head's optimum angle error and the tracking offset."""
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
+import benchmark_scripts
 import numpy as np
 import pytest
 
@@ -11,18 +9,6 @@ from tracker_lite.config import make_config
 from tracker_lite.model.agent import Agent
 from tracker_lite.run.wm_check import format_report, head_optimum, reward_report
 from tracker_lite.run.collect import collect_episodes
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _model_check():
-    """benchmarks/model_check.py (a Table II diagnostic, not package code), imported as its folder's scripts are."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import model_check
-    finally:
-        sys.path.pop(0)
-    return model_check
 
 
 @pytest.mark.parametrize("shift", [[-0.4], [0.7], [0.3, -1.2]])
@@ -64,7 +50,7 @@ def test_reward_report_measures_the_offset_of_the_episodes_it_is_given():
 def test_action_response_branches_share_the_plants_noise_and_have_the_muscles_signs():
     """Both branches start from deep copies of the env: a vanishing perturbation changes the simulated angle
     by (almost) nothing, sensor noise included; a real one moves it the way each muscle pulls."""
-    action_response = _model_check().action_response
+    action_response = benchmark_scripts.load("model_check").action_response
     cfg = make_config("finger+tiny")
     agent = Agent(cfg, seed=0)
     tiny = action_response(agent, cfg, episodes=1, hold=2, delta=1e-4, every=20)

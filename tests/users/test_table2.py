@@ -6,16 +6,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import benchmark_scripts
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _table2():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import table2
-    finally:
-        sys.path.pop(0)
-    return table2
+    return benchmark_scripts.load("table2")
 
 
 def test_table2_smoke(tmp_path, monkeypatch):
