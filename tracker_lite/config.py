@@ -362,12 +362,20 @@ def from_dict(d: Mapping[str, Any]) -> Config:
             raise ConfigError(f"train.lr_decay_start={start!r}: expected an integer, the env step "
                               "the learning rates start to fall at (or give train.lr_decay_steps instead)")
         flat.setdefault("train.lr_decay_steps", 0 if constant else max(0, steps - start))
-    share = flat.pop("train.mean_action_share", 0.0)   # not a key of this config: harmless at its 0 default
-    if share not in (0, 0.0):
-        raise ConfigError(f"train.mean_action_share={share!r}: this run acted part of its training episodes with the "
-                          "policy's mean action, which this tracker-lite does not support; train a new run")
+    for key, (default, meaning) in DROPPED_KEYS.items():      # not keys of this config: harmless at their default
+        value = flat.pop(key, default)
+        if value != default:
+            raise ConfigError(f"{key}={value!r}: this run {meaning}, which this tracker-lite does not support; "
+                              "train a new run")
     cfg = with_overrides(Config(), flat)
     return dataclasses.replace(cfg, preset=str(d.get("preset", "default")))
+
+
+# Keys a run directory may hold that this config does not have; at their default value they changed nothing.
+DROPPED_KEYS = {
+    "train.mean_action_share": (0.0, "acted part of its training episodes with the policy's mean action"),
+    "model.unimix": (0.0, "mixed the latent probabilities with a uniform distribution"),
+}
 
 
 def save_config(cfg: Config, run_dir: Path) -> Path:
