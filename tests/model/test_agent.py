@@ -190,3 +190,26 @@ def test_a_widened_checkpoint_acts_as_its_base_and_then_learns_the_fitting(tmp_p
     again.restore(tmp_path / "c2.npz")
     assert not again.wm["img_in"]["w"][row:].any() and not again.opt["wm"]["v"]["img_in"]["w"][row:].any()
     np.testing.assert_array_equal(again.wm["img_in"]["w"][:row], ft.wm["img_in"]["w"][:row])
+
+
+def test_the_acting_copy_acts_as_the_agent_and_holds_no_critic_or_optimiser():
+    from tracker_lite.model.acting import ActingPolicy
+    cfg = make_config("tiny", {"ac.actor_ema": 0.25})
+    a = Agent(cfg, seed=0)
+    a.train(fake_batch(np.random.default_rng(3), 4, cfg.train.seq_len))
+    copy = ActingPolicy.from_agent(a, seed=9)
+    assert not any(hasattr(copy, k) for k in ("critic", "slow_critic", "opt", "actor_avg"))
+    obs, tau = np.array([[5.0, 0.0, 100.0, 50.0]]), np.full((1, 6), 10.0)
+    a.rng = np.random.default_rng(9)
+    ca, cc = a.init_state(1), copy.init_state(1)
+    for _ in range(3):                                   # the deployed policy (the average), step after step
+        ca, act_a = a.act(ca, obs, tau)
+        cc, act_c = copy.act(cc, obs, tau)
+        np.testing.assert_array_equal(act_a, act_c)
+    snap = ActingPolicy.from_params(cfg, a.snapshot(), seed=9)      # what a snapshot file loads into
+    copy = ActingPolicy.from_agent(a, seed=9)
+    cs, cc = snap.init_state(1), copy.init_state(1)
+    for _ in range(3):
+        cs, act_s = snap.act(cs, obs, tau, explore=True)
+        cc, act_c = copy.act(cc, obs, tau, explore=True)
+        np.testing.assert_array_equal(act_s, act_c)
