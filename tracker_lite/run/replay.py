@@ -176,7 +176,7 @@ class Replay:
         new = [pr for pr in pairs if pr[1]]
         old = [pr for pr in pairs if not pr[1]]
         if f <= 0.0 or not new or not old:
-            return [pairs[i] for i in rng.integers(0, len(pairs), size=batch)]   # the uniform draw, unchanged
+            return [pairs[i] for i in rng.integers(0, len(pairs), size=batch)]   # uniform over all chunks (DreamerV2)
         from_new = rng.random(batch) < f                                              # (B,)
         i_new = rng.integers(0, len(new), size=batch)
         i_old = rng.integers(0, len(old), size=batch)
