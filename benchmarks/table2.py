@@ -82,8 +82,8 @@ def finetune_dir(a, runs: Path, reattach: int) -> Path:
     values of its knobs, so a table with other knobs (a changed preset included) never reuses it."""
     from tracker_lite.config import RENAMED_KEYS
     knobs = finetune_knobs(a)
-    earlier = {new: old for old, new in RENAMED_KEYS.items()}       # ordered by the keys' earlier names, so
-    order = sorted(knobs, key=lambda k: earlier.get(k, k))            # folders made before the rename are reused
+    earlier = {new: old for old, new in RENAMED_KEYS.items()}       # ordered by RENAMED_KEYS' first names, the
+    order = sorted(knobs, key=lambda k: earlier.get(k, k))            # order existing table folders are named in
     tag = "".join(f"-{KNOB_TAGS.get(k, re.sub(r'[^A-Za-z0-9]+', '_', k))}{float(knobs[k]):g}" for k in order)
     return runs / f"finetune-r{reattach}-{a.finetune_steps}{_x(a.eval_repeats)}{tag}"
 

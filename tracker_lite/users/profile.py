@@ -103,7 +103,7 @@ class Profile:
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        for k in ("rest_band_deg", "rest_uncertainty_deg"):    # an older calibration measured no band
+        for k in ("rest_band_deg", "rest_uncertainty_deg"):    # optional: absent when no band was measured
             if d[k] is None:
                 del d[k]
         if d["rate_limit_kpa_s"] is None:              # optional: absent means the config's value
