@@ -43,7 +43,10 @@ SIZES = {
 # ----------------------------------------------------------------------------- worker (one per side and size)
 
 def synthetic_batch(cfg, d, seed: int = 0) -> dict:
-    """A replay batch in raw units (B, T, ...), the same for both sides."""
+    """A replay batch in raw units (B, T, ...), the same for both sides.
+
+    Written here rather than imported from tracker_lite.run.budget: the older commit measured has no
+    such module, and both sides must time the same batch."""
     import numpy as np
     B, T = cfg.train.batch, cfg.train.seq_len
     rng = np.random.default_rng(seed)

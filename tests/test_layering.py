@@ -85,7 +85,8 @@ def test_imports_go_down_the_layers_only():
     assert not bad, "imports that run up the layers (and so can close a cycle):\n" + "\n".join(bad)
 
 
-def test_no_module_level_cycles():
+def _module_cycle() -> list[tuple] | None:
+    """The first import cycle between modules (a list of module paths, first = last), or None."""
     edges, _ = _scan()
     graph: dict[tuple, set] = {}
     names = {parts for _, parts, _ in _modules()}
@@ -100,18 +101,28 @@ def test_no_module_level_cycles():
     def visit(node):
         state[node] = 1
         stack.append(node)
-        for nxt in graph.get(node, ()):
+        for nxt in sorted(graph.get(node, ())):
             if state.get(nxt) == 1:
-                cycle = stack[stack.index(nxt):] + [nxt]
-                raise AssertionError("import cycle: " + " -> ".join(".".join(c) for c in cycle))
+                return stack[stack.index(nxt):] + [nxt]
             if nxt not in state:
-                visit(nxt)
+                found = visit(nxt)
+                if found:
+                    return found
         stack.pop()
         state[node] = 2
+        return None
 
     for node in sorted(graph):
         if node not in state:
-            visit(node)
+            found = visit(node)
+            if found:
+                return found
+    return None
+
+
+def test_no_module_level_cycles():
+    cycle = _module_cycle()
+    assert cycle is None, "import cycle: " + " -> ".join(".".join(c) for c in cycle)
 
 
 def test_the_scan_sees_a_cycle(tmp_path, monkeypatch):
@@ -120,13 +131,15 @@ def test_the_scan_sees_a_cycle(tmp_path, monkeypatch):
     (pkg / "nn").mkdir(parents=True)
     (pkg / "run").mkdir()
     (pkg / "__init__.py").write_text("")
-    (pkg / "nn" / "__init__.py").write_text("from ..run import loop\n")
+    (pkg / "nn" / "__init__.py").write_text("from ..run.loop import f\n")
     (pkg / "run" / "__init__.py").write_text("")
     (pkg / "run" / "loop.py").write_text("from ..nn import x\n\ndef f():\n    from ..nn import y\n")
     (tmp_path / "cli").mkdir()
     monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
     edges, inner = _scan()
     assert inner and "loop.py:4" in inner[0]
+    cycle = _module_cycle()                          # nn -> run.loop -> nn
+    assert cycle is not None and ("tracker_lite", "nn") in cycle and ("tracker_lite", "run", "loop") in cycle
     try:
         test_imports_go_down_the_layers_only()
     except AssertionError as e:

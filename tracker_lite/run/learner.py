@@ -15,6 +15,7 @@ The learner never touches the env; it shares only the replay, the Handoff and co
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -100,10 +101,10 @@ class Learner(threading.Thread):
                 if not self.core.due(steps):
                     t0 = time.perf_counter()
                     sh.stop.wait(0.005)
-                    if self.t_data == self.t_data:
+                    if not math.isnan(self.t_data):     # waiting at the cap, not for data
                         self.idle_s += time.perf_counter() - t0
                     continue
-                if self.t_data != self.t_data:
+                if math.isnan(self.t_data):
                     self.t_data = time.monotonic()
                 self.core.update(steps, sh.stop)
                 sh.updates = agent.updates
