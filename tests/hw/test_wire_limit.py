@@ -1,5 +1,6 @@
 """Properties: whatever the policy outputs, no pressure above the user's limit is ever written on the
-wire, and no two consecutive CMDs of one ARM differ by more than the slew limit (rows F1, F2)."""
+wire, and no CMD of one ARM moves a set-point by more than the slew limit from what the device holds
+when it arrives (the previous CMD's until its ttl runs out, then 0) (rows F1, F2)."""
 from __future__ import annotations
 
 import numpy as np
@@ -25,15 +26,24 @@ def _wire_cmds(link) -> list[tuple[int, ...]]:
     return [m.pressure for _, _, m in link.sent if isinstance(m, P.Cmd)]
 
 
-def _steps_per_arm(msgs) -> list[int]:
-    """Largest change of any set-point between consecutive CMDs (the first from 0), per CMD, restarting at each ARM."""
-    steps, prev = [], None
+def _steps_per_arm(msgs, period_ms: int = 100, ttl_ms: int = 250) -> list[int]:
+    """Per CMD, the largest change of any set-point from what the device may hold when it arrives,
+    restarting at each ARM: the previous CMD's set-points until that CMD's ttl ran out (its ref_t_ms
+    + ttl_ms), 0 after (docs/protocol.md 4.1); either when the CMD answers a TELEM less than a period
+    before the end of that hold."""
+    steps, prev, until = [], None, None
     for m in msgs:
         if isinstance(m, P.Arm):
-            prev = (0, 0)
+            prev, until = (0, 0), None
         elif isinstance(m, P.Cmd) and prev is not None:
-            steps.append(max(abs(a - b) for a, b in zip(m.pressure, prev)))
-            prev = m.pressure
+            if until is None or P.age_ms(m.ref_t_ms, until) >= 0:
+                bases = [(0, 0)]
+            elif P.age_ms(until, m.ref_t_ms) >= period_ms:
+                bases = [prev]
+            else:
+                bases = [prev, (0, 0)]
+            steps.append(max(abs(a - b) for base in bases for a, b in zip(m.pressure, base)))
+            prev, until = m.pressure, (m.ref_t_ms + ttl_ms) & P.U32_MAX
     return steps
 
 
@@ -83,3 +93,21 @@ def test_rig_conversion_never_exceeds_the_limit(a):
     for x, r in zip(a, raw):
         if not np.isfinite(x) or x <= 0:
             assert r == 0                                    # non-finite or negative -> vented muscle
+
+
+def test_slew_window_follows_what_the_device_holds(rig):
+    """After ARM, or once the last CMD's ttl has run out, the base is 0; a period or more before the hold
+    ends, the last set-point; closer than that, both (and no set-point at all if they are too far apart)."""
+    _, env = rig
+    env.slew_raw = s = 500                                                   # 50 kPa a period, limit 300 kPa
+    until = 10_000
+    assert env._slew_window(9_000) == [(0, s)] * 2                           # no CMD yet since ARM
+    env._sent_raw, env._held_until = (3 * s, 0), until
+    assert env._slew_window(until - 150) == [(2 * s, 4 * s), (0, s)]          # the hold outlasts the answer
+    assert env._slew_window(until) == [(0, s), (0, s)]                       # the ttl ran out: from 0
+    assert env._slew_window(until + 50) == [(0, s), (0, s)]
+    assert env._slew_window(until - 50) is None                              # 3 s vs 0: no common set-point
+    env._sent_raw = (s + 3, 0)
+    assert env._slew_window(until - 50) == [(3, s), (0, s)]                  # one valid from either base
+    env._held_until = (5) & P.U32_MAX                                        # the device clock wraps
+    assert env._slew_window((5 - 150) & P.U32_MAX) == [(3, 2 * s + 3), (0, s)]

@@ -85,9 +85,10 @@ class RigEnv:
         self.armed = False
         self._vent_warned = False
         self.latencies_s: list[float] = []       # TELEM arrival -> CMD written, per step
-        self.counters = {"telem": 0, "late_telem": 0, "steps": 0, "overruns": 0, "slew_limited": 0}
+        self.counters = {"telem": 0, "late_telem": 0, "steps": 0, "overruns": 0, "slew_limited": 0, "skipped": 0}
         self._missed_in_a_row = 0
         self._sent_raw = (0,) * self.n_muscles      # the last CMD's set-points on the wire (0 after ARM)
+        self._held_until: int | None = None         # device ms at which the last CMD's hold ends (None: no CMD yet)
         self._drops_per_interval: deque = deque(maxlen=BURST_WINDOW_TELEMS)
         self._dropped_seen: int | None = None
         self._last: tuple[float, P.Telem] | None = None     # (arrival perf_counter, TELEM)
@@ -144,30 +145,49 @@ class RigEnv:
                 raise self._safe("telemetry_stopped",
                                  f"no valid TELEM from {self.link.path} for {wait * 1000:.0f} ms "
                                  f"({STALE_PERIODS} periods); dropped frames so far: {self.link.decoder.dropped}")
-            if isinstance(ev, Down):
-                raise self._safe("link_down", f"the device at {self.link.path} vanished "
-                                              f"(unplugged or port closed): {ev.error}")
-            msg = ev.frame.msg
-            if isinstance(msg, P.Hello):
-                if msg.boot_id != self.boot_id:
-                    raise self._safe("device_reset",
-                                     f"the rig rebooted (boot_id 0x{self.boot_id:08x} -> 0x{msg.boot_id:08x}); "
-                                     f"it is vented and will not be re-armed without the operator")
+            msg = self._event(ev)
+            if msg is None:
                 continue
-            if isinstance(msg, P.Nack):
-                raise self._safe("nack", f"the rig refused {P.TYPE_NAMES.get(msg.ack_type, msg.ack_type)} "
-                                         f"seq {msg.ack_seq}: NACK {msg.reason} "
-                                         f"({P.NACK_NAMES.get(msg.reason, 'unknown reason')})")
-            if not isinstance(msg, P.Telem):
-                continue
-            self.counters["telem"] += 1
-            self._check_telem(msg)
             if after is not None and ev.t < after:
                 self.counters["late_telem"] += 1     # arrived while the policy was still thinking
                 continue
             if found is not None:
                 self.counters["late_telem"] += 1     # a newer one was queued behind it
             found = (ev.t, msg)
+
+    def _newest_queued(self) -> tuple[float, P.Telem] | None:
+        """The newest TELEM already queued (no waiting), every event on the way checked; None if none."""
+        found = None
+        while self.link.pending():
+            ev = self.link.get(0.0)
+            if ev is None:
+                break
+            msg = self._event(ev)
+            if msg is not None:
+                found = (ev.t, msg)
+        return found
+
+    def _event(self, ev) -> P.Telem | None:
+        """Check one event from the link; a TELEM (checked) is returned, triggers raise, the rest is None."""
+        if isinstance(ev, Down):
+            raise self._safe("link_down", f"the device at {self.link.path} vanished "
+                                          f"(unplugged or port closed): {ev.error}")
+        msg = ev.frame.msg
+        if isinstance(msg, P.Hello):
+            if msg.boot_id != self.boot_id:
+                raise self._safe("device_reset",
+                                 f"the rig rebooted (boot_id 0x{self.boot_id:08x} -> 0x{msg.boot_id:08x}); "
+                                 f"it is vented and will not be re-armed without the operator")
+            return None
+        if isinstance(msg, P.Nack):
+            raise self._safe("nack", f"the rig refused {P.TYPE_NAMES.get(msg.ack_type, msg.ack_type)} "
+                                     f"seq {msg.ack_seq}: NACK {msg.reason} "
+                                     f"({P.NACK_NAMES.get(msg.reason, 'unknown reason')})")
+        if not isinstance(msg, P.Telem):
+            return None
+        self.counters["telem"] += 1
+        self._check_telem(msg)
+        return msg
 
     def _check_telem(self, msg: P.Telem) -> None:
         dropped = self.link.decoder.dropped
@@ -211,7 +231,7 @@ class RigEnv:
                                   (self._arm_range[1],) * self.n_joints, (self.slew_raw,) * self.n_muscles))
         self._await_ack(seq, P.ARM)
         self.armed = True
-        self._missed_in_a_row, self._sent_raw = 0, (0,) * self.n_muscles
+        self._missed_in_a_row, self._sent_raw, self._held_until = 0, (0,) * self.n_muscles, None
         t, telem = self._next_telem()           # after the ACK: armed telemetry, checked
         self._t0_ms = telem.t_ms
         self._vel = np.zeros(self.n_joints)
@@ -264,9 +284,7 @@ class RigEnv:
         if not np.all(np.isfinite(a)):
             raise self._safe("non_finite_action", f"non-finite action {a}")
         want = tuple(P.pressure_cmd_to_wire(float(x), self.limit_raw) for x in a)
-        pressure = tuple(max(s - self.slew_raw, min(s + self.slew_raw, w)) for s, w in zip(self._sent_raw, want))
-        self.counters["slew_limited"] += pressure != want
-        t_arrival, prev = self._last
+        t_arrival, seen = self._last             # the TELEM the action was computed from
         if time.perf_counter() - t_arrival > self.period_s:
             self.counters["overruns"] += 1
             self._missed_in_a_row += 1
@@ -276,8 +294,21 @@ class RigEnv:
                                             f"slow for this rig (a busy learner or disk?)")
         else:
             self._missed_in_a_row = 0
-        _, t_sent = self._send(P.Cmd(TTL_MS, prev.t_ms, pressure))
-        self._sent_raw = pressure
+        newer = self._newest_queued()            # one came in while the policy thought: answer that one
+        if newer is not None:
+            self.counters["late_telem"] += 1
+            self._last = newer
+        prev = self._last[1]
+        lo_hi = self._slew_window(prev.t_ms)
+        if lo_hi is None:                        # no set-point is safe whatever the device holds on arrival
+            _, t_sent = self._send(P.Ping())     # ... so none is sent: the watchdog is fed, the ttl runs out
+            self.counters["skipped"] += 1
+            pressure = self._sent_raw
+        else:
+            pressure = tuple(max(lo, min(hi, w)) for (lo, hi), w in zip(lo_hi, want))
+            self.counters["slew_limited"] += pressure != want
+            _, t_sent = self._send(P.Cmd(TTL_MS, prev.t_ms, pressure))
+            self._sent_raw, self._held_until = pressure, (prev.t_ms + TTL_MS) & P.U32_MAX
         self.latencies_s.append(t_sent - t_arrival)
         t, telem = self._next_telem(after=t_sent)
         self._last = (t, telem)
@@ -286,6 +317,26 @@ class RigEnv:
         info = self._info(telem)
         info["cmd_kpa"] = np.array(pressure) * P.PRESSURE_LSB_KPA
         return obs, 0.0, False, False, info
+
+    def _slew_window(self, ref_t_ms: int) -> list[tuple[int, int]] | None:
+        """Per muscle, the (lo, hi) raw set-points within `slew_raw` of whatever the device may hold when a
+        CMD answering the TELEM of `ref_t_ms` arrives; None if, for some muscle, no set-point is.
+
+        The device moves each set-point at most `slew` from what its valve holds at that moment: the last
+        CMD's set-point until that CMD's ttl runs out (its `ref_t_ms` + `ttl_ms`), 0 after. The TELEM
+        answered tells which: at or past the end of the hold, 0; a period or more before it, the last
+        set-point (the CMD arrives in time unless it is delayed by a period); in between, either."""
+        zeros = (0,) * self.n_muscles
+        if self._held_until is None or P.age_ms(ref_t_ms, self._held_until) >= 0:
+            bases = [zeros]                               # after ARM, or the last CMD's ttl has run out
+        elif P.age_ms(self._held_until, ref_t_ms) >= self.hello.period_ms:
+            bases = [self._sent_raw]
+        else:
+            bases = [self._sent_raw, zeros]
+        s = self.slew_raw
+        window = [(max(0, *(b[i] - s for b in bases)), min(self.limit_raw, *(b[i] + s for b in bases)))
+                  for i in range(self.n_muscles)]
+        return None if any(lo > hi for lo, hi in window) else window
 
     def timing(self) -> dict:
         """Median / p99 / max of TELEM-arrival-to-CMD-written latency (ms) over all steps."""
