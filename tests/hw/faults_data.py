@@ -8,12 +8,14 @@ mid-write; RLIMIT_FSIZE makes the kernel refuse the write, as a full disk would)
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -206,7 +208,7 @@ print("ended cleanly", flush=True)
 """
 
 
-def row_d5() -> Row:
+def _d5_writers() -> Row:
     from tracker_lite.nn.io import load_params, save_params
     with _tmp() as d:
         atomic_write_bytes(d / "chunk.npz", b"old chunk")
@@ -223,6 +225,91 @@ def row_d5() -> Row:
     return Row("D5", "disk full while writing replay and a checkpoint", "E 'storage: ...', no partial file, the "
                "previous copies kept; the writer ends cleanly", "-", None, None, "old chunk and old checkpoint",
                errs[0].split("StorageError: ", 1)[1][:110])
+
+
+class _FullDisk:
+    """`os` for tracker_lite.files whose fsync of a replay chunk fails with ENOSPC, as a full disk's would:
+    the first `ok` chunk writes go through, then every one fails until `full` is cleared."""
+
+    def __init__(self, emu, ok: int):
+        self.emu, self.ok, self.full, self.refused = emu, ok, True, 0
+        self.refused_at_ms: int | None = None            # device time of the first refusal
+
+    def __getattr__(self, name):
+        return getattr(os, name)
+
+    def fsync(self, fd):
+        try:
+            is_chunk = "/episodes/" in os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            is_chunk = False
+        if is_chunk and self.ok > 0:
+            self.ok -= 1
+        elif is_chunk and self.full:
+            self.refused += 1
+            if self.refused_at_ms is None:
+                self.refused_at_ms = self.emu.now_ms()
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return os.fsync(fd)
+
+
+def _d5_collection() -> Row:
+    """The threaded runtime collecting on an emulated rig over a pty; the disk refuses chunk writes (ENOSPC)."""
+    import tracker_lite.files as files
+    from tracker_lite.hw.emulator import Emulator, ToyPlant
+    from tracker_lite.run.runtime import Runtime
+    cfg = make_config("tiny", {"train.steps": 2000, "train.prefill_steps": 2000, "train.chunk_len": 16,
+                               "env.episode_steps": 100, "train.eval_every": 0, "train.report_every_s": 60})
+    logs: list[str] = []
+    emu = Emulator(ToyPlant(), speed=2.0, seed=0).start()     # the watchdog is 150 ms of wall time: a busy
+    disk = _FullDisk(emu, ok=2)                                 # test machine does not trip it
+    real_os = files.os
+    try:
+        with _tmp() as d:
+            rt = Runtime(cfg, d / "run", port=emu.path, minutes=0.5, log=logs.append)
+
+            def operator():                              # frees space once collection has stopped
+                end = time.monotonic() + 30.0
+                while "storage_vent" not in rt.shared.events and time.monotonic() < end:
+                    time.sleep(0.01)
+                time.sleep(0.2)
+                disk.full = False
+            frees = threading.Thread(target=operator, daemon=True)
+            files.os = disk
+            try:
+                frees.start()
+                summary = rt.run()
+            finally:
+                files.os = real_os
+                disk.full = False
+                frees.join()
+            vents = emu.vents_after(disk.refused_at_ms) if disk.refused_at_ms is not None else []
+            snap = emu.snapshot()
+            ep = d / "run" / "episodes"
+            chunks = [load_npz(f) for f in sorted(ep.glob("*.npz"))]
+            temps = [f.name for f in (d / "run").rglob("*.tmp")]
+    finally:
+        emu.close()
+    assert disk.refused_at_ms is not None and disk.refused >= 1, "the disk never refused a write"
+    assert summary.get("stopped_by") == "storage", summary.get("stopped_by")
+    said = next(ln for ln in logs if ln.startswith("collector: storage"))
+    assert "the disk is full" in said and "muscles vented" in said, said
+    assert vents and vents[0][1] == "host VENT" and not snap["armed"], vents
+    rows = sum(len(c["obs"]) for c in chunks)
+    firsts = sum(int(c["is_first"].sum()) for c in chunks)
+    assert rows - firsts == summary["env_steps"] and rt.writer.unwritten_steps == 0 and not temps, \
+        (rows, firsts, summary["env_steps"], temps)                   # every step collected reached the disk
+    assert any("every held chunk is written" in ln for ln in logs), logs[-5:]
+    r = Row("D5", "disk full (ENOSPC) while collecting on the rig", "E 'storage: the disk is full', collection "
+            "stopped in S (host VENT), refused chunks held and written once the disk had space", vents[0][1],
+            float(vents[0][0] - disk.refused_at_ms), 2 * PERIOD_MS,
+            f"{len(chunks)} chunks, all {summary['env_steps']} steps", said[len("collector: "):][:110])
+    r.check_bound()
+    return r
+
+
+def row_d5() -> list[Row]:
+    return [_d5_writers(), _d5_collection()]
 
 
 def row_d6() -> Row:

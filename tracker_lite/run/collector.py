@@ -12,12 +12,19 @@ learner thread already built), and chunk files (fsync) are written by `Backgroun
 on its own thread. A crash loses the chunk being collected (at most `train.chunk_len` steps) and,
 during the few milliseconds a completed chunk takes to reach the disk, that chunk.
 
+A full or read-only disk (`files.StorageError`) stops collection, not the data: the writer keeps
+the refused chunk (and every later one) in memory and retries it, the files already written stay
+as they were, and the collector ends the episode at the next step and vents. On the rig the run
+then stops (re-arming needs the operator: free space, then --resume); on the simulator collection
+waits, vented, until the held chunks are written, then goes on.
+
 `PacedEnv` runs the instant simulator at its device clock (observation k arrives at
 t0 + k * period / speed), measures observation-arrival-to-command latency and counts missed
 periods the way `tracker_lite.hw.rig_env.RigEnv` does on the rig.
 """
 from __future__ import annotations
 
+import collections
 import os
 import queue
 import threading
@@ -30,6 +37,7 @@ import numpy as np
 from ..config import Config
 from ..envs.safety import SafeStateError
 from ..envs.spaces import action_to_kpa
+from ..files import StorageError
 from .driver import draw_episode, prefill_behaviour, run_episode
 from .replay import ChunkWriter, Replay
 
@@ -159,10 +167,16 @@ class PacedEnv:
             close()
 
 
+STORAGE_RETRY_S = 1.0       # how often the writer retries chunks a full disk refused
+STORAGE_CLOSE_WAIT_S = 10.0  # at the end of a run, how long it keeps retrying them (the operator may free space)
+
+
 class BackgroundWriter:
     """Writes completed chunks to the replay on its own thread (fsync stays out of the control loop).
 
-    Has the `add(data)` of a Replay, so a ChunkWriter can flush into it.
+    Has the `add(data)` of a Replay, so a ChunkWriter can flush into it. A chunk the disk refuses
+    (StorageError) is held, in order with the ones after it, and retried every `STORAGE_RETRY_S`
+    and at each new chunk; `storage_error` is the refusal while any is held (None otherwise).
     """
 
     def __init__(self, replay: Replay, log: Callable[[str], None]) -> None:
@@ -170,6 +184,9 @@ class BackgroundWriter:
         self.chunks = 0
         self.steps = 0
         self.errors = 0
+        self.storage_error: StorageError | None = None
+        self.unwritten_steps = 0                 # steps still held when the writer stopped (the disk stayed full)
+        self._held: collections.deque = collections.deque()
         self._q: queue.Queue = queue.Queue()
         self._thread = threading.Thread(target=self._run, name="replay-writer", daemon=True)
         self._thread.start()
@@ -177,21 +194,57 @@ class BackgroundWriter:
     def add(self, data: dict) -> None:
         self._q.put(data)
 
+    @property
+    def held_steps(self) -> int:
+        return sum(len(d["obs"]) for d in list(self._held))
+
     def _run(self) -> None:
         while True:
-            data = self._q.get()
+            try:
+                data = self._q.get(timeout=STORAGE_RETRY_S if self._held else None)
+            except queue.Empty:
+                data = ()                        # time to retry what the disk refused
             if data is None:
+                self._write_held()
+                if self._held:
+                    self.log(f"replay: {self.held_steps} steps wait for space; retrying for up to "
+                             f"{STORAGE_CLOSE_WAIT_S:g} s before the run ends")
+                end = time.monotonic() + STORAGE_CLOSE_WAIT_S
+                while self._held and time.monotonic() < end:
+                    time.sleep(min(STORAGE_RETRY_S, max(0.0, end - time.monotonic())))
+                    self._write_held()
+                if self._held:
+                    self.unwritten_steps = self.held_steps
+                    self.log(f"replay: {self.unwritten_steps} steps in {len(self._held)} chunks could not be written "
+                             f"before the run ended ({self.storage_error.strerror}); the files written before are intact")
                 return
+            if isinstance(data, dict):
+                self._held.append(data)
+            self._write_held()
+
+    def _write_held(self) -> None:
+        while self._held:
+            data = self._held[0]
             try:
                 self.replay.add(data)
-                self.chunks += 1
-                self.steps += len(data["obs"])
+            except StorageError as e:
+                if self.storage_error is None:
+                    self.log(f"replay: {e.strerror}; the chunk is held in memory and retried every {STORAGE_RETRY_S:g} s")
+                self.storage_error = e
+                return
             except Exception as e:  # noqa: BLE001 - a bad chunk must not stop collection
                 self.errors += 1
                 self.log(f"replay: chunk of {len(data.get('obs', []))} steps not written ({e})")
+            else:
+                self.chunks += 1
+                self.steps += len(data["obs"])
+            self._held.popleft()
+        if self.storage_error is not None:
+            self.storage_error = None
+            self.log("replay: the disk takes writes again; every held chunk is written")
 
     def close(self) -> None:
-        """Write everything queued, then stop the thread."""
+        """Write everything queued (one last try for held chunks), then stop the thread."""
         self._q.put(None)
         self._thread.join()
 
@@ -239,6 +292,8 @@ class Collector(threading.Thread):
                     sh.stop.set()
                     break
                 self._hold_for_floor()
+                if self._storage_refused() is not None:
+                    self._hold_for_storage()
                 if not sh.stop.is_set():
                     self._episode()
         except BaseException as e:  # noqa: BLE001 - reported by the runtime, which stops everything
@@ -275,7 +330,29 @@ class Collector(threading.Thread):
         sh.env_steps += 1
         if sh.env_steps >= self.cfg.train.steps:
             sh.stop.set()
-        return not sh.stop.is_set()
+        return not sh.stop.is_set() and self._storage_refused() is None
+
+    def _storage_refused(self) -> StorageError | None:
+        """The disk's refusal while the replay writer holds chunks it could not write (None: writes go through)."""
+        return getattr(self.writer.replay, "storage_error", None)
+
+    def _hold_for_storage(self) -> None:
+        """Vent; on the rig stop the run (the operator re-arms), on the simulator wait until the held chunks are written."""
+        err, sh = self._storage_refused().strerror, self.shared
+        self.safety.vent()
+        sh.events.append("storage_vent")
+        if not self.auto_rearm:
+            sh.safe_states += 1
+            sh.stopped_by = "storage"
+            self.log(f"collector: {err}. Collection stopped in the safe state (muscles vented); the chunks held in "
+                     f"memory are written as soon as the disk takes them")
+            sh.stop.set()
+            return
+        self.log(f"collector: {err}. Collection paused (vented) until the held chunks are written")
+        while not sh.stop.is_set() and self._storage_refused() is not None:
+            sh.stop.wait(0.05)
+        if not sh.stop.is_set():
+            self.log("collector: the held chunks are written; collection goes on")
 
     def _episode(self) -> None:
         cfg, sh = self.cfg, self.shared

@@ -137,11 +137,13 @@ class Runtime:
         self.shared.events.append("writer_closed")
         progress = self.run_.progress
         progress.env_steps, progress.episodes = self.shared.env_steps, self.shared.episodes
-        self.run_.ckpts.save(self.agent, progress)     # also with 0 updates: resume keeps the counters
-        self.shared.events.append("checkpoint")
-        if self.agent.updates > 0:
-            save_snapshot(self.agent, self.run_dir / SNAPSHOT, self.agent.updates, self.shared.env_steps)
-        self.tracking.close()                  # SafetyWrapper.close vents again, then closes the device
+        try:                                   # a full disk refuses these (StorageError): the env still closes
+            self.run_.ckpts.save(self.agent, progress)     # also with 0 updates: resume keeps the counters
+            self.shared.events.append("checkpoint")
+            if self.agent.updates > 0:
+                save_snapshot(self.agent, self.run_dir / SNAPSHOT, self.agent.updates, self.shared.env_steps)
+        finally:
+            self.tracking.close()              # SafetyWrapper.close vents again, then closes the device
 
     def _period(self) -> float:
         """The device's period in wall seconds (the paced simulator's is shortened by its speed)."""
