@@ -81,7 +81,9 @@ def dense_backward(p: dict, cache: tuple, dy: np.ndarray, need_dx: bool = True,
         return None, grads
     # (N, n_in): back through the weights, C-ordered, so the ELU backward that usually follows
     # runs over contiguous rows (the transposed view of w @ dy.T cost it up to 2x at 256 rows).
-    dx = np.matmul(dy2, w.T)
+    # A one-output layer (value and reward heads) is an outer product: BLAS takes 3x longer for it
+    # than a broadcast multiply over the (starts x horizon) rows.
+    dx = np.multiply(dy2, w.T) if w.shape[1] == 1 else np.matmul(dy2, w.T)
     return (dx if lead is None or len(lead) == 1 else dx.reshape(*lead, w.shape[0])), grads
 
 
@@ -89,25 +91,36 @@ def dense_backward(p: dict, cache: tuple, dy: np.ndarray, need_dx: bool = True,
 
 
 def elu_forward(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """ELU(x) = x if x > 0 else exp(x) - 1; the cache is y itself.
+    """ELU(x) = x if x > 0 else exp(x) - 1; the cache is e = exp(min(x, 0)), which is ELU'(x).
 
-    max(exp(min(x, 0)) - 1, x) is ELU because exp(x) - 1 >= x everywhere. np.exp is vectorised
-    where np.expm1 calls libm per element; the price is an absolute error of about 1 ulp of 1
-    (6e-8 in float32) just below zero, where expm1 would keep the relative precision.
+    max(e - 1, x) is ELU because exp(x) - 1 >= x everywhere. np.exp is vectorised where np.expm1
+    calls libm per element; the price is an absolute error of about 1 ulp of 1 (6e-8 in float32)
+    just below zero, where expm1 would keep the relative precision. Keeping e makes the backward
+    pass one multiply.
     """
-    y = np.minimum(x, 0)
-    np.exp(y, out=y)
-    y -= 1                                        # exp(x) - 1 on the negative side, 0 elsewhere
+    e = np.minimum(x, zeros_of(x))                # against an array: NumPy's minimum with a scalar is not vectorised
+    np.exp(e, out=e)
+    y = np.subtract(e, 1)
     np.maximum(y, x, out=y)                       # x on the positive side
-    return y, y
+    return y, e
 
 
 def elu_backward(cache: np.ndarray, dy: np.ndarray) -> np.ndarray:
-    """ELU'(x) = 1 if x > 0 else y + 1, i.e. min(y, 0) + 1 (y > 0 exactly when x > 0)."""
-    d = np.minimum(cache, 0)
-    d += 1
-    d *= dy
-    return d
+    """ELU'(x) = 1 if x > 0 else exp(x), i.e. the cached exp(min(x, 0))."""
+    return np.multiply(cache, dy)
+
+
+_ZEROS: dict = {}
+
+
+def zeros_of(x: np.ndarray) -> np.ndarray:
+    """A read-only zero array of x's shape and dtype: views of one shared buffer per dtype, grown on demand."""
+    buf = _ZEROS.get(x.dtype)
+    if buf is None or buf.size < x.size:
+        buf = np.zeros(max(x.size, 2 * (0 if buf is None else buf.size)), x.dtype)
+        buf.flags.writeable = False
+        _ZEROS[x.dtype] = buf
+    return buf[:x.size].reshape(x.shape)
 
 
 # --------------------------------------------------------------------------- LayerNorm
