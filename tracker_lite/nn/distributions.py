@@ -69,14 +69,23 @@ def _eye(K: int, dtype) -> np.ndarray:
     return _EYES[key]
 
 
-def _cumsum0(pT: np.ndarray) -> np.ndarray:
-    """np.cumsum(pT, axis=0) of class-major (K, R), as K - 1 whole-row additions in the same order
-    (NumPy's accumulate over the first axis runs element by element)."""
-    out = np.empty_like(pT)
-    out[0] = pT[0]
-    for k in range(1, pT.shape[0]):
-        np.add(out[k - 1], pT[k], out=out[k])
-    return out
+def _cdf0(pT: np.ndarray) -> np.ndarray:
+    """Cumulative sums over axis 0 of class-major (K, R), as one matmul with the (K, K) lower triangle of
+    ones (NumPy's accumulate over the first axis runs element by element; K - 1 row additions cost
+    K - 1 calls). BLAS may add in another order than left to right: the sums can differ from the
+    sequential ones in the last bits, which moves a sample only when u falls that close to a boundary."""
+    return np.matmul(_tri(pT.shape[0], pT.dtype), pT)
+
+
+_TRIS: dict = {}
+
+
+def _tri(K: int, dtype) -> np.ndarray:
+    key = (K, np.dtype(dtype))
+    if key not in _TRIS:
+        _TRIS[key] = np.tril(np.ones((K, K), dtype))
+        _TRIS[key].flags.writeable = False
+    return _TRIS[key]
 
 
 def _softmax(l: np.ndarray) -> np.ndarray:
@@ -98,7 +107,7 @@ def onehot_sample_forward(logits: np.ndarray, uniform: np.ndarray, unimix: float
     K = logits.shape[-1]
     sT = _softmax_T(_class_major(logits))         # (K, R)
     pT = sT if unimix == 0.0 else (1.0 - unimix) * sT + unimix / K
-    cdf = _cumsum0(pT)                            # non-decreasing: a sum of non-negative terms, in order
+    cdf = _cdf0(pT)                               # (K, R)
     # The sample is the first class whose cdf exceeds u: the number of classes k < K-1 with
     # cdf[k] <= u (so the last class when rounding leaves cdf[-1] just below u).
     k = np.add.reduce(np.less_equal(cdf[:-1], np.asarray(uniform).reshape(-1)), axis=0)   # (R,)

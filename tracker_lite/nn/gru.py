@@ -27,7 +27,7 @@ def sigmoid(x: np.ndarray, shift=0.0) -> np.ndarray:
     One np.exp costs about half of np.tanh (the 0.5 (1 + tanh(x / 2)) form); the cap keeps
     float32's exp finite, and sigmoid(-80) ~ 2e-35 is zero for every use here.
     """
-    e = np.subtract(np.negative(shift), x)
+    e = np.subtract(-shift, x) if np.ndim(shift) == 0 else np.subtract(np.negative(shift), x)
     np.minimum(e, 80.0, out=e)
     np.exp(e, out=e)
     e += 1.0
@@ -50,7 +50,8 @@ def _check(p: dict, x: np.ndarray, h: np.ndarray, where: str) -> tuple[int, int]
     return n_in, S
 
 
-_SHIFT = np.array([0.0, UPDATE_BIAS])[:, None]   # (2, 1): the reset gate unshifted, the update gate by -1
+_SHIFTS = {np.dtype(t): np.array([0.0, UPDATE_BIAS], t)[:, None] for t in (np.float32, np.float64)}
+# (2, 1) per dtype: the reset gate unshifted, the update gate by -1
 
 
 def _cell_forward(p: dict, q: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, tuple]:
@@ -62,7 +63,7 @@ def _cell_forward(p: dict, q: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, tu
     B, S = h.shape
     pn, cl = layernorm_forward(p["ln"], q, LN_EPS)
     pn3 = pn.reshape(B, 3, S)
-    ru = sigmoid(pn3[:, ::2], _SHIFT.astype(pn.dtype))   # (B, 2, S): r = sigmoid(p_r), u = sigmoid(p_u - 1)
+    ru = sigmoid(pn3[:, ::2], _SHIFTS[pn.dtype])   # (B, 2, S): r = sigmoid(p_r), u = sigmoid(p_u - 1)
     r, u = ru[:, 0], ru[:, 1]
     pc = pn3[:, 1]
     c = r * pc

@@ -22,7 +22,7 @@ def colsum(a: np.ndarray) -> np.ndarray:
     NumPy's reduction over the first axis pays per row: 70 us for 800 x 64 against 5 us for the
     matrix-vector product (the bias gradients of the batched heads, over B*T or starts*horizon rows).
     """
-    return np.matmul(_ones(a.shape[0], a.dtype), a)
+    return np.dot(_ones(a.shape[0], a.dtype), a)
 
 
 _ONES: dict = {}
@@ -132,18 +132,20 @@ def layernorm_init(n: int) -> dict:
 
 
 def layernorm_forward(p: dict, x: np.ndarray, eps: float = 1e-3) -> tuple[np.ndarray, tuple]:
-    """y = g * (x - mean) / sqrt(var + eps) + b over the last axis (population variance)."""
+    """y = g * (x - mean) / sqrt(var + eps) + b over the last axis (population variance).
+
+    The means over the last axis are dot products with a (n,) vector of 1/n: one BLAS call each,
+    where a reduction pays a loop set-up per row and einsum its parsing.
+    """
     n = p["g"].shape[0]
     if x.shape[-1] != n:
         raise ValueError(f"layernorm_forward: x has last dim {x.shape[-1]}, params expect {n}")
-    mean = np.add.reduce(x, axis=-1, keepdims=True)
-    mean *= 1.0 / n
-    xc = x - mean                                 # (..., n)
-    var = np.einsum("...i,...i->...", xc, xc)[..., None]
-    var *= 1.0 / n
-    var += eps
-    s = np.sqrt(var, out=var)
-    np.reciprocal(s, out=s)                       # (..., 1) inverse std
+    inv_n = _mean_vector(n, x.dtype)
+    xc = x - np.dot(x, inv_n)[..., None]          # (..., n) centred
+    s = np.dot(xc * xc, inv_n)[..., None]         # (..., 1) population variance
+    s += eps
+    np.sqrt(s, out=s)
+    np.reciprocal(s, out=s)                       # inverse std
     xhat = xc
     xhat *= s                                     # reuse the centred buffer
     y = xhat * p["g"]
@@ -163,17 +165,28 @@ def layernorm_backward(p: dict, cache: tuple, dy: np.ndarray, need_grads: bool =
     elif need_grads:
         dy2 = dy.reshape(-1, n)
         xh2 = xhat.reshape(-1, n)
-        grads = {"g": np.einsum("ij,ij->j", dy2, xh2), "b": colsum(dy2)}
+        grads = {"g": colsum(dy2 * xh2), "b": colsum(dy2)}
+    inv_n = _mean_vector(n, xhat.dtype)
     dxhat = dy * p["g"]                           # back through the gain
-    m1 = np.add.reduce(dxhat, axis=-1, keepdims=True)
-    m1 *= 1.0 / n
-    m2 = np.einsum("...i,...i->...", dxhat, xhat)[..., None]
-    m2 *= 1.0 / n
+    m2 = np.dot(dxhat * xhat, inv_n)[..., None]   # (..., 1)
     dx = dxhat
-    dx -= m1                                      # back through the mean subtraction
-    dx -= xhat * m2                               # back through the variance
+    dx -= np.dot(dxhat, inv_n)[..., None]         # back through the mean subtraction
+    m2 = xhat * m2
+    dx -= m2                                      # back through the variance
     dx *= s
     return dx, grads
+
+
+_MEANS: dict = {}
+
+
+def _mean_vector(n: int, dtype) -> np.ndarray:
+    """(n,) of 1/n: x @ it is the mean over the last axis."""
+    key = (n, np.dtype(dtype))
+    if key not in _MEANS:
+        _MEANS[key] = np.full(n, 1.0 / n, dtype)
+        _MEANS[key].flags.writeable = False
+    return _MEANS[key]
 
 
 # --------------------------------------------------------------------------- MLP
@@ -263,4 +276,4 @@ class GradSink:
         dy = dys[0] if len(dys) == 1 else np.concatenate(dys)   # (sum N, n_out)
         if kind == "dense":
             return {"w": np.matmul(x.T, dy), "b": colsum(dy)}
-        return {"g": np.einsum("ij,ij->j", dy, x), "b": colsum(dy)}
+        return {"g": colsum(dy * x), "b": colsum(dy)}
