@@ -104,7 +104,6 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
     assert taus.shape == (N, H + 1, d.tau), f"taus must be {(N, H + 1, d.tau)}, got {taus.shape}"
     assert uniform.shape == (N, H, d.groups), f"uniform must be {(N, H, d.groups)}, got {uniform.shape}"
     feats = np.empty((N, H + 1, d.feat), h0.dtype)
-    raws = np.empty((N, H, 2 * d.act), h0.dtype)
     actions = np.empty((N, H, d.act), h0.dtype)
     h, z = h0, z0
     feats[:, 0] = np.concatenate([z, h], axis=-1)
@@ -115,11 +114,11 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
         h, c_tr = transition_forward(wm, h, z, a, fitting, d.gated_action)
         z, _, c_pr = prior_sample_forward(wm, h, uniform[:, k], d)
         feats[:, k + 1] = np.concatenate([z, h], axis=-1)
-        raws[:, k], actions[:, k] = raw, a
+        actions[:, k] = a
         steps.append((c_act, c_dist, c_tr, c_pr))
     r, c_rew = mlp_forward(wm["rew"], np.concatenate([feats[:, 1:], taus[:, :H]], axis=-1))    # (N, H, 1)
     v, c_val = mlp_forward(slow_critic, np.concatenate([feats, taus], axis=-1))              # (N, H+1, 1)
-    ent, c_ent = D.actor_entropy_forward(raws)                                               # (N, H)
+    ent, c_ent = D.actor_entropy_of(D.stack_steps([s[1] for s in steps], axis=1))           # (N, H), from the samples' statistics
     rewards, values = r[..., 0], v[..., 0]
     returns = lambda_returns(rewards, values, cfg.ac.discount, cfg.ac.lam)
     weights = (cfg.ac.discount ** np.arange(H)).astype(h0.dtype)

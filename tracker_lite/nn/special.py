@@ -7,9 +7,9 @@ full float64 precision and full relative precision deep in the tail. Everything 
 d/dx Phi(x) = phi(x) is used analytically, so central differences through these functions agree
 with the analytic gradients.
 
-Phi^-1 starts from Abramowitz & Stegun 26.2.23 (|error| < 4.5e-4) and polishes with two Halley
-steps on Phi(x) - p, always on the lower tail (p <= 1/2) so that small probabilities keep their
-relative precision.
+Phi^-1 starts from Acklam's rational approximation (|relative error| < 1.15e-9) and polishes
+with Halley steps on Phi(x) - p, always on the lower tail (p <= 1/2) so that small probabilities
+keep their relative precision.
 """
 from __future__ import annotations
 
@@ -52,11 +52,46 @@ def norm_cdf(x) -> np.ndarray:
     return 0.5 * erfc(-np.asarray(x, np.float64) / _SQRT2)
 
 
-def _lower_ppf(p: np.ndarray, steps: int = 2) -> np.ndarray:
-    """Phi^-1(p) for 0 < p <= 1/2; `steps` Halley steps (one leaves |error| < 2e-9 where p > 1e-90, two round-off)."""
-    t = np.sqrt(-2.0 * np.log(p))
-    x = -(t - (2.515517 + t * (0.802853 + t * 0.010328)) /
-          (1.0 + t * (1.432788 + t * (0.189269 + t * 0.001308))))
+# Acklam's rational approximations of Phi^-1, lowest power first; |relative error| < 1.15e-9 over (0, 1/2].
+_P_LOW = 0.02425
+_COEF = np.zeros((12, 4))
+_COEF[:6, 0] = [2.506628277459239e+00, -3.066479806614716e+01, 1.383577518672690e+02,      # central: numerator / q
+                -2.759285104469687e+02, 2.209460984245205e+02, -3.969683028665376e+01]
+_COEF[:6, 1] = [1.0, -1.328068155288572e+01, 6.680131188771972e+01, -1.556989798598866e+02,  # central: denominator
+                1.615858368580409e+02, -5.447609879822406e+01]
+_COEF[6:, 2] = [2.938163982698783e+00, 4.374664141464968e+00, -2.549732539343734e+00,       # tail: numerator
+                -2.400758277161838e+00, -3.223964580411365e-01, -7.784894002430293e-03]
+_COEF[6:11, 3] = [1.0, 3.754408661907416e+00, 2.445134137142996e+00, 3.224671290700398e-01,  # tail: denominator
+                  7.784695709041462e-03]
+_COEF.flags.writeable = False
+
+
+def _lower_ppf(p: np.ndarray, steps: int = 1) -> np.ndarray:
+    """Phi^-1(p) for 0 < p <= 1/2, float64: Acklam's approximation (|relative error| < 1.15e-9, below
+    float32's resolution) and `steps` Halley steps (one brings it to round-off).
+
+    Both of Acklam's regions are evaluated for every element, their powers side by side in one
+    (..., 12) array, and all four polynomials are one matmul with the coefficient table: at the
+    actor's sizes a Horner scheme's twenty passes would cost more than the arithmetic.
+    """
+    p = np.asarray(p, np.float64)
+    V = np.empty(p.shape + (12,))
+    V[..., 0] = 1.0
+    q = np.maximum(p, _P_LOW)                     # the central form only where it is used (its denominator
+    q -= 0.5                                      # has a root just below p = 0: no division by zero elsewhere)
+    np.multiply(q, q, out=V[..., 1])              # central: powers of r = (p - 1/2)^2
+    V[..., 6] = 1.0
+    t = np.log(p)
+    t *= -2.0
+    np.sqrt(t, out=V[..., 7])                     # tail: powers of t = sqrt(-2 log p)
+    for k in range(2, 6):
+        np.multiply(V[..., k - 1], V[..., 1], out=V[..., k])
+        np.multiply(V[..., 6 + k - 1], V[..., 7], out=V[..., 6 + k])
+    nd = np.matmul(V, _COEF)                      # (..., 4): central num, den, tail num, den
+    central = nd[..., 0] / nd[..., 1]
+    central *= q
+    x = nd[..., 2] / nd[..., 3]
+    np.copyto(x, central, where=p >= _P_LOW)
     for _ in range(steps):                        # Halley on f(x) = Phi(x) - p, f' = phi, f'' = -x phi
         w = (norm_cdf(x) - p) / norm_pdf(x)
         x = x - w / (1.0 + 0.5 * x * w)

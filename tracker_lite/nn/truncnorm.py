@@ -25,11 +25,12 @@ _HALF_LOG_2PI = 0.5 * np.log(2.0 * np.pi)
 _HALF_LOG_2PIE = 0.5 * np.log(2.0 * np.pi * np.e)
 
 
-def _stats(raw: np.ndarray, where: str) -> dict:
+def _stats(raw: np.ndarray, where: str, phi: bool = True) -> dict:
     """mu, sigma and the truncation terms, float64, (..., m) each; the two bounds stacked as ab (2, ..., m).
 
     Both tanh (mu = tanh(m_raw), and sigmoid(s_raw / 2) = (1 + tanh(s_raw / 4)) / 2) run as one call,
     and both bounds share each later pass: the arrays are small, so the count of NumPy calls is the cost.
+    The densities phi(alpha), phi(beta) only when asked (the sample does not need them).
     """
     raw = np.asarray(raw)
     if raw.ndim < 1 or raw.shape[-1] % 2:
@@ -38,16 +39,35 @@ def _stats(raw: np.ndarray, where: str) -> dict:
     th = np.tanh(np.multiply(raw, _scales(m), dtype=np.float64))   # (..., 2m) = [mu, tanh(s_raw / 4)]
     mu, tq = th[..., :m], th[..., m:]
     sigma = tq + (1.0 + MIN_STD)                  # 2 sigmoid(s_raw / 2) + 0.1
-    ab = np.subtract(_PM1.reshape((2,) + (1,) * mu.ndim), mu) / sigma   # (2, ..., m): alpha, beta
+    ab = np.subtract(_PM1.reshape((2,) + (1,) * mu.ndim), mu)
+    ab /= sigma                                   # (2, ..., m): alpha, beta
     tails = erfc(ab * _TAIL.reshape((2,) + (1,) * mu.ndim))   # erfc(-alpha/sqrt2), erfc(beta/sqrt2)
     tails *= 0.5                                  # Phi(alpha) and 1 - Phi(beta): both lower tails
-    Z = 1.0 - tails[0] - tails[1]
-    phi = ab * ab
+    Z = np.subtract(1.0, tails[0])
+    Z -= tails[1]
+    st = dict(mu=mu, tq=tq, sigma=sigma, ab=ab, alpha=ab[0], beta=ab[1], tails=tails, cdf_a=tails[0],
+              sf_b=tails[1], Z=Z, dtype=raw.dtype)
+    return _with_phi(st) if phi else st
+
+
+def _with_phi(st: dict) -> dict:
+    """Adds phi (2, ..., m) = the normal density at alpha and beta, and its two halves."""
+    phi = st["ab"] * st["ab"]
     phi *= -0.5
     np.exp(phi, out=phi)
     phi *= _INV_SQRT_2PI                          # phi(alpha), phi(beta)
-    return dict(mu=mu, tq=tq, sigma=sigma, ab=ab, alpha=ab[0], beta=ab[1], tails=tails, cdf_a=tails[0], sf_b=tails[1], Z=Z,
-                phi=phi, phi_a=phi[0], phi_b=phi[1], dtype=raw.dtype)
+    st.update(phi=phi, phi_a=phi[0], phi_b=phi[1])
+    return st
+
+
+def stack_steps(caches: list[dict], axis: int) -> dict:
+    """The statistics of per-step `actor_dist_forward` caches, each (N, m), stacked on a new `axis`
+    (1: (N, H, m)): what `actor_entropy_forward` would compute again from the stacked raw outputs."""
+    cat = lambda key, ax: np.stack([c[key] for c in caches], axis=ax)
+    ab, tails = cat("ab", axis + 1), cat("tails", axis + 1)   # (2, N, H, m): the bound axis first
+    st = dict(mu=cat("mu", axis), tq=cat("tq", axis), sigma=cat("sigma", axis), ab=ab, alpha=ab[0], beta=ab[1],
+              tails=tails, cdf_a=tails[0], sf_b=tails[1], Z=cat("Z", axis), dtype=caches[0]["dtype"])
+    return _with_phi(st)
 
 
 _SCALES: dict = {}
@@ -99,10 +119,11 @@ def actor_mean(raw: np.ndarray) -> np.ndarray:
 def actor_dist_forward(raw: np.ndarray, noise: np.ndarray) -> tuple[np.ndarray, dict]:
     """Reparameterised truncated-normal sample in [-1, 1]: raw (..., 2m), noise (..., m) -> (..., m).
 
-    The inverse cdf polishes with one Halley step for float32 raw (|xi error| < 2e-9, below float32's
-    resolution) and two for float64 (round-off), so float64 gradient checks see the exact inverse.
+    The inverse cdf is Acklam's approximation for float32 raw (|relative xi error| < 1.15e-9, below
+    float32's resolution) and one Halley step more for float64 (round-off), so float64 gradient checks
+    see the exact inverse.
     """
-    st = _stats(raw, "actor_dist_forward")
+    st = _stats(raw, "actor_dist_forward", phi=False)
     if np.shape(noise) != st["mu"].shape:
         raise ValueError(f"actor_dist_forward: noise has shape {np.shape(noise)}, expected {st['mu'].shape}")
     shape = st["mu"].shape
@@ -117,7 +138,7 @@ def actor_dist_forward(raw: np.ndarray, noise: np.ndarray) -> tuple[np.ndarray, 
     upper = lo > hi                               # invert on the smaller tail, by symmetry on the upper side
     q = np.minimum(lo, hi)
     np.maximum(q, 1e-300, out=q)
-    xi = _lower_ppf(q, 1 if st["dtype"] == np.float32 else 2)
+    xi = _lower_ppf(q, 0 if st["dtype"] == np.float32 else 1)
     np.negative(xi, out=xi, where=upper)
     np.maximum(xi, st["alpha"], out=xi)
     np.minimum(xi, st["beta"], out=xi)
@@ -148,11 +169,16 @@ def actor_dist_backward(cache: dict, dsample: np.ndarray) -> np.ndarray:
 
 def actor_entropy_forward(raw: np.ndarray) -> tuple[np.ndarray, dict]:
     """Analytic entropy summed over action dims: raw (..., 2m) -> (...,)."""
-    st = _stats(raw, "actor_entropy_forward")
+    return actor_entropy_of(_stats(raw, "actor_entropy_forward"))
+
+
+def actor_entropy_of(st: dict) -> tuple[np.ndarray, dict]:
+    """The entropy from the statistics `_stats` or `stack_steps` made, (..., m) -> (...,), and its cache."""
     N = st["alpha"] * st["phi_a"] - st["beta"] * st["phi_b"]
-    ent = _HALF_LOG_2PIE + np.log(st["sigma"] * st["Z"]) + N / (2.0 * st["Z"])
+    ent = np.log(st["sigma"] * st["Z"])
+    ent += N / (2.0 * st["Z"])
     st["N"] = N
-    return ent.sum(axis=-1).astype(st["dtype"], copy=False), st
+    return (ent.sum(axis=-1) + _HALF_LOG_2PIE * ent.shape[-1]).astype(st["dtype"], copy=False), st
 
 
 def actor_entropy_backward(cache: dict, dent: np.ndarray) -> np.ndarray:
