@@ -555,7 +555,16 @@ def row_f4() -> list[Row]:
                          (FROZEN_LONG + 2) * PERIOD_MS))
     d = drive(lambda emu, env, safe: emu.sensor_fault("stale"), speed=1.0)
     _assert_safe(d, "sensor_stale", "stopped updating", by=("host VENT",))
+    # bound: the device's first repeated sample comes within 2 periods of the injection; the host checks
+    # every TELEM it reads (not only those it answers) and is given one period to vent
     rows.append(link_row("F4", "reading stops updating (stale sample repeated)", d, 3 * PERIOD_MS))
+    from tracker_lite.envs.plausibility import MAX_JUMP_DEG
+    wide = {"task.angle_min_deg": -25.0, "task.angle_max_deg": 90.0}   # armed range -35..100 deg: the jump stays
+    d = drive(lambda emu, env, safe: emu.sensor_fault("offset", MAX_JUMP_DEG + 5.0), cfg_over=wide)   # inside it
+    _assert_safe(d, "sensor_jump", "jumped", by=("host VENT",))
+    assert not d.snapshot["faults"] & P.F_ANGLE_RANGE                 # the device's range check did not fire
+    rows.append(link_row("F4", f"angle reading jumps {MAX_JUMP_DEG + 5:g} deg in a period (inside the range)", d,
+                         2 * PERIOD_MS))
     return rows
 
 
@@ -627,17 +636,21 @@ def row_t1() -> Row:
     t = threading.Thread(target=hog, daemon=True)
     t.start()
     try:
-        d = drive(steps=20, speed=1.0)             # real time: the ttl (250 ms) is the host's budget
+        d = drive(steps=40, speed=1.0)             # real time: the ttl (250 ms) is the host's budget
     finally:
         stop.set()
         t.join()
-    assert d.reason is None and d.kept == 20, d.message
+    assert d.reason is None and d.kept == 40, d.message
     limit = P.pressure_limit_to_wire(make_config().env.p_limit_kpa)
     assert max(max(m.pressure) for m in d.sent if isinstance(m, P.Cmd)) <= limit
+    assert d.snapshot["slew_limited"] == 0 and not d.snapshot["faults"]       # never unsafe, nothing cut
     tm = d.timing
-    return Row("T1", "learner hogs the GIL (busy Python thread)", f"never unsafe; TELEM->CMD p99 {tm['p99_ms']:.1f} ms, "
-               f"max {tm['max_ms']:.1f} ms; late TELEMs {d.counters['late_telem']}, overruns {d.counters['overruns']}",
-               "-", None, None, _kept(d), "")
+    # the bound: each CMD leaves within its period of the TELEM it answers (over 40 steps the p99 is all but
+    # the slowest); a later one is a missed step, counted (T2 shows the counter and its safe state)
+    assert tm["n"] == 40 and tm["p99_ms"] <= PERIOD_MS, tm
+    return Row("T1", "learner hogs the GIL (busy Python thread)", f"never unsafe; TELEM->CMD p99 {tm['p99_ms']:.1f} ms "
+               f"(<= {PERIOD_MS} ms), max {tm['max_ms']:.1f} ms; late TELEMs {d.counters['late_telem']}, overruns "
+               f"{d.counters['overruns']}", "-", None, None, _kept(d), "")
 
 
 def row_t2() -> Row:

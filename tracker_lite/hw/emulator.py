@@ -270,6 +270,7 @@ class Emulator:
         self._first_arm_ms: int | None = None
         self._fault_done = False
         self._stop = threading.Event()
+        self._paused = threading.Event()          # set by the device loop while it does not read
         self._thread: threading.Thread | None = None
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)            # no echo, no line discipline before the host opens it
@@ -333,8 +334,13 @@ class Emulator:
             self.log(f"emulator: reset, new boot_id 0x{self.fw.boot_id:08x}")
 
     def set_reading(self, on: bool) -> None:
-        """Stop (False) or resume reading the host's bytes (the device stops draining)."""
+        """Stop (False) or resume reading the host's bytes (the device stops draining). Stopping returns
+        once the device loop has seen it, so no read already under way drains bytes written after."""
+        self._paused.clear()
         self._reading = on
+        if not on and self._thread is not None and self._thread.is_alive() \
+                and self._thread is not threading.current_thread():
+            self._paused.wait(1.0)
 
     def set_silent(self, on: bool) -> None:
         """Stop (True) or resume sending anything (a dead TX line)."""
@@ -404,6 +410,7 @@ class Emulator:
                 if ready:
                     self._read()
             else:
+                self._paused.set()
                 time.sleep(timeout)
             while self._delayed and self._delayed[0][0] <= time.monotonic():
                 self._handle_bytes(self._delayed.popleft()[1])

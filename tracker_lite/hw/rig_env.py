@@ -89,6 +89,7 @@ class RigEnv:
         self._missed_in_a_row = 0
         self._sent_raw = (0,) * self.n_muscles      # the last CMD's set-points on the wire (0 after ARM)
         self._held_until: int | None = None         # device ms at which the last CMD's hold ends (None: no CMD yet)
+        self._seen_t_ms: int | None = None          # t_ms of the newest armed TELEM (a repeat is a stale sensor)
         self._drops_per_interval: deque = deque(maxlen=BURST_WINDOW_TELEMS)
         self._dropped_seen: int | None = None
         self._last: tuple[float, P.Telem] | None = None     # (arrival perf_counter, TELEM)
@@ -204,6 +205,11 @@ class RigEnv:
             raise self._safe("fault", f"the rig reports fault 0x{msg.faults:04x}: {P.describe_faults(msg.faults)}")
         if msg.state != 1:
             raise self._safe("disarmed", "the rig vented and disarmed itself without reporting a fault")
+        last, self._seen_t_ms = self._seen_t_ms, msg.t_ms
+        if last is not None and P.age_ms(msg.t_ms, last) <= 0:     # on every TELEM, not only the ones answered
+            raise self._safe("sensor_stale", f"the sensor reading stopped updating: the rig's TELEM time stamp "
+                                             f"stayed at {last} ms (a stalled sensor task resending its sample?); "
+                                             f"check the sensor and its cable")
 
     def _obs(self, telem: P.Telem, prev: P.Telem | None) -> np.ndarray:
         angle = np.array([P.angle_from_wire(a) for a in telem.angle])            # (n,)
@@ -230,7 +236,7 @@ class RigEnv:
         seq, _ = self._send(P.Arm((self.limit_raw,) * self.n_muscles, (self._arm_range[0],) * self.n_joints,
                                   (self._arm_range[1],) * self.n_joints, (self.slew_raw,) * self.n_muscles))
         self._await_ack(seq, P.ARM)
-        self.armed = True
+        self.armed, self._seen_t_ms = True, None
         self._missed_in_a_row, self._sent_raw, self._held_until = 0, (0,) * self.n_muscles, None
         t, telem = self._next_telem()           # after the ACK: armed telemetry, checked
         self._t0_ms = telem.t_ms

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import collections
 import errno
+import os
+import select
 import threading
 import time
 from dataclasses import dataclass
@@ -244,7 +246,7 @@ class SerialLink:
             seq = self._seq
             data = P.encode(msg, seq, self.decoder.shape or P.Shape())
             try:
-                port.write(data)
+                self._write(port, data)
             except serial.SerialTimeoutException:
                 self.error = self.error or TimeoutError("write timeout")
                 raise WriteTimeoutError(
@@ -257,6 +259,31 @@ class SerialLink:
             t = time.perf_counter()
             self.sent.append((t, seq, msg))
         return seq, t
+
+    def _write(self, port: serial.Serial, data: bytes) -> None:
+        """Hand `data` to the OS, as pyserial's write does, waiting after each part for the port to take
+        more; SerialTimeoutException if it has not within `write_timeout` (the device stopped reading).
+        pyserial's own write also raises when the port could take more but the thread was not scheduled
+        in time (pyserial#281): on a busy host that is host slowness, not a device that stopped reading,
+        and it is measured elsewhere (latency, overruns)."""
+        fd = getattr(port, "fd", None)
+        if fd is None:                           # not a POSIX port (a pyserial URL): its own write
+            port.write(data)
+            return
+        deadline = time.monotonic() + self._write_timeout
+        view = memoryview(data)
+        while True:
+            try:
+                view = view[os.write(fd, view):]
+            except BlockingIOError:
+                pass
+            except InterruptedError:
+                continue
+            _, ready, _ = select.select([], [fd], [], max(0.0, deadline - time.monotonic()))
+            if not ready:
+                raise serial.SerialTimeoutException("Write timeout")
+            if not len(view):
+                return
 
     # ------------------------------------------------------------------ handshake
     def handshake(self, timeout: float = HELLO_WAIT_S) -> P.Hello:
