@@ -194,6 +194,7 @@ def drive(inject: Callable | None = None, *, policy: Callable = constant, speed:
         out.timing = env.timing()
     finally:
         if env is not None:
+            env._end_reconnect()
             env.link.close()
         out.replies = list(emu.replies)
         emu.close()
@@ -333,17 +334,31 @@ def row_l8() -> Row:
 
 
 def row_l9() -> Row:
+    silent_s = 2.5                                # longer than a handshake attempt: the loop must retry
+
     def reconnect(emu, env, safe, d):
-        emu.set_silent(False)
-        safe.acknowledge()                       # the operator: re-handshake, then the next reset arms
+        time.sleep(silent_s)
+        emu.set_silent(False)                     # the rig talks again; nobody has touched the host
+        t0, end = time.monotonic(), time.monotonic() + 10.0
+        while env._back is None and time.monotonic() < end:
+            time.sleep(0.01)
+        d.extra["back_ms"] = (time.monotonic() - t0) * 1000.0
+        d.extra["found"] = env._back is not None and not emu.snapshot()["armed"]   # found, still vented
+        safe.acknowledge()                       # the operator: takes that HELLO; the next reset arms
         safe.reset()
         d.extra["after"] = not safe.step(ACTION)[3]
     d = drive(lambda emu, env, safe: emu.set_silent(True), speed=1.0, steps=AT + 5, after=reconnect)
     _assert_safe(d, "telemetry_stopped", "no valid TELEM", by=("ttl", "host VENT", "device watchdog"),
                  then="host VENT")                                   # the host's own VENT arrived
-    assert d.extra["after"], "the reconnect path did not drive the rig again"
-    return link_row("L9", "telemetry stops", d, WATCHDOG_MS + PERIOD_MS,
-                    "S: telemetry_stopped, episode truncated; operator re-armed after reconnect")
+    host_ms = next(t for t, c in d.vents if c == "host VENT") - d.t_inject_ms
+    assert host_ms <= WATCHDOG_MS + PERIOD_MS, f"the host's VENT came {host_ms} ms after the telemetry stopped"
+    assert d.extra["found"], "the reconnect loop did not find the rig by itself"
+    assert any(ln.startswith("rig: looking for the rig") for ln in d.logs) and any("rig: back at" in ln for ln in d.logs)
+    assert d.extra["after"], "the operator's re-arm after the reconnect did not drive the rig"
+    return link_row("L9", "telemetry stops (2.5 s)", d, WATCHDOG_MS + PERIOD_MS,
+                    f"S: telemetry_stopped (host VENT at {host_ms} ms <= {WATCHDOG_MS + PERIOD_MS}), episode truncated; "
+                    f"the reconnect loop found the rig {d.extra['back_ms']:.0f} "
+                    f"ms after it spoke again, vented; re-armed only by the operator")
 
 
 def row_l11() -> Row:

@@ -12,12 +12,16 @@
 Every link-level safe-state trigger of docs/protocol.md section 4 (telemetry stops for 3
 periods, serial exception or write timeout, a burst of bad frames, a new boot_id, a fault
 bit or a vented state in TELEM, a NACK, `MISSED_LIMIT` overrun steps in a row) sends VENT (best effort) and raises
-`SafeStateError`; `SafetyWrapper` turns that into a truncated episode. Deadlines run on
+`SafeStateError`; `SafetyWrapper` turns that into a truncated episode. After a link fault
+(telemetry stopped, serial exception, write timeout) a reconnect loop looks for the rig in the
+background, reopening the port with backoff, until a HELLO comes: `recover()` (the operator's
+acknowledge) then takes it at once. Nothing re-arms without the operator. Deadlines run on
 `time.monotonic`, never on the wall clock.
 """
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from collections import deque
 from typing import Callable
@@ -37,6 +41,8 @@ ACK_WAIT_S = 1.0
 SETTLE_S = 1.0               # device seconds vented between episodes (finger relaxes)
 DEFAULT_ANGLE_MARGIN_DEG = 10.0
 MISSED_LIMIT = 3             # this many steps in a row answered more than one period late -> safe state
+LINK_REASONS = ("telemetry_stopped", "link_down", "write_timeout")   # safe states that start the reconnect loop
+RECONNECT_BACKOFF_S = (0.25, 5.0)   # first and longest wait between reconnect attempts (doubling)
 
 
 def _stderr(msg: str) -> None:
@@ -90,6 +96,9 @@ class RigEnv:
         self._sent_raw = (0,) * self.n_muscles      # the last CMD's set-points on the wire (0 after ARM)
         self._held_until: int | None = None         # device ms at which the last CMD's hold ends (None: no CMD yet)
         self._seen_t_ms: int | None = None          # t_ms of the newest armed TELEM (a repeat is a stale sensor)
+        self._reconnector: threading.Thread | None = None
+        self._stop_reconnect = threading.Event()
+        self._back: P.Hello | None = None            # the HELLO the reconnect loop found
         self._drops_per_interval: deque = deque(maxlen=BURST_WINDOW_TELEMS)
         self._dropped_seen: int | None = None
         self._last: tuple[float, P.Telem] | None = None     # (arrival perf_counter, TELEM)
@@ -114,12 +123,62 @@ class RigEnv:
 
     def _safe(self, reason: str, message: str) -> SafeStateError:
         self.vent()
+        if reason in LINK_REASONS:
+            self._start_reconnect()
         return SafeStateError(reason, message)
 
+    # ------------------------------------------------------------------ reconnect loop
+    def _start_reconnect(self) -> None:
+        """After a link fault, look for the rig in the background (never arming it): a fresh HELLO is then
+        ready when the operator acknowledges. docs/protocol.md 4.2."""
+        if self._reconnector is not None and self._reconnector.is_alive():
+            return
+        self._back, self._stop_reconnect = None, threading.Event()
+        self._reconnector = threading.Thread(target=self._reconnect_loop, args=(self._stop_reconnect,),
+                                             name=f"reconnect {self.link.path}", daemon=True)
+        self._reconnector.start()
+
+    def _reconnect_loop(self, stop: threading.Event) -> None:
+        """Handshake until a HELLO comes (reopening the port between attempts, backing off); then say so."""
+        wait, attempts = RECONNECT_BACKOFF_S[0], 0
+        while not stop.is_set():
+            attempts += 1
+            try:
+                if not self.link.alive:
+                    self.link.close()
+                    self.link.open()
+                hello = self.link.handshake()
+            except Exception as e:  # noqa: BLE001 - LinkError, SerialException, OSError: try again later
+                if attempts == 1:
+                    self.log(f"rig: looking for the rig at {self.link.path} (every {RECONNECT_BACKOFF_S[0]:g} to "
+                             f"{RECONNECT_BACKOFF_S[1]:g} s; check the cable): {e}")
+                self.link.close()
+                stop.wait(wait)
+                wait = min(2 * wait, RECONNECT_BACKOFF_S[1])
+                continue
+            self._back = hello
+            self.log(f"rig: back at {self.link.path} after {attempts} attempt(s) (boot_id 0x{hello.boot_id:08x}), "
+                     f"vented; re-arming needs the operator")
+            return
+
+    def _end_reconnect(self, wait_s: float = 0.0) -> P.Hello | None:
+        """Wait up to `wait_s` for the reconnect loop's HELLO, then stop the loop; the HELLO or None."""
+        t = self._reconnector
+        if t is None:
+            return None
+        t.join(wait_s)
+        self._stop_reconnect.set()
+        t.join(5.0)
+        self._reconnector = None
+        return self._back
+
     def recover(self, wait_s: float = 120.0) -> None:
-        """After a safe state (the operator acknowledged it): reconnect if the link is down, waiting
-        up to `wait_s` for the rig to come back, and take its current HELLO. Does not arm."""
-        if not self.link.alive:
+        """After a safe state (the operator acknowledged it): take the HELLO the reconnect loop found (waiting
+        up to `wait_s` for it), or reconnect / re-handshake now. Does not arm."""
+        if self._reconnector is not None:
+            if self._end_reconnect(wait_s) is None:
+                raise SafeStateError("link_down", f"the rig at {self.link.path} did not come back within {wait_s:g} s")
+        elif not self.link.alive:
             if not self.link.reconnect(lambda msg: True, give_up_s=wait_s):
                 raise SafeStateError("link_down", f"the rig at {self.link.path} did not come back")
         else:
@@ -353,7 +412,8 @@ class RigEnv:
                 "p99_ms": float(np.percentile(lat, 99)), "max_ms": float(lat.max())}
 
     def close(self) -> None:
-        """VENT, report the link's figures, close the port."""
+        """Stop the reconnect loop, VENT, report the link's figures, close the port."""
+        self._end_reconnect()
         try:
             self.vent()
             time.sleep(0.05)                     # let the VENT leave before the port closes

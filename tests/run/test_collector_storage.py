@@ -1,0 +1,66 @@
+"""A full disk while the threaded runtime collects on the simulator: collection pauses vented, no step is lost.
+
+(On a rig the run stops instead, since re-arming needs the operator: tests/hw/faults_data.py, row D5.)
+"""
+from __future__ import annotations
+
+import errno
+import os
+import threading
+import time
+
+import tracker_lite.files as files
+from tracker_lite.config import PRESETS, make_config
+from tracker_lite.files import load_npz
+from tracker_lite.run.runtime import Runtime
+
+PRESET = "tiny" if "tiny" in PRESETS else "debug"
+
+
+class FullDisk:
+    """`os` for tracker_lite.files whose fsync of a replay chunk fails with ENOSPC while `full` is set."""
+
+    def __init__(self, ok: int):
+        self.ok, self.full, self.refused = ok, True, 0
+
+    def __getattr__(self, name):
+        return getattr(os, name)
+
+    def fsync(self, fd):
+        try:
+            is_chunk = "/episodes/" in os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            is_chunk = False
+        if is_chunk and self.ok > 0:
+            self.ok -= 1
+        elif is_chunk and self.full:
+            self.refused += 1
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return os.fsync(fd)
+
+
+def test_a_full_disk_pauses_collection_vented_and_loses_no_step(tmp_path, monkeypatch):
+    cfg = make_config(PRESET, {"train.steps": "400", "train.prefill_steps": "400", "train.chunk_len": "16",
+                               "env.episode_steps": "100", "train.eval_every": "0", "train.report_every_s": "60"})
+    logs: list[str] = []
+    disk = FullDisk(ok=2)
+    rt = Runtime(cfg, tmp_path, speed=50.0, eval_limit_steps=10, log=logs.append)
+
+    def frees_space():
+        end = time.monotonic() + 30.0
+        while "storage_vent" not in rt.shared.events and time.monotonic() < end:
+            time.sleep(0.01)
+        time.sleep(0.5)                          # collection stays paused meanwhile
+        disk.full = False
+    t = threading.Thread(target=frees_space, daemon=True)
+    monkeypatch.setattr(files, "os", disk)
+    t.start()
+    summary = rt.run()
+    t.join()
+    assert disk.refused >= 1 and "storage_vent" in rt.shared.events
+    assert summary["env_steps"] == cfg.train.steps and not summary.get("stopped_by")     # it went on
+    assert any("Collection paused (vented)" in ln for ln in logs) and any("collection goes on" in ln for ln in logs)
+    chunks = [load_npz(p) for p in sorted((tmp_path / "episodes").glob("*.npz"))]
+    rows, firsts = sum(len(c["obs"]) for c in chunks), sum(int(c["is_first"].sum()) for c in chunks)
+    assert rows - firsts == summary["env_steps"] and rt.writer.unwritten_steps == 0
+    assert not list(tmp_path.rglob("*.tmp"))
