@@ -11,8 +11,10 @@ Times are device milliseconds (the emulator's clock, which slows down rather tha
 test machine is busy), from the moment of injection to the first moment the muscles went to
 exhaust as the firmware recorded it (`Firmware.vent_log`), read right after the host's safe
 state. Rows where the host's own reaction is timed run at speed 1 (device time = wall time, so
-a busy test machine does not shrink the host's budget); the others at speed 5 (the device's
-300 ms watchdog is then 60 ms of wall time, so a host that could not send VENT is still caught).
+a busy test machine does not shrink the host's budget); the others at speed 2: the device's 300 ms
+watchdog is then 150 ms of wall time, short enough that a host that could not send VENT is still
+caught quickly, long enough that a test machine under a load of 5-7 on 2 cores does not starve the
+host past it (at speed 5, 60 ms of wall time, it did).
 """
 from __future__ import annotations
 
@@ -35,7 +37,7 @@ from tracker_lite.hw.rig_env import open_rig_env
 
 AT = 5          # step at which a link fault is injected
 STEPS = 30      # steps of a scenario without a safe state
-SPEED = 5.0
+SPEED = 2.0
 ACTION = np.array([100.0, 20.0])
 PERIOD_MS, WATCHDOG_MS, TTL_MS = 100, 300, 250
 

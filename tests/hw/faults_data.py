@@ -203,7 +203,7 @@ for what, write in (("replay", lambda: atomic_write_bytes(d / "chunk.npz", b"x" 
     try:
         write()
     except StorageError as e:
-        print(what, "StorageError:", e, flush=True)
+        print(what, "StorageError:", e.strerror, flush=True)
 print("ended cleanly", flush=True)
 """
 
@@ -599,7 +599,7 @@ def row_i8() -> Row:
     from tracker_lite.hw.emulator import Emulator, ToyPlant
     from tracker_lite.hw.rig_env import open_rig_env
     from tracker_lite.hw.serial_link import PortBusyError
-    emu = Emulator(ToyPlant(), speed=5.0, seed=0).start()
+    emu = Emulator(ToyPlant(), speed=2.0, seed=0).start()
     try:
         first = open_rig_env(emu.path, make_config(), log=lambda m: None)
         try:
