@@ -32,6 +32,11 @@ the fine-tune preset's, then --finetune-set), so a run with other settings never
 seeds, the commands and the check "fine-tuning below the re-attached
 MSE and within 10 % of the first" go to stdout and OUT/table2.md (and OUT/table2.json).
 
+`--first-only` stops after stage 2 and reports each participant's first training against the PID tuned
+for it (to OUT/table2-first.md and .json); with `--unseen` it is issue 26's plants nobody tuned for:
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py --out runs/unseen --unseen --first-only --train-steps 36000
+
 Re-attachment seed: one mount draw (muscle_sim.md section 6) for every participant. `--reattach auto`
 (the default) calibrates everyone first and takes the first seed from 1 up whose re-fitting keeps the
 task feasible: re-zeroed the way `finetune` does, the shipped PID must score within 25 % of its
@@ -472,6 +477,38 @@ def tuned_pid_table(rows: list[dict]) -> list[str]:
     return lines
 
 
+def first_only_row(a, p: str) -> dict:
+    """One participant's first training and the PID tuned for its first fitting, on the same suite and passes."""
+    from tracker_lite.config import load_config
+    runs = Path(a.out) / "runs" / f"table2-{p}"
+    first = first_training(a, runs)
+    cfg = load_config(runs / f"train-{a.train_steps}" / "config.json")
+    path = runs / f"pid-tuned-first-{a.train_steps}{_x(score_repeats(a))}.json"
+    if path.is_file():
+        pid = json.loads(path.read_text())
+    else:
+        pid = _pid_cell(cfg, _tuned_gains(cfg, runs / "pid-first", a.pid_budget_s), a.limit_steps, score_repeats(a))
+        atomic_write_text(path, json.dumps(pid) + "\n")
+    env_steps = json.loads((runs / f"train-{a.train_steps}" / "summary.json").read_text())["env_steps"]
+    return {"participant": p, "first": first, "tuned_pid": pid, "first_env_steps": env_steps}
+
+
+def first_only_table(rows: list[dict], a) -> list[str]:
+    """Tracker's first training against the PID tuned for each participant (issue 26, item 5: < 1.0 on 4 of 5)."""
+    lines = [f"First training ({a.preset}, {a.train_steps} steps, seed {a.seed}) against the PID tuned for each "
+             f"participant (tune-pid's procedure on the user's range and limit); finger-suite mean MSE [deg^2], each "
+             f"trajectory the mean of {score_repeats(a)} pass(es); ratio +/- one standard error, paired bootstrap over "
+             "the suite's trajectories", "",
+             "| participant | Tracker | tuned PID | **Tracker / tuned PID** | below 1.0 |", "|---|---|---|---|---|"]
+    below = 0
+    for r in rows:
+        below += r["first"]["mean"] < r["tuned_pid"]["mean"]
+        lines.append(f"| {r['participant']} | {r['first']['mean']:.2f} | {r['tuned_pid']['mean']:.2f} | "
+                     f"**{_vs(r['first'], r['tuned_pid'])}** | "
+                     f"{'yes' if r['first']['mean'] < r['tuned_pid']['mean'] else 'no'} |")
+    return lines + ["", f"Tracker below the tuned PID on {below} of {len(rows)}"]
+
+
 def format_table(rows: list[dict], command: str, a) -> str:
     lines = ["Table II on the finger simulator: finger-suite MSE [deg^2], mean +/- std over its 4 trajectories "
              "(ddof 0)", "",
@@ -537,6 +574,8 @@ def main() -> None:
     ap.add_argument("--score-repeats", type=int, default=None,
                     help="passes per cell of the table [--eval-repeats]: other than the fine-tune stage's, the same "
                          "checkpoints are scored again in-process with this many (a sharper figure, no retraining)")
+    ap.add_argument("--first-only", action="store_true",
+                    help="calibrate and train only; report the first training against the tuned PID (no re-fitting)")
     a = ap.parse_args()
     if a.unseen:
         a.participants = list(UNSEEN_PARTICIPANTS)
@@ -554,6 +593,15 @@ def main() -> None:
                TRACKER_LITE_RUNS=str(out / "runs"))
     os.environ.update(TRACKER_LITE_CALIBRATION_DIR=env["TRACKER_LITE_CALIBRATION_DIR"],
                       TRACKER_LITE_RUNS=env["TRACKER_LITE_RUNS"], OPENBLAS_NUM_THREADS="1")
+    if a.first_only:
+        run_chains({p: stage_commands(p, a, 0)[:2] for p in a.participants}, max(1, a.jobs), env)
+        rows = [first_only_row(a, p) for p in a.participants]
+        command = "OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py " + shlex.join(sys.argv[1:])
+        text = "\n".join(first_only_table(rows, a) + ["", f"command: {command}"])
+        atomic_write_text(out / "table2-first.md", text + "\n")
+        atomic_write_text(out / "table2-first.json", json.dumps({"rows": rows, "command": command}, indent=2) + "\n")
+        print(text)
+        return
     if a.reattach == ["auto"]:                       # calibrate everyone first, then choose the re-fitting
         run_chains({p: stage_commands(p, a, 0)[:1] for p in a.participants}, max(1, a.jobs), env)
         a.reattach = [pick_reattach(a, out)]

@@ -146,3 +146,21 @@ def test_a_first_training_on_a_re_zeroed_profile_is_refused(tmp_path):
                            preset="finger+tiny", max_kpa=None)
     train = dict((n, c) for n, _, c in t2.stage_commands("p3", a, 3))["train"]
     assert train[train.index("--reattach") + 1] == "-1"           # the first training names the first fitting
+
+
+def test_first_only_reports_the_first_training_against_the_tuned_pid(tmp_path):
+    """--first-only (item 5's unseen participants): calibrate and train, no re-fitting; Tracker / tuned PID each."""
+    out = tmp_path / "t2"
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "table2.py"), "--out", str(out), "--participants", "p2",
+           "--first-only", "--preset", "finger+tiny", "--train-steps", "300", "--limit-steps", "40",
+           "--pid-budget-s", "3", "--eval-repeats", "1"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                         env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert re.search(r"\| p2 \| [\d.]+ \| [\d.]+ \| \*\*[\d.]+ \+/- [\d.]+\*\* \| (yes|no) \|", res.stdout), res.stdout
+    assert "below the tuned PID on" in res.stdout and "finetune" not in res.stderr
+    (row,) = json.loads((out / "table2-first.json").read_text())["rows"]
+    assert row["first_env_steps"] == 300 and row["tuned_pid"]["mean"] > 0
+    gains = json.loads((out / "runs" / "table2-p2" / "pid-first" / "pid_gains.json").read_text())
+    assert gains["fitting"]["reattach_seed"] == -1 and gains["fitting"]["user"] == "table2-p2"
+    assert not any(out.glob("runs/table2-p2/finetune-*")) and not (out / "table2.md").exists()
