@@ -29,6 +29,7 @@ import numpy as np
 from ..config import Config
 from ..nn import distributions as D
 from ..nn.layers import GradSink, mlp_backward, mlp_forward, mlp_init
+from .pace import point
 from .world_model import Dims, prior_sample_backward, prior_sample_forward, transition_backward, transition_forward
 
 
@@ -109,6 +110,7 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
     feats[:, 0] = np.concatenate([z, h], axis=-1)
     steps = []
     for k in range(H):
+        point()                                                        # the learner steps aside here if the control thread acts
         raw, c_act = mlp_forward(actor, np.concatenate([feats[:, k], taus[:, k]], axis=-1))  # sg(s_k): no grad to s_k
         a, c_dist = D.actor_dist_forward(raw, noise[:, k])
         h, c_tr = transition_forward(wm, h, z, a, fitting, d.gated_action)
@@ -116,7 +118,9 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
         feats[:, k + 1] = np.concatenate([z, h], axis=-1)
         actions[:, k] = a
         steps.append((c_act, c_dist, c_tr, c_pr))
+    point()
     r, c_rew = mlp_forward(wm["rew"], np.concatenate([feats[:, 1:], taus[:, :H]], axis=-1))    # (N, H, 1)
+    point()
     v, c_val = mlp_forward(slow_critic, np.concatenate([feats, taus], axis=-1))              # (N, H+1, 1)
     ent, c_ent = D.actor_entropy_of(D.stack_steps([s[1] for s in steps], axis=1))           # (N, H), from the samples' statistics
     rewards, values = r[..., 0], v[..., 0]
@@ -139,6 +143,7 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
     dR = np.broadcast_to(scale, (N, H)).astype(img.returns.dtype)
     dr, dv = lambda_returns_backward(dR, cfg.ac.discount, cfg.ac.lam)
     dfr, _ = mlp_backward(wm["rew"], c_rew, dr[..., None], need_grads=False)      # (N, H, feat+tau)
+    point()
     dfv, _ = mlp_backward(slow_critic, c_val, dv[..., None], need_grads=False)    # (N, H+1, feat+tau)
     dfeat = dfv[..., :d.feat].copy()
     dfeat[:, 1:] += dfr[..., :d.feat]
@@ -147,6 +152,7 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
     dh_next = np.zeros((N, d.deter), dfeat.dtype)
     dz_next = np.zeros((N, d.stoch), dfeat.dtype)
     for k in range(H - 1, -1, -1):                                     # back through s_{k+1} = f(s_k, a_k)
+        point()
         c_act, c_dist, c_tr, c_pr = steps[k]
         dz = dfeat[:, k + 1, :d.stoch] + dz_next
         dh = dfeat[:, k + 1, d.stoch:] + dh_next
@@ -162,7 +168,9 @@ def critic_loss_and_grads(critic: dict, img: Imagined):
     """Regress critic(sg s_k, tau_k) to sg R_k for k < H, weighted by w_k; returns (loss, grads)."""
     N, H = img.returns.shape
     x = np.concatenate([img.feats[:, :H], img.taus[:, :H]], axis=-1)  # (N, H, feat+tau)
+    point()
     v, c = mlp_forward(critic, x)
+    point()
     err = v[..., 0] - img.returns                                     # (N, H)
     loss = float(np.mean(img.weights * 0.5 * err ** 2))
     dv = (img.weights * err / (N * H))[..., None].astype(v.dtype)

@@ -37,6 +37,7 @@ from ..nn.gru import gru_backward, gru_forward, gru_init
 from ..nn.layers import (GradSink, dense_backward, dense_forward, dense_init, elu_backward, elu_forward,
                          mlp_backward, mlp_forward, mlp_init)
 from ..nn.tree import tree_add_, zeros_like
+from .pace import point
 
 
 @dataclass(frozen=True)
@@ -217,6 +218,7 @@ def observe_forward(p: dict, d: Dims, obs: np.ndarray, action: np.ndarray, is_fi
     steps = []
     resets = np.asarray(is_first).any(axis=0)                           # (T,): a step where some row starts over
     for t in range(T):
+        point()                                                         # the learner steps aside here if the control thread acts
         keep = (1.0 - is_first[:, t].astype(obs.dtype))[:, None] if resets[t] else None   # (B, 1)
         if keep is None:
             h, c_tr = transition_forward(p, h, z, action[:, t], fitting, d.gated_action)
@@ -247,6 +249,7 @@ def observe_backward(p: dict, d: Dims, cache, dhs: np.ndarray, dzs: np.ndarray,
     dz_next = np.zeros((B, d.stoch), dhs.dtype)
     sink = GradSink()                                                   # the per-step layers' grads, formed after the loop
     for t in range(T - 1, -1, -1):
+        point()
         keep, c_tr, c_post, c_st = steps[t]
         dz = dzs[:, t] + dz_next
         dlogits = D.onehot_sample_backward(c_st, dz.reshape(B, d.groups, d.classes))
@@ -280,6 +283,7 @@ def loss_forward(p: dict, d: Dims, cfg: Config, batch: dict, uniform: np.ndarray
     _check("reward", batch["reward"], (B, T))
     hs, zs, post, prior, c_obs = observe_forward(p, d, obs, batch["action"], batch["is_first"], uniform,
                                                  batch.get("fitting"))
+    point()
     feat = np.concatenate([zs, hs], axis=-1)                            # (B, T, feat)
     dec, c_dec = mlp_forward(p["dec"], feat)
     dec_loss, c_dl = D.gauss_nll_forward(dec, obs)
@@ -301,6 +305,7 @@ def loss_backward(p: dict, d: Dims, cfg: Config, cache) -> dict:
     ddec = D.gauss_nll_backward(c_dl, m.decoder_loss_scale)
     dfeat, g = mlp_backward(p["dec"], c_dec, ddec)
     tree_add_(grads["dec"], g)
+    point()
     drew = D.gauss_nll_backward(c_rl, m.reward_loss_scale)
     dfr, g = mlp_backward(p["rew"], c_rew, drew)
     tree_add_(grads["rew"], g)
@@ -350,6 +355,7 @@ def obs_step(p: dict, d: Dims, h: np.ndarray, z: np.ndarray, a_prev: np.ndarray,
     uniform=None takes the posterior's mode instead of a sample (deterministic evaluation). A policy
     acts in its own run's fitting: the fitting input, if any, is 1.
     """
+    point()                                       # an evaluation on the learner thread steps aside too
     B = obs.shape[0]
     if np.any(is_first):
         keep = (1.0 - np.asarray(is_first, obs.dtype))[:, None]

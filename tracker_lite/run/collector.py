@@ -109,10 +109,12 @@ class PacedEnv:
     as the device would), then sleeps until the next observation's arrival time.
     """
 
-    def __init__(self, env, speed: float = 1.0) -> None:
+    def __init__(self, env, speed: float = 1.0, gate=None, lead_s: float = 0.0, hold_s: float = 0.0) -> None:
         if not (np.isfinite(speed) and speed > 0):
             raise ValueError(f"speed={speed!r}: must be a finite factor > 0 (1 = real time)")
         self.env, self.speed = env, float(speed)
+        # a model.pace.Gate, closed `lead_s` before each observation until the command leaves (or `hold_s` after it)
+        self.gate, self.lead_s, self.hold_s = gate, float(lead_s), float(hold_s)
         self.wall_period_s = float(env.period_s) / self.speed
         self.latencies_s: list[float] = []     # observation arrival -> command, per step (wall seconds)
         self.wake_s: list[float] = []           # observation arrival -> this thread running again (lateness)
@@ -134,6 +136,8 @@ class PacedEnv:
 
     def step(self, action):
         t_cmd = time.perf_counter()
+        if self.gate is not None:
+            self.gate.open()                       # the command has left: the learner may go on
         late = t_cmd - self._arrival
         self.latencies_s.append(late)
         missed = int(late // self.wall_period_s)
@@ -143,6 +147,11 @@ class PacedEnv:
         out = self.env.step(action)
         self._held = np.asarray(action, np.float64).copy()
         tick = self._arrival + (missed + 1) * self.wall_period_s
+        if self.gate is not None:
+            left = tick - self.lead_s - time.perf_counter()
+            if left > 0:
+                time.sleep(left)
+            self.gate.close(self.lead_s + self.hold_s)   # the learner steps aside until the command leaves
         left = tick - time.perf_counter()
         if left > 0:
             time.sleep(left)

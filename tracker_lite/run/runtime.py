@@ -25,12 +25,21 @@ from ..config import Config
 from ..hw import factory
 from ..envs.safety import SafetyWrapper, sigterm_as_interrupt
 from ..envs.tracking import TrackingEnv
+from ..model.pace import GATE
 from .budget import measure_update_s, ratio_note
 from .collector import BackgroundWriter, Collector, Handoff, PacedEnv, Shared, timing_summary
 from .learner import Learner
 from .policy import SNAPSHOT, save_snapshot
 from .replay import ChunkWriter
 from .session import default_log, episode_rng, finish, open_run, progress_line
+
+
+# The learner steps aside (model/pace.py) from GATE_LEAD_S before each observation until the command
+# has left, GATE_HOLD_S after the observation at most. The lead covers the learner's longest stretch
+# between two yield points at the default preset on a loaded 2-core machine (a head over all imagined
+# states, 2-4 ms); the simulator only: the rig's observation time is the device's.
+GATE_LEAD_S = 0.004
+GATE_HOLD_S = 0.010
 
 
 class ThreadFailed(RuntimeError):
@@ -59,7 +68,7 @@ class Runtime:
         cfg, tc, log = self.cfg, self.cfg.train, self.log
         base = factory.make_env_for(cfg, port=self.port, seed=tc.seed)
         if self.port is None:                  # the simulator, paced at its device clock, under the supervisor
-            self.device = PacedEnv(base, self.speed)
+            self.device = PacedEnv(base, self.speed, GATE, GATE_LEAD_S, GATE_HOLD_S)
             self.safety = SafetyWrapper(self.device, log=log)
         else:                                  # the rig: make_env_for already wraps it in the supervisor
             self.safety = base if isinstance(base, SafetyWrapper) else SafetyWrapper(base, log=log)
@@ -100,6 +109,7 @@ class Runtime:
         interrupted = None
         sigterm_as_interrupt()
         sys.setswitchinterval(tc.switch_interval_s)
+        GATE.bind(self.learner)
         try:
             self.learner.start()
             self.collector.start()
@@ -116,7 +126,9 @@ class Runtime:
             self.log("interrupted: venting, saving what was collected and a checkpoint")
         finally:
             sh.stop.set()
+            GATE.open()
             self._shutdown()
+            GATE.bind(None)
             sys.setswitchinterval(old_switch)
             if old_term is not None:
                 signal.signal(signal.SIGTERM, old_term)

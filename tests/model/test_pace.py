@@ -1,0 +1,44 @@
+"""The learner's yield gate (model/pace.py): only the bound thread waits, and never past the close's bound."""
+import threading
+import time
+
+from tracker_lite.model.pace import Gate
+
+
+def _time_point(gate: Gate) -> float:
+    out = []
+
+    def run():
+        t0 = time.perf_counter()
+        gate.point()
+        out.append(time.perf_counter() - t0)
+    t = threading.Thread(target=run)
+    gate.bind(t)
+    t.start()
+    t.join()
+    return out[0]
+
+
+def test_open_gate_and_unbound_threads_pass():
+    gate = Gate()
+    assert _time_point(gate) < 0.01
+    gate.close(1.0)
+    gate.bind(None)
+    t0 = time.perf_counter()
+    gate.point()                                   # this thread is not bound
+    assert time.perf_counter() - t0 < 0.01 and gate.waits == 0
+
+
+def test_closed_gate_holds_the_bound_thread_until_opened():
+    gate = Gate()
+    gate.close(5.0)
+    threading.Timer(0.05, gate.open).start()
+    assert 0.04 < _time_point(gate) < 2.0
+    assert gate.waits == 1
+
+
+def test_a_gate_left_closed_opens_by_itself():
+    gate = Gate()
+    gate.close(0.05)
+    assert 0.04 < _time_point(gate) < 1.0
+    assert _time_point(gate) < 0.01                # past its bound: closed, but nobody waits
