@@ -55,6 +55,7 @@ from tracker_lite.model import world_model as WM  # noqa: E402
 from tracker_lite.model.agent import Agent  # noqa: E402
 from tracker_lite.nn import distributions as D  # noqa: E402
 from tracker_lite.nn.adam import adam_init, adam_update  # noqa: E402
+from tracker_lite.nn.special import _COEF, _P_LOW  # noqa: E402
 from tracker_lite.nn.tree import flatten, tree_astype, tree_map  # noqa: E402
 from tracker_lite.run.driver import training_trajectories  # noqa: E402
 
@@ -122,9 +123,22 @@ def phi(x):
     return torch.exp(-0.5 * x * x) / math.sqrt(2 * math.pi)
 
 
+def _poly(x, coefs):
+    out = torch.full_like(x, coefs[-1])
+    for c in coefs[-2::-1]:
+        out = out * x + c
+    return out
+
+
 def lower_ppf(p, steps):
+    """Acklam's approximation of Phi^-1 on (0, 1/2] (the project's special._lower_ppf), then Halley steps."""
+    C = torch.tensor(_COEF.T)                                    # (4, 12): central num, den, tail num, den
+    q = torch.clamp(p, min=_P_LOW) - 0.5
+    r = q * q
     t = torch.sqrt(-2.0 * torch.log(p))
-    x = -(t - (2.515517 + t * (0.802853 + t * 0.010328)) / (1.0 + t * (1.432788 + t * (0.189269 + t * 0.001308))))
+    central = q * _poly(r, C[0, :6].tolist()) / _poly(r, C[1, :6].tolist())
+    tail = _poly(t, C[2, 6:].tolist()) / _poly(t, C[3, 6:].tolist())
+    x = torch.where(p >= _P_LOW, central, tail)
     for _ in range(steps):
         w = (Phi(x) - p) / phi(x)
         x = x - w / (1.0 + 0.5 * x * w)
@@ -146,7 +160,7 @@ def trunc_sample(raw, u):
     with torch.no_grad():
         lo, hi = cdf_a + u * Z, sf_b + (1 - u) * Z
         lower = lo <= 0.5
-        xi0 = lower_ppf(torch.where(lower, lo, hi).clamp(min=1e-300), 1 if raw.dtype == torch.float32 else 2)
+        xi0 = lower_ppf(torch.where(lower, lo, hi).clamp(min=1e-300), 0 if raw.dtype == torch.float32 else 1)
         xi0 = torch.maximum(torch.minimum(torch.where(lower, xi0, -xi0), beta), alpha)
     target = (1 - u) * Phi(alpha) + u * Phi(beta)          # = Phi(xi) at the sample
     xi = xi0 + (target - target.detach()) / phi(xi0)       # value xi0, gradient d target / phi(xi)

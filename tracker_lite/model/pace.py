@@ -12,6 +12,7 @@ beside a busy learner): latency p99 8.6-12.3 ms without the gate, 3.1 ms with it
 """
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -24,20 +25,37 @@ class Gate:
         self._open.set()
         self._until = 0.0                         # perf_counter time the gate opens by itself
         self._bound: threading.Thread | None = None
+        self._lift = False
         self.waits = 0                            # times the bound thread stepped aside
 
-    def bind(self, thread: threading.Thread | None) -> None:
-        """The thread that steps aside (the learner); None: nobody does."""
-        self._bound = thread
+    def bind(self, thread: threading.Thread | None, lift: bool = False) -> None:
+        """The thread that steps aside (the learner); None: nobody does. With `lift`, closing the gate
+        also gives that thread SCHED_FIFO priority 1 (below the control thread's) until the gate opens:
+        a learner preempted by other processes would otherwise reach its next yield point late, still
+        holding the GIL. Where the OS refuses, the thread keeps its normal scheduling."""
+        self._bound, self._lift = thread, lift and hasattr(os, "sched_setscheduler")
 
     def close(self, for_s: float) -> None:
         """Closed until `open()`, or for `for_s` seconds at most: a control thread that goes elsewhere
         with the gate closed (an episode's end, a vent, an error) costs the learner one wait, no more."""
         self._until = time.perf_counter() + for_s
         self._open.clear()
+        if self._lift:
+            self._schedule(os.SCHED_FIFO, 1)
 
     def open(self) -> None:
+        if self._lift:
+            self._schedule(os.SCHED_OTHER, 0)
         self._open.set()
+
+    def _schedule(self, policy: int, priority: int) -> None:
+        tid = getattr(self._bound, "native_id", None)
+        if tid is None:
+            return
+        try:
+            os.sched_setscheduler(tid, policy, os.sched_param(priority))
+        except OSError:                           # no CAP_SYS_NICE, or the thread has ended
+            self._lift = False
 
     def point(self) -> None:
         """On the bound thread while the gate is closed: wait until it opens."""

@@ -35,9 +35,10 @@ from .session import default_log, episode_rng, finish, open_run, progress_line
 
 
 # The learner steps aside (model/pace.py) from GATE_LEAD_S before each observation until the command
-# has left, GATE_HOLD_S after the observation at most. The lead covers the learner's longest stretch
-# between two yield points at the default preset on a loaded 2-core machine (a head over all imagined
-# states, 2-4 ms); the simulator only: the rig's observation time is the device's.
+# has left, GATE_HOLD_S after the observation at most. With train.rt_priority the learner also runs at
+# SCHED_FIFO 1 during the lead, so it reaches its next yield point (about every 0.5 ms at the default
+# preset) even when other processes hold both cores. Simulator only: the rig's observation time is the
+# device's.
 GATE_LEAD_S = 0.004
 GATE_HOLD_S = 0.010
 
@@ -109,7 +110,7 @@ class Runtime:
         interrupted = None
         sigterm_as_interrupt()
         sys.setswitchinterval(tc.switch_interval_s)
-        GATE.bind(self.learner)
+        GATE.bind(self.learner, lift=tc.rt_priority > 0)
         try:
             self.learner.start()
             self.collector.start()
