@@ -64,3 +64,35 @@ def test_a_full_disk_pauses_collection_vented_and_loses_no_step(tmp_path, monkey
     rows, firsts = sum(len(c["obs"]) for c in chunks), sum(int(c["is_first"].sum()) for c in chunks)
     assert rows - firsts == summary["env_steps"] and rt.writer.unwritten_steps == 0
     assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_the_writer_holds_refused_chunks_in_order_and_says_what_it_could_not_write(tmp_path, monkeypatch):
+    import numpy as np
+    import tracker_lite.run.collector as collector
+    from tracker_lite.run.replay import KEYS, Replay
+    monkeypatch.setattr(collector, "STORAGE_RETRY_S", 0.05)
+    monkeypatch.setattr(collector, "STORAGE_CLOSE_WAIT_S", 0.2)
+
+    def chunk(n, v):
+        return {k: (np.full((n, 2), v, np.float32) if k not in ("is_first", "is_last") else np.zeros(n, bool))
+                for k in KEYS}
+    disk = FullDisk(ok=1)
+    monkeypatch.setattr(files, "os", disk)
+    logs: list[str] = []
+    w = collector.BackgroundWriter(Replay(tmp_path / "episodes"), logs.append)
+    for v in range(3):
+        w.add(chunk(5, v))
+    end = time.monotonic() + 5.0
+    while w.storage_error is None and time.monotonic() < end:
+        time.sleep(0.01)
+    assert w.storage_error is not None and w.chunks == 1 and w.held_steps == 10
+    disk.full = False                                  # space again: the held chunks go out, in order
+    while w.storage_error is not None and time.monotonic() < end:
+        time.sleep(0.01)
+    assert w.chunks == 3 and w.held_steps == 0
+    assert [float(c["obs"][0, 0]) for c in w.replay.chunks] == [0.0, 1.0, 2.0]
+    disk.full = True                                   # full again until the end: what is lost is said
+    w.add(chunk(4, 3))
+    w.close()
+    assert w.unwritten_steps == 4 and any("4 steps (1 chunk(s)) could not be written" in ln for ln in logs), logs
+    assert len(list((tmp_path / "episodes").glob("*.npz"))) == 3 and not list(tmp_path.rglob("*.tmp"))

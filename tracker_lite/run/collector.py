@@ -224,7 +224,7 @@ class BackgroundWriter:
                     self._write_held()
                 if self._held:
                     self.unwritten_steps = self.held_steps
-                    self.log(f"replay: {self.unwritten_steps} steps in {len(self._held)} chunks could not be written "
+                    self.log(f"replay: {self.unwritten_steps} steps ({len(self._held)} chunk(s)) could not be written "
                              f"before the run ended ({self.storage_error.strerror}); the files written before are intact")
                 return
             if isinstance(data, dict):
