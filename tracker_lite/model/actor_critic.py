@@ -107,7 +107,7 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
     feats = np.empty((N, H + 1, d.feat), h0.dtype)
     actions = np.empty((N, H, d.act), h0.dtype)
     h, z = h0, z0
-    feats[:, 0] = np.concatenate([z, h], axis=-1)
+    np.concatenate([z, h], axis=-1, out=feats[:, 0])
     steps = []
     for k in range(H):
         point()                                                        # the learner steps aside here if the control thread acts
@@ -115,7 +115,7 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
         a, c_dist = D.actor_dist_forward(raw, noise[:, k])
         h, c_tr = transition_forward(wm, h, z, a, fitting, d.gated_action)
         z, _, c_pr = prior_sample_forward(wm, h, uniform[:, k], d)
-        feats[:, k + 1] = np.concatenate([z, h], axis=-1)
+        np.concatenate([z, h], axis=-1, out=feats[:, k + 1])
         actions[:, k] = a
         steps.append((c_act, c_dist, c_tr, c_pr))
     point()
@@ -156,7 +156,7 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
         c_act, c_dist, c_tr, c_pr = steps[k]
         dz = dfeat[:, k + 1, :d.stoch] + dz_next
         dh = dfeat[:, k + 1, d.stoch:] + dh_next
-        dh = dh + prior_sample_backward(wm, c_pr, dz, d, None)
+        dh += prior_sample_backward(wm, c_pr, dz, d, None)
         dh_next, dz_next, da = transition_backward(wm, c_tr, dh, None, d.stoch, d.act)
         draw = D.actor_dist_backward(c_dist, da)
         draw += draw_ent[:, k]

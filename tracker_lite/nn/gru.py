@@ -68,17 +68,17 @@ def _cell_forward(p: dict, q: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, tu
     pc = pn3[:, 1]
     c = r * pc
     np.tanh(c, out=c)
-    h_new = c - h
-    h_new *= u
+    ch = c - h                                    # kept: the update gate's gradient is (c - h) dh'
+    h_new = ch * u
     h_new += h                                    # h + u (c - h) = u c + (1 - u) h
-    return h_new, (cl, ru, pc, c, h)
+    return h_new, (cl, ru, pc, c, ch)
 
 
 def _cell_backward(p: dict, cache: tuple, dh_new: np.ndarray, need_grads: bool = True, sink=None
                    ) -> tuple[np.ndarray, np.ndarray, dict | None]:
     """Returns dq (B, 3S), the direct part of dh (B, S) and the LayerNorm grads (None if not needed)."""
-    cl, ru, pc, c, h = cache
-    B, S = h.shape
+    cl, ru, pc, c, ch = cache
+    B, S = ch.shape
     r, u = ru[:, 0], ru[:, 1]
     dpre = np.empty((B, 3, S), dtype=np.result_type(dh_new, c))
     dc = u * dh_new                               # through u * c
@@ -88,8 +88,7 @@ def _cell_backward(p: dict, cache: tuple, dh_new: np.ndarray, need_grads: bool =
     np.multiply(da, r, out=dpre[:, 1])            # through r * p_c, to p_c
     g = np.empty_like(ru)                         # (B, 2, S): d r, d u
     np.multiply(da, pc, out=g[:, 0])              # through r * p_c, to r
-    np.subtract(c, h, out=g[:, 1])
-    g[:, 1] *= dh_new                             # through u * (c - h)
+    np.multiply(ch, dh_new, out=g[:, 1])          # through u * (c - h)
     dsig = 1.0 - ru
     dsig *= ru                                    # sigmoid' = s (1 - s), both gates at once
     np.multiply(g, dsig, out=dpre[:, ::2])
