@@ -3,6 +3,8 @@ wire, and no CMD of one ARM moves a set-point by more than the slew limit from w
 when it arrives (the previous CMD's until its ttl runs out, then 0) (rows F1, F2)."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from hypothesis import HealthCheck, example, given, settings, strategies as st
 
@@ -111,3 +113,21 @@ def test_slew_window_follows_what_the_device_holds(rig):
     assert env._slew_window(until - 50) == [(3, s), (0, s)]                  # one valid from either base
     env._held_until = (5) & P.U32_MAX                                        # the device clock wraps
     assert env._slew_window((5 - 150) & P.U32_MAX) == [(3, 2 * s + 3), (0, s)]
+
+
+def test_no_common_set_point_sends_a_ping_and_the_next_cmd_counts_from_zero(rig):
+    emu, env = rig
+    env.slew_raw = s = 500
+    env.reset()
+    ref = env._last[1].t_ms
+    env._sent_raw, env._held_until = (3 * s, 0), (ref + 50) & P.U32_MAX     # the hold may end on the way
+    cmds = len(emu.cmd_pressures())
+    env.step(np.array([300.0, 0.0]))
+    assert env.counters["skipped"] == 1 and any(isinstance(m, P.Ping) for _, _, m in list(env.link.sent)[-1:])
+    env.step(np.array([300.0, 0.0]))                                       # that hold is over: from 0
+    sent = [m for _, _, m in env.link.sent if isinstance(m, P.Cmd)]
+    end = time.monotonic() + 1.0
+    while len(emu.cmd_pressures()) < cmds + 1 and time.monotonic() < end:
+        time.sleep(0.005)
+    assert sent[-1].pressure == (s, 0) and emu.cmd_pressures()[cmds:] == [(s, 0)]   # one CMD for the two steps
+    assert emu.snapshot()["slew_limited"] == 0
