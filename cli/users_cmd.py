@@ -10,7 +10,7 @@ from click.core import ParameterSource
 
 from tracker_lite.config import ConfigError, make_config, parse_set, with_overrides
 from tracker_lite.envs import make_env
-from tracker_lite.envs.range_gate import GateParams
+from tracker_lite.envs.range_gate import GateParams, for_preset
 from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
 from tracker_lite.files import atomic_write_json, atomic_write_text
 from tracker_lite.hw import protocol as P
@@ -225,14 +225,15 @@ def calibrate(user, port, max_kpa, yes, preset, participant, reattach, rest_deg,
                       f"{angle_min:g}..{angle_max:g} deg)? Keep the hand relaxed", abort=True)
     cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, p_limit_kpa=limit))
     stop = (float(angle_min), float(angle_max))
-    gate = GateParams()          # the hard range lies beyond the stop limits by the range gate's margin and ramp (+1 deg),
-    beyond = gate.margin_deg + gate.ramp_deg + 1.0     # so the gate brakes only past them and the ramps' stops still work
+    gate = GateParams()          # the hard range lies 9 deg beyond the stop limits plus the range gate's margin: its cap
+    beyond = gate.margin_deg + 9.0     # (kpa_per_deg x room) passes a ramp's 20 kPa steps until 4 deg past a stop limit
     hard = (stop[0] - beyond, stop[1] + beyond)
     try:
         if port is None:
             env = SafetyWrapper(make_env(cfg.env, seed), angle_range_deg=hard)
         else:
-            env = SafetyWrapper(open_rig_env(port, cfg, angle_range_deg=stop, safe_range_deg=hard))
+            env = SafetyWrapper(open_rig_env(port, cfg, angle_range_deg=stop, safe_range_deg=hard),
+                                gate=for_preset(cfg.env.preset))
     except (ValueError, RuntimeError, OSError) as e:
         raise click.ClickException(str(e)) from None
     trace: list = []

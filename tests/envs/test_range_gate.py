@@ -11,13 +11,16 @@ from hypothesis import strategies as st
 
 from tracker_lite.config import EnvConfig, make_config
 from tracker_lite.envs import make_env
-from tracker_lite.envs.range_gate import GateParams, brake
+from tracker_lite.envs.range_gate import PLANTS, GateParams, brake, for_preset
 from tracker_lite.envs.safety import SafetyWrapper
 from tracker_lite.envs.tracking import TrackingEnv
+from tracker_lite.run.controllers import build_controller
 from tracker_lite.run.driver import draw_episode, prefill_behaviour, run_episode, training_trajectories
+from tracker_lite.task.suites import load_suite, suite_for
 
 LIMIT = 300.0
 P = GateParams()
+PID_COST_MARGIN = 1.10       # the supervised tuned PID's suite MSE within 10 % of the bare simulator's
 kpa = st.floats(0.0, LIMIT)
 
 
@@ -38,13 +41,49 @@ def test_gate_only_brakes(angle, vel, pf, pe, hf, he):
 def test_gate_leaves_ordinary_commands_alone_and_brakes_at_the_edge():
     q, changed = brake(20.0, 0.0, [120.0, 80.0], -10.0, 50.0, LIMIT, P, [110.0, 80.0])
     assert not changed and list(q) == [120.0, 80.0]
-    q, _ = brake(48.0, 0.0, [250.0, 0.0], -10.0, 50.0, LIMIT, P, [200.0, 0.0])      # past edge - margin
-    assert q[0] == 0.0 and q[1] >= P.brake_fraction * LIMIT - 1e-9
-    # fast toward the lower edge from the middle: braked before it gets there (speed x lag)
-    q, changed = brake(15.0, -150.0, [0.0, 250.0], -10.0, 50.0, LIMIT, P, [0.0, 250.0])
+    # past edge - margin the pusher may not rise; the brake grows with the predicted excess, full at ramp_deg
+    q, changed = brake(48.0, 0.0, [250.0, 0.0], -10.0, 50.0, LIMIT, P, [200.0, 0.0])
+    assert changed and q[0] <= 200.0 and q[1] > 0.0
+    q, _ = brake(48.0, 300.0, [250.0, 0.0], -10.0, 50.0, LIMIT, P, [200.0, 0.0])
+    assert q[0] == 0.0 and q[1] == pytest.approx(P.brake_fraction * LIMIT)
+    # fast toward the lower edge: braked before it gets there (speed x lag)
+    q, changed = brake(5.0, -200.0, [0.0, 250.0], -10.0, 50.0, LIMIT, P, [0.0, 250.0])
     assert changed and q[1] < 250.0 and q[0] > 0.0
-    # the same speed away from the edge is not touched
-    assert not brake(15.0, 150.0, [0.0, 250.0], -10.0, 50.0, LIMIT, P, [0.0, 250.0])[1]
+    # the same speed away from the edge is not touched, nor is holding the measured pressures near an edge
+    assert not brake(5.0, 200.0, [0.0, 250.0], -10.0, 50.0, LIMIT, P, [0.0, 250.0])[1]
+    assert not brake(-6.0, 0.0, [3.0, 170.0], -10.0, 50.0, LIMIT, P, [3.0, 170.0])[1]
+
+
+def test_near_an_edge_co_contraction_is_not_taken_as_torque_neutral():
+    """Prefill drew flexor 45 / extensor 261 kPa at -6.5 deg holding 3 / 173: the raw difference allowed 216 kPa of
+    extensor and the joint fell 3 deg; near the edge the flexor's rise is not credited, so the extensor stays put."""
+    q, _ = brake(-6.5, 0.0, [44.8, 261.2], -10.0, 50.0, LIMIT, P, [3.1, 172.8])
+    assert q[0] == pytest.approx(44.8) and q[1] <= 172.8 + 4.0
+    # far from the edge the same co-contraction passes as the pressure difference (a controller's step from rest)
+    q, changed = brake(24.5, 0.0, [49.5, 150.0], -10.0, 50.0, LIMIT, P, [0.7, 1.1])
+    assert not changed
+
+
+def test_the_plant_presets():
+    assert for_preset("finger") == GateParams() == for_preset(None) == for_preset("unknown")
+    assert for_preset("manip").lag_s < GateParams().lag_s      # the manipulator has stopped when it is measured
+    for p in PLANTS.values():
+        p.check()
+
+
+def test_the_tuned_pid_loses_little_to_the_gate():
+    """The shipped PID through SafetyWrapper against the bare simulator, the preset's whole suite (seed 0): the gate
+    acts only where the joint could reach an edge (the gate once cost it 3.5 -> 164 deg^2 on manip)."""
+    for preset in ("manip", "finger"):
+        cfg = make_config(preset, {"env.participant": "p1"} if preset == "finger" else {})
+        mses = []
+        for supervised in (False, True):
+            env = make_env(cfg.env, 0)
+            env = SafetyWrapper(env, log=lambda m: None) if supervised else env
+            tracking, ctrl = TrackingEnv(env, cfg.task), build_controller("pid", cfg, env=env)
+            trajs = load_suite(suite_for(cfg), env.angle_range_deg, cfg.task.max_speed_dps)
+            mses.append(np.mean([run_episode(tracking, ctrl, t, seed=i).mse for i, t in enumerate(trajs)]))
+        assert mses[1] <= PID_COST_MARGIN * mses[0], (preset, mses)
 
 
 def _run(cfg, safe, act, steps: int) -> tuple[int, float, float]:

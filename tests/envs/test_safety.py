@@ -134,7 +134,7 @@ def test_rom_gate_brakes_at_an_edge(fake):
     env.next_obs = np.array([49.0, 5.0, 100.0, 50.0])      # 1 deg from the upper edge, moving up
     safe.step([100.0, 50.0])
     safe.step([250.0, 0.0])                                 # wants more flexion, less extension
-    assert env.actions[-1][0] == 0.0 and env.actions[-1][1] > 50.0    # flexor vented, extensor brakes
+    assert env.actions[-1][0] == 0.0 and env.actions[-1][1] >= 50.0   # flexor vented, the extensor may not fall
     assert safe.counters["rom_gated"] >= 1
     env.next_obs = np.array([30.0, -5.0, 20.0, 150.0])     # well inside, moving away from the edge
     safe.step([20.0, 150.0])

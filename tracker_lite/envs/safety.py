@@ -6,7 +6,8 @@
   user's calibration on a rig, else its target range `angle_range_deg` widened by 10 deg,
   since a tracking controller may overshoot a target at the edge): near an edge, scaled by the
   angular velocity and the plant's lag, the range gate (range_gate.py) lowers the pushing muscle
-  and raises its antagonist so the joint stops a margin inside;
+  and raises its antagonist so the joint stops a margin inside (`gate=`: the plant's parameters,
+  range_gate.for_preset; by default the simulator's preset, a rig's from its caller);
 - then each muscle's command moves at most `rate_limit_kpa_s` x period from the previous one
   (row F2: the pressure, and so the joint, may not change faster than that);
 - the observation is checked for finiteness, for the angle leaving the hard range, and for
@@ -76,7 +77,8 @@ class SafetyWrapper:
 
     def __init__(self, env, *, p_limit_kpa: float | None = None,
                  angle_range_deg: tuple[float, float] | None = None,
-                 rate_limit_kpa_s=None, log: Callable[[str], None] | None = None):
+                 rate_limit_kpa_s=None, log: Callable[[str], None] | None = None,
+                 gate: range_gate.GateParams | None = None):
         self.env = env
         self.n = int(env.n_joints)
         self.m = int(env.n_muscles)
@@ -98,7 +100,7 @@ class SafetyWrapper:
         self.log = log or _stderr
         self.latched: SafeStateError | None = None
         self.counters = {"clamped": 0, "rom_gated": 0, "rate_limited": 0, "safe_states": 0}
-        self.gate = range_gate.GateParams()
+        self.gate = range_gate.for_env(env) if gate is None else gate    # the plant's fitted lag and deceleration
         self.events: list[tuple[str, str]] = []                 # (reason, message) of every trigger
         self._obs: np.ndarray | None = None
         self._last_cmd = np.zeros(self.m)

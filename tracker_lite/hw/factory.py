@@ -6,6 +6,7 @@ A config that names a calibrated user (`env.user`) gets the user's frame, range 
 from __future__ import annotations
 
 from ..envs import make_env
+from ..envs.range_gate import for_preset
 from ..envs.safety import SafetyWrapper
 from ..envs.user_frame import UserFrame, user_ranges
 from .rig_env import open_rig_env
@@ -24,7 +25,7 @@ def make_env_for(cfg, port: str | None = None, seed: int | None = None):
         if port is None:
             return UserFrame(make_env(cfg.env, sim_seed), off, (lo, hi), safe)
         rig = open_rig_env(port, cfg, angle_range_deg=(lo + off, hi + off), safe_range_deg=(safe[0] + off, safe[1] + off))
-        return SafetyWrapper(UserFrame(rig, off, (lo, hi), safe))
+        return SafetyWrapper(UserFrame(rig, off, (lo, hi), safe), gate=for_preset(cfg.env.preset))
     if port is None:
         return make_env(cfg.env, sim_seed)
-    return SafetyWrapper(open_rig_env(port, cfg))
+    return SafetyWrapper(open_rig_env(port, cfg), gate=for_preset(cfg.env.preset))   # a rig names no plant
