@@ -64,34 +64,40 @@ _COEF[6:, 2] = [2.938163982698783e+00, 4.374664141464968e+00, -2.549732539343734
 _COEF[6:11, 3] = [1.0, 3.754408661907416e+00, 2.445134137142996e+00, 3.224671290700398e-01,  # tail: denominator
                   7.784695709041462e-03]
 _COEF.flags.writeable = False
+_COEF_T = np.ascontiguousarray(_COEF.T)           # (4, 12)
+_COEF_T.flags.writeable = False
 
 
 def _lower_ppf(p: np.ndarray, steps: int = 1) -> np.ndarray:
     """Phi^-1(p) for 0 < p <= 1/2, float64: Acklam's approximation (|relative error| < 1.15e-9, below
     float32's resolution) and `steps` Halley steps (one brings it to round-off).
 
-    Both of Acklam's regions are evaluated for every element, their powers side by side in one
-    (..., 12) array, and all four polynomials are one matmul with the coefficient table: at the
-    actor's sizes a Horner scheme's twenty passes would cost more than the arithmetic.
+    Both of Acklam's regions are evaluated for every element, their powers as the rows of one
+    (12, n) array, and all four polynomials are one matmul with the coefficient table: at the
+    actor's sizes a Horner scheme's twenty passes would cost more than the arithmetic, and rows
+    (not columns) keep each pass contiguous.
     """
     p = np.asarray(p, np.float64)
-    V = np.empty(p.shape + (12,))
-    V[..., 0] = 1.0
-    q = np.maximum(p, _P_LOW)                     # the central form only where it is used (its denominator
+    flat = p.reshape(-1)
+    V = np.empty((12, flat.size))
+    V[0] = 1.0
+    q = np.maximum(flat, _P_LOW)                  # the central form only where it is used (its denominator
     q -= 0.5                                      # has a root just below p = 0: no division by zero elsewhere)
-    np.multiply(q, q, out=V[..., 1])              # central: powers of r = (p - 1/2)^2
-    V[..., 6] = 1.0
-    t = np.log(p)
+    np.multiply(q, q, out=V[1])                   # central: powers of r = (p - 1/2)^2
+    V[6] = 1.0
+    t = V[7]
+    np.log(flat, out=t)
     t *= -2.0
-    np.sqrt(t, out=V[..., 7])                     # tail: powers of t = sqrt(-2 log p)
+    np.sqrt(t, out=t)                             # tail: powers of t = sqrt(-2 log p)
     for k in range(2, 6):
-        np.multiply(V[..., k - 1], V[..., 1], out=V[..., k])
-        np.multiply(V[..., 6 + k - 1], V[..., 7], out=V[..., 6 + k])
-    nd = np.matmul(V, _COEF)                      # (..., 4): central num, den, tail num, den
-    central = nd[..., 0] / nd[..., 1]
+        np.multiply(V[k - 1], V[1], out=V[k])
+        np.multiply(V[5 + k], t, out=V[6 + k])
+    nd = np.matmul(_COEF_T, V)                    # (4, n): central num, den, tail num, den
+    central = nd[0] / nd[1]
     central *= q
-    x = nd[..., 2] / nd[..., 3]
-    np.copyto(x, central, where=p >= _P_LOW)
+    x = nd[2] / nd[3]
+    np.copyto(x, central, where=flat >= _P_LOW)
+    x = x.reshape(p.shape)
     for _ in range(steps):                        # Halley on f(x) = Phi(x) - p, f' = phi, f'' = -x phi
         w = (norm_cdf(x) - p) / norm_pdf(x)
         x = x - w / (1.0 + 0.5 * x * w)
