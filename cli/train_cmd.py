@@ -42,7 +42,10 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
 
     Trains on the built-in simulator unless --port names the rig. Writes config.json,
     metrics.jsonl, episodes/, checkpoints/ and snapshot.npz into the run directory and
-    prints the final evaluation on the preset's suite (MSE, deg^2).
+    prints the final evaluation on the preset's suite (MSE, deg^2), measured where it trained.
+    The simulator evaluates every train.eval_every env steps; a rig (--port) at the end only,
+    unless --set train.rig_eval_every=N (default 0) evaluates on the rig every N env steps,
+    between training episodes, with eval --port's settle and re-arm.
 
     \b
     Examples:

@@ -100,8 +100,9 @@ class TrainConfig:
     pretrain_updates: int = 100        # world-model-only updates once prefill ends (DreamerV2: 100), so the
                                        # actor's first gradients do not come through an untrained model
     train_ratio: float = 0.5           # learner updates per environment step (DreamerV2: 0.2 at batch 16 x 50)
-    eval_every: int = 2000             # env steps between evaluations on the suite, on the simulator; on a rig none
-                                       # (it is collecting): the final evaluation runs on the rig
+    eval_every: int = 2000             # env steps between evaluations on the suite, on the simulator
+    rig_eval_every: int = 0            # on a rig: env steps between evaluations there, run between training episodes
+                                       # (the rig is collecting); 0, the default: none, the final evaluation only
     checkpoint_every: int = 2000
     keep_checkpoints: int = 3
     replay_capacity: int = 1_000_000   # steps

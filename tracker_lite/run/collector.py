@@ -283,11 +283,12 @@ class Collector(threading.Thread):
 
     def __init__(self, cfg: Config, tracking, safety, shared: Shared, handoff: Handoff, writer: ChunkWriter,
                  trajectories: list, rng: np.random.Generator, log: Callable[[str], None],
-                 auto_rearm: bool = False) -> None:
+                 auto_rearm: bool = False, between_episodes: Callable | None = None) -> None:
         super().__init__(name="collector", daemon=True)
         self.cfg, self.tracking, self.safety = cfg, tracking, safety
         self.shared, self.handoff, self.writer = shared, handoff, writer
         self.trajs, self.rng, self.log, self.auto_rearm = trajectories, rng, log, auto_rearm
+        self.between_episodes = between_episodes   # (policy, version) -> safe state or None: a rig's periodic eval
         self.policy = None
         self.scheduling = "not started"
 
@@ -303,6 +304,11 @@ class Collector(threading.Thread):
                 self._hold_for_floor()
                 if self._storage_refused() is not None:
                     self._hold_for_storage()
+                if not sh.stop.is_set() and self.between_episodes is not None:
+                    self.swap()
+                    stopped = self.between_episodes(self.policy, sh.policy_version)
+                    if stopped is not None:
+                        self._after_safe_state(stopped)
                 if not sh.stop.is_set():
                     self._episode()
         except BaseException as e:  # noqa: BLE001 - reported by the runtime, which stops everything

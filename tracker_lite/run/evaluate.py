@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -41,14 +42,19 @@ def _truncate(traj: Trajectory, steps: int | None) -> Trajectory:
 
 def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int = 0, run_dir=None,
                    port: str | None = None, only: tuple[str, ...] = (), limit_steps: int | None = None,
-                   controller_run_dir=None, logs: list | None = None) -> dict:
+                   controller_run_dir=None, logs: list | None = None, env=None,
+                   after_step: Callable[[], bool] | None = None) -> dict:
     """Run the controller over every trajectory of the suite; returns per-trajectory MSE, mean and std (ddof 0).
 
     `controller_name_or_factory` is a registry name ("pid") or a callable (cfg, run_dir, env) -> Controller.
     With `run_dir`, each episode's CSV log and SVG plot and results.json go to run_dir/eval-<suite>/.
     With `logs`, each episode's EpisodeLog is appended to it (in the suite's order).
+    With `env`, the suite runs on that already open env (a training run's rig, `port` naming it), which stays open;
+    each trajectory's reset vents, settles and arms it as `eval --port`'s own rig env does. `after_step` returning
+    False ends the suite (stopped_by "stop").
     """
-    env = factory.make_env_for(cfg, port=port, seed=seed)
+    own = env is None
+    env = factory.make_env_for(cfg, port=port, seed=seed) if own else env
     try:
         tracking = TrackingEnv(env, cfg.task)
         if callable(controller_name_or_factory):
@@ -72,7 +78,7 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
         rows, stop = [], None
         for i, traj in enumerate(trajs):
             try:
-                log = run_episode(tracking, ctrl, _truncate(traj, limit_steps), seed=seed + i)
+                log = run_episode(tracking, ctrl, _truncate(traj, limit_steps), seed=seed + i, after_step=after_step)
             except EpisodeInterrupted as e:
                 log = e.log
             log.frame = frame_record(cfg)
@@ -89,7 +95,7 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
                 stop = log.stopped_by
                 break
     finally:
-        close = getattr(env, "close", None)
+        close = getattr(env, "close", None) if own else None
         if close is not None:
             close()
     done = [r for r in rows if r["stopped_by"] is None]     # the mean is over whole trajectories only

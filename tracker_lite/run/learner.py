@@ -8,22 +8,27 @@ env step; the `Learner` thread calls it in its own loop:
     once, before the first update of a fresh agent: train.pretrain_updates world-model-only updates
     one Agent.train update on a (B, T) batch
     every train.snapshot_every_s (thread only): snapshot.npz (atomic) + an acting copy for the collector
-    every train.eval_every env steps: the suite evaluation, logged to metrics.jsonl
+    every train.eval_every env steps: the suite evaluation on the simulator, logged to metrics.jsonl
     every train.checkpoint_every env steps: a checkpoint and the snapshot file
 
-The learner never touches the env; it shares only the replay, the Handoff and counters.
+The learner never touches the env; it shares only the replay, the Handoff and counters. On a rig the
+periodic evaluation (train.rig_eval_every) is `RigEvaluations`, which the collector runs between
+training episodes on the rig it collects with.
 """
 from __future__ import annotations
 
 import math
 import threading
 import time
+from typing import Callable
 
+from ..task.suites import suite_for
 from .collector import Handoff, Shared
+from .evaluate import evaluate_suite
 from .guard import UpdateGuard
-from .policy import SNAPSHOT, ActingPolicy, save_snapshot
+from .policy import SNAPSHOT, ActingPolicy, PolicyController, save_snapshot
 from .schedules import Clock, Every, Ratio, lr_scale
-from .session import TrainingRun, evaluate_now
+from .session import TrainingRun, evaluate_now, record_eval
 
 
 class LearnerCore:
@@ -33,7 +38,11 @@ class LearnerCore:
         self.run, tc = run, run.cfg.train
         self.ratio = Ratio(tc.train_ratio, tc.prefill_steps, run.ratio_start_steps, run.agent.updates)
         self.evals = Every(tc.eval_every, run.progress.env_steps)
-        self.said_no_rig_eval = False
+        if run.port is not None:                # train.eval_every is the simulator's; on a rig, rig_eval_every
+            run.log(f"periodic evaluation on the rig at {run.port} every {tc.rig_eval_every} env steps, between "
+                    "training episodes; the final one runs there too" if tc.rig_eval_every > 0 else
+                    f"no periodic evaluation on the rig at {run.port} (train.rig_eval_every is 0, the default for a "
+                    "rig); the final one runs there")
         self.saves = Every(tc.checkpoint_every, run.progress.env_steps)
         self.guard = UpdateGuard(run.log)          # bad updates roll back to the last verified state
         self.guard.keep(run.agent)
@@ -62,12 +71,9 @@ class LearnerCore:
     def periodic(self, steps: int, episodes: int) -> None:
         """The evaluation (once the agent has learnt) and the checkpoint, when their schedules say so."""
         run = self.run
-        if self.evals(steps) and run.agent.updates > 0 and steps < run.cfg.train.steps:   # the last: finish()'s
-            if run.port is None:
-                evaluate_now(run, steps)
-            elif not self.said_no_rig_eval:       # the rig is busy collecting; train.eval_every is the simulator's
-                self.said_no_rig_eval = True
-                run.log(f"no periodic evaluation on the rig at {run.port} (it is collecting); the final one runs there")
+        if (self.evals(steps) and run.agent.updates > 0 and steps < run.cfg.train.steps   # the last: finish()'s
+                and run.port is None):          # on a rig the collector runs them (RigEvaluations)
+            evaluate_now(run, steps)
         if self.saves(steps):                  # also before the first update: a resume keeps the counters
             self.checkpoint(steps, episodes)
 
@@ -79,6 +85,38 @@ class LearnerCore:
         self.guard.keep(run.agent)
         if run.agent.updates > 0:
             save_snapshot(run.agent, run.run_dir / SNAPSHOT, run.agent.updates, steps)
+
+
+class RigEvaluations:
+    """The periodic evaluation on a rig, every train.rig_eval_every env steps (0: none), between training episodes,
+    since the rig is the collector's: the threaded runtime's collector calls it (train --port always runs that; the
+    synchronous trainer's inline updates would starve a rig's watchdog). It runs the preset's suite on the rig the
+    run collects with, the newest snapshot's mean action, with `eval --port`'s settle and re-arm (each trajectory's
+    reset vents, waits for the finger to settle and arms); its steps are not training steps (no replay rows).
+    `steps()` is the run's env step count, `stopping()` true once the run is ending."""
+
+    def __init__(self, run: TrainingRun, env, steps: Callable[[], int], stopping: Callable[[], bool]) -> None:
+        self.run, self.env, self.steps, self.stopping = run, env, steps, stopping
+        self.due = Every(run.cfg.train.rig_eval_every, run.progress.env_steps)
+
+    def __call__(self, policy, version: int) -> str | None:
+        """Evaluate `policy` (an ActingPolicy or the Agent; None before the first snapshot) if one is due; the safe
+        state that cut the evaluation short, if one did (collection then stops as after any safe state)."""
+        run = self.run
+        steps = self.steps()
+        if not self.due(steps) or policy is None or steps >= run.cfg.train.steps:   # the last: finish()'s
+            return None
+        cfg = run.cfg
+        make = lambda c, run_dir=None, env=None: PolicyController(policy, cfg.env.p_limit_kpa)   # noqa: E731
+        make.label = "tracker"
+        run.log(f"evaluating snapshot v{version} on the rig at {run.port} ({suite_for(cfg)} suite; training waits)")
+        res = evaluate_suite(cfg, make, suite_for(cfg), seed=cfg.train.seed, port=run.port, env=self.env,
+                             limit_steps=run.eval_limit_steps, after_step=lambda: not self.stopping())
+        if res.get("stopped_by") == "stop":                   # the run is ending: the final evaluation follows
+            run.log(f"the evaluation on the rig at {run.port} was cut short by the run's end")
+            return None
+        record_eval(run, steps, res, {"policy/version": version})
+        return res.get("stopped_by")
 
 
 class Learner(threading.Thread):

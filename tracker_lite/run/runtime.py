@@ -28,7 +28,7 @@ from ..envs.tracking import TrackingEnv
 from ..model.pace import GATE
 from .budget import measure_update_s, ratio_note
 from .collector import BackgroundWriter, Collector, Handoff, PacedEnv, Shared, timing_summary
-from .learner import Learner
+from .learner import Learner, RigEvaluations
 from .policy import SNAPSHOT, save_snapshot
 from .replay import ChunkWriter
 from .session import default_log, episode_rng, finish, open_run, progress_line
@@ -83,9 +83,12 @@ class Runtime:
         self.shared.updates = self.agent.updates
         self.writer = BackgroundWriter(self.replay, log)
         self.chunks = ChunkWriter(self.writer, tc.chunk_len)
+        sh = self.shared
+        rig_evals = (RigEvaluations(self.run_, self.safety, lambda: sh.env_steps, sh.stop.is_set)
+                     if self.port is not None and tc.rig_eval_every > 0 else None)
         self.collector = Collector(cfg, self.tracking, self.safety, self.shared, self.handoff, self.chunks,
                                    self.run_.trajs, episode_rng(tc.seed, progress.env_steps), log,
-                                   auto_rearm=self.port is None)
+                                   auto_rearm=self.port is None, between_episodes=rig_evals)
         self.learner = Learner(self.run_, self.shared, self.handoff)
 
     @property

@@ -115,7 +115,9 @@ class TrainingRun:
     ratio_start_steps: int = 0            # env steps at which the restored update count was reached
     recovered: dict = field(default_factory=dict)
     last_metrics: dict = field(default_factory=dict)
-    port: str | None = None               # the rig it trains on: the final evaluation runs there, none periodically
+    port: str | None = None               # the rig it trains on: the final evaluation runs there, periodic ones only
+                                          # with train.rig_eval_every (learner.RigEvaluations)
+    last_eval_measured: str = ""          # where the last evaluation ran (evaluate.measured_where)
     eval_skipped: str | None = None       # why the final evaluation must not run (a rig stopped in a safe state)
 
     def evaluate(self, out_dir: Path | None = None) -> dict:
@@ -194,19 +196,30 @@ def progress_line(run: TrainingRun, steps: int, updates: int, sps: float, eta_s:
     learning = ("prefill (no updates yet)" if not m else
                 f"wm {m.get('wm/loss', float('nan')):.3f}  actor {m.get('actor/loss', float('nan')):.3f}  "
                 f"critic {m.get('critic/loss', float('nan')):.3f}")
-    ev = "" if not np.isfinite(p.last_eval_mse) else f"  last eval MSE {p.last_eval_mse:.1f} (simulator)"
+    where = run.last_eval_measured or "on the simulator"
+    ev = "" if not np.isfinite(p.last_eval_mse) else f"  last eval MSE {p.last_eval_mse:.1f} ({where})"
     return (f"step {steps}/{run.cfg.train.steps}  {sps:.1f} env steps/s  updates {updates}  {learning}{ev}"
             f"{extra}  ETA {max(eta_s, 0.0) / 60:.1f} min")
 
 
 def evaluate_now(run: TrainingRun, steps: int) -> dict:
-    """The periodic evaluation: metrics record, progress counter and a log line."""
-    res = run.evaluate()
-    run.progress.last_eval_mse = res["mean"]
+    """The periodic evaluation on the simulator: metrics record, progress counter and a log line."""
+    return record_eval(run, steps, run.evaluate())
+
+
+def record_eval(run: TrainingRun, steps: int, res: dict, extra: dict | None = None) -> dict:
+    """A periodic evaluation's metrics record, progress counter and log line, naming where it was measured."""
+    mean = res["mean"]
+    run.progress.last_eval_mse = float("nan") if mean is None else mean
+    run.last_eval_measured = res["measured"]
     run.metrics({"step": steps, "wall_time": time.time(), "updates": run.agent.updates,
-                 "eval/mse_mean": res["mean"], "eval/mse_std": res["std"]})
-    run.log(f"eval at {steps} env steps, {run.agent.updates} updates: MSE {res['mean']:.1f} +/- {res['std']:.1f} "
-            f"deg^2 ({res['suite']} suite, measured {res['measured']})")
+                 "eval/mse_mean": mean, "eval/mse_std": res["std"], "eval/on_rig": float(run.port is not None),
+                 **(extra or {})})
+    figure = "no complete trajectory" if mean is None else f"MSE {mean:.1f} +/- {res['std']:.1f} deg^2"
+    cut = ("" if not res.get("stopped_by") else f"; stopped by {res['stopped_by']} after "
+           f"{res['trajectories_completed']} of {res['trajectories_planned']} trajectories, the mean covers those")
+    run.log(f"eval at {steps} env steps, {run.agent.updates} updates: {figure} ({res['suite']} suite, measured "
+            f"{res['measured']}{cut})")
     return res
 
 
@@ -230,6 +243,6 @@ def finish(run: TrainingRun, t_start: float, extra: dict | None = None) -> dict:
     if run.recovered:
         summary["recovered"] = run.recovered
     run.metrics({"step": steps, "wall_time": time.time(), "eval/mse_mean": res["mean"], "eval/mse_std": res["std"],
-                 "final": True})
+                 "eval/on_rig": float(run.port is not None and not run.eval_skipped), "final": True})
     atomic_write_json(run.run_dir / "summary.json", jsonable(summary))
     return summary
