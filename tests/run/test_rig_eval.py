@@ -37,6 +37,7 @@ def test_periodic_evaluation_on_the_rig(tmp_path, every):
         return
     # one periodic evaluation, at the episode boundary after 250 steps (300), on the rig, with the snapshot then
     assert len(evals) == 1 and f"measured on the rig at {emu.path}" in evals[0] and evals[0].startswith("eval at 300 ")
+    assert "snapshot v" in evals[0]                                 # the policy it measured, not the learner's
     (rec,) = periodic
     assert rec["eval/on_rig"] == 1.0 and rec["step"] == 300 and rec["policy/version"] >= 1
     assert any(ln.startswith("periodic evaluation on the rig") for ln in lines)

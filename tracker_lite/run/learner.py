@@ -115,7 +115,7 @@ class RigEvaluations:
         if res.get("stopped_by") == "stop":                   # the run is ending: the final evaluation follows
             run.log(f"the evaluation on the rig at {run.port} was cut short by the run's end")
             return None
-        record_eval(run, steps, res, {"policy/version": version})
+        record_eval(run, steps, res, {"policy/version": version}, policy=f"snapshot v{version} (after {version} updates)")
         return res.get("stopped_by")
 
 

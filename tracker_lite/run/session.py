@@ -207,8 +207,9 @@ def evaluate_now(run: TrainingRun, steps: int) -> dict:
     return record_eval(run, steps, run.evaluate())
 
 
-def record_eval(run: TrainingRun, steps: int, res: dict, extra: dict | None = None) -> dict:
-    """A periodic evaluation's metrics record, progress counter and log line, naming where it was measured."""
+def record_eval(run: TrainingRun, steps: int, res: dict, extra: dict | None = None, policy: str | None = None) -> dict:
+    """A periodic evaluation's metrics record, progress counter and log line, naming where it was measured and (`policy`)
+    which policy it measured when that is not the learner's current one."""
     mean = res["mean"]
     run.progress.last_eval_mse = float("nan") if mean is None else mean
     run.last_eval_measured = res["measured"]
@@ -218,8 +219,8 @@ def record_eval(run: TrainingRun, steps: int, res: dict, extra: dict | None = No
     figure = "no complete trajectory" if mean is None else f"MSE {mean:.1f} +/- {res['std']:.1f} deg^2"
     cut = ("" if not res.get("stopped_by") else f"; stopped by {res['stopped_by']} after "
            f"{res['trajectories_completed']} of {res['trajectories_planned']} trajectories, the mean covers those")
-    run.log(f"eval at {steps} env steps, {run.agent.updates} updates: {figure} ({res['suite']} suite, measured "
-            f"{res['measured']}{cut})")
+    run.log(f"eval at {steps} env steps, {policy or f'{run.agent.updates} updates'}: {figure} ({res['suite']} suite, "
+            f"measured {res['measured']}{cut})")
     return res
 
 
