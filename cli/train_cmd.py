@@ -95,7 +95,7 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
         if realtime or port is not None:
             summary = train_threaded(cfg, run_dir, resume=resume, port=port, minutes=minutes, speed=speed)
         else:
-            summary = run_train(cfg, run_dir, resume=resume, port=port, minutes=minutes)
+            summary = run_train(cfg, run_dir, resume=resume, minutes=minutes)
     except RuntimeError as e:
         if not isinstance(e, (ThreadFailed, LinkError)):
             raise

@@ -1,6 +1,8 @@
 """Synchronous training: the episode driver with the learner called inline after every env step.
 
-Used for simulator runs (fast, and bit-for-bit reproducible from a seed) and tests. The run's
+Simulator runs only (fast, and bit-for-bit reproducible from a seed) and tests: the inline updates would
+keep a rig waiting for its next command past the device's watchdog, so a rig trains through runtime.py's
+collector and learner threads. The run's
 parts, resume, progress line and summary are session.py's; the learner's schedule is
 learner.py's; stepping is driver.py's. Everything a run writes lives in its run directory:
 config.json, metrics.jsonl, episodes/*.npz, checkpoints/, snapshot.npz, eval-*/.
@@ -22,12 +24,12 @@ from .schedules import Every
 from .session import default_log, episode_rng, finish, open_run, progress_line
 
 
-def train(cfg: Config, run_dir: Path, resume: bool = False, port: str | None = None,
+def train(cfg: Config, run_dir: Path, resume: bool = False,
           minutes: float | None = None, log: Callable[[str], None] = default_log,
           eval_limit_steps: int | None = None) -> dict:
-    """Train Tracker synchronously on the simulator (or a rig via `port`); returns the summary dict."""
+    """Train Tracker synchronously on the simulator; returns the summary dict."""
     tc = cfg.train
-    env = factory.make_env_for(cfg, port=port, seed=tc.seed)
+    env = factory.make_env_for(cfg, port=None, seed=tc.seed)
     try:
         run = open_run(cfg, run_dir, int(env.n_joints), int(env.n_muscles), resume, log, eval_limit_steps)
         progress, agent = run.progress, run.agent
