@@ -15,6 +15,7 @@ import sys
 import traceback
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent / "hw"))
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 

@@ -8,7 +8,6 @@ mid-write; RLIMIT_FSIZE makes the kernel refuse the write, as a full disk would)
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
 import os
 import signal
@@ -22,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from faults import AT, PERIOD_MS, Row, _assert_safe, drive, link_row
+from full_disk import FullDisk
 from tracker_lite.config import ConfigError, make_config
 from tracker_lite.files import (DamagedFileError, StorageError, atomic_save_npz, atomic_write_bytes, load_npz,
                                 manifest_path)
@@ -227,32 +227,6 @@ def _d5_writers() -> Row:
                errs[0].split("StorageError: ", 1)[1][:110])
 
 
-class _FullDisk:
-    """`os` for tracker_lite.files whose fsync of a replay chunk fails with ENOSPC, as a full disk's would:
-    the first `ok` chunk writes go through, then every one fails until `full` is cleared."""
-
-    def __init__(self, emu, ok: int):
-        self.emu, self.ok, self.full, self.refused = emu, ok, True, 0
-        self.refused_at_ms: int | None = None            # device time of the first refusal
-
-    def __getattr__(self, name):
-        return getattr(os, name)
-
-    def fsync(self, fd):
-        try:
-            is_chunk = "/episodes/" in os.readlink(f"/proc/self/fd/{fd}")
-        except OSError:
-            is_chunk = False
-        if is_chunk and self.ok > 0:
-            self.ok -= 1
-        elif is_chunk and self.full:
-            self.refused += 1
-            if self.refused_at_ms is None:
-                self.refused_at_ms = self.emu.now_ms()
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        return os.fsync(fd)
-
-
 def _d5_collection() -> Row:
     """The threaded runtime collecting on an emulated rig over a pty; the disk refuses chunk writes (ENOSPC)."""
     import tracker_lite.files as files
@@ -262,7 +236,7 @@ def _d5_collection() -> Row:
                                "env.episode_steps": 100, "train.eval_every": 0, "train.report_every_s": 60})
     logs: list[str] = []
     emu = Emulator(ToyPlant(), speed=2.0, seed=0).start()     # the watchdog is 150 ms of wall time: a busy
-    disk = _FullDisk(emu, ok=2)                                 # test machine does not trip it
+    disk = FullDisk(ok=2, clock=emu.now_ms)                                 # test machine does not trip it
     real_os = files.os
     try:
         with _tmp() as d:

@@ -4,8 +4,6 @@
 """
 from __future__ import annotations
 
-import errno
-import os
 import threading
 import time
 
@@ -13,30 +11,9 @@ import tracker_lite.files as files
 from tracker_lite.config import PRESETS, make_config
 from tracker_lite.files import load_npz
 from tracker_lite.run.runtime import Runtime
+from full_disk import FullDisk
 
 PRESET = "tiny" if "tiny" in PRESETS else "debug"
-
-
-class FullDisk:
-    """`os` for tracker_lite.files whose fsync of a replay chunk fails with ENOSPC while `full` is set."""
-
-    def __init__(self, ok: int):
-        self.ok, self.full, self.refused = ok, True, 0
-
-    def __getattr__(self, name):
-        return getattr(os, name)
-
-    def fsync(self, fd):
-        try:
-            is_chunk = "/episodes/" in os.readlink(f"/proc/self/fd/{fd}")
-        except OSError:
-            is_chunk = False
-        if is_chunk and self.ok > 0:
-            self.ok -= 1
-        elif is_chunk and self.full:
-            self.refused += 1
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        return os.fsync(fd)
 
 
 def test_a_full_disk_pauses_collection_vented_and_loses_no_step(tmp_path, monkeypatch):
