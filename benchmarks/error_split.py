@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker_lite.config import load_config
+from tracker_lite.config import ConfigError, load_config
 from tracker_lite.control import GAINS_FILE, shipped_gains_path
 from tracker_lite.control.tune import same_fitting, tune_pid
 from tracker_lite.envs.tracking import TrackingEnv
@@ -227,7 +227,10 @@ def main() -> None:
     a = ap.parse_args()
     if a.passes < 1:
         ap.error("--passes must be >= 1")
-    cfg = load_config(a.run / "config.json")
+    try:
+        cfg = load_config(a.run / "config.json")
+    except (OSError, ConfigError) as e:        # a run of another version, or no run: one line, not a traceback
+        ap.error(f"{a.run}: {e}")
     res = measure(cfg, a.run, a.passes, a.seed)
     command = "OPENBLAS_NUM_THREADS=1 python benchmarks/error_split.py " + " ".join(sys.argv[1:])
     if a.json is not None:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from error_split import split_error, typed_trajectories   # noqa: E402
+from error_split import main, split_error, typed_trajectories   # noqa: E402
 sys.path.pop(0)
 
 T = 200
@@ -45,3 +45,12 @@ def test_the_types_stay_inside_the_range():
         assert len(trajs) == 2, kind
         for tr in trajs:
             assert tr.angle_deg.min() >= 0.0 and tr.angle_deg.max() <= 40.0, (kind, tr.name)
+
+
+def test_a_run_of_another_version_is_one_line_not_a_traceback(tmp_path, monkeypatch, capsys):
+    (tmp_path / "config.json").write_text('{"train": {"nope": 1}}')
+    monkeypatch.setattr(sys, "argv", ["error_split.py", "--run", str(tmp_path)])
+    with pytest.raises(SystemExit) as e:
+        main()
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "unknown config key 'train.nope'" in err and "Traceback" not in err
