@@ -209,7 +209,7 @@ def _await_vent(emu: Emulator, t_ms: int | None, speed: float) -> list | None:
         return None
     if t_ms is None:
         return []
-    deadline = time.monotonic() + (WATCHDOG_MS + 2 * PERIOD_MS) / 1000.0 / speed + 0.5
+    deadline = time.monotonic() + (emu.fw.watchdog_ms + 2 * PERIOD_MS) / 1000.0 / speed + 0.5
     while time.monotonic() < deadline:
         vents = emu.vents_after(t_ms)
         if vents:
@@ -417,7 +417,11 @@ def row_l14() -> Row:
 
 
 def row_l15() -> Row:
-    d = drive(lambda emu, env, safe: (emu.set_reading(False), fill_output(emu.path)), speed=1.0)
+    # A device watchdog of 1 s, not 300 ms: filling the pty takes the host's time, and on a starved CI
+    # host (three shards on two cores) it took 500 ms, so the device's watchdog fault reached the host
+    # before its own write could time out. The ttl still exhausts the muscles 250 ms after the last CMD.
+    d = drive(lambda emu, env, safe: (emu.set_reading(False), fill_output(emu.path)), speed=1.0,
+              emu_kw={"watchdog_ms": 1000})
     _assert_safe(d, "write_timeout", "not reading", by=("ttl", "device watchdog"), then="device watchdog")
     assert max(d.step_s) < 0.5, f"the control loop blocked {max(d.step_s):.3f} s"
     return link_row("L15", "device stops reading (host writes block)", d, WATCHDOG_MS + PERIOD_MS,
