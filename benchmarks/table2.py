@@ -37,6 +37,13 @@ for it (to OUT/table2-first.md and .json); with `--unseen` it is issue 26's plan
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py --out runs/unseen --unseen --first-only --train-steps 36000
 
+`--pid-only` trains nothing: it calibrates, chooses the re-fitting as the pipeline does, builds the first
+fitting's config as `train --user` does and the re-fitting's as `finetune --reattach` does (its zero-offset
+re-measure included, the profile left unwritten), and scores stage 5's three PID cells per participant
+(OUT/table2-pid.md and .json); the gains are cached where the pipeline looks for them:
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py --pid-only --out runs/table2-pid --seed 0 --reattach auto
+
 Re-attachment seed: one mount draw (muscle_sim.md section 6) for every participant. `--reattach auto`
 (the default) calibrates everyone first and takes the first seed from 1 up whose re-fitting keeps the
 task feasible: re-zeroed the way `finetune` does, the shipped PID must score within 25 % of its
@@ -127,7 +134,7 @@ def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]
             ("finetune", new / "finetune.json", ft)]
 
 
-def check_first_fitting(out: Path, participants, train_steps: int) -> None:
+def check_first_fitting(out: Path, participants, train_steps: int, trained_ok: bool = True) -> None:
     """Refuse a first training on a profile a fine-tune has re-zeroed: its offset is another fitting's.
 
     A profile copied into a new table folder after its fine-tunes carries a re-fitting's offset, off by up to
@@ -137,7 +144,7 @@ def check_first_fitting(out: Path, participants, train_steps: int) -> None:
     for p in participants:
         user = f"table2-{p}"
         prof, done = out / "calibration" / f"{user}.json", out / "runs" / user / f"train-{train_steps}" / "summary.json"
-        if done.is_file() or not prof.is_file():
+        if (trained_ok and done.is_file()) or not prof.is_file():
             continue
         events = [h.get("event") for h in json.loads(prof.read_text(encoding="utf-8")).get("history", [])]
         if "finetune re-zero" in events:
@@ -297,6 +304,7 @@ def finetune_scores(a, runs: Path, r: int, ft: dict) -> dict:
 
 def _pid_cell(cfg, gains_dir, limit_steps, repeats: int) -> dict:
     """A PID (gains from gains_dir/pid_gains.json) on the user's suite: per-trajectory MSE, mean over passes."""
+    from tracker_lite.control import GAINS_FILE
     from tracker_lite.run.evaluate import evaluate_suite
     from tracker_lite.users.finetune import REPEAT_SEED_STRIDE
     passes = [evaluate_suite(cfg, "pid", "finger", seed=cfg.train.seed + REPEAT_SEED_STRIDE * k,
@@ -304,7 +312,7 @@ def _pid_cell(cfg, gains_dir, limit_steps, repeats: int) -> dict:
     trajs = [{"name": t["name"], "mse": sum(p["trajectories"][i]["mse"] for p in passes) / repeats}
              for i, t in enumerate(passes[0]["trajectories"])]
     return {"mean": sum(t["mse"] for t in trajs) / len(trajs), "trajectories": trajs,
-            "repeat_means": [p["mean"] for p in passes]}
+            "repeat_means": [p["mean"] for p in passes], "gains_file": str(Path(gains_dir) / GAINS_FILE)}
 
 
 def _tuned_gains(cfg, folder: Path, budget_s: float) -> Path:
@@ -323,23 +331,96 @@ def _tuned_gains(cfg, folder: Path, budget_s: float) -> Path:
     return folder
 
 
+def tuned_pid_cells(a, runs: Path, r: int, first_cfg, refit_cfg) -> dict:
+    """The three PID cells of one participant, from the first fitting's and the re-fitting's configs.
+
+    The PID tuned for the first fitting, scored there; in the re-fitting the same gains left untouched (what a
+    lab keeps running after re-seating the glove), and the PID re-tuned for the re-fitting. The gains are cached
+    per fitting in runs/pid-first/ and runs/pid-refit-r<R>/, so the pipeline and --pid-only share them.
+    """
+    g_first = _tuned_gains(first_cfg, runs / "pid-first", a.pid_budget_s)
+    g_refit = _tuned_gains(refit_cfg, runs / f"pid-refit-r{r}", a.pid_budget_s)
+    n = score_repeats(a)
+    return {"first": _pid_cell(first_cfg, g_first, a.limit_steps, n),
+            "untouched": _pid_cell(refit_cfg, g_first, a.limit_steps, n),
+            "retuned": _pid_cell(refit_cfg, g_refit, a.limit_steps, n),
+            "gains": {"first": str(g_first / "pid_gains.json"), "refit": str(g_refit / "pid_gains.json")}}
+
+
 def tuned_pid(a, runs: Path, r: int) -> dict:
-    """The PID tuned per participant: first fitting; in the re-fitting untouched (the first's gains) and re-tuned."""
+    """The PID tuned per participant (tuned_pid_cells) in the configs the first training and the fine-tune ran in."""
     path = runs / f"pid-tuned-r{r}-{a.train_steps}-{a.finetune_steps}{_x(score_repeats(a))}.json"
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config
-    first_cfg = load_config(runs / f"train-{a.train_steps}" / "config.json")
-    refit_cfg = load_config(finetune_dir(a, runs, r) / "config.json")
-    g_first = _tuned_gains(first_cfg, runs / "pid-first", a.pid_budget_s)
-    g_refit = _tuned_gains(refit_cfg, runs / f"pid-refit-r{r}", a.pid_budget_s)
-    n = score_repeats(a)
-    out = {"first": _pid_cell(first_cfg, g_first, a.limit_steps, n),
-           "untouched": _pid_cell(refit_cfg, g_first, a.limit_steps, n),
-           "retuned": _pid_cell(refit_cfg, g_refit, a.limit_steps, n),
-           "gains": {"first": str(g_first / "pid_gains.json"), "refit": str(g_refit / "pid_gains.json")}}
+    out = tuned_pid_cells(a, runs, r, load_config(runs / f"train-{a.train_steps}" / "config.json"),
+                          load_config(finetune_dir(a, runs, r) / "config.json"))
     atomic_write_text(path, json.dumps(out) + "\n")
     return out
+
+
+def first_fitting_config(a, p: str):
+    """The first training's config, built as `train --user table2-<p> --preset P --steps N1 --seed S --reattach -1
+    --set ...` (stage_commands) builds it: the preset, the user's profile (apply_profile), then the run's values."""
+    from tracker_lite.config import make_config, parse_set, with_overrides
+    from tracker_lite.users.profile import load_profile
+    from tracker_lite.users.ranges import apply_profile, check_fitting
+    profile = load_profile(f"table2-{p}")
+    cfg = with_overrides(apply_profile(make_config(a.preset, parse_set(a.sets)), profile),
+                         {"train.steps": a.train_steps, "train.seed": a.seed, "env.reattach_seed": -1})
+    check_fitting(cfg, profile)                  # as train --user: the profile's offset is the first fitting's
+    return cfg
+
+
+def refit_config(a, p: str, r: int, first_cfg) -> tuple:
+    """(config, rezero record) of the fine-tune `finetune --user table2-<p> --reattach R --base <first>` would run:
+    its own rezeroed_config (the zero offset re-measured by the vented rest band), the profile left unwritten."""
+    from tracker_lite.config import parse_set
+    from tracker_lite.users.finetune import check_knobs, rezeroed_config
+    from tracker_lite.users.profile import load_profile
+    cfg, _, z = rezeroed_config(first_cfg, load_profile(f"table2-{p}"), a.finetune_preset, a.finetune_steps,
+                                a.train_steps, None, r, check_knobs(parse_set(a.finetune_sets)))
+    return cfg, z
+
+
+def pid_only_row(a, p: str, r: int) -> dict:
+    """One participant's three PID cells without a training: the configs the pipeline's two stages would run in."""
+    from tracker_lite.control.tune import fitting_of
+    runs = Path(a.out) / "runs" / f"table2-{p}"
+    first_cfg = first_fitting_config(a, p)
+    refit_cfg, z = refit_config(a, p, r, first_cfg)
+    fittings = {"first": fitting_of(first_cfg), "refit": fitting_of(refit_cfg)}
+    path = runs / f"pid-only-r{r}{_x(score_repeats(a))}{'-lim%d' % a.limit_steps if a.limit_steps else ''}.json"
+    cached = json.loads(path.read_text()) if path.is_file() else None
+    if cached is not None and cached.get("fittings") == fittings:   # a recalibrated profile scores afresh
+        return cached
+    row = {"participant": p, "reattach_seed": r, "fittings": fittings,
+           "zero_offset_deg": {"first": first_cfg.env.zero_offset_deg, "refit": refit_cfg.env.zero_offset_deg},
+           "rezero": z["message"], "tuned_pid": tuned_pid_cells(a, runs, r, first_cfg, refit_cfg)}
+    atomic_write_text(path, json.dumps(row) + "\n")
+    return row
+
+
+def pid_only_table(rows: list[dict], a) -> list[str]:
+    """The PID rows of Table II: tuned for the first fitting, then in the re-fitting untouched and re-tuned."""
+    lines = [f"The PID of Table II without a training: tune-pid's procedure (refinement {a.pid_budget_s:g} s) on each "
+             f"participant's calibrated range and limit; finger-suite mean MSE [deg^2], each trajectory the mean of "
+             f"{score_repeats(a)} pass(es); ratio +/- one standard error, paired bootstrap over the suite's trajectories",
+             "", "| participant | re-fitting | zero offset first / re-fitting [deg] | tuned PID (first fitting) | "
+             "PID untouched (re-fitting) | PID re-tuned (re-fitting) | untouched / re-tuned |",
+             "|---|---|---|---|---|---|---|"]
+    gains = []
+    for r in rows:
+        t, z = r["tuned_pid"], r["zero_offset_deg"]
+        lines.append(f"| {r['participant']} | {r['reattach_seed']} | {z['first']:+.2f} / {z['refit']:+.2f} | "
+                     f"{t['first']['mean']:.2f} | {t['untouched']['mean']:.2f} | {t['retuned']['mean']:.2f} | "
+                     f"{_vs(t['untouched'], t['retuned'])} |")
+        g = {k: json.loads(Path(t["gains"][k]).read_text())["gains"] for k in ("first", "refit")}
+        gains.append(f"- {r['participant']}: " + "; ".join(
+            f"{k} kp {v['kp']:.3g}, ki {v['ki']:.3g}, kd {v['kd']:.3g}, kff {v['kff']:.3g}" for k, v in g.items()))
+    lines += ["", "gains (first fitting; re-fitting):", *gains]
+    return lines + ["", f"preset {a.preset}, fine-tune preset {a.finetune_preset}, seed {a.seed}"
+                    + (f"; evaluation cut to {a.limit_steps} rows" if a.limit_steps else "")]
 
 
 # Five simulated persons no tuning has used (random3, random4 and random7 appear in the docs and tests), fixed
@@ -576,9 +657,14 @@ def main() -> None:
                          "checkpoints are scored again in-process with this many (a sharper figure, no retraining)")
     ap.add_argument("--first-only", action="store_true",
                     help="calibrate and train only; report the first training against the tuned PID (no re-fitting)")
+    ap.add_argument("--pid-only", action="store_true",
+                    help="no training: calibrate, choose the re-fitting, build the first fitting's and the re-fitting's "
+                         "configs as train and finetune would, and score the PID tuned for each (OUT/table2-pid.md)")
     a = ap.parse_args()
     if a.unseen:
         a.participants = list(UNSEEN_PARTICIPANTS)
+    if a.pid_only and a.first_only:
+        ap.error("--pid-only and --first-only: give one")
     if min(a.eval_repeats, a.score_repeats or 1) < 1:
         ap.error("--eval-repeats and --score-repeats must be >= 1")
     if len(a.reattach) not in (1, len(a.participants)):
@@ -602,15 +688,23 @@ def main() -> None:
         atomic_write_text(out / "table2-first.json", json.dumps({"rows": rows, "command": command}, indent=2) + "\n")
         print(text)
         return
-    if a.reattach == ["auto"]:                       # calibrate everyone first, then choose the re-fitting
+    if a.reattach == ["auto"] or a.pid_only:        # calibrate everyone first, then choose the re-fitting
         run_chains({p: stage_commands(p, a, 0)[:1] for p in a.participants}, max(1, a.jobs), env)
+    if a.reattach == ["auto"]:
         a.reattach = [pick_reattach(a, out)]
     reattach = [int(x) for x in a.reattach] * (len(a.participants) if len(a.reattach) == 1 else 1)
-    check_first_fitting(out, a.participants, a.train_steps)
+    check_first_fitting(out, a.participants, a.train_steps, trained_ok=not a.pid_only)
+    command = "OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py " + shlex.join(sys.argv[1:])
+    if a.pid_only:
+        rows = [pid_only_row(a, p, r) for p, r in zip(a.participants, reattach)]
+        text = "\n".join(pid_only_table(rows, a) + ["", f"command: {command}"])
+        atomic_write_text(out / "table2-pid.md", text + "\n")
+        atomic_write_text(out / "table2-pid.json", json.dumps({"rows": rows, "command": command}, indent=2) + "\n")
+        print(text)
+        return
     chains = {p: stage_commands(p, a, r) for p, r in zip(a.participants, reattach)}
     walls = run_chains(chains, max(1, a.jobs), env)
     rows = collect(a, a.participants, reattach)
-    command = "OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py " + shlex.join(sys.argv[1:])
     text = format_table(rows, command, a)
     atomic_write_text(out / "table2.md", text + "\n")
     atomic_write_text(out / "table2.json", json.dumps({"rows": rows, "command": command, "wall_s": walls}, indent=2) + "\n")

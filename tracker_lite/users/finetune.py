@@ -134,6 +134,31 @@ def finetune_config(base_cfg: Config, profile: Profile, preset: str, steps: int 
     return with_overrides(cfg, over), budget
 
 
+def rezeroed_config(base_cfg: Config, profile: Profile, preset: str, steps: int | None, base_steps: int,
+                    participant: str | None, reattach: int | None, overrides: dict | None = None,
+                    port: str | None = None) -> tuple[Config, int, dict]:
+    """The fine-tune's config with the zero offset re-measured in the current fitting; (cfg, budget, rezero's record).
+
+    The profile is not written: `finetune` records the offset, benchmarks/table2.py --pid-only only scores in it.
+    """
+    probe, _ = finetune_config(base_cfg, profile, preset, steps, base_steps, participant, reattach, 0.0, overrides)
+    raw = with_overrides(probe, {"env.user": "", "env.zero_offset_deg": 0.0})     # the raw sensor, no user frame
+    env = make_env_for(raw, port=port, seed=raw.train.seed)
+    try:
+        z = rezero(env, profile)         # the rest band from both sides, re-zeroed only past what it explains
+    finally:
+        close = getattr(env, "close", None)
+        if close is not None:
+            close()
+    if abs(z["zero_offset_deg"]) > MAX_ZERO_OFFSET_DEG:
+        raise ProfileError(f"the vented rest now reads {z['reading_deg']:.1f} deg against the calibrated "
+                           f"{profile.rest_angle_deg:.1f} deg: a zero offset of {z['zero_offset_deg']:.1f} deg is too "
+                           f"large; re-seat the glove, or recalibrate with `tracker-lite calibrate --user {profile.user}`")
+    cfg, budget = finetune_config(base_cfg, profile, preset, steps, base_steps, participant, reattach,
+                                  z["zero_offset_deg"], overrides)
+    return cfg, budget, z
+
+
 REPEAT_SEED_STRIDE = 100          # repeat k runs trajectory i with simulator seed base + 100 k + i
 
 
@@ -191,22 +216,9 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     base_steps = int(json.loads(latest_checkpoint(base).with_suffix(".json").read_text())["env_steps"])
 
     # 1. re-measure the zero offset on the raw sensor (no user frame) in the current fitting
-    probe, _ = finetune_config(base_cfg, profile, preset, steps, base_steps, participant, reattach, 0.0, overrides)
-    raw = with_overrides(probe, {"env.user": "", "env.zero_offset_deg": 0.0})
-    env = make_env_for(raw, port=port, seed=raw.train.seed)
-    try:
-        z = rezero(env, profile)         # the rest band from both sides, re-zeroed only past what it explains
-    finally:
-        close = getattr(env, "close", None)
-        if close is not None:
-            close()
-    if abs(z["zero_offset_deg"]) > MAX_ZERO_OFFSET_DEG:
-        raise ProfileError(f"the vented rest now reads {z['reading_deg']:.1f} deg against the calibrated "
-                           f"{profile.rest_angle_deg:.1f} deg: a zero offset of {z['zero_offset_deg']:.1f} deg is too "
-                           f"large; re-seat the glove, or recalibrate with `tracker-lite calibrate --user {user}`")
+    cfg, budget, z = rezeroed_config(base_cfg, profile, preset, steps, base_steps, participant, reattach, overrides,
+                                     port)
     log(f"zero offset re-measured: {z['message']}")
-    cfg, budget = finetune_config(base_cfg, profile, preset, steps, base_steps, participant, reattach,
-                                  z["zero_offset_deg"], overrides)
 
     # 2. the new run, seeded with the base's checkpoint and replay
     new = Path(run_dir) if run_dir is not None else user_runs_dir(user) / f"finetune-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
