@@ -1,4 +1,4 @@
-"""benchmarks/table2.py runs its whole chain at smoke size and prints the table with its command."""
+"""benchmarks/table2.py runs its whole chain (and its --pid-only rows) at smoke size and prints the table with its command."""
 import argparse
 import json
 import re
@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 
 import benchmark_scripts
+from tracker_lite.config import load_config
+from tracker_lite.control.tune import fitting_of
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -20,12 +22,35 @@ def test_table2_smoke(tmp_path, monkeypatch):
     cmd = [sys.executable, str(ROOT / "benchmarks" / "table2.py"), "--out", str(out), "--participants", "p2",
            "--preset", "finger+tiny", "--finetune-preset", "finetune+tiny", "--train-steps", "300",
            "--finetune-steps", "100", "--limit-steps", "40", "--pid-budget-s", "3"]
+    # --pid-only first, in the same folder: no training, the PID's three cells in the configs the stages will use
+    pid = subprocess.run(cmd + ["--pid-only"], capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                         env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})
+    assert pid.returncode == 0, pid.stderr[-2000:]
+    assert "start train" not in pid.stderr and not (out / "runs" / "table2-p2" / "train-300").exists()
+    (prow,) = json.loads((out / "table2-pid.json").read_text())["rows"]
+    cells = prow["tuned_pid"]
+    assert prow["reattach_seed"] == 3 and all(cells[k]["mean"] > 0 for k in ("first", "untouched", "retuned"))
+    # the untouched cell runs the first fitting's gains in the re-fitting; the re-tuned one the re-fitting's own
+    assert cells["untouched"]["gains_file"] == cells["first"]["gains_file"] == cells["gains"]["first"]
+    assert cells["retuned"]["gains_file"] == cells["gains"]["refit"] != cells["gains"]["first"]
+    assert [json.loads(Path(cells["gains"][k]).read_text())["fitting"]["reattach_seed"] for k in ("first", "refit")] == [-1, 3]
+    assert re.search(r"\| p2 \| 3 \| [+-][\d.]+ / [+-][\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+ \+/- [\d.]+ \|",
+                     pid.stdout), pid.stdout
+    assert "command: OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py" in pid.stdout
+    assert (out / "table2-pid.md").read_text() == pid.stdout
+    profile = (out / "calibration" / "table2-p2.json").read_text()
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path,
                          env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})
     assert res.returncode == 0, res.stderr[-2000:]
+    # ... and the pipeline ran in the very fittings --pid-only built: it reuses both tunings, and scores the same
+    assert "tuning the PID" not in res.stderr and "calibrate done before, reused" in res.stderr
+    for stage, key in (("train-300", "first"), ("finetune-r3-100-x3-ema0.003-sr1-fg1-fi1-lrf0-rf0.5-tr0.1", "refit")):
+        built = fitting_of(load_config(out / "runs" / "table2-p2" / stage / "config.json"))
+        assert json.loads(json.dumps(built)) == prow["fittings"][key]
+    (row,) = json.loads((out / "table2.json").read_text())["rows"]
+    assert all(row["tuned_pid"][k]["mean"] == cells[k]["mean"] for k in ("first", "untouched", "retuned"))
+    assert "finetune re-zero" not in [h.get("event") for h in json.loads(profile).get("history", [])]  # none written
     assert "| p2 (reattach seed 3) |" in res.stdout and "command: OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py" in res.stdout
-    rec = json.loads((out / "table2.json").read_text())
-    (row,) = rec["rows"]
     assert row["first_env_steps"] == 300 and row["finetune_env_steps"] == 100
     assert set(row["pid"]) == {"first", "refit"} and all(v > 0 for v in row["pid"].values())
     assert "shipped PID: first fitting / re-fitting" in res.stdout and "mean of 3 pass(es)" in res.stdout
