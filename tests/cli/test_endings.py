@@ -29,6 +29,8 @@ def emulator():
     made = []
 
     def make(speed=5.0, **kw):
+        if kw.get("fault") != "stall":                # the stall ending is the device's watchdog: keep its 300 ms
+            kw.setdefault("watchdog_ms", 1500)      # else 300 ms of wall time at speed 5, not 60: endings, not scheduling
         emu = Emulator(EnvPlant(make_env(make_config("manip").env, 0), seed=0), speed=speed, seed=0, **kw).start()
         made.append(emu)
         return emu

@@ -5,11 +5,13 @@ import time
 from tracker_lite.model.pace import Gate
 
 
-def _time_point(gate: Gate) -> float:
+def _time_point(gate: Gate, since: float | None = None) -> float:
+    """Seconds a bound thread spends in point(); from `since` (a perf_counter time) if given, so a
+    thread that starts late on a busy host is not counted as one that waited less."""
     out = []
 
     def run():
-        t0 = time.perf_counter()
+        t0 = time.perf_counter() if since is None else since
         gate.point()
         out.append(time.perf_counter() - t0)
     t = threading.Thread(target=run)
@@ -32,13 +34,15 @@ def test_open_gate_and_unbound_threads_pass():
 def test_closed_gate_holds_the_bound_thread_until_opened():
     gate = Gate()
     gate.close(5.0)
+    t0 = time.perf_counter()
     threading.Timer(0.05, gate.open).start()
-    assert 0.04 < _time_point(gate) < 2.0
+    assert 0.045 < _time_point(gate, since=t0) < 2.0
     assert gate.waits == 1
 
 
 def test_a_gate_left_closed_opens_by_itself():
     gate = Gate()
+    t0 = time.perf_counter()
     gate.close(0.05)
-    assert 0.04 < _time_point(gate) < 1.0
+    assert 0.045 < _time_point(gate, since=t0) < 1.0
     assert _time_point(gate) < 0.01                # past its bound: closed, but nobody waits

@@ -19,7 +19,8 @@ SHORT = {"train.steps": 400, "train.prefill_steps": 200, "train.pretrain_updates
 def test_periodic_evaluation_on_the_rig(tmp_path, every):
     cfg = make_config("finger", {**SHORT, "train.rig_eval_every": every})
     plant = EnvPlant(make_env(cfg.env, 0), seed=0)
-    emu = Emulator(plant, speed=5.0, seed=0).start()
+    emu = Emulator(plant, speed=5.0, seed=0, watchdog_ms=1500).start()   # 300 ms of wall time, not 60: the learner
+                                                                          # shares the cores (a rig-eval test, not a scheduling one)
     lines: list[str] = []
     try:
         summary = train_threaded(cfg, tmp_path / "run", port=emu.path, log=lines.append, eval_limit_steps=20)

@@ -70,7 +70,8 @@ def test_readme_commands_on_the_simulator(dirs):
 def test_readme_commands_over_the_emulator(dirs):
     cal, runs = dirs
     plant = EnvPlant(make_env(make_config("finger", {"env.participant": "p1"}).env, 0), seed=0)
-    emu = Emulator(plant, speed=5.0, seed=0).start()
+    emu = Emulator(plant, speed=5.0, seed=0, watchdog_ms=1500).start()   # 300 ms of wall time, not 60: the commands'
+                                                                          # training shares the cores with the control loop
     try:
         for cmd in readme_lines():
             args = [emu.path if a == "$PORT" else a for a in cmd] + SHORT.get(cmd[0], [])
