@@ -23,12 +23,12 @@ def _time_point(gate: Gate, since: float | None = None) -> float:
 
 def test_open_gate_and_unbound_threads_pass():
     gate = Gate()
-    assert _time_point(gate) < 0.01
-    gate.close(1.0)
+    assert _time_point(gate) < 0.5 and gate.waits == 0      # loose bounds: a busy host delays threads,
+    gate.close(1.0)                                         # the waits count is what tells
     gate.bind(None)
     t0 = time.perf_counter()
     gate.point()                                   # this thread is not bound
-    assert time.perf_counter() - t0 < 0.01 and gate.waits == 0
+    assert time.perf_counter() - t0 < 0.5 and gate.waits == 0
 
 
 def test_closed_gate_holds_the_bound_thread_until_opened():
@@ -45,4 +45,4 @@ def test_a_gate_left_closed_opens_by_itself():
     t0 = time.perf_counter()
     gate.close(0.05)
     assert 0.045 < _time_point(gate, since=t0) < 1.0
-    assert _time_point(gate) < 0.01                # past its bound: closed, but nobody waits
+    assert _time_point(gate) < 0.5 and gate.waits == 1      # past its bound: closed, but nobody waits
