@@ -376,7 +376,10 @@ def row_l11() -> Row:
                      "ttl vents the muscles, the watchdog disarms, the late CMDs are refused; host S")
     d = drive(lambda emu, env, safe: emu.delay_host_frames(400, once=True), speed=1.0, steps=AT + 8)
     _assert_safe(d, "nack", "NACK 2 (stale", by=("host VENT",))
-    return [first, link_row("L11", "one CMD delayed 400 ms (overtaken)", d, 400 + PERIOD_MS,
+    # bound: the CMD held back is written up to a period after the injection, reaches the device 400 ms
+    # later and is NACKed; the host vents within a period of the NACK (401 ms on a quiet host, 502 once
+    # on a starved CI host against a bound of one period in all)
+    return [first, link_row("L11", "one CMD delayed 400 ms (overtaken)", d, 400 + 2 * PERIOD_MS,
                             "the late CMD is NACK 2 (stale), never applied; host S")]
 
 
