@@ -88,6 +88,9 @@ class ActorCriticConfig:
                                        # one-core learner budget (tracker-lite bench)
     hidden: int = 64
     layers: int = 2
+    reward_source: str = "head"        # imagined reward: "head", the learnt reward head (the paper); "decoded", the
+                                       # paper's formula on the decoded observation (optimum where the decoded angle
+                                       # meets the target; the head still trains, for `eval --world-model`)
 
 
 @dataclass(frozen=True)
@@ -296,6 +299,9 @@ def validate(cfg: Config) -> None:
          "--set finetune.fitting_gain=false"),
         ("ac.horizon", cfg.ac.horizon >= 1, "must be >= 1"),
         ("ac.actor_ema", 0 <= cfg.ac.actor_ema < 1, "must be in [0, 1)"),
+        ("ac.reward_source", cfg.ac.reward_source in ("head", "decoded"), "must be 'head' or 'decoded'"),
+        ("ac.reward_source", cfg.ac.reward_source == "head" or cfg.model.condition_on_tau,
+         "'decoded' needs the target in tau (model.condition_on_tau=true): set ac.reward_source=head for the ablation"),
         ("finetune.this_fitting_share", 0 <= cfg.finetune.this_fitting_share <= 1, "must be in [0, 1]"),
         ("train.lr_final_fraction", 0 <= cfg.train.lr_final_fraction <= 1, "must be in [0, 1]"),
         ("train.lr_decay_steps", cfg.train.lr_decay_steps >= 0, "must be >= 0"),

@@ -4,11 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tracker_lite.config import make_config
+from tracker_lite.config import make_config, with_overrides
 from tracker_lite.model import actor_critic as AC
 from tracker_lite.model import world_model as WM
 from tracker_lite.nn.gradcheck import numerical_grad, rel_error
 from tracker_lite.nn.tree import flatten, tree_astype
+from tracker_lite.task.reward import reward as task_reward
 
 
 def test_lambda_return_hand_computed():
@@ -29,11 +30,12 @@ def test_lambda_return_backward_matches_finite_differences():
     assert rel_error(dv, numerical_grad(f, v)) < 1e-8
 
 
-def tiny(entropy=1e-2, horizon=3, fitting=False, gain=False):
+def tiny(entropy=1e-2, horizon=3, fitting=False, gain=False, reward_source="head"):
     cfg = make_config("default", {"model.deter": 4, "model.stoch_groups": 2, "model.stoch_classes": 3,
                                   "model.hidden": 4, "model.layers": 1, "task.lookahead": 1,
                                   "ac.hidden": 5, "ac.layers": 1, "ac.horizon": horizon, "ac.entropy": entropy,
-                                  "finetune.fitting_input": fitting, "finetune.fitting_gain": gain})
+                                  "finetune.fitting_input": fitting, "finetune.fitting_gain": gain,
+                                  "ac.reward_source": reward_source})
     d = WM.Dims.from_config(cfg)
     rng = np.random.default_rng(3)
     wm = tree_astype(WM.init_params(rng, d), np.float64)
@@ -68,10 +70,12 @@ class FrozenActorInput:
         return self.orig(p, x)
 
 
-@pytest.mark.parametrize("entropy,fitting,gain", [(0.0, False, False), (0.05, False, False), (0.05, True, False),
-                                                  (0.05, True, True)])
-def test_actor_gradient_through_imagination_matches_finite_differences(frozen_st, monkeypatch, entropy, fitting, gain):
-    cfg, d, wm, actor, critic, x = tiny(entropy, fitting=fitting, gain=gain)
+@pytest.mark.parametrize("entropy,fitting,gain,source", [(0.0, False, False, "head"), (0.05, False, False, "head"),
+                                                         (0.05, True, False, "head"), (0.05, True, True, "head"),
+                                                         (0.0, False, False, "decoded"), (0.05, True, True, "decoded")])
+def test_actor_gradient_through_imagination_matches_finite_differences(frozen_st, monkeypatch, entropy, fitting, gain,
+                                                                       source):
+    cfg, d, wm, actor, critic, x = tiny(entropy, fitting=fitting, gain=gain, reward_source=source)
     frozen_in = FrozenActorInput(actor, AC.mlp_forward)
     monkeypatch.setattr(AC, "mlp_forward", frozen_in)
     img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
@@ -120,3 +124,27 @@ def test_critic_gradient_matches_finite_differences():
     f = lambda: AC.critic_loss_and_grads(critic, img)[0]
     for key, val in flatten(critic).items():
         assert rel_error(flatten(grads)[key], numerical_grad(f, val)) < 1e-7, key
+
+
+def test_decoded_reward_is_the_paper_reward_of_the_decoded_observation():
+    """r_{k+1} of ac.reward_source=decoded: task/reward.py's formula on dec(s_{k+1}) de-normalised, against tau_k."""
+    cfg, d, wm, actor, critic, x = tiny(reward_source="decoded")
+    img, _ = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
+    o = WM.mlp_forward(wm["dec"], img.feats[:, 1:])[0]                    # (N, H, 4): angle, velocity, 2 pressures
+    t = cfg.task
+    want = task_reward(o[..., :1] * t.angle_scale_deg, x["taus"][:, :-1, :1] * t.angle_scale_deg,
+                       o[..., 1:2] * t.velocity_scale_dps, x["taus"][:, :-1, 1:2] * t.velocity_scale_dps,
+                       o[..., 2:] * cfg.env.p_limit_kpa, t)
+    np.testing.assert_allclose(img.rewards, want, rtol=1e-12)
+
+
+def test_decoded_reward_backward_matches_finite_differences():
+    """dL/dfeat of the decoded reward, the wrong-way indicator held (its derivative is 0 almost everywhere)."""
+    cfg, d, wm, actor, critic, x = tiny(reward_source="decoded")
+    rng = np.random.default_rng(5)
+    feat, tau, w = rng.normal(size=(3, 2, d.feat)), rng.normal(size=(3, 2, d.tau)), rng.normal(size=(3, 2))
+    cfg = with_overrides(cfg, {"task.gamma": 3000.0})                    # an effort term larger than the paper's, to test it
+    r, cache = WM.decoded_reward_forward(wm, d, cfg, feat, tau)
+    dfeat = WM.decoded_reward_backward(wm, cache, w)
+    f = lambda: float((w * WM.decoded_reward_forward(wm, d, cfg, feat, tau)[0]).sum())
+    assert rel_error(dfeat, numerical_grad(f, feat)) < 1e-7

@@ -7,6 +7,8 @@ Index convention (one table, tested on a hand-computed example in tests/model):
     tau      tau_0  tau_1  tau_2       ...     tau_H     tau_k = targets of imagined steps k+1..k+l
     action   a_0    a_1    ...         a_{H-1}           a_k ~ pi(. | sg s_k, tau_k)
     reward          r_1    r_2   ...           r_H       r_{k+1} = rew(s_{k+1}, tau_k)  (tau_k = "tau_{t-1}" of s_{k+1})
+                                                     (ac.reward_source "decoded": the paper's reward of
+                                                     dec(s_{k+1}) against tau_k's first target)
     value    v_0    v_1    ...                 v_H       v_k = slow_critic(s_k, tau_k)
 
     R_H = v_H;  R_k = r_{k+1} + gamma * ((1 - lambda) * v_{k+1} + lambda * R_{k+1}),  k = H-1 .. 0
@@ -30,7 +32,8 @@ from ..config import Config
 from ..nn import distributions as D
 from ..nn.layers import GradSink, mlp_backward, mlp_forward, mlp_init
 from .pace import point
-from .world_model import Dims, prior_sample_backward, prior_sample_forward, transition_backward, transition_forward
+from .world_model import (Dims, decoded_reward_backward, decoded_reward_forward, prior_sample_backward,
+                          prior_sample_forward, transition_backward, transition_forward)
 
 
 def init_actor(rng: np.random.Generator, d: Dims, cfg: Config) -> dict:
@@ -119,11 +122,15 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
         actions[:, k] = a
         steps.append((c_act, c_dist, c_tr, c_pr))
     point()
-    r, c_rew = mlp_forward(wm["rew"], np.concatenate([feats[:, 1:], taus[:, :H]], axis=-1))    # (N, H, 1)
+    if cfg.ac.reward_source == "decoded":                              # the paper's formula on the decoded o_{k+1}
+        rewards, c_rew = decoded_reward_forward(wm, d, cfg, feats[:, 1:], taus[:, :H])          # (N, H)
+    else:
+        r, c_rew = mlp_forward(wm["rew"], np.concatenate([feats[:, 1:], taus[:, :H]], axis=-1))  # (N, H, 1)
+        rewards = r[..., 0]
     point()
     v, c_val = mlp_forward(slow_critic, np.concatenate([feats, taus], axis=-1))              # (N, H+1, 1)
     ent, c_ent = D.actor_entropy_of(D.stack_steps([s[1] for s in steps], axis=1))           # (N, H), from the samples' statistics
-    rewards, values = r[..., 0], v[..., 0]
+    values = v[..., 0]
     returns = lambda_returns(rewards, values, cfg.ac.discount, cfg.ac.lam)
     weights = (cfg.ac.discount ** np.arange(H)).astype(h0.dtype)
     img = Imagined(feats, taus, rewards, values, returns, weights, ent, actions)
@@ -142,7 +149,10 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
     scale = -img.weights / (N * H)                                     # (H,) dL/dR_k and dL/dent_k / eta
     dR = np.broadcast_to(scale, (N, H)).astype(img.returns.dtype)
     dr, dv = lambda_returns_backward(dR, cfg.ac.discount, cfg.ac.lam)
-    dfr, _ = mlp_backward(wm["rew"], c_rew, dr[..., None], need_grads=False)      # (N, H, feat+tau)
+    if cfg.ac.reward_source == "decoded":
+        dfr = decoded_reward_backward(wm, c_rew, dr)                              # (N, H, feat)
+    else:
+        dfr, _ = mlp_backward(wm["rew"], c_rew, dr[..., None], need_grads=False)  # (N, H, feat+tau)
     point()
     dfv, _ = mlp_backward(slow_critic, c_val, dv[..., None], need_grads=False)    # (N, H+1, feat+tau)
     dfeat = dfv[..., :d.feat].copy()

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import Config
+from ..task import reward as task_reward
 from ..task.tau import normalise_tau
 from ..nn import distributions as D
 from ..nn.gru import gru_backward, gru_forward, gru_init
@@ -339,6 +340,34 @@ def prepare_batch(batch: dict, cfg: Config, n_joints: int = 1) -> dict:
         "tau_prev": tau_prev if cfg.model.condition_on_tau else tau_prev[..., :0],
         "tau": tau,
     }
+
+
+# ----------------------------------------------------------------------------- the task's reward of a decoded state
+
+def decoded_reward_forward(p: dict, d: Dims, cfg: Config, feat: np.ndarray, tau: np.ndarray):
+    """The paper's reward of the decoded observation of feat (..., feat) against tau's first target (..., tau).
+
+    Both normalised as the model's inputs; the reward in its own units, as the replay holds it
+    (and the reward head learns it). Returns (reward (...), cache).
+    """
+    n = (d.obs - d.act) // 2                                             # obs = [angle (n), velocity (n), pressure (m)]
+    t = cfg.task
+    o, c_dec = mlp_forward(p["dec"], feat)                               # (..., obs) normalised
+    r, d_angle, d_pressure = task_reward.reward_with_grads(
+        o[..., :n] * t.angle_scale_deg, tau[..., :n] * t.angle_scale_deg,
+        o[..., n:2 * n] * t.velocity_scale_dps, tau[..., n:2 * n] * t.velocity_scale_dps,
+        o[..., 2 * n:] * cfg.env.p_limit_kpa, t)
+    do = np.zeros_like(o)                                                # dr / d(normalised decoded obs); velocity: 0
+    do[..., :n] = d_angle * t.angle_scale_deg
+    do[..., 2 * n:] = d_pressure * cfg.env.p_limit_kpa
+    return r.astype(feat.dtype), (c_dec, do)
+
+
+def decoded_reward_backward(p: dict, cache, dr: np.ndarray) -> np.ndarray:
+    """Given dL/dr (...), return dL/dfeat (...,feat); the decoder's parameters get no gradient."""
+    c_dec, do = cache
+    dfeat, _ = mlp_backward(p["dec"], c_dec, dr[..., None] * do, need_grads=False)
+    return dfeat
 
 
 # ----------------------------------------------------------------------------- acting and open loop

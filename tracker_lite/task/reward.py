@@ -36,6 +36,17 @@ def reward(angle_deg, target_deg, vel_dps, target_vel_dps, pressure_kpa, task_cf
     return -(track + wrong_way).sum(-1) - effort.sum(-1)
 
 
+def reward_with_grads(angle_deg, target_deg, vel_dps, target_vel_dps, pressure_kpa, task_cfg):
+    """`reward` and its derivatives by the angles (..., n) and the pressures (..., m), in float64.
+
+    The wrong-way indicator is piecewise constant: it has no derivative by the velocities.
+    """
+    r = reward(angle_deg, target_deg, vel_dps, target_vel_dps, pressure_kpa, task_cfg)
+    d_angle = -2.0 * (np.asarray(angle_deg, np.float64) - np.asarray(target_deg, np.float64)) / task_cfg.alpha ** 2
+    d_pressure = -2.0 * (KPA_TO_WIRE / task_cfg.gamma) ** 2 * np.asarray(pressure_kpa, np.float64)
+    return r, d_angle, d_pressure
+
+
 def mse(angle_deg, target_deg) -> float:
     """Mean squared angle error in deg^2 over all steps and joints (paper, eq. in section IV-C)."""
     a, b = np.asarray(angle_deg, np.float64), np.asarray(target_deg, np.float64)
