@@ -4,7 +4,7 @@
 
 For each seed it trains Tracker with `tracker-lite train` (one process per run, `--jobs`
 at a time), and with `--ablation` also plain DreamerV2 with the target given as part of the
-observation (model.condition_on_tau=false). Every policy, the Ziegler-Nichols PID (the paper's
+observation (model.condition_on_tau=false, its learnt reward head: ac.reward_source=head). Every policy, the Ziegler-Nichols PID (the paper's
 column) and the tuned PID (ZN + refinement, tuned for this plant: the shipped gains when they were
 tuned for it, else `tune-pid`'s procedure run here, cached in OUT) are then evaluated on the ten
 manip trajectories of the nominal manipulator simulator. The headline is Tracker / tuned PID, the
@@ -120,7 +120,7 @@ def main() -> None:
     command = "OPENBLAS_NUM_THREADS=1 python " + " ".join(sys.argv)
     methods = {"Tracker": []}
     if a.ablation:
-        methods["DreamerV2 (target in obs)"] = ["model.condition_on_tau=false"]
+        methods["DreamerV2 (target in obs)"] = ["model.condition_on_tau=false", "ac.reward_source=head"]
     runs, jobs = {}, []
     for label, extra in methods.items():
         for s in a.seeds:

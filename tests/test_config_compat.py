@@ -37,3 +37,15 @@ def test_a_dropped_key_off_its_default_is_refused_with_a_message(key, value):
     d[sec][name] = value
     with pytest.raises(ConfigError, match=rf"{key}={value}.*train a new run"):
         from_dict(d)
+
+
+def test_a_run_from_before_the_decoded_reward_keeps_its_reward_head():
+    d = to_dict(make_config())
+    assert d["ac"].pop("reward_source") == "decoded"
+    assert from_dict(d).ac.reward_source == "head"                 # what that run imagined its rewards with
+
+
+def test_the_decoded_reward_without_tau_is_refused_with_a_message():
+    with pytest.raises(ConfigError, match=r"ac.reward_source.*condition_on_tau.*reward_source=head"):
+        make_config("default", {"model.condition_on_tau": "false"})
+    assert make_config("default", {"model.condition_on_tau": "false", "ac.reward_source": "head"}).ac.reward_source == "head"

@@ -88,9 +88,10 @@ class ActorCriticConfig:
                                        # one-core learner budget (tracker-lite bench)
     hidden: int = 64
     layers: int = 2
-    reward_source: str = "head"        # imagined reward: "head", the learnt reward head (the paper); "decoded", the
-                                       # paper's formula on the decoded observation (optimum where the decoded angle
-                                       # meets the target; the head still trains, for `eval --world-model`)
+    reward_source: str = "decoded"     # imagined reward: the paper's formula on the decoded observation, its optimum
+                                       # where the decoded angle meets the target (docs/results.md, deviations);
+                                       # "head": the learnt reward head (the paper; it trains either way, for
+                                       # `eval --world-model`, and the DreamerV2 ablation needs it)
 
 
 @dataclass(frozen=True)
@@ -369,6 +370,9 @@ def from_dict(d: Mapping[str, Any]) -> Config:
             raise ConfigError(f"train.lr_decay_start={start!r}: expected an integer, the env step "
                               "the learning rates start to fall at (or give train.lr_decay_steps instead)")
         flat.setdefault("train.lr_decay_steps", 0 if constant else max(0, steps - start))
+    # A run directory written before ac.reward_source existed imagined its rewards with the learnt head.
+    if any(k.startswith("ac.") for k in flat):
+        flat.setdefault("ac.reward_source", "head")
     for key, (default, meaning) in DROPPED_KEYS.items():      # not keys of this config: harmless at their default
         value = flat.pop(key, default)
         if value != default:

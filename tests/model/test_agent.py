@@ -22,7 +22,8 @@ def fake_batch(rng, B, T, tau_dim=6):
 @pytest.mark.parametrize("conditioned", [True, False])
 def test_acting_and_training_share_preprocessing(conditioned):
     """DreamerV2 pitfall P4: the observation must be normalised identically on both paths."""
-    cfg = make_config("tiny", {"model.condition_on_tau": conditioned})
+    cfg = make_config("tiny", {"model.condition_on_tau": conditioned,
+                               "ac.reward_source": "decoded" if conditioned else "head"})
     rng = np.random.default_rng(0)
     b = fake_batch(rng, 2, 3)
     data = WM.prepare_batch(b, cfg)
@@ -33,7 +34,7 @@ def test_acting_and_training_share_preprocessing(conditioned):
 
 
 def test_ablation_puts_tau_in_the_observation_and_nowhere_else():
-    cfg = make_config("tiny", {"model.condition_on_tau": False})
+    cfg = make_config("tiny", {"model.condition_on_tau": False, "ac.reward_source": "head"})
     agent = Agent(cfg, seed=0)
     assert agent.d.obs == 4 + 2 * cfg.task.lookahead and agent.d.tau == 0
     assert agent.wm["rew"]["l0"]["w"].shape[0] == agent.d.feat           # reward head sees (h, z) only
