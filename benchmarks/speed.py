@@ -189,15 +189,18 @@ PI_CORES = {"Pi 4": 1 / 7, "Pi 5": 1 / 4}        # a Pi core's speed against thi
 QUIET_9AE33CF_MS = 20.1 + 68.6                    # 9ae33cf's default update on a quiet core (docs/results.md)
 
 
-def pi_budget(old: Side, new: Side, rate_hz: float = 10.0, ratio: float = 0.5) -> list[str]:
-    """Updates per env step a Pi core sustains at `rate_hz` with the default preset, old and new."""
+def pi_budget(old: Side, new: Side, old_label: str, rate_hz: float = 10.0, ratio: float = 0.5) -> list[str]:
+    """Updates per env step a Pi core sustains at `rate_hz` with the default preset, old and new; the
+    quiet-core lines scale 9ae33cf's documented time, so they are printed only against that commit."""
     a = _med([r["total"] for r in old.rounds])
     b = _med([r["total"] for r in new.rounds])
-    quiet_new = QUIET_9AE33CF_MS * b / a                  # the quiet-core figure scaled by this run's ratio
+    rows = [(f"{old_label}, this run", a), ("today, this run", b)]
+    if old_label.startswith("9ae33cf"):
+        rows += [("9ae33cf, quiet core (docs)", QUIET_9AE33CF_MS),
+                 ("today, quiet core (scaled)", QUIET_9AE33CF_MS * b / a)]   # scaled by this run's ratio
     lines = [f"Pi budget at {rate_hz:g} Hz, default preset (the recipe asks for {ratio:g} updates per step):",
              f"  {'':<34}{'update ms':>10}" + "".join(f"{k + ' upd/step':>16}" for k in PI_CORES)]
-    for label, ms in (("9ae33cf, this run", a), ("today, this run", b),
-                      (f"9ae33cf, quiet core (docs)", QUIET_9AE33CF_MS), ("today, quiet core (scaled)", quiet_new)):
+    for label, ms in rows:
         lines.append(f"  {label:<34}{ms:>10.1f}" + "".join(f"{1e3 / ms * c / rate_hz:>16.2f}" for c in PI_CORES.values()))
     return lines
 
@@ -236,7 +239,7 @@ def main() -> None:
                 new.close()
             print("\n".join(report(size, old, new)), flush=True)
             if size == "default":
-                print("\n".join(pi_budget(old, new)), flush=True)
+                print("\n".join(pi_budget(old, new, args.old)), flush=True)
 
 
 if __name__ == "__main__":
