@@ -58,7 +58,9 @@ def test_no_pressure_above_the_limit_on_the_wire(emulators):
     try:
         @settings(max_examples=examples(40), deadline=None, suppress_health_check=list(HealthCheck))
         @given(actions)
-        @example([(400.0, 400.0)] * 5)                       # reaches the limit through the slew limit
+        @example([(400.0, 400.0)] * 8)                       # reaches the limit through the slew limit (4 periods
+                                                             # of 500 raw; 8 so that a late CMD on a busy host,
+                                                             # which the slew limit then holds back, still gets there)
         def episode(acts):
             if safe.latched is not None:
                 safe.acknowledge()
