@@ -341,10 +341,10 @@ def tuned_pid_cells(a, runs: Path, r: int, first_cfg, refit_cfg) -> dict:
     g_first = _tuned_gains(first_cfg, runs / "pid-first", a.pid_budget_s)
     g_refit = _tuned_gains(refit_cfg, runs / f"pid-refit-r{r}", a.pid_budget_s)
     n = score_repeats(a)
-    return {"first": _pid_cell(first_cfg, g_first, a.limit_steps, n),
-            "untouched": _pid_cell(refit_cfg, g_first, a.limit_steps, n),
-            "retuned": _pid_cell(refit_cfg, g_refit, a.limit_steps, n),
-            "gains": {"first": str(g_first / "pid_gains.json"), "refit": str(g_refit / "pid_gains.json")}}
+    cells = {"first": _pid_cell(first_cfg, g_first, a.limit_steps, n),
+             "untouched": _pid_cell(refit_cfg, g_first, a.limit_steps, n),
+             "retuned": _pid_cell(refit_cfg, g_refit, a.limit_steps, n)}
+    return {**cells, "gains": {"first": cells["first"]["gains_file"], "refit": cells["retuned"]["gains_file"]}}
 
 
 def tuned_pid(a, runs: Path, r: int) -> dict:
@@ -679,14 +679,12 @@ def main() -> None:
                TRACKER_LITE_RUNS=str(out / "runs"))
     os.environ.update(TRACKER_LITE_CALIBRATION_DIR=env["TRACKER_LITE_CALIBRATION_DIR"],
                       TRACKER_LITE_RUNS=env["TRACKER_LITE_RUNS"], OPENBLAS_NUM_THREADS="1")
+    command = "OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py " + shlex.join(sys.argv[1:])
     if a.first_only:
         run_chains({p: stage_commands(p, a, 0)[:2] for p in a.participants}, max(1, a.jobs), env)
         rows = [first_only_row(a, p) for p in a.participants]
-        command = "OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py " + shlex.join(sys.argv[1:])
-        text = "\n".join(first_only_table(rows, a) + ["", f"command: {command}"])
-        atomic_write_text(out / "table2-first.md", text + "\n")
-        atomic_write_text(out / "table2-first.json", json.dumps({"rows": rows, "command": command}, indent=2) + "\n")
-        print(text)
+        publish(out / "table2-first", "\n".join(first_only_table(rows, a) + ["", f"command: {command}"]),
+                {"rows": rows, "command": command})
         return
     if a.reattach == ["auto"] or a.pid_only:        # calibrate everyone first, then choose the re-fitting
         run_chains({p: stage_commands(p, a, 0)[:1] for p in a.participants}, max(1, a.jobs), env)
@@ -694,20 +692,21 @@ def main() -> None:
         a.reattach = [pick_reattach(a, out)]
     reattach = [int(x) for x in a.reattach] * (len(a.participants) if len(a.reattach) == 1 else 1)
     check_first_fitting(out, a.participants, a.train_steps, trained_ok=not a.pid_only)
-    command = "OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py " + shlex.join(sys.argv[1:])
     if a.pid_only:
         rows = [pid_only_row(a, p, r) for p, r in zip(a.participants, reattach)]
-        text = "\n".join(pid_only_table(rows, a) + ["", f"command: {command}"])
-        atomic_write_text(out / "table2-pid.md", text + "\n")
-        atomic_write_text(out / "table2-pid.json", json.dumps({"rows": rows, "command": command}, indent=2) + "\n")
-        print(text)
+        publish(out / "table2-pid", "\n".join(pid_only_table(rows, a) + ["", f"command: {command}"]),
+                {"rows": rows, "command": command})
         return
     chains = {p: stage_commands(p, a, r) for p, r in zip(a.participants, reattach)}
     walls = run_chains(chains, max(1, a.jobs), env)
     rows = collect(a, a.participants, reattach)
-    text = format_table(rows, command, a)
-    atomic_write_text(out / "table2.md", text + "\n")
-    atomic_write_text(out / "table2.json", json.dumps({"rows": rows, "command": command, "wall_s": walls}, indent=2) + "\n")
+    publish(out / "table2", format_table(rows, command, a), {"rows": rows, "command": command, "wall_s": walls})
+
+
+def publish(stem: Path, text: str, record: dict) -> None:
+    """The report as stem.md and its record as stem.json (both atomic), and the report on stdout."""
+    atomic_write_text(stem.with_suffix(".md"), text + "\n")
+    atomic_write_text(stem.with_suffix(".json"), json.dumps(record, indent=2) + "\n")
     print(text)
 
 
