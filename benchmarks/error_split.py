@@ -23,6 +23,9 @@ policy reaches in its own world model (closed loop in imagination from the first
 prior's mode each step, the trajectory's tau), i.e. the task as the actor was trained on it. Plant
 MSE far above it is model error (the model's dynamics are not the plant's under this policy); an
 in-model MSE as high as the plant's is policy error (the actor does not track even in its model).
+The tuned PID runs the same closed loop in the same model, fed the decoded observation: where it
+tracks better there and earns more of the actor's own training reward (the paper's reward of the
+decoded observation), the model affords a better controller than the actor found.
 "belief" is the posterior's decoded angle - the true angle along the plant episode (mean and RMS).
 The most pressure each controller commanded per muscle, against the limit, shows an action range
 left unused. The ratio Tracker / PID per type is the issue's "no type worse than 1.5x" figure.
@@ -40,6 +43,7 @@ from tracker_lite.config import ConfigError, load_config
 from tracker_lite.control import GAINS_FILE, shipped_gains_path
 from tracker_lite.control.tune import same_fitting, tune_pid
 from tracker_lite.envs.tracking import TrackingEnv
+from tracker_lite.envs.spaces import kpa_to_action
 from tracker_lite.files import atomic_write_json
 from tracker_lite.hw.factory import make_env_for
 from tracker_lite.model import world_model as WM
@@ -49,6 +53,7 @@ from tracker_lite.run.controllers import build_controller
 from tracker_lite.run.policy import PolicyController, policy_from_run
 from tracker_lite.run.driver import run_episode
 from tracker_lite.task import generate as g
+from tracker_lite.task.reward import reward_parts
 from tracker_lite.task.tau import tau_windows
 from tracker_lite.task.trajectory import PERIOD_S, from_angles
 
@@ -121,24 +126,38 @@ class BeliefWatch(PolicyController):
         return p
 
 
-def in_model(policy, traj, obs0) -> np.ndarray:
-    """(T,) the angle the policy reaches in its own world model: closed loop in imagination from obs_0."""
+def in_model(policy, traj, obs0, pid=None) -> tuple[np.ndarray, float, float]:
+    """Closed loop in the policy's own world model from obs_0 (the prior's mode each step, the trajectory's tau):
+    the run's actor, or with `pid` that controller fed the decoded observation. Returns the angle reached (T,)
+    deg, the mean per-step reward the actor is trained on (the paper's reward of the decoded observation) and its
+    effort (pressure) part."""
     cfg, d, wm = policy.cfg, policy.d, policy.wm
     taus = tau_windows(traj, cfg.task.lookahead)                                  # (T, tau) raw
-    o, t0 = WM.model_inputs(np.asarray(obs0, np.float64)[None], taus[:1], cfg, policy.n_joints)
+    o, _ = WM.model_inputs(np.asarray(obs0, np.float64)[None], taus[:1], cfg, policy.n_joints)
     h, z = WM.initial_state(1, d)
     a = np.zeros((1, d.act), np.float32)
     h, z = WM.obs_step(wm, d, h, z, a, o, np.ones(1, bool), None)                # posterior mode
     fitting = WM.acting_fitting(d, 1)                                           # (1, 1) or None
-    out = np.empty(traj.n_steps)
-    out[0] = obs0[0]
+    n = policy.n_joints
+    scale = np.array([cfg.task.angle_scale_deg] * n + [cfg.task.velocity_scale_dps] * n + [cfg.env.p_limit_kpa] * d.act)
+    if pid is not None:
+        pid.reset()
+    obs = np.asarray(obs0, np.float64)                                            # (2n + m,) raw units
+    out = np.empty((traj.n_steps, obs.size))
+    out[0] = obs
     for k in range(traj.n_steps - 1):
-        tau = WM.model_inputs(np.asarray(obs0, np.float64)[None], taus[k:k + 1], cfg, policy.n_joints)[1]
-        a = np.asarray(D.actor_mean(mlp_forward(policy.actor, np.concatenate([z, h, tau], axis=-1))[0]), np.float32)
+        if pid is not None:
+            a = kpa_to_action(pid.act(obs, taus[k]), cfg.env.p_limit_kpa)[None]
+        else:
+            tau = WM.model_inputs(obs[None], taus[k:k + 1], cfg, policy.n_joints)[1]
+            raw = mlp_forward(policy.actor, np.concatenate([z, h, tau], axis=-1))[0]
+            a = np.asarray(D.actor_mean(raw), np.float32)
         h, _ = WM.transition_forward(wm, h, z, a, fitting, d.gated_action)
         z = WM.onehot_mode(mlp_forward(wm["prior"], h)[0].reshape(1, d.groups, d.classes)).reshape(1, d.stoch)
-        out[k + 1] = mlp_forward(wm["dec"], np.concatenate([z, h], axis=-1))[0][0, 0] * cfg.task.angle_scale_deg
-    return out
+        obs = mlp_forward(wm["dec"], np.concatenate([z, h], axis=-1))[0][0].astype(np.float64) * scale
+        out[k + 1] = obs
+    parts = reward_parts(out[1:, :n], traj.angle_deg[1:], out[1:, n:2 * n], traj.velocity_dps[1:], out[1:, 2 * n:], cfg.task)
+    return out[:, 0], sum(parts.values()), parts["effort"]
 
 
 # ----------------------------------------------------------------------------------- the run
@@ -162,6 +181,7 @@ def measure(cfg, run: Path, passes: int, seed: int) -> dict:
     tracking = TrackingEnv(env, cfg.task)
     ctrls = {"Tracker": BeliefWatch(policy, pcfg.env.p_limit_kpa),
              "tuned PID": build_controller("pid", cfg, run_dir=gains, env=env)}
+    model_pid = build_controller("pid", cfg, run_dir=gains, env=env)             # its own state, for the model
     res: dict = {"range_deg": [lo, hi], "p_limit_kpa": float(env.p_limit_kpa),
                  "pid_gains": str(gains / GAINS_FILE) if gains else "shipped", "types": {}}
     for kind, trajs in typed_trajectories(lo, hi).items():
@@ -175,13 +195,15 @@ def measure(cfg, run: Path, passes: int, seed: int) -> dict:
                     s = split_error(log.angle_deg[:, 0], log.true_angle_deg[:, 0], log.target_deg[:, 0], skip)
                     s["p_max"] = np.nanmax(log.command_kpa, axis=0).tolist()
                     parts.append(s)
+                    obs0 = np.concatenate([log.angle_deg[0], log.velocity_dps[0], log.pressure_kpa[0]])
+                    im, r_model, r_effort = in_model(policy, tr, obs0, None if name == "Tracker" else model_pid)
+                    x = {"in_model": split_error(im, im, tr.angle_deg[:, 0], skip)["mse"], "model_reward": r_model,
+                         "model_effort": r_effort}
                     if name == "Tracker":
-                        im = in_model(policy, tr, np.concatenate([log.angle_deg[0], log.velocity_dps[0],
-                                                                  log.pressure_kpa[0]]))
                         true = log.true_angle_deg[:, 0] if np.all(np.isfinite(log.true_angle_deg)) else log.angle_deg[:, 0]
                         b = np.asarray(ctrl.belief) - true[:len(ctrl.belief)]
-                        extra.append({"in_model": split_error(im, im, tr.angle_deg[:, 0], skip)["mse"],
-                                      "belief_bias": float(b.mean()), "belief_rms": float(np.sqrt(np.mean(b ** 2)))})
+                        x.update(belief_bias=float(b.mean()), belief_rms=float(np.sqrt(np.mean(b ** 2))))
+                    extra.append(x)
             cell = {k: float(np.mean([p[k] for p in parts])) for k in parts[0] if k != "p_max"}
             cell["p_max"] = np.max([p["p_max"] for p in parts], axis=0).tolist()
             if extra:
@@ -199,10 +221,12 @@ def report(res: dict, command: str, run: Path) -> str:
     lines = [f"Error split of {run} (targets {res['range_deg'][0]:.1f}..{res['range_deg'][1]:.1f} deg, limit {lim:g} "
              f"kPa; tuned PID gains: {res['pid_gains']}); deg^2 unless said, the mean over episodes", "",
              "| type | controller | MSE | sensor | offset^2 | lag | oscillation | offset [deg] | lag [s] | max p flex / ext "
-             "[kPa] | in model | belief bias / rms [deg] |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "[kPa] | in model | model reward (effort) [1e-3/step] | belief bias / rms [deg] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for kind, row in res["types"].items():
         for name, c in row.items():
-            pol = (f"{c['in_model']:.2f} | {c['belief_bias']:+.2f} / {c['belief_rms']:.2f}" if "in_model" in c else "- | -")
+            belief = f"{c['belief_bias']:+.2f} / {c['belief_rms']:.2f}" if "belief_bias" in c else "-"
+            pol = f"{c['in_model']:.2f} | {1e3 * c['model_reward']:.2f} ({1e3 * c['model_effort']:.2f}) | {belief}"
             lines.append(f"| {kind} | {name} | {c['mse']:.2f} | {c['sensor']:+.2f} | {c['offset2']:.2f} | {c['lag']:.2f} | "
                          f"{c['oscillation']:.2f} | {c['offset_deg']:+.2f} | {c['lag_s']:.2f} | "
                          f"{c['p_max'][0]:.0f} / {c['p_max'][1]:.0f} | {pol} |")
@@ -214,6 +238,11 @@ def report(res: dict, command: str, run: Path) -> str:
              for k, r in res["types"].items()}
     lines += ["Share of Tracker's true-angle MSE the world model does not see (1 - in-model / plant; near 1: model "
               "error, near 0 or below: policy error): " + ", ".join(f"{k} {v:+.2f}" for k, v in model.items())]
+    better = {k: r["tuned PID"]["model_reward"] > r["Tracker"]["model_reward"] for k, r in res["types"].items()}
+    lines += ["In Tracker's own world model, scored by its own training reward, the tuned PID does better than the "
+              f"actor on {sum(better.values())} of {len(better)} types"
+              + (f" ({', '.join(k for k, v in better.items() if v)}): there the actor has not found the controller its "
+                 "model affords (an actor-critic limit, not a model one)" if any(better.values()) else "")]
     lines += ["", f"command: {command}"]
     return "\n".join(lines)
 

@@ -54,3 +54,34 @@ def test_a_run_of_another_version_is_one_line_not_a_traceback(tmp_path, monkeypa
         main()
     err = capsys.readouterr().err
     assert e.value.code == 2 and "unknown config key 'train.nope'" in err and "Traceback" not in err
+
+
+def test_a_controller_in_the_model_is_fed_the_decoded_observation():
+    """in_model with a controller: it acts on the model's decoded observation, which is the angle reported."""
+    from error_split import in_model
+    from tracker_lite.config import make_config
+    from tracker_lite.model.acting import ActingPolicy
+    from tracker_lite.model import actor_critic as AC
+    from tracker_lite.model import world_model as WM
+    cfg = make_config("debug", {})
+    d = WM.Dims.from_config(cfg)
+    rng = np.random.default_rng(0)
+    policy = ActingPolicy(cfg, WM.init_params(rng, d), AC.init_actor(rng, d, cfg), 1, 2, rng)
+    seen = []
+
+    class Recorder:
+        def reset(self):
+            seen.clear()
+
+        def act(self, obs, tau):
+            seen.append(np.array(obs))
+            return np.array([120.0, 30.0])
+
+    traj = typed_trajectories(0.0, 40.0)["ramps"][0]
+    angle, reward, effort = in_model(policy, traj, np.array([10.0, 0.0, 0.0, 0.0]), Recorder())
+    assert angle.shape == (traj.n_steps,) and np.all(np.isfinite(angle))
+    assert len(seen) == traj.n_steps - 1 and seen[0][0] == 10.0
+    np.testing.assert_allclose([o[0] for o in seen[1:]], angle[1:-1])          # the decoded angle fed back
+    assert reward <= effort <= 0.0
+    a_angle, a_reward, _ = in_model(policy, traj, np.array([10.0, 0.0, 0.0, 0.0]))   # the run's own actor
+    assert np.all(np.isfinite(a_angle)) and a_reward <= 0.0
