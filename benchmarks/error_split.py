@@ -126,9 +126,9 @@ class BeliefWatch(PolicyController):
         return p
 
 
-def in_model(policy, traj, obs0, pid=None) -> tuple[np.ndarray, float, float]:
+def in_model(policy, traj, obs0, controller=None) -> tuple[np.ndarray, float, float]:
     """Closed loop in the policy's own world model from obs_0 (the prior's mode each step, the trajectory's tau):
-    the run's actor, or with `pid` that controller fed the decoded observation. Returns the angle reached (T,)
+    the run's actor, or `controller` (act(obs, tau) -> kPa) fed the decoded observation. Returns the angle reached (T,)
     deg, the mean per-step reward the actor is trained on (the paper's reward of the decoded observation) and its
     effort (pressure) part."""
     cfg, d, wm = policy.cfg, policy.d, policy.wm
@@ -139,22 +139,21 @@ def in_model(policy, traj, obs0, pid=None) -> tuple[np.ndarray, float, float]:
     h, z = WM.obs_step(wm, d, h, z, a, o, np.ones(1, bool), None)                # posterior mode
     fitting = WM.acting_fitting(d, 1)                                           # (1, 1) or None
     n = policy.n_joints
-    scale = np.array([cfg.task.angle_scale_deg] * n + [cfg.task.velocity_scale_dps] * n + [cfg.env.p_limit_kpa] * d.act)
-    if pid is not None:
-        pid.reset()
+    if controller is not None:
+        controller.reset()
     obs = np.asarray(obs0, np.float64)                                            # (2n + m,) raw units
     out = np.empty((traj.n_steps, obs.size))
     out[0] = obs
     for k in range(traj.n_steps - 1):
-        if pid is not None:
-            a = kpa_to_action(pid.act(obs, taus[k]), cfg.env.p_limit_kpa)[None]
+        if controller is not None:
+            a = kpa_to_action(controller.act(obs, taus[k]), cfg.env.p_limit_kpa)[None]
         else:
             tau = WM.model_inputs(obs[None], taus[k:k + 1], cfg, policy.n_joints)[1]
             raw = mlp_forward(policy.actor, np.concatenate([z, h, tau], axis=-1))[0]
             a = np.asarray(D.actor_mean(raw), np.float32)
         h, _ = WM.transition_forward(wm, h, z, a, fitting, d.gated_action)
         z = WM.onehot_mode(mlp_forward(wm["prior"], h)[0].reshape(1, d.groups, d.classes)).reshape(1, d.stoch)
-        obs = mlp_forward(wm["dec"], np.concatenate([z, h], axis=-1))[0][0].astype(np.float64) * scale
+        obs = WM.raw_obs(mlp_forward(wm["dec"], np.concatenate([z, h], axis=-1))[0][0], cfg, n)
         out[k + 1] = obs
     parts = reward_parts(out[1:, :n], traj.angle_deg[1:], out[1:, n:2 * n], traj.velocity_dps[1:], out[1:, 2 * n:], cfg.task)
     return out[:, 0], sum(parts.values()), parts["effort"]

@@ -158,3 +158,9 @@ def test_reward_head_sees_tau_prev_not_tau():
     assert WM.loss_forward(p, d, cfg, WM.prepare_batch(raw2, cfg), u)[0] == base
     raw3 = dict(raw, tau_prev=raw["tau_prev"] + 100.0)
     assert WM.loss_forward(p, d, cfg, WM.prepare_batch(raw3, cfg), u)[0] != base
+
+
+def test_raw_obs_inverts_preprocess_obs():
+    cfg = make_config("default", {})
+    raw = np.array([[12.5, -40.0, 150.0, 30.0], [-3.0, 7.0, 0.0, 300.0]])          # angle, velocity, 2 pressures
+    np.testing.assert_allclose(WM.raw_obs(WM.preprocess_obs(raw, cfg), cfg), raw, rtol=1e-6)

@@ -91,6 +91,13 @@ def preprocess_obs(obs: np.ndarray, cfg: Config, n_joints: int = 1) -> np.ndarra
                             n_joints, obs.shape[-1] - 2 * n_joints)
 
 
+def raw_obs(obs: np.ndarray, cfg: Config, n_joints: int = 1) -> np.ndarray:
+    """The inverse of `preprocess_obs`: normalised (..., 2n + m) -> raw angle_deg, vel_dps, pressure_kpa, float64."""
+    obs = np.asarray(obs, dtype=np.float64)
+    return obs * _obs_scale(cfg.task.angle_scale_deg, cfg.task.velocity_scale_dps, cfg.env.p_limit_kpa,
+                            n_joints, obs.shape[-1] - 2 * n_joints)
+
+
 @functools.lru_cache(maxsize=32)
 def _obs_scale(angle: float, velocity: float, p_limit: float, n: int, m: int) -> np.ndarray:
     """(2n + m,) float32 divisors of the observation, made once per setting (every control step uses them)."""
