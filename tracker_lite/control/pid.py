@@ -12,6 +12,11 @@ Per joint i (muscles 2i = flexor, 2i+1 = extensor), at control step t with perio
 threshold and stiffens the joint). Anti-windup by clamping: while the error drives the output
 past a limit, the integral grows only up to the value that puts the output at that limit, and
 the integral term on its own is limited to the effort range.
+
+The step is one pure function over a batch, `pid_forward(law, state, obs, tau) -> (p, state, cache)`,
+with its backward `pid_backward` beside it: `PIDController` runs it with a batch of one on the
+plant, and the residual controller's imagination (model/actor_critic.py) runs it on decoded
+observations and differentiates it. One formula for both, so what the actor learns on is what runs.
 """
 from __future__ import annotations
 
@@ -57,58 +62,139 @@ class PIDGains:
         return replace(self, **kw)
 
 
+@dataclass(frozen=True)
+class PIDLaw:
+    """What one PID step needs besides its state: gains, sizes, pressure limits (m,) kPa and the period."""
+
+    gains: PIDGains
+    n: int                        # joints
+    m: int                        # muscles (2 n)
+    p_limit: np.ndarray           # (m,) kPa
+    dt: float
+
+    @classmethod
+    def make(cls, gains: PIDGains, n_joints: int, n_muscles: int, p_limit_kpa, period_s: float = 0.1) -> "PIDLaw":
+        if n_muscles != 2 * n_joints:
+            raise ValueError(f"the PID drives one antagonistic pair per joint: needs n_muscles = 2 n_joints, "
+                             f"got n_joints={n_joints}, n_muscles={n_muscles}")
+        p_lim = np.broadcast_to(np.asarray(p_limit_kpa, np.float64), (int(n_muscles),)).copy()
+        p_lim.flags.writeable = False
+        return cls(gains, int(n_joints), int(n_muscles), p_lim, float(period_s))
+
+    def effort_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) most negative and most positive effort that is still unsaturated."""
+        up = self.p_limit[0::2] - self.gains.floor_kpa      # flexor headroom
+        dn = self.p_limit[1::2] - self.gains.floor_kpa      # extensor headroom
+        return -np.maximum(dn, 0.0), np.maximum(up, 0.0)
+
+    def init_state(self, batch: int = 1) -> dict:
+        """The state after reset, (B, n) each: no integral, no derivative, no previous angle."""
+        z = np.zeros((batch, self.n))
+        return {"integral": z, "d_state": z.copy(), "prev_angle": z.copy(), "has_prev": np.zeros((batch, 1), bool)}
+
+
+STATE_KEYS = ("integral", "d_state", "prev_angle")      # the differentiable part of the state
+
+
+def pid_forward(law: PIDLaw, state: dict, obs: np.ndarray, tau: np.ndarray):
+    """One step for a batch: raw obs (B, 2n + m) and raw tau (B, 2 l n) -> (pressures (B, m) kPa, state, cache)."""
+    g, n = law.gains, law.n
+    angle = np.asarray(obs, np.float64)[:, :n]                                # (B, n)
+    target = np.asarray(tau, np.float64)[:, :n]                               # angle(t+1), (B, n)
+    e = target - angle
+    has_prev = state["has_prev"]                                              # (B, 1)
+    d_raw = np.where(has_prev, -(angle - state["prev_angle"]) / law.dt, 0.0)
+    d_state = g.d_filter * state["d_state"] + (1.0 - g.d_filter) * d_raw
+    lo, hi = law.effort_limits()
+    base = g.kff * (target - g.ff_center_deg) + g.kp * e + g.kd * d_state
+    i_prev = state["integral"]
+    integral = i_prev + e * law.dt
+    src = np.zeros(integral.shape, np.int8)              # where I_t came from, for the backward pass
+    if g.ki > 0:
+        # Clamping anti-windup: while e drives the output past a limit, the integral may grow
+        # only until the output reaches that limit (and is never pulled back by the P term).
+        u_try = base + g.ki * integral
+        at_hi, at_lo = (u_try > hi) & (e > 0), (u_try < lo) & (e < 0)
+        to_hi, to_lo = (hi - base) / g.ki, (lo - base) / g.ki
+        integral = np.where(at_hi, np.maximum(i_prev, to_hi), integral)
+        integral = np.where(at_lo, np.minimum(i_prev, to_lo), integral)
+        src[at_hi | at_lo] = 1                                                # held at I_{t-1}
+        src[(at_hi & (to_hi > i_prev)) | (at_lo & (to_lo < i_prev))] = 2      # set to the limit's value
+        clipped = (integral < lo / g.ki) | (integral > hi / g.ki)
+        integral = np.clip(integral, lo / g.ki, hi / g.ki)   # the integral term alone stays in range
+        src[clipped] = 3
+    pre = base + g.ki * integral
+    u = np.clip(pre, lo, hi)                                                  # (B, n)
+    p = np.empty((angle.shape[0], law.m))
+    p[:, 0::2] = g.floor_kpa + np.maximum(u, 0.0)
+    p[:, 1::2] = g.floor_kpa + np.maximum(-u, 0.0)
+    out = np.clip(p, 0.0, law.p_limit)
+    new = {"integral": integral, "d_state": d_state, "prev_angle": angle.copy(),
+           "has_prev": np.ones_like(has_prev)}
+    cache = (has_prev, src, (pre > lo) & (pre < hi), u, (p > 0.0) & (p < law.p_limit))
+    return out, new, cache
+
+
+def pid_backward(law: PIDLaw, cache, dp: np.ndarray, dstate: dict | None = None, obs_dim: int | None = None):
+    """Given dL/dp (B, m) and dL/d(new state) (or None), return (dL/dobs (B, obs_dim), dL/d(old state)).
+
+    Only the angle columns of obs get a gradient (the PID reads the angle, and its own finite difference
+    for the derivative); the target is data. A clamp that holds passes no gradient.
+    """
+    g, n, dt = law.gains, law.n, law.dt
+    has_prev, src, u_free, u, p_free = cache
+    B = dp.shape[0]
+    dp = np.where(p_free, dp, 0.0)
+    du = dp[:, 0::2] * (u > 0.0) - dp[:, 1::2] * (u < 0.0)                    # (B, n)
+    dpre = np.where(u_free, du, 0.0)
+    ds = dstate or {}
+    di = g.ki * dpre + ds.get("integral", 0.0)
+    dbase = dpre.copy()
+    de = np.zeros((B, n))
+    di_prev = np.zeros((B, n))
+    if g.ki > 0:
+        di_prev += np.where((src == 0) | (src == 1), di, 0.0)                 # I_t = I_{t-1} + e dt, or held
+        de += np.where(src == 0, di * dt, 0.0)
+        dbase -= np.where(src == 2, di / g.ki, 0.0)                           # I_t = (limit - base) / ki
+    else:
+        di_prev += di
+        de += di * dt
+    de += g.kp * dbase
+    dd = g.kd * dbase + ds.get("d_state", 0.0)
+    dd_prev = g.d_filter * dd
+    dd_raw = np.where(has_prev, (1.0 - g.d_filter) * dd, 0.0)
+    dangle = -de - dd_raw / dt + ds.get("prev_angle", 0.0)
+    dobs = np.zeros((B, obs_dim or (2 * n + law.m)))
+    dobs[:, :n] = dangle
+    return dobs, {"integral": di_prev, "d_state": dd_prev, "prev_angle": dd_raw / dt}
+
+
 class PIDController:
     """PID per joint over (obs, tau_raw); `act` returns (m,) pressures in kPa."""
 
     def __init__(self, gains: PIDGains, n_joints: int, n_muscles: int, p_limit_kpa, period_s: float = 0.1):
-        if n_muscles != 2 * n_joints:
-            raise ValueError(f"the PID drives one antagonistic pair per joint: needs n_muscles = 2 n_joints, "
-                             f"got n_joints={n_joints}, n_muscles={n_muscles}")
+        self.law = PIDLaw.make(gains, n_joints, n_muscles, p_limit_kpa, period_s)
         self.gains = gains
-        self.n, self.m = int(n_joints), int(n_muscles)
-        self.p_limit = np.broadcast_to(np.asarray(p_limit_kpa, np.float64), (self.m,)).copy()   # (m,)
-        self.dt = float(period_s)
+        self.n, self.m = self.law.n, self.law.m
+        self.p_limit = self.law.p_limit                                      # (m,)
+        self.dt = self.law.dt
         self.reset()
 
     def reset(self) -> None:
         """Forget the integral, the derivative filter and the last angle."""
-        self.integral = np.zeros(self.n)
-        self.d_state = np.zeros(self.n)
-        self.prev_angle: np.ndarray | None = None
+        self.state = self.law.init_state(1)
+
+    @property
+    def integral(self) -> np.ndarray:
+        """(n,) the integral of the error, deg s."""
+        return self.state["integral"][0]
 
     def effort_limits(self) -> tuple[np.ndarray, np.ndarray]:
         """(n,) most negative and most positive effort that is still unsaturated."""
-        g = self.gains
-        up = self.p_limit[0::2] - g.floor_kpa       # flexor headroom
-        dn = self.p_limit[1::2] - g.floor_kpa       # extensor headroom
-        return -np.maximum(dn, 0.0), np.maximum(up, 0.0)
+        return self.law.effort_limits()
 
     def act(self, obs, tau_raw) -> np.ndarray:
         """(m,) pressures in kPa for observation obs_t and raw tau_t (targets t+1..t+l)."""
-        g, n = self.gains, self.n
-        obs = np.asarray(obs, np.float64)
-        angle = obs[:n]                                                      # (n,)
-        target = np.asarray(tau_raw, np.float64)[:n]                         # angle(t+1), (n,)
-        e = target - angle
-        if self.prev_angle is None:
-            d_raw = np.zeros(n)
-        else:
-            d_raw = -(angle - self.prev_angle) / self.dt
-        self.prev_angle = angle.copy()
-        self.d_state = g.d_filter * self.d_state + (1.0 - g.d_filter) * d_raw
-        lo, hi = self.effort_limits()
-        base = g.kff * (target - g.ff_center_deg) + g.kp * e + g.kd * self.d_state
-        integral = self.integral + e * self.dt
-        if g.ki > 0:
-            # Clamping anti-windup: while e drives the output past a limit, the integral may grow
-            # only until the output reaches that limit (and is never pulled back by the P term).
-            u_try = base + g.ki * integral
-            integral = np.where((u_try > hi) & (e > 0), np.maximum(self.integral, (hi - base) / g.ki), integral)
-            integral = np.where((u_try < lo) & (e < 0), np.minimum(self.integral, (lo - base) / g.ki), integral)
-            integral = np.clip(integral, lo / g.ki, hi / g.ki)   # the integral term alone stays in range
-        self.integral = integral
-        u = np.clip(base + g.ki * self.integral, lo, hi)                     # (n,)
-        p = np.empty(self.m)
-        p[0::2] = g.floor_kpa + np.maximum(u, 0.0)
-        p[1::2] = g.floor_kpa + np.maximum(-u, 0.0)
-        return np.clip(p, 0.0, self.p_limit)
+        obs = np.asarray(obs, np.float64)[None]
+        p, self.state, _ = pid_forward(self.law, self.state, obs, np.asarray(tau_raw, np.float64)[None])
+        return p[0]

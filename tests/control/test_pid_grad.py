@@ -1,0 +1,80 @@
+"""The PID step's backward pass against central differences, through a rollout that carries its state.
+
+The residual controller's imagination differentiates the PID along the imagined trajectory
+(integral, derivative filter and previous angle carried from step to step), so the check runs
+over several steps, with limits tight enough that the anti-windup and output clamps all act.
+"""
+import numpy as np
+import pytest
+
+from tracker_lite.control.pid import PIDController, PIDGains, PIDLaw, STATE_KEYS, pid_backward, pid_forward
+
+B, T = 6, 12
+
+
+def rollout(law, angles, targets):
+    """sum_t w_t . p_t over T steps from the reset state; angles, targets (B, T, n); also the caches."""
+    w = np.random.default_rng(5).normal(size=(T, B, law.m))
+    state, caches, loss = law.init_state(B), [], 0.0
+    for t in range(T):
+        obs = np.concatenate([angles[:, t], np.zeros((B, law.n + law.m))], axis=-1)
+        tau = np.concatenate([targets[:, t], np.zeros_like(targets[:, t])] * 3, axis=-1)
+        p, state, c = pid_forward(law, state, obs, tau)
+        caches.append(c)
+        loss += float(np.sum(w[t] * p))
+    return loss, caches, w
+
+
+def analytic(law, angles, targets):
+    _, caches, w = rollout(law, angles, targets)
+    dangles = np.zeros_like(angles)
+    dstate = None
+    for t in range(T - 1, -1, -1):
+        dobs, dstate = pid_backward(law, caches[t], w[t], dstate)
+        dangles[:, t] = dobs[:, :law.n]
+    return dangles, caches
+
+
+@pytest.mark.parametrize("ki", [0.0, 30.0])
+def test_pid_backward_matches_central_differences(ki):
+    law = PIDLaw.make(PIDGains(kp=4.0, ki=ki, kd=0.3, kff=2.0, ff_center_deg=20.0, floor_kpa=30.0, d_filter=0.4),
+                      1, 2, np.array([140.0, 110.0]), 0.1)
+    rng = np.random.default_rng(3)
+    angles = rng.uniform(0.0, 40.0, size=(B, T, 1))
+    targets = rng.uniform(0.0, 40.0, size=(B, T, 1))
+    dangles, caches = analytic(law, angles, targets)
+    num = np.zeros_like(angles)
+    eps = 1e-6
+    for idx in np.ndindex(angles.shape):
+        a = angles.copy(); a[idx] += eps
+        lp = rollout(law, a, targets)[0]
+        a[idx] -= 2 * eps
+        lm = rollout(law, a, targets)[0]
+        num[idx] = (lp - lm) / (2 * eps)
+    np.testing.assert_allclose(dangles, num, rtol=1e-5, atol=1e-6)
+    srcs = np.concatenate([c[1].ravel() for c in caches])
+    if ki > 0:                                         # every branch of the anti-windup was taken and checked
+        assert set(np.unique(srcs)) >= {0, 1, 2}, np.unique(srcs)
+    assert any(not c[2].all() for c in caches)        # the output clamp held somewhere (no gradient there)
+    assert np.abs(dangles).sum() > 0
+
+
+def test_state_gradient_keys_match_state():
+    law = PIDLaw.make(PIDGains(), 1, 2, 300.0)
+    s = law.init_state(2)
+    _, s1, c = pid_forward(law, s, np.zeros((2, 4)), np.ones((2, 6)))
+    _, ds = pid_backward(law, c, np.ones((2, 2)), None)
+    assert set(ds) == set(STATE_KEYS) and all(ds[k].shape == s1[k].shape for k in STATE_KEYS)
+
+
+def test_controller_is_the_batched_step_with_a_batch_of_one():
+    g = PIDGains(kp=3.0, ki=20.0, kd=0.2, kff=1.5, ff_center_deg=10.0, floor_kpa=25.0)
+    pid = PIDController(g, 1, 2, 200.0)
+    law = PIDLaw.make(g, 1, 2, 200.0)
+    state = law.init_state(3)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        obs = np.concatenate([rng.uniform(0, 40, (3, 1)), np.zeros((3, 3))], axis=-1)
+        tau = np.repeat(rng.uniform(0, 40, (3, 2)), 3, axis=-1)
+        p, state, _ = pid_forward(law, state, obs, tau)
+        assert np.array_equal(pid.act(obs[1], tau[1]), p[1])
