@@ -1,7 +1,12 @@
 """The learner's maths again in PyTorch: a float64 agreement check and a NumPy/PyTorch timing, interleaved.
 
-    pip install torch==2.13.0     # a benchmark-only extra: never a runtime or test dependency
+    pip install torch==2.13.0     # a test-only extra (.ci/run installs it): never a runtime dependency
     OPENBLAS_NUM_THREADS=1 python benchmarks/torch_anchor.py [--sizes default,large] [--rounds 5]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/torch_anchor.py --no-timing   # the agreement check only
+
+The script follows the config: the check runs once per imagined reward source (ac.reward_source
+"head", the learnt reward head, and "decoded", the paper's reward of the decoded observation), and
+exits with status 1 when any agreement figure exceeds 1e-9 (TOLERANCE), naming it.
 
 Check (float64): the project's agent is built, trained for a few updates (so no term sits at its
 init point), and its weights are copied into PyTorch tensors. Both sides then run one world-model
@@ -16,8 +21,8 @@ final ELU; the layer-normalised GRU with its -1 update bias; straight-through on
 (z = onehot + p - sg(p), drawn by inverse cdf); the prior over all states after the loop and
 KL balancing with the project's free nats after averaging; the loss scales; the truncated
 normal's reparameterised sample (implicit gradient at fixed noise, straight-through clip), its
-analytic entropy and mean; tau windows drawn per imagined step; reward and slow-critic heads
-after the loop; lambda-returns with gamma^k weights; the critic regressed to sg(R); the slow
+analytic entropy and mean; tau windows drawn per imagined step; reward (the head, or the paper's
+formula on the decoder's output) and slow-critic heads after the loop; lambda-returns with gamma^k weights; the critic regressed to sg(R); the slow
 critic starting as a copy of the critic; Adam with global-norm clipping over every part.
 
 Timing (float32, one thread each): per part, a NumPy block then a PyTorch block, alternating for
@@ -61,6 +66,9 @@ from tracker_lite.run.driver import training_trajectories  # noqa: E402
 
 SQRT2 = math.sqrt(2.0)
 CLIP = 1.0 - 1e-6
+TOLERANCE = 1e-9                                  # float64 agreement: round-off is ~1e-15, a wrong term ~1
+SOURCES = ("head", "decoded")                     # ac.reward_source values
+WIRE_PER_KPA = 10.0                               # the reward's pressure term is in the wire unit, 0.1 kPa
 
 
 # ----------------------------------------------------------------------------- the maths, in PyTorch
@@ -223,6 +231,21 @@ def wm_loss(wm, cfg, d, batch, uniform, dtype):
     return loss, hs, zs, tau, {"kl": value, "dec": dec_loss, "rew": rew_loss}
 
 
+def decoded_reward(wm, cfg, d, feat, tau):
+    """The paper's reward (section III-D) of the decoded observation dec(feat) against tau's first target.
+
+    r = -sum_i [((theta_i - theta_hat_i) / alpha)^2 + I_i / beta] - sum_j (p_j / gamma)^2, theta in
+    degrees, I_i = 1 where decoded and target velocity have opposite signs (no gradient), p in 0.1 kPa.
+    """
+    t, n = cfg.task, (d.obs - d.act) // 2                                    # obs = [angle (n), velocity (n), pressure (m)]
+    o = mlp(wm["dec"], feat)
+    angle, target = o[..., :n] * t.angle_scale_deg, tau[..., :n] * t.angle_scale_deg
+    wrong_way = (o[..., n:2 * n] * tau[..., n:2 * n] < 0).to(o.dtype)        # the scales are positive
+    pressure = o[..., 2 * n:] * (cfg.env.p_limit_kpa * WIRE_PER_KPA)
+    return (-(((angle - target) / t.alpha) ** 2 + wrong_way / t.beta).sum(-1)
+            - ((pressure / t.gamma) ** 2).sum(-1))
+
+
 def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform):
     """Imagined rollout and both losses: returns (actor loss, critic inputs, returns, weights, raws)."""
     ac = cfg.ac
@@ -236,7 +259,10 @@ def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform):
         feats.append(torch.cat([z, h], -1))
         raws.append(raw)
     feats, raws = torch.stack(feats, 1), torch.stack(raws, 1)
-    r = mlp(wm["rew"], torch.cat([feats[:, 1:], taus[:, :H]], -1))[..., 0]     # heads after the loop: r_{k+1}
+    if ac.reward_source == "decoded":                                           # heads after the loop: r_{k+1}
+        r = decoded_reward(wm, cfg, d, feats[:, 1:], taus[:, :H])
+    else:
+        r = mlp(wm["rew"], torch.cat([feats[:, 1:], taus[:, :H]], -1))[..., 0]
     v = mlp(slow, torch.cat([feats, taus], -1))[..., 0]                        # v_k, k = 0..H
     R, nxt = [None] * H, v[:, H]
     for k in range(H - 1, -1, -1):
@@ -289,8 +315,8 @@ def rel(a, b) -> float:
 
 # ----------------------------------------------------------------------------- agreement check (float64)
 
-def trained_agent(size: str, updates: int):
-    cfg = make_config("default", SIZES[size])
+def trained_agent(size: str, updates: int, source: str = "decoded"):
+    cfg = make_config("default", {**SIZES[size], "ac.reward_source": source})
     if cfg.finetune.fitting_input:
         raise SystemExit("torch_anchor.py covers the preset without finetune.fitting_input")
     agent = Agent(cfg, training_trajectories(cfg, 0), seed=0)
@@ -302,22 +328,31 @@ def trained_agent(size: str, updates: int):
     return cfg, agent, batch, slow_init
 
 
-def check(size: str, warm: int = 3) -> list[str]:
+def check(size: str, source: str = "decoded", warm: int = 3, torch_source: str | None = None):
+    """The agreement check at one size and reward source; returns (lines, {figure: relative difference}).
+
+    torch_source gives the PyTorch side another reward source than the NumPy side (a check that must fail).
+    """
     f64 = torch.float64
-    cfg, agent, batch, slow_init = trained_agent(size, warm)
+    cfg, agent, batch, slow_init = trained_agent(size, warm, source)
+    cfg_t = make_config("default", {**SIZES[size], "ac.reward_source": torch_source or source})
     d, rng = agent.d, np.random.default_rng(5)
     B, T = batch["obs"].shape[:2]
-    out = [f"size {size}, float64, after {warm} updates; relative difference NumPy vs PyTorch (norm-wise):",
+    fig = {"slow critic copy": slow_init}
+    out = [f"size {size}, ac.reward_source {source}, float64, after {warm} updates; "
+           f"relative difference NumPy vs PyTorch (norm-wise):",
            f"  slow critic starts as a copy of the critic: {slow_init:.1e}"]
 
     # world model: loss and every gradient
     wm64 = tree_astype(agent.wm, np.float64)
+    data32 = WM.prepare_batch(batch, cfg)
     data = {k: (None if v is None else v.astype(np.float64) if v.dtype == np.float32 else v)
-            for k, v in WM.prepare_batch(batch, cfg).items()}
-    norm_t = normalise(batch, cfg, f64)                     # the project normalises in float32: compare at that
-    norm_np = [data["obs"], data["action"], 1.0 - data["is_first"], data["reward"], data["tau"], data["tau_prev"]]
-    out.append(f"  observation and tau normalisation (the project's is float32): "
-               f"{max(rel(a, b.numpy()) for a, b in zip(norm_np, norm_t)):.1e}")
+            for k, v in data32.items()}
+    norm_t = normalise(batch, cfg, torch.float32)           # the project normalises in float32: compare at that
+    norm_np = [data32["obs"], data32["action"], 1.0 - data32["is_first"], data32["reward"], data32["tau"],
+               data32["tau_prev"]]
+    fig["normalisation"] = max(rel(a, b.numpy()) for a, b in zip(norm_np, norm_t))
+    out.append(f"  observation and tau normalisation (float32, as the project's): {fig['normalisation']:.1e}")
     uniform = rng.random((B, T, d.groups))
     loss_np, metrics, cache = WM.loss_forward(wm64, d, cfg, data, uniform)
     grads_np = WM.loss_backward(wm64, d, cfg, cache)
@@ -326,9 +361,12 @@ def check(size: str, warm: int = 3) -> list[str]:
     loss_t, hs_t, zs_t, tau_t, parts = wm_loss(wm_t, cfg, d, same, torch.tensor(uniform), f64)
     g_t = torch.autograd.grad(loss_t, leaves(wm_t))
     worst = max((rel(g, gt.numpy()), k) for (k, g), gt in zip(flatten(grads_np).items(), g_t))
-    out.append(f"  WM loss {loss_np:.6g}: {rel(loss_np, loss_t.item()):.1e}  (KL {metrics['wm/kl']:.3g} vs free nats "
-               f"{cfg.model.free_nats}: {rel(metrics['wm/kl'], parts['kl'].item()):.1e}; decoder "
-               f"{rel(metrics['wm/dec'], parts['dec'].item()):.1e}; reward {rel(metrics['wm/rew'], parts['rew'].item()):.1e})")
+    fig.update({"WM loss": rel(loss_np, loss_t.item()), "WM KL": rel(metrics["wm/kl"], parts["kl"].item()),
+                "WM decoder loss": rel(metrics["wm/dec"], parts["dec"].item()),
+                "WM reward loss": rel(metrics["wm/rew"], parts["rew"].item()), f"WM gradient {worst[1]}": worst[0]})
+    out.append(f"  WM loss {loss_np:.6g}: {fig['WM loss']:.1e}  (KL {metrics['wm/kl']:.3g} vs free nats "
+               f"{cfg.model.free_nats}: {fig['WM KL']:.1e}; decoder {fig['WM decoder loss']:.1e}; "
+               f"reward {fig['WM reward loss']:.1e})")
     out.append(f"  WM gradients, worst of {len(g_t)} leaves: {worst[0]:.1e} ({worst[1]})")
 
     # Adam with the global-norm clip binding (half the gradient norm), over every part of the tree
@@ -338,8 +376,9 @@ def check(size: str, warm: int = 3) -> list[str]:
     p_t = [v.detach().clone() for v in leaves(wm_t)]
     st_t = {"m": [torch.zeros_like(v) for v in p_t], "v": [torch.zeros_like(v) for v in p_t], "t": 0}
     adam_step(p_t, list(g_t), st_t, cfg.model.lr, cfg.model.eps, 0.5 * norm, 1e-3)
-    step_rel = max(rel(a - b, pt.numpy() - b) for a, b, pt in zip(leaves(p_np), leaves(wm64), p_t))
-    out.append(f"  WM Adam step with the clip binding (clip = norm / 2) and weight decay, worst leaf's step: {step_rel:.1e}")
+    fig["WM Adam step"] = max(rel(a - b, pt.numpy() - b) for a, b, pt in zip(leaves(p_np), leaves(wm64), p_t))
+    out.append(f"  WM Adam step with the clip binding (clip = norm / 2) and weight decay, worst leaf's step: "
+               f"{fig['WM Adam step']:.1e}")
 
     # actor-critic: imagined returns, both losses, every gradient, the mean action
     H, n = cfg.ac.horizon, min(cfg.ac.start_states or B * T, B * T)
@@ -355,23 +394,31 @@ def check(size: str, warm: int = 3) -> list[str]:
     actor_t, critic_t = to_torch(actor64, f64, True), to_torch(critic64, f64, True)
     wm_c, slow_c = to_torch(wm64, f64), to_torch(slow64, f64)
     T_ = lambda a: torch.tensor(a, dtype=f64)
-    aloss_t, x_t, R_t, w_t, raws_t = imagine(wm_c, actor_t, slow_c, cfg, d, T_(h0), T_(z0), T_(taus), T_(noise), T_(uni))
+    aloss_t, x_t, R_t, w_t, raws_t = imagine(wm_c, actor_t, slow_c, cfg_t, d, T_(h0), T_(z0), T_(taus), T_(noise), T_(uni))
     ga_t = torch.autograd.grad(aloss_t, leaves(actor_t))
     closs_t = critic_loss(critic_t, x_t, R_t, w_t)
     gc_t = torch.autograd.grad(closs_t, leaves(critic_t))
-    out.append(f"  imagined returns (N {n}, H {H}): {rel(img.returns, R_t.detach().numpy()):.1e}; gamma^k weights "
-               f"{rel(img.weights, w_t.numpy()):.1e}")
-    out.append(f"  actor loss {a_loss:.6g}: {rel(a_loss, aloss_t.item()):.1e}; critic loss {c_loss:.6g}: "
-               f"{rel(c_loss, closs_t.item()):.1e}")
     wa = max((rel(g, gt.numpy()), k) for (k, g), gt in zip(flatten(a_grads).items(), ga_t))
     wc = max((rel(g, gt.numpy()), k) for (k, g), gt in zip(flatten(c_grads).items(), gc_t))
+    raws = raws_t.detach()
+    fig.update({"imagined returns": rel(img.returns, R_t.detach().numpy()), "gamma^k weights": rel(img.weights, w_t.numpy()),
+                "actor loss": rel(a_loss, aloss_t.item()), "critic loss": rel(c_loss, closs_t.item()),
+                f"actor gradient {wa[1]}": wa[0], f"critic gradient {wc[1]}": wc[0],
+                "mean action": rel(D.actor_mean(raws.numpy()), trunc_mean(raws).numpy()),
+                "entropy": rel(D.actor_entropy_forward(raws.numpy())[0], trunc_entropy(raws).numpy())})
+    out.append(f"  imagined returns (N {n}, H {H}): {fig['imagined returns']:.1e}; gamma^k weights "
+               f"{fig['gamma^k weights']:.1e}")
+    out.append(f"  actor loss {a_loss:.6g}: {fig['actor loss']:.1e}; critic loss {c_loss:.6g}: {fig['critic loss']:.1e}")
     out.append(f"  actor gradients (dynamics gradient through the frozen world model), worst leaf: {wa[0]:.1e} ({wa[1]})")
     out.append(f"  critic gradients, worst leaf: {wc[0]:.1e} ({wc[1]})")
-    raws = raws_t.detach()
-    out.append(f"  mean action of the truncated normal over the imagined raws: "
-               f"{rel(D.actor_mean(raws.numpy()), trunc_mean(raws).numpy()):.1e}; entropy "
-               f"{rel(D.actor_entropy_forward(raws.numpy())[0], trunc_entropy(raws).numpy()):.1e}")
-    return out
+    out.append(f"  mean action of the truncated normal over the imagined raws: {fig['mean action']:.1e}; "
+               f"entropy {fig['entropy']:.1e}")
+    return out, fig
+
+
+def failures(fig: dict) -> list[str]:
+    """The figures above TOLERANCE (a NaN fails too), as 'name: value'."""
+    return [f"{k}: {v:.1e}" for k, v in fig.items() if not v <= TOLERANCE]
 
 
 # ----------------------------------------------------------------------------- timing (float32), interleaved
@@ -434,9 +481,9 @@ class TorchLearner:
         self.carry = (h, z, a, torch.zeros(1))
 
 
-def timing(size: str, rounds: int, updates: int, steps: int) -> list[str]:
+def timing(size: str, rounds: int, updates: int, steps: int, source: str) -> list[str]:
     torch.set_num_threads(1)
-    cfg, agent, batch, _ = trained_agent(size, 1)
+    cfg, agent, batch, _ = trained_agent(size, 1, source)
     tl = TorchLearner(agent, cfg, batch)
     post = [agent.train_world_model(batch)[1]]
     carry = [agent.init_state(1)]
@@ -466,7 +513,7 @@ def timing(size: str, rounds: int, updates: int, steps: int) -> list[str]:
                     fn()
                     ts.append(time.perf_counter() - t0)
                 res[name][side].append(1e3 * statistics.median(ts))
-    out = [f"size {size}, float32, one thread; {rounds} rounds, NumPy then PyTorch per part; ms per call, median [min - max]",
+    out = [f"size {size}, ac.reward_source {source}, float32, one thread; {rounds} rounds, NumPy then PyTorch per part; ms per call, median [min - max]",
            f"  {'part':<12}{'NumPy':>26}{'PyTorch':>26}   NumPy/PyTorch per round: median [min - max]"]
     for name, (a, b) in res.items():
         r = [x / y for x, y in zip(a, b)]
@@ -478,6 +525,9 @@ def timing(size: str, rounds: int, updates: int, steps: int) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="default,large", help="comma list of: " + ", ".join(SIZES))
+    ap.add_argument("--sources", default=",".join(SOURCES), help="ac.reward_source values the check covers")
+    ap.add_argument("--timing-source", default=make_config("default").ac.reward_source, choices=SOURCES,
+                    help="ac.reward_source of the timing [the config's default]")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--updates", type=int, default=3, help="WM and AC updates per block [3]")
     ap.add_argument("--steps", type=int, default=200, help="policy steps per block [200]")
@@ -485,14 +535,26 @@ def main() -> None:
     ap.add_argument("--no-timing", action="store_true", help="agreement check only")
     args = ap.parse_args()
     sizes = [s for s in args.sizes.split(",") if s]
-    if any(s not in SIZES for s in sizes) or args.rounds < 1:
-        raise SystemExit(f"torch_anchor.py: sizes among {', '.join(SIZES)}, rounds >= 1")
+    sources = [s for s in args.sources.split(",") if s]
+    if any(s not in SIZES for s in sizes) or any(s not in SOURCES for s in sources) or args.rounds < 1:
+        raise SystemExit(f"torch_anchor.py: sizes among {', '.join(SIZES)}, sources among {', '.join(SOURCES)}, "
+                         f"rounds >= 1")
     print(f"torch {torch.__version__}, numpy {np.__version__}, OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
+    bad = []
     for size in sizes:
         if not args.no_check:
-            print("\n".join(check(size)), flush=True)
+            for source in sources:
+                lines, fig = check(size, source)
+                print("\n".join(lines), flush=True)
+                bad += [f"size {size}, {source}: {f}" for f in failures(fig)]
         if not args.no_timing:
-            print("\n".join(timing(size, args.rounds, args.updates, args.steps)), flush=True)
+            print("\n".join(timing(size, args.rounds, args.updates, args.steps, args.timing_source)), flush=True)
+    if bad:
+        print(f"torch_anchor.py: {len(bad)} agreement figure(s) above {TOLERANCE:g}:\n  " + "\n  ".join(bad),
+              file=sys.stderr)
+        sys.exit(1)
+    if not args.no_check:
+        print(f"agreement: every figure within {TOLERANCE:g}")
 
 
 if __name__ == "__main__":
