@@ -185,7 +185,7 @@ def report(size: str, old: Side, new: Side) -> list[str]:
     return lines
 
 
-PI_CORES = {"Pi 4": 1 / 7, "Pi 5": 1 / 4}        # a Pi core's speed against this x86 core (published figures)
+PI_CORES = {"Pi 4": 1 / 7, "Pi 5": 1 / 4}        # = tracker_lite.run.budget.PI_CORE_SPEED (a worker may run an older tree)
 QUIET_9AE33CF_MS = 20.1 + 68.6                    # 9ae33cf's default update on a quiet core (docs/results.md)
 
 

@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import json
+import os
 
 import click
 
 from tracker_lite.bench import run_bench
+from tracker_lite.run.budget import pi_budget
 
 from .app import config_options, main
 
@@ -16,9 +18,11 @@ from .app import config_options, main
 @click.option("--no-kernels", is_flag=True, help="No effect: the NumPy kernel timings are benchmarks/bench_nn.py.")
 @click.option("--updates", default=5, show_default=True, help="Updates timed per figure (median).")
 def bench(cfg, as_json, no_kernels, updates):
-    """Measure model sizes, update and policy-step times, simulator speed and peak memory.
+    """Measure model sizes, update and policy-step times, simulator speed, peak memory and the Pi budget.
 
-    Set OPENBLAS_NUM_THREADS=1 for one-core figures (the Pi learner's budget).
+    Set OPENBLAS_NUM_THREADS=1 for one-core figures (the Pi learner's budget). The Pi budget is the
+    updates per control step one core sustains: this machine's, and a Pi 4 and a Pi 5 core's by the
+    scaling of docs/raspberry-pi.md (x7 and x4 this machine's update time; on a Pi, its own row only).
 
     \b
     Examples:
@@ -27,6 +31,7 @@ def bench(cfg, as_json, no_kernels, updates):
     """
     res = run_bench(cfg, updates=updates)
     if as_json:
+        res["pi_budget"] = pi_budget(res["model"]["update_ms"] / 1e3, cfg)
         res["targets"] = {name: {"target": target, "met": met} for name, _, target, met in bench_rows(res, cfg)}
         click.echo(json.dumps(res, indent=1))
     else:
@@ -49,6 +54,11 @@ def bench_rows(res: dict, cfg) -> list[tuple[str, str, str, bool]]:
                      f"({m['wm_update_ms']:.1f} + {m['ac_update_ms']:.1f})",
                      f"<= {budget:.0f} ms (train_ratio {cfg.train.train_ratio:g} at {1e3 / period_ms:g} Hz, one core)",
                      m["update_ms"] <= budget))
+        for row in pi_budget(m["update_ms"] / 1e3, cfg):
+            wait = "" if row["met"] else f"; waiting for it, a training takes {row['wall_factor']:.1f}x its real time"
+            rows.append((f"learner updates per control step, {row['core']}",
+                         f"{row['updates_per_step']:.2f} ({row['update_ms']:.0f} ms per update{wait})",
+                         f">= {row['train_ratio']:g} (train.train_ratio)", row["met"]))
     pol = POLICY_SHARE * period_ms
     rows.append(("policy step (observation in, pressures out)", f"{m['policy_step_ms']:.3f} ms",
                  f"<= {pol:g} ms (a tenth of the {period_ms:g} ms period)", m["policy_step_ms"] <= pol))
@@ -68,5 +78,10 @@ def bench_table(res: dict, cfg) -> str:
             f"hidden {sz['hidden']} x {sz['layers']}; batch {sz['batch']} x {sz['seq_len']}, horizon {sz['horizon']}, "
             f"{sz['start_states']} start states); medians")
     lines = [head, "", "| figure | measured | target | met |", "|---|---|---|---|"]
-    lines += [f"| {name} | {value} | {target} | {'yes' if met else 'NO'} |" for name, value, target, met in bench_rows(res, cfg)]
+    rows = bench_rows(res, cfg)
+    lines += [f"| {name} | {value} | {target} | {'yes' if met else 'NO'} |" for name, value, target, met in rows]
+    if any("scaled x" in name for name, *_ in rows):
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+        lines += ["", f"The Pi rows scale this machine's update by docs/raspberry-pi.md's core speeds, which hold for "
+                  f"a quiet x86 development core; the load average here is {load:.1f} (a loaded core makes them low)."]
     return "\n".join(lines)

@@ -40,3 +40,16 @@ def test_the_note_says_what_the_floor_will_do():
     assert "holds (vented)" in held and "62 % of real time" in held
     assert ratio_note(0.4, _cfg(0.5, 0.0), speed=0.1) is None         # a slowed simulator asks for less
     assert period == 0.1
+
+
+def test_pi_budget_scales_the_development_core_and_says_when_the_recipe_is_not_held():
+    from tracker_lite.run.budget import PI_CORE_SPEED, pi_budget
+    rows = pi_budget(0.05, _cfg(0.5, 0.0), machine="x86_64")         # 50 ms here: 2 updates per 100 ms step
+    assert [r["core"] for r in rows] == ["this machine (x86_64)", "Pi 4 core (scaled x7)", "Pi 5 core (scaled x4)"]
+    here, pi4, pi5 = rows
+    assert here["updates_per_step"] == 2.0 and here["met"] and here["wall_factor"] == 1.0
+    assert abs(pi4["update_ms"] - 350.0) < 1e-9 and abs(pi4["updates_per_step"] - 2 / 7) < 1e-12
+    assert not pi4["met"] and abs(pi4["wall_factor"] - 0.5 / (2 / 7)) < 1e-12     # 1.75x the real time
+    assert abs(pi5["updates_per_step"] - 0.5) < 1e-12 and pi5["met"]               # exactly the recipe's 0.5
+    assert set(PI_CORE_SPEED) == {"Pi 4", "Pi 5"}
+    assert [r["core"] for r in pi_budget(0.05, _cfg(0.5, 0.0), machine="aarch64")] == ["this machine (aarch64)"]

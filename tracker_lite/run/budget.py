@@ -6,10 +6,15 @@ whose update takes U seconds manages 1 / U. When it cannot, the run still goes o
 `train.ratio_floor` decides how: above 0 the collector holds (vented) between episodes until the
 learner catches up, so the person in the glove waits; at 0 it never waits and the run trains on
 fewer updates per step than the recipe's.
+
+The Pi budget (`tracker-lite bench`, docs/raspberry-pi.md) scales an update time measured on the
+project's x86 development core by PI_CORE_SPEED: the same single-threaded NumPy update takes about
+7x as long on a Pi 4 core and 4x on a Pi 5 core (published single-core ratios, not a Pi measurement).
 """
 from __future__ import annotations
 
 import copy
+import platform
 import time
 
 import numpy as np
@@ -69,3 +74,32 @@ def ratio_note(update_s: float, cfg: Config, speed: float = 1.0) -> str | None:
     return (head + f"; below train.ratio_floor {tc.ratio_floor:g} the collector holds (vented) between episodes "
             f"until the learner catches up, so collection runs at about {100 * held / tc.ratio_floor:.0f} % of "
             f"real time")
+
+
+PI_CORE_SPEED = {"Pi 4": 1 / 7, "Pi 5": 1 / 4}   # a Pi core's speed against the x86 development core
+
+
+def updates_per_step(update_s: float, cfg: Config) -> float:
+    """Learner updates one core sustains per control step at the config's control period."""
+    return cfg.env.control_period_s / update_s if update_s > 0 else float("inf")
+
+
+def pi_budget(update_s: float, cfg: Config, machine: str | None = None) -> list[dict]:
+    """Rows {core, update_ms, updates_per_step, train_ratio, met, wall_factor} for this machine and each Pi.
+
+    The Pi rows scale this machine's time by PI_CORE_SPEED, so they assume this is the x86 development
+    core; on an ARM machine (a Pi itself) only its own row is given. wall_factor: how much longer than
+    train.steps of real time a training takes when train.ratio_floor makes the collector wait for the
+    learner at the recipe's ratio (train.ratio_floor = train.train_ratio; 1 when the core keeps up).
+    """
+    machine = platform.machine() if machine is None else machine
+    cores = [(f"this machine ({machine})", 1.0)]
+    if machine.lower() not in ("aarch64", "arm64", "armv7l"):
+        cores += [(f"{name} core (scaled x{1 / c:g})", c) for name, c in PI_CORE_SPEED.items()]
+    ratio, rows = cfg.train.train_ratio, []
+    for name, speed in cores:
+        u = update_s / speed
+        held = updates_per_step(u, cfg)
+        rows.append({"core": name, "update_ms": 1e3 * u, "updates_per_step": held, "train_ratio": ratio,
+                     "met": held >= ratio, "wall_factor": max(1.0, ratio / held) if held > 0 else float("inf")})
+    return rows
