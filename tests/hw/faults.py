@@ -346,13 +346,15 @@ def row_l9() -> Row:
             time.sleep(0.01)
         d.extra["back_ms"] = (time.monotonic() - t0) * 1000.0
         d.extra["found"] = env._back is not None and not emu.snapshot()["armed"]   # found, still vented
+        d.extra["vent_rx"] = [t for t, _, m in emu.received if isinstance(m, P.Vent) and t >= d.t_inject_ms]
         safe.acknowledge()                       # the operator: takes that HELLO; the next reset arms
         safe.reset()
         d.extra["after"] = not safe.step(ACTION)[3]
     d = drive(lambda emu, env, safe: emu.set_silent(True), speed=1.0, steps=AT + 5, after=reconnect)
-    _assert_safe(d, "telemetry_stopped", "no valid TELEM", by=("ttl", "host VENT", "device watchdog"),
-                 then="host VENT")                                   # the host's own VENT arrived
-    host_ms = next(t for t, c in d.vents if c == "host VENT") - d.t_inject_ms
+    _assert_safe(d, "telemetry_stopped", "no valid TELEM", by=("ttl", "host VENT", "device watchdog"))
+    # the host's own VENT arrived (as the device received it: its 301 ms watchdog may have vented first)
+    assert d.extra["vent_rx"], "the host's VENT never reached the device"
+    host_ms = d.extra["vent_rx"][0] - d.t_inject_ms
     assert host_ms <= WATCHDOG_MS + PERIOD_MS, f"the host's VENT came {host_ms} ms after the telemetry stopped"
     assert d.extra["found"], "the reconnect loop did not find the rig by itself"
     assert any(ln.startswith("rig: looking for the rig") for ln in d.logs) and any("rig: back at" in ln for ln in d.logs)

@@ -113,5 +113,68 @@ def test_vent_log_tells_who_vented_and_when():
     fw.handle(12, P.Vent(), 40)
     fw.handle(13, ARM, 100)
     fw.handle(14, P.Cmd(250, 100, (1000, 0)), 100)
-    fw.check(500, (0,), (0, 0))                                # ttl at 350, then the watchdog at 500
-    assert fw.vent_log == [(40, "host VENT"), (350, "ttl"), (500, "device watchdog")]
+    fw.check(400, (0,), (0, 0))
+    assert fw.armed
+    fw.check(401, (0,), (0, 0))                                # ttl at 350, then the watchdog at 401
+    assert fw.vent_log == [(40, "host VENT"), (350, "ttl"), (401, "device watchdog")]
+
+
+def test_watchdog_has_1_ms_resolution_after_a_cmd_or_a_ping():
+    fw = armed()
+    fw.handle(11, P.Cmd(250, 137, (1000, 0)), 137)
+    assert fw.watchdog_due() == 137 + 301
+    fw.expire(137 + 300)
+    assert fw.armed
+    fw.expire(137 + 301)
+    assert not fw.armed and fw.vent_log[-1] == (137 + 301, "device watchdog")
+    fw = armed()
+    fw.handle(11, P.Ping(), 263)
+    fw.expire(263 + 300)
+    assert fw.armed
+    fw.expire(263 + 301)
+    assert not fw.armed and fw.faults == P.F_WATCHDOG
+
+
+def test_arm_refused_while_over_pressure_is_measured():
+    fw = armed()
+    fw.check(100, (0,), (3201, 0))                             # 20.1 kPa above the 300 kPa limit
+    assert not fw.armed and fw.faults & P.F_OVERPRESSURE
+    assert fw.handle(12, ARM, 150) == [P.Nack(12, P.ARM, P.R_FAULT_LATCHED)] and not fw.armed
+    fw.check(200, (0,), (3200, 0))                             # back to 20.0 kPa above: may arm
+    assert fw.handle(13, ARM, 250) == [P.Ack(13, P.ARM)] and fw.armed and fw.faults == 0
+
+
+def _vent_after_last_valid(emulators, last: P.Message):
+    """Arm the device over a pty, send `last` (a CMD or a PING) and nothing after; return
+    (device ms the last valid frame arrived, [(device ms, cause)] of the vents after it)."""
+    import time
+    from tracker_lite.hw.serial_link import SerialLink
+    emu = emulators()
+    with SerialLink(emu.path) as lk:
+        lk.handshake()
+        lk.send(ARM)
+        end = time.monotonic() + 2.0
+        while not emu.snapshot()["armed"] and time.monotonic() < end:
+            time.sleep(0.002)
+        if isinstance(last, P.Cmd):
+            last = P.Cmd(last.ttl_ms, emu.now_ms(), last.pressure)
+        seq, _ = lk.send(last)
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            got = [t for t, s, m in emu.received if s == seq]
+            vents = emu.vents_after(got[0]) if got else []
+            if any(c == "device watchdog" for _, c in vents):
+                return got[0], vents
+            time.sleep(0.005)
+    raise AssertionError(f"no watchdog vent: {emu.snapshot()}")
+
+
+def test_watchdog_vents_within_301_ms_of_device_time_after_the_last_cmd(emulators):
+    t, vents = _vent_after_last_valid(emulators, P.Cmd(1000, 0, (500, 0)))      # a ttl longer than the watchdog
+    wd = next(v for v, c in vents if c == "device watchdog")
+    assert 300 < wd - t <= 301, vents
+
+
+def test_watchdog_vents_within_301_ms_of_device_time_after_the_last_ping(emulators):
+    t, vents = _vent_after_last_valid(emulators, P.Ping())
+    assert vents[0][1] == "device watchdog" and 300 < vents[0][0] - t <= 301, vents

@@ -7,8 +7,9 @@ inject faults. The slave side (`Emulator.path`, e.g. /dev/pts/7) is a real seria
 pyserial, so the host code under test is the code that drives a real rig.
 
 Device-side choices where docs/protocol.md leaves room (documented here, tested in tests/hw):
-- ARM is refused with NACK 4 while a fault *condition* persists (sensor invalid, measured
-  over-pressure); latched history bits (watchdog, vent requested, ...) are cleared by ARM.
+- ARM is refused with NACK 4 while a fault *condition* persists: a sensor invalid, or the last
+  measured pressure more than 20 kPa above the ARM's own `p_limit` (the over-pressure check would
+  vent at once); latched history bits (watchdog, vent requested, ...) are cleared by ARM.
 - A successful ARM starts a new command stream: the next CMD only has to be newer than the
   ARM's own seq, so a restarted host (seq from 0) can drive the rig after its ARM.
 - CMD is acknowledged by TELEM's `last_cmd_seq`, not by ACK. A CMD with a pressure above
@@ -21,8 +22,14 @@ Device-side choices where docs/protocol.md leaves room (documented here, tested 
   ("host VENT", "device watchdog", "ttl", ...), in device ms: tests read who vented, and when.
 - PING while armed is answered with ACK (and feeds the watchdog); while vented with HELLO.
 - More than 8 bad frames within 1 s of device time sets fault 0x0080 and vents.
+- The watchdog and the ttl have 1 ms resolution: the watchdog fires at the first device ms more
+  than `watchdog_ms` after the last valid CMD or PING (301 ms for 300), the valves hold a CMD
+  until the ms before `ref_t_ms + ttl_ms`. `Emulator` wakes at the watchdog's due time and, when
+  bytes or a tick are handled later than a due time, fires the timer at its own ms first (a
+  discrete-event device: nothing observable happens between the two).
 - Device time advances one period per tick (see `Emulator.now_ms`): with `speed` X a tick comes
   every period / X of wall time, so the firmware's 300 ms watchdog is 300 / X ms of wall time.
+  The plant is stepped once per tick with what the valves hold at the tick.
 """
 from __future__ import annotations
 
@@ -133,6 +140,7 @@ class Firmware:
         self.cmd = (0,) * self.m
         self.cmd_until = 0
         self.last_valid = 0
+        self.pressure_raw = (0,) * self.m        # the last measured pressures (check)
         self.rx_errors: list[int] = []
 
     def hello(self) -> P.Hello:
@@ -174,7 +182,8 @@ class Firmware:
     def _arm(self, seq: int, msg: P.Arm, now: int) -> P.Message:
         if any(p > c for p, c in zip(msg.p_limit, self.p_ceiling)):
             return P.Nack(seq, P.ARM, P.R_ABOVE_CEILING)
-        if self.conditions:
+        if self.conditions or any(p > lim + OVERPRESSURE_MARGIN_RAW
+                                  for p, lim in zip(self.pressure_raw, msg.p_limit)):
             return P.Nack(seq, P.ARM, P.R_FAULT_LATCHED)
         if any(lo >= hi for lo, hi in zip(msg.angle_min, msg.angle_max)) or not all(msg.slew):
             return P.Nack(seq, P.ARM, P.R_OUT_OF_RANGE)
@@ -207,15 +216,24 @@ class Firmware:
         if len(self.rx_errors) > RX_ERROR_LIMIT:
             self.vent(P.F_FRAME_ERRORS if self.armed else 0, now)
 
+    def watchdog_due(self) -> int | None:
+        """The device ms at which the watchdog fires if nothing valid comes (None while vented)."""
+        return self.last_valid + self.watchdog_ms + 1 if self.armed else None
+
+    def expire(self, now: int) -> None:
+        """The watchdog, at 1 ms resolution: vent if no valid CMD or PING for more than `watchdog_ms`."""
+        if self.armed and now - self.last_valid > self.watchdog_ms:
+            self.vent(P.F_WATCHDOG, now)
+
     def check(self, now: int, angle_raw: tuple[int, ...], pressure_raw: tuple[int, ...]) -> None:
-        """Per-tick supervision: watchdog, angle range, over-pressure, fault conditions."""
+        """Per-sample supervision: watchdog, angle range, over-pressure, fault conditions."""
+        self.pressure_raw = tuple(pressure_raw)
+        self.expire(now)
         if self.conditions:
             self.vent(self.conditions, now)
         if not self.armed:
             return
-        if now - self.last_valid > self.watchdog_ms:
-            self.vent(P.F_WATCHDOG, now)
-        elif any(not lo <= a <= hi for a, lo, hi in zip(angle_raw, self.angle_min, self.angle_max)):
+        if any(not lo <= a <= hi for a, lo, hi in zip(angle_raw, self.angle_min, self.angle_max)):
             self.vent(P.F_ANGLE_RANGE, now)
         elif any(p > lim + OVERPRESSURE_MARGIN_RAW for p, lim in zip(pressure_raw, self.p_limit)):
             self.vent(P.F_OVERPRESSURE, now)
@@ -400,6 +418,12 @@ class Emulator:
         next_tick = time.monotonic() + period_wall
         while not self._stop.is_set():
             timeout = max(0.0, next_tick - time.monotonic())
+            with self.lock:
+                due = self.fw.watchdog_due()
+                if due is not None and due <= self._tick_ms + self.fw.period_ms:
+                    timeout = min(timeout, max(0.0, self._wall_of(due) + 1e-4 - time.monotonic()))
+                    if due <= self.now_ms():
+                        self._timers(due)
             if self._delayed:
                 timeout = min(timeout, max(0.0, self._delayed[0][0] - time.monotonic()))
             if self._reading:
@@ -434,9 +458,20 @@ class Emulator:
             return
         self._handle_bytes(data)
 
+    def _timers(self, now: int) -> None:
+        """Fire the watchdog at its own ms if it fell due at or before `now` (call with the lock held)."""
+        due = self.fw.watchdog_due()
+        if due is not None and due <= now:
+            self.fw.expire(due)
+
+    def _wall_of(self, device_ms: int) -> float:
+        """The monotonic time at which the device clock reaches `device_ms` (within the current period)."""
+        return self._tick_wall + (device_ms - self._tick_ms) / 1000.0 / self.speed
+
     def _handle_bytes(self, data: bytes) -> None:
         with self.lock:
             now = self.now_ms()
+            self._timers(now)
             before = self.decoder.dropped
             frames = self.decoder.feed(data)
             for _ in range(self.decoder.dropped - before):
@@ -454,6 +489,7 @@ class Emulator:
             self._tick_ms += self.fw.period_ms
             self._tick_wall = time.monotonic()
             now = self._tick_ms
+            self._timers(now)
             self._scheduled_faults(now)
             applied = self.fw.applied(now)
             angle, pressure = self.plant.step(np.array(applied, dtype=np.float64) * P.PRESSURE_LSB_KPA)
