@@ -23,7 +23,7 @@ class ConfigError(ValueError):
 @dataclass(frozen=True)
 class EnvConfig:
     preset: str = "manip"              # simulator preset: "manip" (2-link rig) or "finger" (human MCP)
-    participant: str = "nominal"       # nominal | p1 | p2 | p3 | random<N> (simulated person / rig)
+    participant: str = "nominal"       # nominal | p1 | p2 | p3 | pf | pf12 | random<N> | rfric<N> (simulated person / rig)
     reattach_seed: int = -1            # -1: no re-attachment perturbation; else its seed
     control_period_s: float = 0.1      # paper: an action every 100 ms
     episode_steps: int = 200           # steps per training episode (20 s)

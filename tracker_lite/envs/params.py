@@ -8,7 +8,8 @@ sensor zero and gain, friction), re-drawn at every re-attachment.
 
 Randomness: `streams(seed)` spawns four numpy Generators from one SeedSequence, in the fixed
 order participant, re-attachment, process noise, sensor noise. A participant `random<N>` uses
-stream 0 of seed N, a re-attachment with seed S uses stream 1 of seed S, and the env's own
+stream 0 of seed N; `rfric<N>` is random<N>'s body (the same first draws of that stream) with a
+sticking joint and a lagging sensor drawn next from it, so random<N>'s plant never changes; a re-attachment with seed S uses stream 1 of seed S, and the env's own
 seed feeds streams 2 (process) and 3 (sensor), so changing the sensor noise never changes the
 physics and a simulated person is the same whatever the env seed.
 """
@@ -24,7 +25,7 @@ import numpy as np
 
 RAD = math.pi / 180.0
 PRESETS = ("manip", "finger")
-PARTICIPANTS = ("nominal", "p1", "p2", "p3", "pf")
+PARTICIPANTS = ("nominal", "p1", "p2", "p3", "pf", "pf12")
 
 
 @dataclass(frozen=True)
@@ -186,6 +187,10 @@ HUMAN_RANGES = {
     "theta_r": (5 * RAD, 35 * RAD), "b_j": (2e-3, 2e-2), "zeta": (0.8, 2.0), "r": (7e-3, 14e-3),
     "limit_shift": (-10 * RAD, 10 * RAD), "tremor_sigma": (0.0, 2e-4),
 }
+# Friction participants rfric<N> (finger): the vented rest band's width (deg, log-uniform), the break-away's
+# growth with summed muscle pressure (N m per Pa; pf has 3e-8) and the glove's latency (s; it must stay below
+# the 100 ms control period, and the nominal glove's 20 ms is the least).
+FRICTION_RANGES = {"band_deg": (0.5, 15.0), "fric_per_pa": (1e-8, 4e-8), "latency_s": (0.020, 0.080)}
 MANIP_RANGES = {
     "inertia": (1e-5, 5e-5), "k_j": (0.0, 0.01), "grav": (0.0, 5e-3), "friction_mult": (0.3, 3.0),
     "stop_shift": (-3 * RAD, 3 * RAD),
@@ -208,8 +213,44 @@ def _human_joint(base: SimParams, d: dict[str, float]) -> SimParams:
         fric_per_pa=d.get("fric_per_pa", 0.0))
     r = float(np.clip(base.muscles[0].r * s, *HUMAN_RANGES["r"]))
     muscles = tuple(replace(m, r=r) for m in base.muscles)
-    d.update(inertia=inertia, b_j=b_j, r=r)
-    return replace(base, joints=(joint,), muscles=muscles)
+    if "band_deg" in d:     # the vented rest band's width is what is drawn; the break-away follows from it
+        joint = replace(joint, fric_tau0=_tau0_for_band(joint, muscles, d["band_deg"] * RAD))
+    d.update(inertia=inertia, b_j=b_j, r=r, fric_tau0=joint.fric_tau0)
+    sensor = replace(base.sensor, latency_s=d["latency_s"]) if "latency_s" in d else base.sensor
+    return replace(base, joints=(joint,), muscles=muscles, sensor=sensor)
+
+
+def _vented_torque(j: JointParams, muscles: tuple[MuscleParams, ...], theta: float) -> float:
+    """Net static torque (N m) at theta with both muscles vented: the slack-or-stretched rubber of each muscle
+    (sim.static_force at p = 0), the passive spring and the stops. Bounded by the band test in
+    tests/envs/test_friction.py, which measures the band on the simulator itself."""
+    tq = -j.k_j * (theta - j.theta_r) + j.grav * j.c_g * math.cos(theta + j.phi0)
+    for m in muscles:
+        e = min(max(m.eps0 + m.sign * m.r * (theta - j.theta_n) / m.L0, -0.10), 0.45)
+        f = -m.k_el * e + (m.k_lock * (m.eps_lock - e) if e < m.eps_lock else 0.0)
+        tq += m.sign * m.r * max(f, 0.0)
+    tq -= j.k_lim * max(theta - j.theta_max, 0.0) - j.k_lim * max(j.theta_min - theta, 0.0)
+    return tq
+
+
+def _solve_torque(j, muscles, target: float) -> float:
+    """The angle (rad) where the vented torque equals `target` (the torque falls as theta rises)."""
+    a, b = j.theta_min - 60 * RAD, j.theta_max + 60 * RAD
+    for _ in range(60):
+        mid = 0.5 * (a + b)
+        a, b = (mid, b) if _vented_torque(j, muscles, mid) > target else (a, mid)
+    return 0.5 * (a + b)
+
+
+def _tau0_for_band(j: JointParams, muscles: tuple[MuscleParams, ...], band: float) -> float:
+    """Vented break-away torque (N m) whose rest band (the angles where the vented torque is within +-tau0)
+    is `band` (rad) wide; the band is not 2 tau0 / K_j where a vented muscle's rubber is stretched inside it."""
+    lo, hi = 0.0, 0.5 * band * (j.k_j + 1.0)
+    for _ in range(60):
+        t0 = 0.5 * (lo + hi)
+        w = _solve_torque(j, muscles, -t0) - _solve_torque(j, muscles, t0)
+        lo, hi = (t0, hi) if w < band else (lo, t0)
+    return 0.5 * (lo + hi)
 
 
 def _manip_joint(base: SimParams, d: dict[str, float]) -> SimParams:
@@ -225,6 +266,8 @@ def _manip_joint(base: SimParams, d: dict[str, float]) -> SimParams:
 # p3 a large, well-damped hand (HUMAN). For MANIP they are three rig units.
 # pf (finger only): p1's hand in a glove whose joint sticks: break-away 2.5 mN m vented (a rest band of
 # about +-3.2 deg at its K_j) growing by 3 mN m per 100 kPa of muscle pressure, as the issue-27 rig.
+# pf12: the same hand with a vented rest band of 12 deg (break-away 0.5 * 12 deg * K_j), the widest seen on a
+# person whose rig tuning then failed.
 _NAMED = {
     "finger": {
         "p1": dict(size=0.92, k_j=0.045, theta_r=25 * RAD, zeta=1.2, limit_shift=-5 * RAD, tremor_sigma=0.0),
@@ -232,6 +275,8 @@ _NAMED = {
         "p3": dict(size=1.1, k_j=0.038, theta_r=30 * RAD, zeta=1.9, limit_shift=0.0, tremor_sigma=0.0),
         "pf": dict(size=0.92, k_j=0.045, theta_r=25 * RAD, zeta=1.2, limit_shift=-5 * RAD, tremor_sigma=0.0,
                    fric_tau0=2.5e-3, fric_per_pa=3e-8),
+        "pf12": dict(size=0.92, k_j=0.045, theta_r=25 * RAD, zeta=1.2, limit_shift=-5 * RAD, tremor_sigma=0.0,
+                     band_deg=12.0, fric_per_pa=3e-8),
     },
     "manip": {
         "p1": dict(inertia=1.5e-5, k_j=0.002, grav=1e-3, friction_mult=0.6, stop_shift=1 * RAD),
@@ -244,6 +289,7 @@ _NAMED_UNITS = {  # per-muscle (eta, k, h) multipliers, flexor then extensor
     "p2": ((0.9, 1.05, 1.2), (1.0, 1.0, 1.0)),
     "p3": ((1.1, 1.1, 0.85), (0.92, 0.97, 1.15)),
     "pf": ((1.05, 0.95, 1.1), (0.95, 1.02, 0.9)),
+    "pf12": ((1.05, 0.95, 1.1), (0.95, 1.02, 0.9)),
 }
 
 
@@ -280,6 +326,15 @@ def draw_participant(preset: str, rng: np.random.Generator, clip: bool = True) -
     return d
 
 
+def draw_friction(rng: np.random.Generator) -> dict[str, float]:
+    """A sticking joint and a lagging glove (finger preset): rest band, pressure growth of the break-away, latency."""
+    R = FRICTION_RANGES
+    lo, hi = R["band_deg"]
+    return dict(band_deg=float(math.exp(rng.uniform(math.log(lo), math.log(hi)))),
+                fric_per_pa=float(rng.uniform(*R["fric_per_pa"])),
+                latency_s=float(rng.uniform(*R["latency_s"])))
+
+
 def apply_participant(base: SimParams, draw: dict[str, Any]) -> SimParams:
     """Base (nominal) parameters with a participant / rig-unit draw applied."""
     d = dict(draw)
@@ -289,7 +344,8 @@ def apply_participant(base: SimParams, draw: dict[str, Any]) -> SimParams:
 
 
 def participant_params(preset: str, participant: str = "nominal") -> tuple[SimParams, dict[str, Any]]:
-    """Parameters and the recorded draw for 'nominal', 'p1'..'p3', 'pf' (finger) or 'random<N>'."""
+    """Parameters and the recorded draw for 'nominal', 'p1'..'p3', 'pf', 'pf12' (finger), 'random<N>' or
+    'rfric<N>' (finger: random<N> with a sticking joint and a lagging glove)."""
     base = preset_params(preset)
     preset = base.preset
     if participant == "nominal":
@@ -299,11 +355,16 @@ def participant_params(preset: str, participant: str = "nominal") -> tuple[SimPa
     if participant in _NAMED[preset]:
         draw = dict(_NAMED[preset][participant], units=_NAMED_UNITS[participant])
     else:
-        m = re.fullmatch(r"random(\d+)", participant)
+        m = re.fullmatch(r"(random|rfric)(\d+)", participant)
         if not m:
-            raise ValueError(f"unknown participant {participant!r}: use nominal, p1, p2, p3, pf (finger) or random<N> "
-                             "(e.g. random7)")
-        draw = draw_participant(preset, streams(int(m.group(1)))[0])
+            raise ValueError(f"unknown participant {participant!r}: use nominal, p1, p2, p3, pf, pf12 (finger), random<N> "
+                             "(e.g. random7) or rfric<N> (finger, random<N> with joint friction and sensor lag)")
+        if m.group(1) == "rfric" and preset != "finger":
+            raise ValueError(f"participant {participant!r} exists on the finger preset only; use --preset finger")
+        rng = streams(int(m.group(2)))[0]
+        draw = draw_participant(preset, rng)
+        if m.group(1) == "rfric":
+            draw.update(draw_friction(rng))
     p = apply_participant(base, draw)
     return replace(p, participant=participant), draw
 
