@@ -15,9 +15,10 @@ from tracker_lite.files import atomic_write_json
 from tracker_lite.hw.factory import make_env_for
 from tracker_lite.report.episode_log import write_episode_csv, write_episode_svg
 from tracker_lite.resources import user_path
-from tracker_lite.run.controllers import CONTROLLERS, build_controller
+from tracker_lite.run.controllers import CONTROLLERS, build_controller, is_learned
 from tracker_lite.run.driver import EpisodeInterrupted, run_episode
 from tracker_lite.run.evaluate import SuiteInterrupted, evaluate_suite, format_table
+from tracker_lite.run.policy import policy_run_for
 from tracker_lite.run.wm_check import check_run, format_report
 from tracker_lite.task.reward import mse
 from tracker_lite.task.suites import SUITE_PRESET
@@ -38,6 +39,25 @@ def _new_run_dir(run_dir: str | None, prefix: str) -> Path:
     if run_dir:
         return Path(run_dir)
     return runs_root() / f"{prefix}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
+
+
+def policy_run(cfg, controller: str, explicit, port, user, flags: str = "--from-run RUN_DIR") -> str | None:
+    """The run a learned controller loads, said on stderr; None for a fixed controller.
+
+    Without a user (cfg.env.user) or an explicit run only runs that belong to no user are candidates; on a
+    rig a learned controller runs only a policy the operator named, never the newest by accident.
+    """
+    if not is_learned(controller):
+        return None
+    if port and explicit is None and user is None:
+        raise click.UsageError(f"on a rig (--port) the {controller!r} controller runs only a policy you name: pass "
+                               f"--user NAME (that person's latest policy) or {flags}")
+    try:
+        run = str(policy_run_for(cfg, explicit))
+    except FileNotFoundError as e:
+        raise click.ClickException(str(e)) from None
+    _status(f"{controller}: policy from {run}")
+    return run
 
 
 def _controller_choice():
@@ -77,6 +97,8 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
         cfg, from_run, run_dir = user_play_setup(cfg, user, controller, from_run, run_dir)
     if controller in ("pid", "pid-zn"):                 # the user's tuned gains (tune-pid --user), said if not this fitting's
         from_run = pid_gains_dir(cfg, user, from_run)
+    loaded = policy_run(cfg, controller, from_run, port, user)
+    from_run = loaded or from_run
     try:
         env = make_env_for(cfg, port=port, seed=seed)
     except (RuntimeError, OSError, ValueError) as e:
@@ -116,7 +138,7 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
         "rmse": log.rmse if ok else None, "max_error": log.max_error if ok else None, "steps": log.n_steps,
         "total_reward": log.total_reward, "seed": seed, "measured": where, "true_angle_mse": true_mse,
         "stopped_by": log.stopped_by, "steps_completed": log.steps_completed, "steps_planned": log.planned_steps,
-        "frame": log.frame})
+        "frame": log.frame, "policy_run": loaded})
     _status(f"wrote {out}/episode.csv, episode.svg, config.json, summary.json")
     if log.stopped_by is not None:
         click.echo(stopped_line(log.stopped_by, log.steps_completed, log.planned_steps))
@@ -210,14 +232,14 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
         if suite != cfg.env.preset:
             raise click.UsageError(f"user {user!r} has a {cfg.env.preset} profile: evaluate them on --suite "
                                    f"{cfg.env.preset}, not {suite}")
-        if controller == "policy" and from_run is None and run_dir is None:
+        if is_learned(controller) and from_run is None and run_dir is None:
             from_run = str(user_policy_run(user))
-            _status(f"user {user}: policy from {from_run}")
     if controller in ("pid", "pid-zn") and from_run is None:    # the user's tuned gains (tune-pid --user)
         from_run = tune_cmd.pid_gains_dir(cfg, user, run_dir)
+    loaded = policy_run(cfg, controller, from_run or run_dir, port, user, "--from-run/--run-dir RUN_DIR")
     try:
         res = evaluate_suite(cfg, controller, suite, seed=seed, run_dir=run_dir, port=port, only=only,
-                             limit_steps=limit_steps, controller_run_dir=from_run or run_dir)
+                             limit_steps=limit_steps, controller_run_dir=loaded or from_run or run_dir)
         if ((port is None if baseline is None else baseline) and controller not in ("pid", "pid-zn")
                 and not res.get("stopped_by")):
             res = tune_cmd.with_baseline(res, cfg, suite, user, from_run or run_dir, port, seed, only, limit_steps)

@@ -15,6 +15,7 @@ from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
 from tracker_lite.files import atomic_write_json, atomic_write_text
 from tracker_lite.hw import protocol as P
 from tracker_lite.hw.rig_env import open_rig_env
+from tracker_lite.run.controllers import is_learned
 from tracker_lite.run.policy import latest_run
 from tracker_lite.users.calibrate import (CalibrationError, Procedure, build_profile, planned_steps, ramps_svg,
                                           run_procedure, summary_lines)
@@ -108,7 +109,7 @@ def user_runs(user: str) -> Path:
 def user_policy_run(user: str) -> Path:
     """The user's most recent run with a policy snapshot, or a ClickException."""
     root = user_runs(user)
-    found = latest_run(root) if root.is_dir() else None
+    found = latest_run(root, user) if root.is_dir() else None
     if found is None:
         raise click.ClickException(f"user {user!r} has no trained policy under {root}/: run "
                                    f"`tracker-lite train --user {user}` (or finetune) first")
@@ -136,9 +137,8 @@ def check_user_fitting(cfg, user: str) -> None:
 def user_play_setup(cfg, user: str, controller: str, from_run, run_dir):
     """play --user: (cfg, from_run, run_dir) using the user's profile, latest policy and runs/NAME/."""
     cfg = user_eval_config(cfg, user)
-    if controller == "policy" and from_run is None:
+    if is_learned(controller) and from_run is None:
         from_run = str(user_policy_run(user))
-        _status(f"user {user}: policy from {from_run}")
     if run_dir is None:
         run_dir = str(user_runs(user) / f"play-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}")
     return cfg, from_run, run_dir

@@ -51,7 +51,8 @@ def test_play_on_a_busy_port_says_port_busy(emulators, tmp_path):
     csv = tmp_path / "short.csv"
     csv.write_text(SHORT_CSV)
     with SerialLink(emu.path):
-        res = CliRunner().invoke(main, ["play", str(csv), "--port", emu.path, "--run-dir", str(tmp_path / "r")])
+        res = CliRunner().invoke(main, ["play", str(csv), "--controller", "pid", "--port", emu.path,
+                                        "--run-dir", str(tmp_path / "r")])
     assert res.exit_code != 0 and "port busy" in res.output and emu.path in res.output
 
 

@@ -19,6 +19,12 @@ CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "pid-zn": partial(build_pid, key="zn_gains"),
     "policy": build_policy,
 }
+FIXED = frozenset({"pid", "pid-zn"})    # every other controller is learned: it loads a run's snapshot
+
+
+def is_learned(name: str) -> bool:
+    """True for a controller that acts with a trained run's snapshot (chosen by policy.policy_run_for)."""
+    return name in CONTROLLERS and name not in FIXED
 
 
 def build_controller(name: str, cfg, run_dir=None, env=None) -> Controller:

@@ -14,7 +14,7 @@ from ..hw import factory
 from ..report.episode_log import write_episode_csv, write_episode_svg
 from ..task.suites import load_suite, suite_for
 from ..task.trajectory import Trajectory, clip_trajectory
-from .controllers import build_controller
+from .controllers import build_controller, is_learned
 from .driver import EpisodeInterrupted, run_episode
 from .policy import PolicyController
 
@@ -63,6 +63,7 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
         else:
             ctrl = build_controller(controller_name_or_factory, cfg, run_dir=controller_run_dir, env=env)
             label = controller_name_or_factory
+        loaded = getattr(ctrl, "run_dir", None) or (controller_run_dir if is_learned(label) else None)
         rng = getattr(env, "angle_range_deg", None)
         if getattr(env, "clip_suite_to_range", False):   # a calibrated user's env: the suite clipped to their range
             trajs = [clip_trajectory(t, *rng) for t in load_suite(suite_name, None, cfg.task.max_speed_dps)]
@@ -106,7 +107,7 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
                "stopped_by": stop, "trajectories_completed": len(done), "trajectories_planned": len(trajs),
                "steps_completed": int(sum(r["steps_completed"] for r in rows)),
                "steps_planned": int(sum(_truncate(t, limit_steps).n_steps - 1 for t in trajs)),
-               "measured": measured_where(cfg, port)}
+               "measured": measured_where(cfg, port), "policy_run": None if loaded is None else str(loaded)}
     if out_dir is not None:
         atomic_write_json(out_dir / "results.json", results)
     if stop == "interrupted":

@@ -43,10 +43,44 @@ def load_snapshot(path: Path) -> tuple[dict[str, np.ndarray], Config, dict]:
     return data, cfg, meta
 
 
-def latest_run(root: Path) -> Path | None:
-    """The most recently written run directory under `root` holding a snapshot (searched recursively)."""
+def run_owner(run_dir: Path) -> str | None:
+    """The user a run belongs to ("" for none): its config.json's env.user, else its snapshot's; None if unreadable."""
+    run_dir = Path(run_dir)
+    try:
+        if (run_dir / "config.json").is_file():
+            return str(json.loads((run_dir / "config.json").read_text()).get("env", {}).get("user", ""))
+        return load_snapshot(run_dir / SNAPSHOT)[1].env.user
+    except (OSError, ValueError, AttributeError, DamagedFileError):
+        return None
+
+
+def latest_run(root: Path, user: str = "") -> Path | None:
+    """The most recently written run under `root` (searched recursively) holding a snapshot and belonging to `user`.
+
+    With user "" only runs that belong to no user are candidates: a person's policy is never picked by recency.
+    """
     found = sorted(Path(root).glob(f"**/{SNAPSHOT}"), key=lambda p: p.stat().st_mtime)
-    return found[-1].parent if found else None
+    mine = [p.parent for p in found if run_owner(p.parent) == user]
+    return mine[-1] if mine else None
+
+
+def policy_run_for(cfg: Config, run_dir=None) -> Path:
+    """The run a learned controller loads its snapshot from; every learned controller selects it here.
+
+    An explicit `run_dir` wins. Otherwise the newest run under the runs root ($TRACKER_LITE_RUNS, else runs/)
+    that belongs to `cfg.env.user`, and with no user only runs that belong to no user.
+    """
+    if run_dir is not None:
+        return Path(run_dir)
+    root = Path(os.environ.get("TRACKER_LITE_RUNS", "runs"))
+    user = cfg.env.user
+    found = latest_run(root, user)
+    if found is None:
+        whose = f"of user {user!r}" if user else "that belongs to no user"
+        raise FileNotFoundError(f"no trained policy {whose} under {root}/: run `tracker-lite train"
+                                f"{' --user ' + user if user else ''}` first, or pass --from-run RUN_DIR "
+                                f"{'' if user else 'or --user NAME '}(or use --controller pid)")
+    return found
 
 
 class PolicyController:
@@ -91,12 +125,9 @@ def _with_model_of(cfg: Config, snap_cfg: Config) -> Config:
 
 
 def build_policy(cfg: Config, run_dir=None, env=None) -> PolicyController:
-    if run_dir is None:
-        root = Path(os.environ.get("TRACKER_LITE_RUNS", "runs"))
-        run_dir = latest_run(root)
-        if run_dir is None:
-            raise FileNotFoundError(f"no trained policy under {root}/: run `tracker-lite train` first "
-                                    "or pass --from-run RUN_DIR, or use --controller pid")
-    agent, acfg = policy_from_run(Path(run_dir), cfg)
-    return PolicyController(agent, acfg.env.p_limit_kpa)
-
+    """The "policy" controller: the snapshot of `policy_run_for(cfg, run_dir)`; `.run_dir` says which run."""
+    run_dir = policy_run_for(cfg, run_dir)
+    agent, acfg = policy_from_run(run_dir, cfg)
+    ctrl = PolicyController(agent, acfg.env.p_limit_kpa)
+    ctrl.run_dir = run_dir
+    return ctrl
