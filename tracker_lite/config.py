@@ -92,6 +92,10 @@ class ActorCriticConfig:
                                        # where the decoded angle meets the target (docs/results.md, deviations);
                                        # "head": the learnt reward head (the paper; it trains either way, for
                                        # `eval --world-model`, and the DreamerV2 ablation needs it)
+    controller: str = "tracker"        # "tracker": the actor's action is the command (the paper); "tracker+pid": the
+                                       # command is the tuned PID's plus the actor's bounded residual, and imagination
+                                       # runs the same PID on the decoded observation (docs/results.md, residual)
+    residual_kpa: float = 75.0         # tracker+pid: the residual's bound per muscle, kPa (the actor's [-1, 1] scaled)
 
 
 @dataclass(frozen=True)
@@ -301,6 +305,11 @@ def validate(cfg: Config) -> None:
         ("ac.horizon", cfg.ac.horizon >= 1, "must be >= 1"),
         ("ac.actor_ema", 0 <= cfg.ac.actor_ema < 1, "must be in [0, 1)"),
         ("ac.reward_source", cfg.ac.reward_source in ("head", "decoded"), "must be 'head' or 'decoded'"),
+        ("ac.controller", cfg.ac.controller in CONTROLLERS, f"must be one of {', '.join(CONTROLLERS)}"),
+        ("ac.residual_kpa", cfg.ac.controller != "tracker+pid" or 0 < cfg.ac.residual_kpa <= cfg.env.p_limit_kpa,
+         "must be in (0, env.p_limit_kpa] kPa"),
+        ("ac.controller", cfg.ac.controller != "tracker+pid" or cfg.ac.reward_source == "decoded",
+         "'tracker+pid' runs the PID on the decoded observation: it needs ac.reward_source=decoded"),
         ("ac.reward_source", cfg.ac.reward_source == "head" or cfg.model.condition_on_tau,
          "'decoded' needs the target in tau (model.condition_on_tau=true): set ac.reward_source=head for the ablation"),
         ("finetune.this_fitting_share", 0 <= cfg.finetune.this_fitting_share <= 1, "must be in [0, 1]"),
@@ -321,6 +330,9 @@ def validate(cfg: Config) -> None:
     for key, ok, why in checks:
         if not ok:
             raise ConfigError(f"{key}: {why}")
+
+
+CONTROLLERS = ("tracker", "tracker+pid")     # ac.controller: what the learnt actor's output is
 
 
 SIGNED = {"env.zero_offset_deg", "env.hard_min_deg", "env.hard_max_deg", "task.angle_min_deg", "task.angle_max_deg"}   # may be below 0

@@ -1,6 +1,8 @@
 """Actor-critic in imagination: lambda-returns, index alignment and the dynamics gradient."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -148,3 +150,63 @@ def test_decoded_reward_backward_matches_finite_differences():
     dfeat = WM.decoded_reward_backward(wm, cache, w)
     f = lambda: float((w * WM.decoded_reward_forward(wm, d, cfg, feat, tau)[0]).sum())
     assert rel_error(dfeat, numerical_grad(f, feat)) < 1e-7
+
+
+def pid_base(cfg, N, law=None, seed=4):
+    """The residual controller's base for `tiny`: a tuned-looking PID with a warm, random start state."""
+    from tracker_lite.control.pid import PIDGains, PIDLaw, pid_backward, pid_forward
+    law = law or PIDLaw.make(PIDGains(kp=4.0, ki=30.0, kd=0.3, kff=2.0, ff_center_deg=10.0, floor_kpa=40.0), 1, 2,
+                             cfg.env.p_limit_kpa, 0.1)
+    rng = np.random.default_rng(seed)
+    state0 = {"integral": rng.normal(scale=0.5, size=(N, 1)), "d_state": rng.normal(size=(N, 1)),
+              "prev_angle": rng.normal(scale=20.0, size=(N, 1)), "has_prev": np.ones((N, 1), bool)}
+    return AC.PIDBase(step=lambda st, o, t: pid_forward(law, st, o, t),
+                      step_backward=lambda c, dp, ds, od: pid_backward(law, c, dp, ds, od),
+                      p_limit=law.p_limit, state0=state0, residual_kpa=75.0, p_scale=cfg.env.p_limit_kpa)
+
+
+@pytest.mark.parametrize("entropy,horizon", [(0.0, 3), (0.05, 4)])
+def test_residual_actor_gradient_through_the_pid_matches_finite_differences(frozen_st, monkeypatch, entropy, horizon):
+    """The residual's dynamics gradient: through x_k, and through the PID on every decoded s_k and its carried state."""
+    cfg, d, wm, actor, critic, x = tiny(entropy, horizon=horizon, reward_source="decoded")
+    cfg = with_overrides(cfg, {"ac.controller": "tracker+pid"})
+    x["base"] = pid_base(cfg, x["h0"].shape[0])
+    frozen_in = FrozenActorInput(actor, AC.mlp_forward)
+    monkeypatch.setattr(AC, "mlp_forward", frozen_in)
+    img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
+    grads = AC.actor_backward(wm, d, actor, critic, cfg, img, cache)
+    assert np.abs(img.residuals).max() > 1.0                        # the residual moves the command
+    frozen_st.start_replay()
+    frozen_in.replay = True
+
+    def f():
+        frozen_st.rewind()
+        frozen_in.i = 0
+        return AC.actor_loss(AC.imagine_forward(wm, d, actor, critic, cfg, **x)[0], cfg)
+
+    for key, val in flatten(actor).items():
+        err = rel_error(flatten(grads)[key], numerical_grad(f, val))
+        assert err < 1e-6, f"actor {key}: relative error {err:.3g}"
+
+
+def test_residual_gradient_needs_the_pid_path(frozen_st, monkeypatch):
+    """Cutting the PID's input gradient changes the actor's gradient: the check above sees that path."""
+    cfg, d, wm, actor, critic, x = tiny(0.0, horizon=4, reward_source="decoded")
+    cfg = with_overrides(cfg, {"ac.controller": "tracker+pid"})
+    x["base"] = pid_base(cfg, x["h0"].shape[0])
+    img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
+    full = flatten(AC.actor_backward(wm, d, actor, critic, cfg, img, cache))
+    cut = dataclasses.replace(x["base"], step_backward=lambda c, dp, ds, od: (np.zeros((dp.shape[0], od)), None))
+    img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **dict(x, base=cut))
+    part = flatten(AC.actor_backward(wm, d, actor, critic, cfg, img, cache))
+    assert max(rel_error(full[k], part[k]) for k in full) > 1e-3
+
+
+def test_untrained_residual_actor_has_mean_exactly_zero():
+    cfg = with_overrides(tiny()[0], {"ac.controller": "tracker+pid", "ac.reward_source": "decoded"})
+    d = WM.Dims.from_config(cfg)
+    actor = AC.init_actor(np.random.default_rng(0), d, cfg)
+    x = np.random.default_rng(1).normal(size=(7, d.feat + d.tau)).astype(np.float32)
+    from tracker_lite.nn import distributions as D
+    assert np.all(D.actor_mean(AC.mlp_forward(actor, x)[0]) == 0.0)
+    assert np.abs(actor["out"]["w"][:, d.act:]).sum() > 0          # the spread is learnt as before

@@ -87,6 +87,14 @@ class PIDLaw:
         dn = self.p_limit[1::2] - self.gains.floor_kpa      # extensor headroom
         return -np.maximum(dn, 0.0), np.maximum(up, 0.0)
 
+    def step(self, state: dict, obs: np.ndarray, tau: np.ndarray):
+        """`pid_forward` with this law."""
+        return pid_forward(self, state, obs, tau)
+
+    def step_backward(self, cache, dp: np.ndarray, dstate: dict | None = None, obs_dim: int | None = None):
+        """`pid_backward` with this law."""
+        return pid_backward(self, cache, dp, dstate, obs_dim)
+
     def init_state(self, batch: int = 1) -> dict:
         """The state after reset, (B, n) each: no integral, no derivative, no previous angle."""
         z = np.zeros((batch, self.n))

@@ -49,20 +49,21 @@ class ActingPolicy:
     """World model + deployed actor behind the Agent contract's acting half: init_state and act."""
 
     def __init__(self, cfg: Config, wm: dict, actor: dict, n_joints: int, n_muscles: int,
-                 rng: np.random.Generator) -> None:
+                 rng: np.random.Generator, pid=None) -> None:
         self.cfg, self.n_joints = cfg, n_joints
         self.d = WM.Dims.from_config(cfg, n_joints, n_muscles)
         self.wm, self.actor, self.rng = wm, actor, rng
+        self.pid = pid              # tracker+pid: the PID the actor's output is a residual on (run/policy.py adds it)
 
     @classmethod
     def from_agent(cls, agent, seed) -> "ActingPolicy":
         """A copy of a training agent's world model and deployed actor, with its own noise stream."""
         return cls(agent.cfg, tree_copy(agent.wm), tree_copy(agent.deployed_actor), agent.n_joints, agent.d.act,
-                   np.random.default_rng(seed))
+                   np.random.default_rng(seed), agent.pid)
 
     @classmethod
     def from_params(cls, cfg: Config, params: dict[str, np.ndarray], n_joints: int = 1, n_muscles: int = 2,
-                    seed=0) -> "ActingPolicy":
+                    seed=0, pid=None) -> "ActingPolicy":
         """From a snapshot's flat `wm/...` and `actor/...` arrays; keys and shapes must match `cfg`'s model."""
         d = WM.Dims.from_config(cfg, n_joints, n_muscles)
         shapes_rng = np.random.default_rng(0)
@@ -77,7 +78,9 @@ class ActingPolicy:
                 if v.shape != mine[k].shape:
                     raise ValueError(f"snapshot {name}/{k}: shape {v.shape}, the model has {mine[k].shape}")
             out[name] = unflatten({k: np.array(v, np.float32) for k, v in theirs.items()})
-        return cls(cfg, out["wm"], out["actor"], n_joints, n_muscles, np.random.default_rng(seed))
+        if (cfg.ac.controller == "tracker+pid") != (pid is not None):
+            raise ValueError("a tracker+pid policy acts on its PID (pid=), and only it takes one")
+        return cls(cfg, out["wm"], out["actor"], n_joints, n_muscles, np.random.default_rng(seed), pid)
 
     def init_state(self, batch: int = 1) -> dict:
         return initial_carry(self.d, batch)

@@ -21,6 +21,17 @@ The actor's gradient is the dynamics gradient (DreamerV2 for continuous actions)
 back through rewards and slow-critic values, the straight-through prior samples, the GRU and
 the reparameterised actions into the actor. World-model and critic parameters are not
 updated by the actor loss.
+
+The residual controller (ac.controller "tracker+pid") changes only what an action is. A `base`
+(the tuned PID's step, passed in by run/ so that model/ imports nothing above it) runs on the
+decoded observation o_k = dec(s_k) and tau_k with its state (integral, derivative filter, last
+angle) carried from step to step; the actor's sample x_k in [-1, 1] is a residual on it:
+
+    cmd_k = clip(pid(dec(s_k), tau_k; state_k) + residual_kpa * x_k, 0, p_limit)     [kPa]
+    a_k   = cmd_k / p_scale * 2 - 1          (the replay's action: what the world model learns from)
+
+The gradient reaches the actor through x_k, and through the PID's inputs: the decoded angle of
+every s_k (k >= 1) and the state the PID carries, back into earlier actions.
 """
 from __future__ import annotations
 
@@ -32,13 +43,23 @@ from ..config import Config
 from ..nn import distributions as D
 from ..nn.layers import GradSink, mlp_backward, mlp_forward, mlp_init
 from .pace import point
+from ..task.tau import tau_scale
 from .world_model import (Dims, decoded_reward_backward, decoded_reward_forward, prior_sample_backward,
-                          prior_sample_forward, transition_backward, transition_forward)
+                          prior_sample_forward, raw_obs, transition_backward, transition_forward)
 
 
 def init_actor(rng: np.random.Generator, d: Dims, cfg: Config) -> dict:
-    """Actor MLP on [z; h; tau] -> [mean_raw (m), std_raw (m)]."""
-    return mlp_init(rng, d.feat + d.tau, cfg.ac.hidden, cfg.ac.layers, 2 * d.act)
+    """Actor MLP on [z; h; tau] -> [mean_raw (m), std_raw (m)].
+
+    For the residual controller the mean's output weights start at zero: the untrained mean residual
+    is exactly 0 (tanh(0) = 0, and a truncated normal centred in [-1, 1] has mean 0), so before any
+    update the deployed controller is the PID, bit for bit.
+    """
+    p = mlp_init(rng, d.feat + d.tau, cfg.ac.hidden, cfg.ac.layers, 2 * d.act)
+    if cfg.ac.controller == "tracker+pid":
+        p["out"]["w"][:, :d.act] = 0.0
+        p["out"]["b"][:d.act] = 0.0
+    return p
 
 
 def init_critic(rng: np.random.Generator, d: Dims, cfg: Config) -> dict:
@@ -91,17 +112,36 @@ class Imagined:
     returns: np.ndarray    # (N, H)    R_k
     weights: np.ndarray    # (H,)      gamma^k
     entropy: np.ndarray    # (N, H)
-    actions: np.ndarray    # (N, H, act)
+    actions: np.ndarray    # (N, H, act)   the applied a_k (with a base: the PID's command plus the residual)
+    residuals: np.ndarray | None = None   # (N, H, act) kPa, the residual part of cmd_k (with a base)
+
+
+@dataclass
+class PIDBase:
+    """The residual controller's base in imagination: the PID's step and backward, its start states.
+
+    step(state, obs_raw (N, obs), tau_raw (N, tau)) -> (kPa (N, m), state, cache);
+    step_backward(cache, dkpa (N, m), dstate | None, obs_dim) -> (dobs_raw (N, obs), dstate);
+    p_limit (m,) kPa clamps the sum; state0 holds the start states' PID state, (N, ...) per key.
+    """
+
+    step: object
+    step_backward: object
+    p_limit: np.ndarray
+    state0: dict
+    residual_kpa: float
+    p_scale: float         # the action's pressure scale (cfg.env.p_limit_kpa): a = cmd / p_scale * 2 - 1
 
 
 def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Config,
                     h0: np.ndarray, z0: np.ndarray, taus: np.ndarray, noise: np.ndarray, uniform: np.ndarray,
-                    fitting: np.ndarray | None = None):
+                    fitting: np.ndarray | None = None, base: PIDBase | None = None):
     """Roll the prior H steps with actions from the actor; returns (Imagined, cache).
 
     h0 (N, deter), z0 (N, stoch) start states; taus (N, H+1, tau) normalised; noise (N, H, act)
     for the actor's reparameterised samples; uniform (N, H, G) for the prior samples; fitting (N, 1)
-    the start states' fitting input c (model/fitting.py), held over the horizon, None without it.
+    the start states' fitting input c (model/fitting.py), held over the horizon, None without it;
+    base: the residual controller's PID (see the module docstring), None for the paper's actor.
     """
     N = h0.shape[0]
     H = noise.shape[1]
@@ -109,6 +149,11 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
     assert uniform.shape == (N, H, d.groups), f"uniform must be {(N, H, d.groups)}, got {uniform.shape}"
     feats = np.empty((N, H + 1, d.feat), h0.dtype)
     actions = np.empty((N, H, d.act), h0.dtype)
+    residuals = None if base is None else np.empty((N, H, d.act))
+    n = (d.obs - d.act) // 2
+    if base is not None:
+        tau_raw = taus * tau_scale(cfg.task, n)                        # (N, H+1, tau) deg, deg/s
+        pid_state = base.state0
     h, z = h0, z0
     np.concatenate([z, h], axis=-1, out=feats[:, 0])
     steps = []
@@ -116,6 +161,14 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
         point()                                                        # the learner steps aside here if the control thread acts
         raw, c_act = mlp_forward(actor, np.concatenate([feats[:, k], taus[:, k]], axis=-1))  # sg(s_k): no grad to s_k
         a, c_dist = D.actor_dist_forward(raw, noise[:, k])
+        if base is not None:                                          # a is the residual; the PID acts on dec(s_k)
+            o, c_dec = mlp_forward(wm["dec"], feats[:, k])                                   # (N, obs) normalised
+            p_pid, pid_state, c_pid = base.step(pid_state, raw_obs(o, cfg, n), tau_raw[:, k])
+            residuals[:, k] = base.residual_kpa * a
+            cmd = p_pid + residuals[:, k]
+            free = (cmd > 0.0) & (cmd < base.p_limit)                 # (N, m): the clamp passes the gradient
+            a = (np.clip(cmd, 0.0, base.p_limit) * (2.0 / base.p_scale) - 1.0).astype(h0.dtype)
+            c_dist = (c_dist, c_dec, c_pid, free)
         h, c_tr = transition_forward(wm, h, z, a, fitting, d.gated_action)
         z, _, c_pr = prior_sample_forward(wm, h, uniform[:, k], d)
         np.concatenate([z, h], axis=-1, out=feats[:, k + 1])
@@ -129,12 +182,13 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
         rewards = r[..., 0]
     point()
     v, c_val = mlp_forward(slow_critic, np.concatenate([feats, taus], axis=-1))              # (N, H+1, 1)
-    ent, c_ent = D.actor_entropy_of(D.stack_steps([s[1] for s in steps], axis=1))           # (N, H), from the samples' statistics
+    dists = [s[1] if base is None else s[1][0] for s in steps]
+    ent, c_ent = D.actor_entropy_of(D.stack_steps(dists, axis=1))      # (N, H), from the samples' statistics
     values = v[..., 0]
     returns = lambda_returns(rewards, values, cfg.ac.discount, cfg.ac.lam)
     weights = (cfg.ac.discount ** np.arange(H)).astype(h0.dtype)
-    img = Imagined(feats, taus, rewards, values, returns, weights, ent, actions)
-    return img, (steps, c_rew, c_val, c_ent)
+    img = Imagined(feats, taus, rewards, values, returns, weights, ent, actions, residuals)
+    return img, (steps, c_rew, c_val, c_ent, base)
 
 
 def actor_loss(img: Imagined, cfg: Config) -> float:
@@ -144,7 +198,7 @@ def actor_loss(img: Imagined, cfg: Config) -> float:
 
 def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Config, img: Imagined, cache) -> dict:
     """Dynamics-gradient of `actor_loss` with respect to the actor's parameters only."""
-    steps, c_rew, c_val, c_ent = cache
+    steps, c_rew, c_val, c_ent, base = cache
     N, H = img.returns.shape
     scale = -img.weights / (N * H)                                     # (H,) dL/dR_k and dL/dent_k / eta
     dR = np.broadcast_to(scale, (N, H)).astype(img.returns.dtype)
@@ -161,6 +215,7 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
     sink = GradSink()                                                  # the actor's grads, formed after the loop
     dh_next = np.zeros((N, d.deter), dfeat.dtype)
     dz_next = np.zeros((N, d.stoch), dfeat.dtype)
+    d_pid = None                                                       # dL/d(the PID's state after step k)
     for k in range(H - 1, -1, -1):                                     # back through s_{k+1} = f(s_k, a_k)
         point()
         c_act, c_dist, c_tr, c_pr = steps[k]
@@ -168,6 +223,16 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
         dh = dfeat[:, k + 1, d.stoch:] + dh_next
         dh += prior_sample_backward(wm, c_pr, dz, d, None)
         dh_next, dz_next, da = transition_backward(wm, c_tr, dh, None, d.stoch, d.act)
+        if base is not None:                                          # a_k = clip(pid(dec(s_k)) + R x_k) / scale
+            c_dist, c_dec, c_pid, free = c_dist
+            dcmd = np.where(free, da * (2.0 / base.p_scale), 0.0)    # (N, m) dL/dcmd_k
+            if k > 0:                                                  # s_0 and the PID's start state are data
+                dobs, d_pid = base.step_backward(c_pid, dcmd, d_pid, d.obs)
+                do = dobs * raw_obs(np.ones(d.obs), cfg, (d.obs - d.act) // 2)   # raw = o * scale
+                dfd, _ = mlp_backward(wm["dec"], c_dec, do.astype(dfeat.dtype), need_grads=False)
+                dz_next += dfd[:, :d.stoch]
+                dh_next += dfd[:, d.stoch:]
+            da = (base.residual_kpa * dcmd).astype(da.dtype)
         draw = D.actor_dist_backward(c_dist, da)
         draw += draw_ent[:, k]
         mlp_backward(actor, c_act, draw, need_dx=False, sink=sink)

@@ -28,6 +28,34 @@ from .fitting import fitting_input, start_mask
 from .tau_bank import TauBank
 
 
+PID_WARMUP_STEPS = 10     # a replay window that starts mid-episode gives the PID's integral 1 s to settle
+
+
+def pid_states_along(pid, batch: dict) -> tuple[dict, np.ndarray]:
+    """The PID's state before each step of a replay batch, as the collector's PID had it; ((B*T, ...) per key, (B*T,)).
+
+    The PID is run along each window on the replayed observations and tau, reset where an episode starts.
+    A window that starts mid-episode misses the integral's history before it: its states count as warm
+    from PID_WARMUP_STEPS on, or from an episode's start inside the window (`warm`, False before).
+    """
+    obs, tau, first = np.asarray(batch["obs"]), np.asarray(batch["tau"]), np.asarray(batch["is_first"], bool)
+    B, T = obs.shape[:2]                                                  # (B, T, obs)
+    fresh = pid.init_state(B)
+    st = fresh
+    out = {k: np.empty((B, T) + v.shape[1:], v.dtype) for k, v in st.items()}
+    began = np.zeros(B, bool)
+    warm = np.empty((B, T), bool)
+    for t in range(T):
+        if first[:, t].any():
+            st = {k: np.where(first[:, t, None], fresh[k], v) for k, v in st.items()}
+        began |= first[:, t]
+        warm[:, t] = began | (t >= PID_WARMUP_STEPS)
+        for k, v in st.items():
+            out[k][:, t] = v
+        _, st, _ = pid.step(st, obs[:, t], tau[:, t])
+    return {k: v.reshape((B * T,) + v.shape[2:]) for k, v in out.items()}, warm.reshape(B * T)
+
+
 def _check_extra(path, name: str, flat: dict, like_tree: dict) -> None:
     """extra/<name>/... holds a finite copy of `like_tree`, key by key and shape by shape."""
     like = flatten(like_tree)
@@ -44,9 +72,13 @@ class Agent:
     """Tracker: RSSM world model with tau-conditioned reward, actor and critic on (h, z, tau)."""
 
     def __init__(self, cfg: Config, train_trajectories=None, n_joints: int = 1, n_muscles: int = 2,
-                 seed: int = 0) -> None:
+                 seed: int = 0, pid=None) -> None:
         keep_freed_memory()                     # the learner's per-update arrays reuse warm heap pages
+        if (cfg.ac.controller == "tracker+pid") != (pid is not None):
+            raise ValueError("ac.controller tracker+pid needs the PID it is a residual on (pid=, a control.pid.PIDLaw), "
+                             "and only it takes one")
         self.cfg, self.n_joints = cfg, n_joints
+        self.pid = pid                          # the residual controller's base: PIDLaw (init_state, step, step_backward)
         self.d = WM.Dims.from_config(cfg, n_joints, n_muscles)
         self.rng = np.random.default_rng(seed)
         init_rng = np.random.default_rng([seed, 1])
@@ -80,7 +112,12 @@ class Agent:
         t0 = time.perf_counter()
         metrics, (hs, zs, tau, fitting) = self.train_world_model(batch)
         allowed = start_mask(self.cfg, batch.get("this_fitting"), hs.shape[0])
-        metrics.update(self._train_actor_critic(hs, zs, tau, allowed, fitting))
+        pid_state = None
+        if self.pid is not None:
+            pid_state, warm = pid_states_along(self.pid, batch)
+            both = warm if allowed is None else allowed & warm
+            allowed = both if both.any() else allowed
+        metrics.update(self._train_actor_critic(hs, zs, tau, allowed, fitting, pid_state))
         self.updates += 1
         if self.updates % self.cfg.ac.slow_critic_every == 1 or self.cfg.ac.slow_critic_every == 1:
             self.slow_critic = tree_copy(self.critic)
@@ -104,11 +141,13 @@ class Agent:
         return metrics, (hs.reshape(B * T, -1), zs.reshape(B * T, -1), data["tau"].reshape(B * T, -1), fitting)
 
     def _train_actor_critic(self, h: np.ndarray, z: np.ndarray, tau_batch: np.ndarray,
-                            allowed: np.ndarray | None = None, fitting: np.ndarray | None = None) -> dict:
+                            allowed: np.ndarray | None = None, fitting: np.ndarray | None = None,
+                            pid_state: dict | None = None) -> dict:
         cfg, d = self.cfg, self.d
-        if allowed is not None:                                           # keep to this fitting's states
+        if allowed is not None:                                           # keep to this fitting's (and warm) states
             h, z, tau_batch = h[allowed], z[allowed], tau_batch[allowed]
             fitting = None if fitting is None else fitting[allowed]
+            pid_state = None if pid_state is None else {k: v[allowed] for k, v in pid_state.items()}
         N = h.shape[0]
         n = cfg.ac.start_states if 0 < cfg.ac.start_states < N else N
         idx = self.rng.choice(N, size=n, replace=False) if n < N else np.arange(N)
@@ -121,8 +160,12 @@ class Agent:
             taus = np.repeat(tau_batch[idx][:, None], H + 1, axis=1)
         noise = D.actor_noise(self.rng, (n, H, d.act)).astype(np.float32)
         uniform = self.rng.random((n, H, d.groups)).astype(np.float32)
-        img, cache = AC.imagine_forward(self.wm, d, self.actor, self.slow_critic, cfg,
-                                        h[idx], z[idx], taus, noise, uniform, None if fitting is None else fitting[idx])
+        base = None
+        if self.pid is not None:
+            base = AC.PIDBase(self.pid.step, self.pid.step_backward, self.pid.p_limit,
+                              {k: v[idx] for k, v in pid_state.items()}, cfg.ac.residual_kpa, cfg.env.p_limit_kpa)
+        img, cache = AC.imagine_forward(self.wm, d, self.actor, self.slow_critic, cfg, h[idx], z[idx], taus, noise,
+                                        uniform, None if fitting is None else fitting[idx], base)
         a_loss = AC.actor_loss(img, cfg)
         a_grads = AC.actor_backward(self.wm, d, self.actor, self.slow_critic, cfg, img, cache)
         ac = cfg.ac
@@ -131,9 +174,12 @@ class Agent:
             self._average_actor(ac.actor_ema)
         c_loss, c_grads = AC.critic_loss_and_grads(self.critic, img)
         c_norm = adam_update(self.critic, c_grads, self.opt["critic"], ac.critic_lr * self.lr_scale, ac.eps, ac.clip)["grad_norm"]
-        return {"actor/loss": a_loss, "actor/grad_norm": a_norm, "actor/entropy": float(img.entropy.mean()),
-                "critic/loss": c_loss, "critic/grad_norm": c_norm, "img/reward": float(img.rewards.mean()),
-                "img/return": float(img.returns.mean()), "img/value": float(img.values.mean())}
+        out = {"actor/loss": a_loss, "actor/grad_norm": a_norm, "actor/entropy": float(img.entropy.mean()),
+               "critic/loss": c_loss, "critic/grad_norm": c_norm, "img/reward": float(img.rewards.mean()),
+               "img/return": float(img.returns.mean()), "img/value": float(img.values.mean())}
+        if img.residuals is not None:
+            out["img/residual_kpa"] = float(np.abs(img.residuals).mean())
+        return out
 
     def _average_actor(self, rate: float) -> None:
         """avg <- avg + rate * (actor - avg), in place, leaf by leaf."""

@@ -39,6 +39,7 @@ from ..envs.safety import SafeStateError
 from ..envs.spaces import action_to_kpa
 from ..files import StorageError
 from .driver import draw_episode, prefill_behaviour, run_episode
+from .policy import residual_for
 from .replay import ChunkWriter, Replay
 
 
@@ -271,10 +272,15 @@ class LatestPolicy:
 
     def reset(self) -> None:
         self.carry = self.collector.policy.init_state(1)
+        self.residual = residual_for(self.collector.policy)      # tracker+pid: one PID state across swaps
+        if self.residual is not None:
+            self.residual.reset()
 
     def act(self, obs, tau_raw) -> np.ndarray:
         self.collector.swap()
         self.carry, a = self.collector.policy.act(self.carry, obs[None], tau_raw[None], explore=True)
+        if self.residual is not None:
+            return self.residual.command(self.carry, a[0], obs, tau_raw)
         return action_to_kpa(a[0], self.p_limit)
 
 

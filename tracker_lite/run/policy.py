@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Config, from_dict, to_dict
+from ..control.pid import PIDController, PIDGains, PIDLaw
 from ..files import DamagedFileError, atomic_save_npz, load_npz
-from ..envs.spaces import action_to_kpa
+from ..envs.spaces import action_to_kpa, kpa_to_action
 from ..model.acting import ActingPolicy
 from ..model.agent import Agent
 
@@ -29,7 +30,22 @@ def save_snapshot(agent: Agent, path: Path, version: int, env_steps: int) -> Pat
     arrays["meta/version"] = np.asarray(version, np.int64)
     arrays["meta/env_steps"] = np.asarray(env_steps, np.int64)
     arrays["meta/updates"] = np.asarray(agent.updates, np.int64)
+    if agent.pid is not None:                  # the residual's base: the gains it was learnt on travel with it
+        arrays["meta/pid_json"] = _json_bytes(pid_record(agent.pid))
     return atomic_save_npz(path, arrays)
+
+
+def _json_bytes(d: dict) -> np.ndarray:
+    return np.frombuffer(json.dumps(d).encode(), np.uint8)
+
+
+def pid_record(law: PIDLaw) -> dict:
+    """A residual base as JSON: its gains, limits (kPa per muscle) and period."""
+    return {"gains": law.gains.to_dict(), "p_limit_kpa": law.p_limit.tolist(), "period_s": law.dt}
+
+
+def pid_from_record(rec: dict, n_joints: int = 1, n_muscles: int = 2) -> PIDLaw:
+    return PIDLaw.make(PIDGains.from_dict(rec["gains"]), n_joints, n_muscles, rec["p_limit_kpa"], rec["period_s"])
 
 
 def load_snapshot(path: Path) -> tuple[dict[str, np.ndarray], Config, dict]:
@@ -39,7 +55,16 @@ def load_snapshot(path: Path) -> tuple[dict[str, np.ndarray], Config, dict]:
         cfg = from_dict(json.loads(bytes(data.pop("meta/config_json")).decode()))
     except (KeyError, ValueError) as e:
         raise DamagedFileError(f"{path}: snapshot has no valid config ({e})") from e
+    pid = data.pop("meta/pid_json", None)
     meta = {k[5:]: int(data.pop(k)) for k in list(data) if k.startswith("meta/")}
+    if pid is not None:
+        try:
+            meta["pid"] = json.loads(bytes(pid).decode())
+            pid_from_record(meta["pid"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise DamagedFileError(f"{path}: snapshot's residual PID record is not valid ({e})") from e
+    if cfg.ac.controller == "tracker+pid" and "pid" not in meta:
+        raise DamagedFileError(f"{path}: a tracker+pid snapshot without the PID it is a residual on")
     return data, cfg, meta
 
 
@@ -83,21 +108,61 @@ def policy_run_for(cfg: Config, run_dir=None) -> Path:
     return found
 
 
+class Residual:
+    """The residual controller's command: the PID's plus the actor's residual, clamped to the PID's limits.
+
+        cmd = clip(pid(obs, tau) + residual_kpa * x, 0, p_limit)       x in [-1, 1], the actor's output
+
+    The world model's next input is the command sent (scaled like the replay's action), not x. At x = 0
+    (an untrained actor's mean) cmd is the PID's command bit for bit: pid + 0.0 is pid, already in range.
+    """
+
+    def __init__(self, law: PIDLaw, residual_kpa: float, p_scale: float, p_limit_kpa=None) -> None:
+        lim = law.p_limit if p_limit_kpa is None else np.minimum(law.p_limit, p_limit_kpa)
+        self.pid = PIDController(law.gains, law.n, law.m, lim, law.dt)
+        self.residual_kpa, self.p_scale = float(residual_kpa), float(p_scale)
+        self.last_residual_kpa = np.zeros(law.m)
+
+    def reset(self) -> None:
+        self.pid.reset()
+
+    def command(self, carry: dict, x: np.ndarray, obs: np.ndarray, tau_raw: np.ndarray) -> np.ndarray:
+        """(m,) kPa for the actor's output x (m,); sets carry["a"] to the command as an action."""
+        self.last_residual_kpa = self.residual_kpa * np.asarray(x, np.float64)
+        cmd = np.clip(self.pid.act(obs, tau_raw) + self.last_residual_kpa, 0.0, self.pid.p_limit)
+        carry["a"] = kpa_to_action(cmd, self.p_scale)[None]
+        return cmd
+
+
+def residual_for(agent, p_limit_kpa=None) -> Residual | None:
+    """The Residual of a learned policy (an Agent or an ActingPolicy) trained as tracker+pid, else None."""
+    law = getattr(agent, "pid", None)
+    if law is None:
+        return None
+    return Residual(law, agent.cfg.ac.residual_kpa, agent.cfg.env.p_limit_kpa, p_limit_kpa)
+
+
 class PolicyController:
     """Acts with a learned policy (an Agent or an ActingPolicy), its mean action unless `explore`.
 
-    Keeps the recurrent state between steps; returns pressures in kPa.
+    Keeps the recurrent state between steps; returns pressures in kPa. A policy trained as tracker+pid
+    acts as the residual on its PID (`Residual`).
     """
 
     def __init__(self, agent, p_limit_kpa: float, explore: bool = False) -> None:
         self.agent, self.p_limit, self.explore = agent, p_limit_kpa, explore
+        self.residual = residual_for(agent, p_limit_kpa)
         self.reset()
 
     def reset(self) -> None:
         self.carry = self.agent.init_state(1)
+        if self.residual is not None:
+            self.residual.reset()
 
     def act(self, obs: np.ndarray, tau_raw: np.ndarray) -> np.ndarray:
         self.carry, a = self.agent.act(self.carry, obs[None], tau_raw[None], explore=self.explore)
+        if self.residual is not None:
+            return self.residual.command(self.carry, a[0], obs, tau_raw)
         return action_to_kpa(a[0], self.p_limit)
 
 
@@ -106,9 +171,10 @@ def policy_from_run(run_dir: Path, cfg: Config | None = None) -> tuple[ActingPol
     path = Path(run_dir) / SNAPSHOT
     if not path.is_file():
         raise FileNotFoundError(f"no policy snapshot at {path}: train one first (tracker-lite train)")
-    params, snap_cfg, _ = load_snapshot(path)
+    params, snap_cfg, meta = load_snapshot(path)
     acfg = snap_cfg if cfg is None else _with_model_of(cfg, snap_cfg)
-    return ActingPolicy.from_params(acfg, params), acfg
+    pid = pid_from_record(meta["pid"]) if "pid" in meta else None
+    return ActingPolicy.from_params(acfg, params, pid=pid), acfg
 
 
 def _with_model_of(cfg: Config, snap_cfg: Config) -> Config:
@@ -124,10 +190,18 @@ def _with_model_of(cfg: Config, snap_cfg: Config) -> Config:
     return dataclasses.replace(cfg, model=snap_cfg.model, ac=snap_cfg.ac, finetune=snap_cfg.finetune, task=task, env=env)
 
 
-def build_policy(cfg: Config, run_dir=None, env=None) -> PolicyController:
-    """The "policy" controller: the snapshot of `policy_run_for(cfg, run_dir)`; `.run_dir` says which run."""
+def build_policy(cfg: Config, run_dir=None, env=None, kind: str | None = None) -> PolicyController:
+    """The learned controller of `policy_run_for(cfg, run_dir)`; `.run_dir` says which run.
+
+    kind "tracker" / "tracker+pid" insists on one kind of policy ("policy": whichever the run holds).
+    """
     run_dir = policy_run_for(cfg, run_dir)
     agent, acfg = policy_from_run(run_dir, cfg)
+    if kind is not None and acfg.ac.controller != kind:
+        raise ValueError(f"{run_dir} holds a {acfg.ac.controller} policy, not {kind}: use --controller "
+                         f"{acfg.ac.controller} (or policy), or train one with `tracker-lite train --controller {kind}`")
     ctrl = PolicyController(agent, acfg.env.p_limit_kpa)
+    if ctrl.residual is not None and env is not None:   # the PID clamps to this env's (the user's) limits too
+        ctrl.residual = residual_for(agent, np.minimum(np.asarray(env.p_limit_kpa, np.float64), acfg.env.p_limit_kpa))
     ctrl.run_dir = run_dir
     return ctrl

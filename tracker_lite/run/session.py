@@ -24,6 +24,7 @@ from ..config import Config, save_config
 from ..files import append_jsonl, atomic_write_json, atomic_write_text
 from ..model.agent import Agent
 from .checkpoints import Checkpoints, Progress
+from .controllers import residual_base
 from .driver import training_trajectories
 from ..task.suites import suite_for
 from .evaluate import evaluate_policy
@@ -142,7 +143,8 @@ def open_run(cfg: Config, run_dir: Path, n_joints: int, n_muscles: int, resume: 
     tc = cfg.train
     trajs = training_trajectories(cfg, tc.seed)
     replay = Replay(run_dir / "episodes", tc.replay_capacity, tc.seed, cfg.finetune.this_fitting_share)
-    run = TrainingRun(cfg, run_dir, log, trajs, replay, Agent(cfg, trajs, n_joints, n_muscles, seed=tc.seed),
+    pid = residual_base(cfg, run_dir, n_joints, n_muscles, log)
+    run = TrainingRun(cfg, run_dir, log, trajs, replay, Agent(cfg, trajs, n_joints, n_muscles, seed=tc.seed, pid=pid),
                       Checkpoints(run_dir, tc.keep_checkpoints), Progress(), MetricsLog(run_dir / "metrics.jsonl"),
                       eval_limit_steps)
     if resume:
