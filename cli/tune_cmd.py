@@ -76,6 +76,23 @@ def format_with_baseline(res: dict) -> str:
             f"(mean MSE {res['mean']:.3g} vs {base['mean']:.3g} deg^2; PID gains: {base['gains_from']})")
 
 
+def method_line(record: dict) -> str:
+    """How the gains were found, and on a rig the time it took (device time)."""
+    m = record.get("method", "sweep")
+    if m == "sweep":
+        return "method: Ziegler-Nichols P-only sweep on the simulator, then the search"
+    if m == "relay":
+        r, n = record["relay"], len(record.get("relay_tries") or [1])
+        how = (f"relay test ({r['relay_kpa']:.3g} kPa relay, {n} tr{'y' if n == 1 else 'ies'}: Ku "
+               f"{r['ku_kpa_per_deg']:.3g} kPa/deg, Tu {r['tu_s']:.3g} s), Ziegler-Nichols start")
+    else:
+        sm = record["step_model"]
+        how = (f"step tests (no relay cycled): first order plus dead time K {sm['k_deg_per_kpa']:.3g} deg/kPa, "
+               f"tau {sm['tau_s']:.2f} s, dead time {sm['theta_s']:.2f} s, SIMC start")
+    return (f"method: {how}, then the search; rig time {record.get('rig_s_used', 0):.0f} s of "
+            f"{record.get('rig_budget_s', 0):.0f} s")
+
+
 @main.command("tune-pid")
 @config_options
 @sim_options
@@ -84,8 +101,9 @@ def format_with_baseline(res: dict) -> str:
                   "which play --controller pid --user NAME and eval use.")
 @click.option("--method", type=click.Choice(["sweep", "relay"]), default=None,
               help="sweep: Ziegler-Nichols' P-only sweep to a sustained oscillation, then a timed search (the "
-                   "shipped gains; simulator only). relay: a relay test, then a search bounded by --minutes on "
-                   "the rig [default: relay with --port, else sweep].")
+                   "shipped gains; simulator only). relay: a relay test (enlarged within the limit while a sticking "
+                   "joint holds still; step tests and the SIMC rule when no relay cycles), then a search bounded by "
+                   "--minutes on the rig [default: relay with --port, else sweep].")
 @click.option("--minutes", default=5.0, type=click.FloatRange(min=0, min_open=True),
               help="relay: most time on the rig (device time: steps and settling).")
 @click.option("--budget-s", default=120.0, type=click.FloatRange(min=0), help="sweep: wall-clock budget of the refinement.")
@@ -170,6 +188,7 @@ def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir,
     before, after = ("-" if ref[k] is None else f"{ref[k]:.2f}" for k in ("mse_before", "mse_after"))
     _status(f"refinement: mean tuning-set MSE {before} -> {after} deg^2 "
             f"in {ref['evaluations']} evaluations ({ref['stopped_by']})")
+    _status(method_line(record))
     if not record.get("complete", True):
         raise click.ClickException(f"tuning stopped by a safe state ({ref['stopped_by']}): the muscles were vented; "
                                    f"the best gains so far are in {gains_path}")

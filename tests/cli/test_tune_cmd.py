@@ -48,6 +48,7 @@ def test_relay_over_the_emulator_matches_the_simulator(tmp_path):
     with _finger_emulator() as emu:
         rig = CliRunner().invoke(main, args + ["--port", emu.path, "--run-dir", str(tmp_path / "rig")])
         assert rig.exit_code == 0, rig.output
+        assert "method: relay test" in rig.output and "rig time" in rig.output, rig.output
         assert not emu.snapshot()["armed"]                                   # vented at the end
         top = max(max(p) for p in emu.cmd_pressures()) * 0.1
     a, b = (json.loads((tmp_path / d / "pid_gains.json").read_text()) for d in ("sim", "rig"))

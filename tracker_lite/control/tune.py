@@ -118,6 +118,10 @@ class RelayTooLarge(RuntimeError):
     """The relay's oscillation left the allowed band around the set-point."""
 
 
+class NoLimitCycle(RuntimeError):
+    """The relay did not move the joint through the set-point steadily (e.g. a sticking joint held it)."""
+
+
 def relay_experiment(env, setpoint: float, ff: dict, floor: float, p_lim: float, relay_kpa: float = 40.0,
                      band_deg: float = 0.5, steps: int = 160, skip: int = 60, settle: int = 20,
                      max_dev_deg: float | None = None) -> dict:
@@ -146,11 +150,68 @@ def relay_experiment(env, setpoint: float, ff: dict, floor: float, p_lim: float,
     up = [i + tail[i] / (tail[i] - tail[i + 1]) for i in range(len(tail) - 1) if tail[i] < 0 <= tail[i + 1]]
     amp = 0.5 * float(tail.max() - tail.min())
     if len(up) < 3 or amp <= 1e-6:
-        raise RuntimeError(f"relay experiment found no limit cycle (amplitude {amp:.3g} deg, {len(up)} crossings)")
+        raise NoLimitCycle(f"relay {relay_kpa:g} kPa: no limit cycle (amplitude {amp:.3g} deg, {len(up)} crossings)")
     period_s = float(np.mean(np.diff(up))) * float(env.period_s)
     ku = 4.0 * relay_kpa / (np.pi * amp)
     return {"ku_kpa_per_deg": float(ku), "tu_s": period_s, "amplitude_deg": amp, "relay_kpa": relay_kpa,
             "setpoint_deg": setpoint, "cycles": len(up) - 1}
+
+
+class NoStepResponse(RuntimeError):
+    """A step test did not move the joint enough to identify a model, within the pressure limit and the range."""
+
+
+def step_test(env, setpoint: float, ff: dict, floor: float, p_lim: float, step_kpa: float, direction: float,
+              steps: int = 40, settle: int = 20, bounds: tuple[float, float] | None = None) -> dict:
+    """Open-loop step: hold the feedforward of `setpoint`, then add `direction * step_kpa` for `steps` periods.
+
+    The hold ends early when the angle leaves `bounds`. Returns the effort change, the angle before (mean of
+    the hold's last readings) and the readings after the step, one per period."""
+    env.reset(seed=2)
+    u0 = ff["kff"] * (setpoint - ff["ff_center_deg"])
+    before = _hold(env, _pair(u0, floor, p_lim), settle, bounds)
+    du = float(direction) * float(step_kpa)
+    after = _hold(env, _pair(u0 + du, floor, p_lim), steps, bounds) if len(before) == settle else np.empty(0)
+    return {"u0_kpa": float(u0), "du_kpa": du, "y0_deg": float(np.mean(before[-5:])), "angles_deg": after.tolist(),
+            "left_range": bool(len(before) < settle or len(after) < steps), "period_s": float(env.period_s)}
+
+
+def _crossing(frac: np.ndarray, level: float, period: float) -> float:
+    """First time (s after the step) at which `frac` reaches `level`, interpolated between readings."""
+    k = int(np.argmax(frac >= level))
+    if frac[k] < level:
+        return float("nan")
+    f0 = frac[k - 1] if k > 0 else 0.0
+    return period * (k + (level - f0) / max(frac[k] - f0, 1e-12))     # reading k is at (k + 1) periods
+
+
+def fit_fopdt(step: dict) -> dict:
+    """First order plus dead time from one step test: K (deg/kPa), tau and theta (s), by the two-point method
+    (the 28.3 % and 63.2 % crossings: tau = 1.5 (t63 - t28), theta = t63 - tau). A step that left the range is
+    read up to where it was cut, which understates K (and so errs towards gentler gains)."""
+    y = np.asarray(step["angles_deg"], np.float64) - step["y0_deg"]
+    if len(y) < 6:
+        raise NoStepResponse(f"step {step['du_kpa']:+g} kPa: the joint left the range within {len(y)} readings")
+    final = float(np.mean(y[-3:])) if step["left_range"] else float(np.mean(y[-5:]))
+    if final * step["du_kpa"] <= 0:
+        raise NoStepResponse(f"step {step['du_kpa']:+g} kPa: the joint moved {final:+.2f} deg, not with the step")
+    frac = y / final
+    t28, t63 = _crossing(frac, 0.283, step["period_s"]), _crossing(frac, 0.632, step["period_s"])
+    tau = max(1.5 * (t63 - t28), 0.5 * step["period_s"])
+    return {"k_deg_per_kpa": final / step["du_kpa"], "tau_s": float(tau), "theta_s": float(max(t63 - tau, 0.0)),
+            "move_deg": final}
+
+
+def simc_pid(k: float, tau: float, theta: float, period: float) -> dict:
+    """SIMC (Skogestad) PI for a FOPDT model with the closed-loop time constant tau_c = theta, plus the IMC
+    derivative time tau theta / (2 tau + theta). The sampling adds half a period of dead time (zero-order hold),
+    and tau_c is at least one period."""
+    th = theta + 0.5 * period
+    tc = max(th, period)
+    kp = tau / (k * (tc + th))
+    ti = min(tau, 4.0 * (tc + th))
+    td = tau * th / (2.0 * tau + th)
+    return {"kp": float(kp), "ki": float(kp / ti), "kd": float(kp * td)}
 
 
 def _p_only_trial(env, kp: float, setpoint: float, ff: dict, floor: float, p_lim: float, steps: int, seed: int) -> dict:

@@ -3,7 +3,11 @@
 A person's finger may not be driven into a sustained P-only oscillation, so the relay experiment
 (Astrom-Hagglund), whose limit cycle is bounded by the relay amplitude, gives Ku and Tu; the holds
 and the relay stay within the user's pressure limit and target range (an experiment that leaves
-the range is stopped and redone smaller). The start gains follow from them by `relay_start`; the
+the range is stopped and redone smaller). A joint that sticks holds still under a small relay: the
+relay is then enlarged, within the pressure limit, until the joint cycles (`relay_cycle`). When no
+relay gives a usable cycle, step tests up and down identify a first-order-plus-dead-time model and
+the SIMC rule gives the start gains instead (`step_model`, method "step-fopdt-simc"); only when no
+step within the limit moves the joint does the tuning stop, saying so. The start gains follow from them by `relay_start`; the
 coordinate search of tune.py then runs on one short tuning trajectory within the range, bounded
 by the time on the rig (device time: steps x period plus the vented settle of each reset), each
 candidate stopped if the joint heads out of the range (GuardedPID). A safe state (the env's
@@ -22,8 +26,8 @@ from ..envs.safety import SafeStateError
 from ..envs.tracking import TrackingEnv
 from ..task.trajectory import Trajectory, from_angles
 from .pid import PIDGains
-from .tune import (RelayTooLarge, Rollout, TuningStopped, fitting_of, identify_feedforward, mean_mse, refine,
-                   relay_experiment, zn_classic)
+from .tune import (NoLimitCycle, NoStepResponse, RelayTooLarge, Rollout, TuningStopped, fit_fopdt, fitting_of,
+                   identify_feedforward, mean_mse, refine, relay_experiment, simc_pid, step_test, zn_classic)
 
 
 class RigClock:
@@ -74,6 +78,98 @@ FLOOR_START = 0.15          # co-contraction, x the pressure limit: the refined 
 GUARD_MARGIN_DEG = 3.0       # a candidate stops this far outside the target range (the hard range is 10 deg out)
 
 
+RELAY_TRIES = 6             # relay tests at most: enlarged x2 while the joint sticks, halved while the cycle is too large
+STEP_TESTS = 6              # step tests at most (both directions, each enlarged until the joint breaks away)
+STEP_STEPS = 40             # periods a step is held (4 s: several time constants of a finger)
+MIN_MOVE_DEG = 2.0          # a step must move the joint this far to identify a model (stiction is not a plant gain)
+
+
+def relay_cycle(env, setpoint: float, ff: dict, floor: float, p_lim: float, d0: float, max_dev: float,
+                log: Callable[[str], None], out_of_time: Callable[[], bool]) -> tuple[dict | None, list[dict]]:
+    """Relay tests around `setpoint` until one gives a sustained cycle within `max_dev` deg of it.
+
+    A sticking joint holds still under a small relay: the relay is doubled, up to what the pressure limit
+    leaves beside the feedforward (both muscles stay in [0, p_lim]). A cycle that strays too far halves it.
+    Once both have been seen, the next relay is their geometric mean, until they are within 30 %.
+    Returns the relay result (None if none was found) and every try."""
+    u_ff = abs(ff["kff"] * (setpoint - ff["ff_center_deg"]))
+    d_max = max(p_lim - floor - u_ff, 0.0)
+    d, small, big, tries = min(d0, d_max), None, None, []
+    for _ in range(RELAY_TRIES):
+        if d <= 0.0 or out_of_time():
+            break
+        try:
+            r = relay_experiment(env, setpoint, ff, floor, p_lim, d, steps=120, skip=40, max_dev_deg=max_dev)
+            tries.append({"relay_kpa": d, "result": "cycle"})
+            return r, tries
+        except RelayTooLarge as e:
+            big = d
+            tries.append({"relay_kpa": d, "result": "too large"})
+            log(f"relay: {e}")
+        except NoLimitCycle as e:
+            small = d
+            tries.append({"relay_kpa": d, "result": "no cycle"})
+            log(f"relay: {e}")
+        if small is not None and big is not None:
+            if big < 1.3 * small:
+                break
+            d = float(np.sqrt(small * big))
+        elif big is not None:
+            d = 0.5 * d
+        elif d >= d_max:
+            break
+        else:
+            d = min(2.0 * d, d_max)
+        log(f"relay: trying {d:.3g} kPa")
+    return None, tries
+
+
+def step_model(env, setpoint: float, ff: dict, floor: float, p_lim: float, d0: float, bounds: tuple[float, float],
+               log: Callable[[str], None], out_of_time: Callable[[], bool]) -> dict:
+    """A first-order-plus-dead-time model from step tests up and down from the feedforward at `setpoint`.
+
+    Each direction's step is doubled (within the pressure limit) until the joint moves at least MIN_MOVE_DEG
+    (breaks away from its stiction) and halved when it leaves `bounds` before it could be read. Gain and time
+    constant are the mean over the directions that answered, the dead time the longest. Raises NoStepResponse
+    saying what was tried when no direction answered."""
+    u_ff = abs(ff["kff"] * (setpoint - ff["ff_center_deg"]))
+    d_max = max(p_lim - floor - u_ff, 0.0)
+    fits, tried, n = [], [], 0
+    for direction in (1.0, -1.0):
+        d = min(d0, d_max)
+        while n < STEP_TESTS and d > 0.0 and not out_of_time():
+            n += 1
+            st = step_test(env, setpoint, ff, floor, p_lim, d, direction, steps=STEP_STEPS, bounds=bounds)
+            try:
+                f = fit_fopdt(st)
+                moved = f["move_deg"]
+            except NoStepResponse as e:
+                f, moved = None, float(np.mean(st["angles_deg"][-3:]) - st["y0_deg"]) if st["angles_deg"] else 0.0
+                log(f"step test: {e}")
+            tried.append({"du_kpa": st["du_kpa"], "moved_deg": moved, "left_range": st["left_range"]})
+            if f is not None and abs(moved) >= MIN_MOVE_DEG:
+                fits.append(f)
+                log(f"step test {st['du_kpa']:+.3g} kPa: moved {moved:+.2f} deg, K {f['k_deg_per_kpa']:.3g} deg/kPa, "
+                    f"tau {f['tau_s']:.2f} s, dead time {f['theta_s']:.2f} s")
+                break
+            if st["left_range"]:
+                d *= 0.5
+            elif d >= d_max:
+                break
+            else:
+                d = min(2.0 * d, d_max)
+    if not fits:
+        seen = ", ".join(f"{t['du_kpa']:+.3g} kPa: {t['moved_deg']:+.2f} deg" for t in tried) or "none: out of rig time"
+        raise NoStepResponse(
+            f"no step within the pressure limit ({p_lim:g} kPa) moved the joint {MIN_MOVE_DEG:g} deg inside "
+            f"{bounds[0]:.1f}..{bounds[1]:.1f} deg (tried {seen}); "
+            "a PID cannot hold this joint as calibrated: re-run `tracker-lite calibrate` (range, limit), check the "
+            "muscles and straps, or allow more --minutes")
+    return {"k_deg_per_kpa": float(np.mean([f["k_deg_per_kpa"] for f in fits])),
+            "tau_s": float(np.mean([f["tau_s"] for f in fits])), "theta_s": float(max(f["theta_s"] for f in fits)),
+            "fits": fits, "tests": tried}
+
+
 def relay_start(ku: float, tu: float) -> dict:
     """Start gains from a relay test: kp = 0.33 Ku, Ti = Tu / 2, Td = Tu / 8.
 
@@ -101,6 +197,7 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
         raise ValueError(f"{rig_s:g} s on the rig: the holds and the relay test alone take about {ident_s:.0f} s; "
                          "allow more time")
     clock = RigClock(env)
+    settle_s = float(getattr(env, "settle_s", 0.0) or 0.0)
     p_lim = float(np.min(np.minimum(np.asarray(env.p_limit_kpa, np.float64), cfg.env.p_limit_kpa)))
     lo, hi = (float(x) for x in getattr(env, "angle_range_deg", (cfg.task.angle_min_deg, cfg.task.angle_max_deg)))
     floor = PIDGains().floor_kpa
@@ -108,29 +205,34 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
     efforts = tuple(round(u * scale, 1) for u in (0, 60, 120, 0, -60, -120, 0))
     ff = identify_feedforward(clock, floor, p_lim, efforts=efforts, hold_steps=20, bounds=(lo, hi))
     log(f"feedforward: kff {ff['kff']:.3g} kPa/deg around {ff['ff_center_deg']:.2f} deg ({clock.used_s:.0f} s on the rig)")
-    setpoint, relay_kpa, relay = 0.5 * (lo + hi), 40.0 * scale, None
-    for _ in range(4):                                           # a limit cycle within a quarter of the range
-        try:
-            relay = relay_experiment(clock, setpoint, ff, floor, p_lim, relay_kpa, steps=120, skip=40,
-                                     max_dev_deg=0.25 * (hi - lo))
-            break
-        except RelayTooLarge as e:
-            log(f"relay: {e}; halving the relay")
-            relay_kpa *= 0.5
-    if relay is None:
-        raise RuntimeError(f"relay: no limit cycle within {0.25 * (hi - lo):.1f} deg of {setpoint:.1f} deg "
-                           f"down to a {relay_kpa * 2:g} kPa relay")
-    log(f"relay: Ku {relay['ku_kpa_per_deg']:.3g} kPa/deg, Tu {relay['tu_s']:.3g} s, amplitude "
-        f"{relay['amplitude_deg']:.2f} deg ({clock.used_s:.0f} s on the rig)")
-    zn = zn_classic(relay["ku_kpa_per_deg"], relay["tu_s"])
-    st = relay_start(relay["ku_kpa_per_deg"], relay["tu_s"])
-    zn_gains = PIDGains(kp=zn["kp"], ki=zn["ki"], kd=zn["kd"], kff=ff["kff"], ff_center_deg=ff["ff_center_deg"],
+    setpoint = 0.5 * (lo + hi)
+    step_cost = 2 * ((STEP_STEPS + 20) * float(env.period_s) + settle_s)     # kept for one step each way
+    relay_cost = (20 + 120) * float(env.period_s) + settle_s
+    relay, tries = relay_cycle(clock, setpoint, ff, floor, p_lim, 40.0 * scale, 0.25 * (hi - lo), log,
+                               out_of_time=lambda: clock.used_s + relay_cost + step_cost > rig_s)
+    if relay is not None:
+        log(f"relay: Ku {relay['ku_kpa_per_deg']:.3g} kPa/deg, Tu {relay['tu_s']:.3g} s, amplitude "
+            f"{relay['amplitude_deg']:.2f} deg with a {relay['relay_kpa']:.3g} kPa relay ({clock.used_s:.0f} s on the rig)")
+        method, rule = "relay", zn_classic(relay["ku_kpa_per_deg"], relay["tu_s"])
+        st = relay_start(relay["ku_kpa_per_deg"], relay["tu_s"])
+        model = None
+    else:
+        log(f"relay: no usable limit cycle between {min(t['relay_kpa'] for t in tries):.3g} and "
+            f"{max(t['relay_kpa'] for t in tries):.3g} kPa; identifying a first-order-plus-dead-time model by step tests")
+        model = step_model(clock, setpoint, ff, floor, p_lim, 40.0 * scale, (lo, hi), log,
+                           out_of_time=lambda: clock.used_s + (STEP_STEPS + 20) * float(env.period_s) + settle_s > rig_s)
+        log(f"step tests: K {model['k_deg_per_kpa']:.3g} deg/kPa, tau {model['tau_s']:.2f} s, dead time "
+            f"{model['theta_s']:.2f} s ({clock.used_s:.0f} s on the rig)")
+        method = "step-fopdt-simc"
+        rule = st = simc_pid(model["k_deg_per_kpa"], model["tau_s"], model["theta_s"], float(env.period_s))
+    zn_gains = PIDGains(kp=rule["kp"], ki=rule["ki"], kd=rule["kd"], kff=ff["kff"], ff_center_deg=ff["ff_center_deg"],
                         floor_kpa=floor)
     start = zn_gains.replace(kff=KFF_START * ff["kff"], floor_kpa=FLOOR_START * p_lim, **st)
     traj = rig_tuning_trajectory(lo, hi)
     cost = traj.n_steps * float(env.period_s) + float(getattr(env, "settle_s", 0.0) or 0.0)
     record = {"gains": start.to_dict(), "zn_gains": zn_gains.to_dict(), "start_gains": start.to_dict(),
-              "method": "relay", "relay": relay, "feedforward": ff, "refine": None, "preset": cfg.preset,
+              "method": method, "rule": "ziegler-nichols" if model is None else "simc", "relay": relay,
+              "relay_tries": tries, "step_model": model, "feedforward": ff, "refine": None, "preset": cfg.preset,
               "env": asdict(cfg.env), "fitting": fitting_of(cfg), "tuning_set": [traj.source],
               "rig_budget_s": rig_s, "complete": False, "made_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
