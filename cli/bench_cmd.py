@@ -16,7 +16,7 @@ from .app import config_options, main
 @config_options
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
 @click.option("--no-kernels", is_flag=True, help="No effect: the NumPy kernel timings are benchmarks/bench_nn.py.")
-@click.option("--updates", default=5, show_default=True, help="Updates timed per figure (median).")
+@click.option("--updates", default=5, show_default=True, type=click.IntRange(min=1), help="Updates timed per figure (median).")
 def bench(cfg, as_json, no_kernels, updates):
     """Measure model sizes, update and policy-step times, simulator speed, peak memory and the Pi budget.
 

@@ -10,6 +10,7 @@ import click
 import numpy as np
 
 from tracker_lite.config import ConfigError, make_config, parse_set, save_config
+from tracker_lite.envs.params import participant_params
 from tracker_lite.envs.tracking import TrackingEnv
 from tracker_lite.files import atomic_write_json
 from tracker_lite.hw.factory import make_env_for
@@ -60,6 +61,15 @@ def policy_run(cfg, controller: str, explicit, port, user, flags: str = "--from-
     return run
 
 
+def check_participant(cfg, port) -> None:
+    """On the simulator, an unknown participant is refused before anything else is said about it."""
+    if port is None:
+        try:
+            participant_params(cfg.env.preset, cfg.env.participant)
+        except ValueError as e:
+            raise click.BadParameter(str(e), param_hint="--participant") from None
+
+
 def _controller_choice():
     return click.Choice(sorted(CONTROLLERS))
 
@@ -95,6 +105,7 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
                                  "slow.csv, faster.csv, fast.csv, step.csv, manip/*.csv)", param_hint="TRAJECTORY")
     if user is not None:
         cfg, from_run, run_dir = user_play_setup(cfg, user, controller, from_run, run_dir)
+    check_participant(cfg, port)
     if controller in ("pid", "pid-zn"):                 # the user's tuned gains (tune-pid --user), said if not this fitting's
         from_run = pid_gains_dir(cfg, user, from_run)
     loaded = policy_run(cfg, controller, from_run, port, user)
@@ -234,6 +245,7 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
                                    f"{cfg.env.preset}, not {suite}")
         if is_learned(controller) and from_run is None and run_dir is None:
             from_run = str(user_policy_run(user))
+    check_participant(cfg, port)
     if controller in ("pid", "pid-zn") and from_run is None:    # the user's tuned gains (tune-pid --user)
         from_run = tune_cmd.pid_gains_dir(cfg, user, run_dir)
     loaded = policy_run(cfg, controller, from_run or run_dir, port, user, "--from-run/--run-dir RUN_DIR")

@@ -1,13 +1,14 @@
 """Commands: train (Tracker on the simulator or the rig)."""
 from __future__ import annotations
 
+import math
 import shutil
 import time
 from pathlib import Path
 
 import click
 
-from tracker_lite.config import ConfigError, load_config, with_overrides
+from tracker_lite.config import ConfigError, load_config, make_config, with_overrides
 from tracker_lite.files import StorageError
 from tracker_lite.hw.factory import make_env_for
 from tracker_lite.hw.serial_link import LinkError
@@ -23,8 +24,10 @@ from .users_cmd import check_user_fitting, config_for_user, user_option, user_ru
 @main.command()
 @config_options
 @port_option
-@click.option("--steps", type=int, default=None, help="Environment steps to train for [default: the preset's train.steps].")
-@click.option("--minutes", type=float, default=None, help="Stop after this much wall-clock time.")
+@click.option("--steps", type=click.IntRange(min=1), default=None,
+              help="Environment steps to train for [default: the preset's train.steps].")
+@click.option("--minutes", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Stop after this much wall-clock time.")
 @click.option("--run-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Run directory [default: runs/train-<timestamp>].")
 @click.option("--seed", type=int, default=None, help="Seed of the run [default: the preset's train.seed].")
@@ -79,6 +82,7 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
         cfg = with_overrides(cfg, over)
     except ConfigError as e:
         raise click.BadParameter(str(e)) from None
+    _check_trains(cfg)
     if user is not None and not resume and port is None:
         check_user_fitting(cfg, user)          # the profile's zero offset belongs to the simulated fitting
     if port is None:                           # the simulator refuses what the config cannot know (participant names)
@@ -123,6 +127,24 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
                    f"{t['max_ms']:.2f} ms over {t['n']} steps, {t['missed']} missed periods; train ratio reached "
                    f"{summary['ratio_reached'] or 0:.3f} (cap {cfg.train.train_ratio:g})")
     end(summary.get("stopped_by"))
+
+
+def first_update_steps(tc) -> int | None:
+    """Env steps after which a run has made its first update: the prefill, then 1 / train_ratio steps (None: never)."""
+    return None if tc.train_ratio <= 0 else tc.prefill_steps + math.ceil(1.0 / tc.train_ratio)
+
+
+def _check_trains(cfg) -> None:
+    """Refuse a run that would end before its first update: it would save no policy and say nothing."""
+    tc, need = cfg.train, first_update_steps(cfg.train)
+    if need is None:
+        raise click.BadParameter("train.train_ratio is 0: the run would never update; give a ratio above 0",
+                                 param_hint="--set train.train_ratio")
+    if tc.steps < need:
+        raise click.BadParameter(
+            f"{tc.steps} env steps train nothing: the {cfg.preset} preset collects {tc.prefill_steps} prefill steps "
+            f"before its first update, then {tc.train_ratio:g} updates per env step; give --steps "
+            f"{need} or more (the preset's own is {make_config(cfg.preset).train.steps})", param_hint="--steps")
 
 
 def _drop_stub(run_dir: Path) -> None:

@@ -157,13 +157,17 @@ def load_npz(path: str | os.PathLike, expected: Mapping[str, tuple] | None = Non
             for k in f.files:
                 try:
                     out[k] = f[k]
-                except ValueError as e:
-                    raise DamagedFileError(f"{path}: key {k!r} holds a pickled object ({e}); refusing to load") from e
+                except ValueError as e:         # numpy's own text advises unpickling: never passed on
+                    what = "a pickled object" if "pickle" in str(e) else "a damaged array"
+                    raise DamagedFileError(f"{path}: key {k!r} holds {what}; refusing to load it") from e
     except DamagedFileError:
         raise
     except FileNotFoundError:
         raise
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
+    except ValueError as e:             # neither zip nor .npy: numpy guesses a pickle and says load it unsafely
+        raise DamagedFileError(f"{path}: not a readable .npz file (neither a zip archive of arrays nor one array: "
+                               "damaged or not written by tracker-lite); it is not loaded") from e
+    except (zipfile.BadZipFile, EOFError, OSError, KeyError) as e:
         raise DamagedFileError(f"{path}: not a readable .npz file ({type(e).__name__}: {e})") from e
     if expected is not None:
         for k, shape in expected.items():

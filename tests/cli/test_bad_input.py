@@ -17,7 +17,14 @@ BAD = [
     (["train", "--preset", "tiny", "--port", "/dev/nonexistent"], "no serial device at /dev/nonexistent", 1),
     (["train", "--preset", "tiny", "--realtime", "--port", "/dev/null"], "cannot open /dev/null", 1),
     (["train", "--set", "train.steps=-5"], "train.steps=-5: must be >= 0", 2),
-    (["train", "--steps", "-5"], "train.steps=-5: must be >= 0", 2),
+    (["train", "--steps", "-5"], "'--steps': -5 is not in the range x>=1", 2),
+    (["train", "--steps", "0"], "'--steps': 0 is not in the range x>=1", 2),
+    (["train", "--minutes", "-1"], "'--minutes': -1.0 is not in the range x>0", 2),
+    (["train", "--preset", "debug", "--steps", "800"],
+     "800 env steps train nothing: the debug preset collects 800 prefill steps before its first update, then 0.5 "
+     "updates per env step; give --steps 802 or more (the preset's own is 2000)", 2),
+    (["train", "--preset", "debug", "--set", "train.steps=0"], "give --steps 802 or more", 2),
+    (["train", "--preset", "debug", "--set", "train.train_ratio=0"], "the run would never update", 2),
     (["train", "--set", "train.seed=-1"], "train.seed=-1: must be >= 0", 2),
     (["train", "--set", "model.kl_balance=nan"], "expected a finite number", 2),
     (["train", "--set", "train.train_ratio=inf"], "expected a finite number", 2),
@@ -41,6 +48,8 @@ BAD = [
     (["eval"], "give --suite manip|finger", 2),
     (["calibrate", "--user", "../x", "--yes"], "user name '../x' may only hold", 2),
     (["bench", "--set", "model.deter=0"], "model.deter", 2),
+    (["bench", "--updates", "0"], "'--updates': 0 is not in the range x>=1", 2),
+    (["bench", "--updates", "-1"], "'--updates': -1 is not in the range x>=1", 2),
 ]
 
 

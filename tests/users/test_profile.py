@@ -117,12 +117,23 @@ def test_range_outside_norms_refused(rng, word, good_profile):
     assert_refused(d, "'reachable_range_deg'", word)
 
 
-@pytest.mark.parametrize("limits, ceiling", [([300.0, 600.0], 500.0), ([450.0, 300.0], 400.0), ([0.0, 300.0], 500.0),
-                                             ([300.0, 300.0], 250.0), ([-5.0, 300.0], 500.0)])
+@pytest.mark.parametrize("limits, ceiling", [([300.0, 600.0], 500.0), ([450.0, 300.0], 400.0),
+                                             ([300.0, 300.0], 250.0)])
 def test_limit_above_ceiling_refused(limits, ceiling, good_profile):
     d = good_profile()
     d["p_limit_kpa"], d["device_ceiling_kpa"] = limits, ceiling
-    assert_refused(d, "'p_limit_kpa[", "ceiling")
+    assert_refused(d, "'p_limit_kpa[", "is above the device ceiling", "with a lower --max-kpa")
+
+
+@pytest.mark.parametrize("limits, which", [([0.0, 300.0], 0), ([-5.0, 300.0], 0), ([300.0, -0.5], 1)])
+def test_limit_not_positive_says_so_and_not_ceiling(limits, which, good_profile):
+    d = good_profile()
+    d["p_limit_kpa"] = limits
+    with pytest.raises(ProfileError) as e:
+        validate(d, "calibration/alice.json")
+    msg = str(e.value)
+    assert f"'p_limit_kpa[{which}]'" in msg and "must be above 0 kPa" in msg, msg
+    assert "ceiling" not in msg and "lower --max-kpa" not in msg, msg
 
 
 def test_other_bad_fields_refused(good_profile):

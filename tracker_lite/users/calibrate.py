@@ -27,7 +27,7 @@ from typing import Callable
 
 import numpy as np
 
-from .profile import MUSCLES, Profile, now_iso
+from .profile import BAND_CROSS_TOL_DEG, MUSCLES, Profile, band_text, now_iso, ordered_band
 from ..report.svg import Panel, Series, render
 
 
@@ -240,14 +240,14 @@ def run_procedure(env, proc: Procedure, log: Callable[[str], None] = lambda m: N
     b0 = run.band_rest(band_proc.cycles)
     run.rest_ref = b0["center_deg"] - offset0          # the rest angle in the calibration frame
     log(f"rest band from both sides ({band_proc.cycles} x flexor and extensor pulses of {b0['pulse_kpa']:g} kPa): "
-        f"{b0['lower_deg']:.2f} .. {b0['upper_deg']:.2f} deg, centre {b0['center_deg']:.2f} "
+        f"{band_text(b0['lower_deg'], b0['upper_deg'])}, centre {b0['center_deg']:.2f} "
         f"+/- {b0['uncertainty_deg']:.2f} deg")
     raw = []
     for i in (0, 1):
         log(f"ramping the {MUSCLES[i]} to {proc.p_limit_kpa:g} kPa ...")
         raw.append(_ramp(run, i))
         r = run.band_rest(1)
-        log(f"  rest band again: {r['lower_deg']:.2f} .. {r['upper_deg']:.2f} deg, centre {r['center_deg']:.2f} deg")
+        log(f"  rest band again: {band_text(r['lower_deg'], r['upper_deg'])}, centre {r['center_deg']:.2f} deg")
     ramps = []
     for rec in raw:                                    # corrected only now: needs the rest after the ramp
         up, down = _branch(run, rec["up"]), _branch(run, rec["down"])
@@ -305,8 +305,10 @@ def measure_rest_band(run: "_Runner", p_limit_kpa: float, band: Band, cycles: in
     center = 0.5 * (up.mean() + lo.mean())
     floor = float(np.mean(noise)) / np.sqrt(2 * n * band.samples)
     spread = (0.5 * np.sqrt(up.var(ddof=1) / n + lo.var(ddof=1) / n)) if n > 1 else 0.0
-    return {"center_deg": float(center), "lower_deg": float(lo.mean()), "upper_deg": float(up.mean()),
-            "width_deg": float(up.mean() - lo.mean()), "uncertainty_deg": float(np.hypot(spread, floor)),
+    lower, upper = float(lo.mean()), float(up.mean())
+    if lower - upper <= BAND_CROSS_TOL_DEG:      # crossed by noise: a band of width 0 (more: swapped muscles, refused)
+        lower, upper = ordered_band(lower, upper)
+    return {"center_deg": float(center), "lower_deg": lower, "upper_deg": upper, "width_deg": upper - lower, "uncertainty_deg": float(np.hypot(spread, floor)),
             "upper_readings_deg": up.tolist(), "lower_readings_deg": lo.tolist(), "t_s": float(np.mean(times)),
             "pulse_kpa": pulse, "cycles": n, "pulses_left_band": bool(all(left))}
 
@@ -339,7 +341,7 @@ def rezero(env, profile, band: Band | None = None, trace: list | None = None) ->
         why = "half the band (the profile has a one-sided rest)"
     moved = abs(shift) > explained
     offset = proposed if moved else old
-    band_txt = (f"rest band {m['lower_deg']:.2f} .. {m['upper_deg']:.2f} deg (width {m['width_deg']:.2f}), "
+    band_txt = (f"rest band {band_text(m['lower_deg'], m['upper_deg'])}, "
                 f"centre {m['center_deg']:.2f} +/- {m['uncertainty_deg']:.2f} deg")
     if moved:
         msg = (f"{band_txt}: the rest moved {shift:+.2f} deg, more than the +/-{explained:.2f} deg the band explains "
@@ -417,7 +419,7 @@ def offset_lines(profile: Profile) -> list[str]:
     if profile.rest_band_deg is None:
         return [f"  sensor zero offset   {profile.zero_offset_deg:7.2f} deg (one vented rest after a reset; drift over "
                 f"the calibration {drift:.2f} deg; no rest band measured: recalibrate to know how sure it is)"]
-    lo, hi = profile.rest_band_deg
+    lo, hi = ordered_band(*profile.rest_band_deg)
     u = float(profile.rest_uncertainty_deg)
     operator = m.get("rest_reference") == "operator"
     lines = [f"  sensor zero offset   {profile.zero_offset_deg:7.2f} deg ("

@@ -27,6 +27,21 @@ FORMAT = "tracker-lite-calibration"
 VERSION = 1
 NAME_RE = re.compile(r"[A-Za-z0-9_-]{1,32}")
 MUSCLES = ("flexor", "extensor")
+BAND_CROSS_TOL_DEG = 1.0      # a rest band's two sides may cross by reading noise; by more, the muscles are swapped
+
+
+def ordered_band(lo: float, hi: float) -> tuple[float, float]:
+    """A rest band's ends as low <= high: sides that crossed (noise) meet at their mean, a band of width 0."""
+    lo, hi = float(lo), float(hi)
+    if lo > hi:
+        lo = hi = 0.5 * (lo + hi)
+    return lo, hi
+
+
+def band_text(lo: float, hi: float) -> str:
+    """'low .. high deg (width w)' with low <= high and w >= 0."""
+    lo, hi = ordered_band(lo, hi)
+    return f"{lo:.2f} .. {hi:.2f} deg (width {hi - lo:.2f} deg)"
 ANATOMICAL_RANGE_DEG = (-45.0, 100.0)   # MCP: hyperextension to about -45 deg, flexion to about 90-100 deg
 MIN_RANGE_WIDTH_DEG = 5.0               # a calibration that moved the joint less than this measured nothing
 MAX_ZERO_OFFSET_DEG = 30.0              # a larger sensor offset means a misplaced glove or sensor
@@ -185,10 +200,12 @@ def validate(d: Any, where: str = "profile", expect_user: str | None = None) -> 
         raise ProfileError(f"{where}: field 'device_ceiling_kpa' must be > 0, got {ceiling:g}")
     limits = _pair(where, "p_limit_kpa", d["p_limit_kpa"])
     for i, p in enumerate(limits):
-        if not 0 < p <= min(ceiling, CONFIG_MAX_KPA):
+        if not p > 0:
+            raise ProfileError(f"{where}: field 'p_limit_kpa[{i}]' ({MUSCLES[i]}) = {p:g} kPa: a pressure limit must "
+                               "be above 0 kPa; recalibrate with --max-kpa set to this person's limit")
+        if p > min(ceiling, CONFIG_MAX_KPA):
             raise ProfileError(f"{where}: field 'p_limit_kpa[{i}]' ({MUSCLES[i]}) = {p:g} kPa is above the device "
-                               f"ceiling {min(ceiling, CONFIG_MAX_KPA):g} kPa or not positive; recalibrate with a lower "
-                               "--max-kpa")
+                               f"ceiling {min(ceiling, CONFIG_MAX_KPA):g} kPa; recalibrate with a lower --max-kpa")
     lo, hi = _pair(where, "reachable_range_deg", d["reachable_range_deg"])
     a_lo, a_hi = ANATOMICAL_RANGE_DEG
     if not (a_lo <= lo and hi <= a_hi):
@@ -210,7 +227,7 @@ def validate(d: Any, where: str = "profile", expect_user: str | None = None) -> 
             raise ProfileError(f"{where}: field 'hysteresis_deg[{i}]' must be >= 0, got {h:g}")
     if d.get("rest_band_deg") is not None:
         b_lo, b_hi = _pair(where, "rest_band_deg", d["rest_band_deg"])
-        if b_lo > b_hi + 1.0:
+        if b_lo > b_hi + BAND_CROSS_TOL_DEG:
             raise ProfileError(f"{where}: field 'rest_band_deg' [{b_lo:g}, {b_hi:g}]: the rest after an extensor pulse "
                                "lies more than 1 deg above the rest after a flexor pulse; check the muscles' order")
     if d.get("rest_uncertainty_deg") is not None and not _num(where, "rest_uncertainty_deg",

@@ -7,7 +7,7 @@ from ..config import Config, ConfigError, with_overrides
 from ..task.trajectory import Trajectory, clip_trajectory, finite_difference_velocity  # noqa: F401 (re-exported)
 from ..envs.user_frame import frame_record  # noqa: F401 (callers import it from here too)
 from .frame import hard_range_from
-from .profile import MIN_RANGE_WIDTH_DEG, Profile
+from .profile import MIN_RANGE_WIDTH_DEG, Profile, ordered_band
 
 TARGET_MARGIN_DEG = 2.0     # targets stay this far inside the reachable range (full pressure is needed at its edge)
 
@@ -82,6 +82,6 @@ def offset_source(profile: Profile) -> str:
     else:
         how = f"calibrated at {profile.created_at}" + (" with a goniometer reading (--rest-deg)"
                                                        if profile.measured.get("rest_reference") == "operator" else "")
-    sure = (f", rest band {profile.rest_band_deg[0]:.1f}..{profile.rest_band_deg[1]:.1f} deg, centre +/- "
+    sure = (f", rest band {'..'.join(f'{x:.1f}' for x in ordered_band(*profile.rest_band_deg))} deg, centre +/- "
             f"{profile.rest_uncertainty_deg:.2f} deg" if profile.rest_band_deg is not None else ", one-sided rest")
     return f"calibration/{profile.user}.json: {how}{sure}"
