@@ -1,33 +1,30 @@
 """The learner: when updates are due, one pretrain, the updates themselves, periodic eval and checkpoints.
 
 `LearnerCore` is the one copy of that logic. The synchronous trainer calls it inline after every
-env step; the `Learner` thread calls it in its own loop:
+env step; the learner process of the real-time runtime (learner_proc.py) calls it in its own loop:
 
     wait while no update is due (prefill not done, the replay holds no window, or updates / env
       step has reached train.train_ratio: the `Ratio` schedule, counted from the end of prefill)
     once, before the first update of a fresh agent: train.pretrain_updates world-model-only updates
     one Agent.train update on a (B, T) batch
-    every train.snapshot_every_s (thread only): snapshot.npz (atomic) + an acting copy for the collector
+    every train.snapshot_every_s (learner process only): snapshot.npz (atomic), which the collector loads
     every train.eval_every env steps: the suite evaluation on the simulator, logged to metrics.jsonl
     every train.checkpoint_every env steps: a checkpoint and the snapshot file
 
-The learner never touches the env; it shares only the replay, the Handoff and counters. On a rig the
+The learner never touches the env; it shares only the replay, the snapshot file and counters. On a rig the
 periodic evaluation (train.rig_eval_every) is `RigEvaluations`, which the collector runs between
 training episodes on the rig it collects with.
 """
 from __future__ import annotations
 
-import math
 import threading
-import time
 from typing import Callable
 
 from ..task.suites import suite_for
-from .collector import Handoff, Shared
 from .evaluate import evaluate_suite
 from .guard import UpdateGuard
-from .policy import SNAPSHOT, ActingPolicy, PolicyController, save_snapshot
-from .schedules import Clock, Every, Ratio, lr_scale
+from .policy import SNAPSHOT, PolicyController, save_snapshot
+from .schedules import Every, Ratio, lr_scale
 from .session import TrainingRun, evaluate_now, record_eval
 
 
@@ -117,50 +114,3 @@ class RigEvaluations:
             return None
         record_eval(run, steps, res, {"policy/version": version}, policy=f"snapshot v{version} (after {version} updates)")
         return res.get("stopped_by")
-
-
-class Learner(threading.Thread):
-    """The learner on its own thread: `LearnerCore` in a loop, publishing snapshots to the collector."""
-
-    def __init__(self, run: TrainingRun, shared: Shared, handoff: Handoff) -> None:
-        super().__init__(name="learner", daemon=True)
-        self.run_, self.core, self.shared, self.handoff = run, LearnerCore(run), shared, handoff
-        self.idle_s = 0.0                      # time spent waiting once there was data (cap reached)
-        self.t_data = float("nan")             # monotonic time training could start (prefill done)
-
-    def run(self) -> None:
-        sh, tc, agent = self.shared, self.run_.cfg.train, self.run_.agent
-        publish = Clock(tc.snapshot_every_s)
-        try:
-            if agent.updates > 0:              # resumed: the collector acts with the restored policy at once
-                self.publish()
-            while not sh.stop.is_set():
-                steps = sh.env_steps
-                if not self.core.due(steps):
-                    t0 = time.perf_counter()
-                    sh.stop.wait(0.005)
-                    if not math.isnan(self.t_data):     # waiting at the cap, not for data
-                        self.idle_s += time.perf_counter() - t0
-                    continue
-                if math.isnan(self.t_data):
-                    self.t_data = time.monotonic()
-                self.core.update(steps, sh.stop)
-                sh.updates = agent.updates
-                if agent.updates == 1 or publish():
-                    self.publish()
-                self.core.periodic(steps, sh.episodes)
-        except BaseException as e:  # noqa: BLE001 - reported by the runtime, which stops everything
-            sh.errors.append(("learner", e))
-            sh.stop.set()
-
-    def publish(self) -> int:
-        """Snapshot file (atomic) and an acting copy (world model + deployed actor only) for the collector."""
-        run, version = self.run_, self.run_.agent.updates
-        save_snapshot(run.agent, run.run_dir / SNAPSHOT, version, self.shared.env_steps)
-        self.handoff.publish(version, ActingPolicy.from_agent(run.agent, seed=[run.cfg.train.seed, 9, version]))
-        return version
-
-    def busy_fraction(self) -> float:
-        """Share of the time since prefill ended spent training, publishing, checkpointing or evaluating."""
-        since = time.monotonic() - self.t_data
-        return float("nan") if not since > 0 else 1.0 - self.idle_s / since

@@ -1,15 +1,19 @@
-"""The threaded runtime: a collector and a learner side by side, one stop event, clean shutdown.
+"""The real-time runtime: a collector in this process, the learner in its own, one stop, clean shutdown.
 
-    main thread   builds everything, reports progress every train.report_every_s, stops on the
-                  step budget, --minutes, Ctrl-C or SIGTERM
+    main thread   builds everything, shares the counters with the learner process, reports
+                  progress every train.report_every_s, stops on the step budget, --minutes,
+                  Ctrl-C, SIGTERM or a learner process that died
     collector     drives the device at its clock (tracker_lite.run.collector)
-    learner       trains and publishes snapshots (tracker_lite.run.learner)
     replay-writer writes completed chunks (atomic .npz) off the control thread
+    watcher       hands each new snapshot.npz to the collector (tracker_lite.run.learner_proc)
+    learner       its own process (learner_proc.learner_main): reads the replay from the run
+                  directory, trains, writes checkpoints and snapshot.npz
 
 Shutdown: the stop event is set; the collector vents first, then flushes its partial chunk;
-the writer drains; the learner finishes its update; a final checkpoint and snapshot are saved;
-the env is closed (vents again). Resume (`resume=True`) removes leftover temp files, loads every
-complete chunk, restores the newest readable checkpoint and says what it recovered.
+the writer drains; the learner finishes its update and saves a final checkpoint and snapshot at the
+collector's final counters; the env is closed (vents again). Resume (`resume=True`) removes leftover
+temp files, loads every complete chunk, restores the newest readable checkpoint and says what it
+recovered; the learner process restores the same checkpoint.
 """
 from __future__ import annotations
 
@@ -28,23 +32,23 @@ from ..envs.tracking import TrackingEnv
 from ..model.pace import GATE
 from .budget import measure_update_s, ratio_note
 from .collector import BackgroundWriter, Collector, Handoff, PacedEnv, Shared, timing_summary
-from .learner import Learner, RigEvaluations
-from .policy import SNAPSHOT, save_snapshot
+from .learner import RigEvaluations
+from .learner_proc import LearnerProcess, SnapshotWatcher
+from .policy import SNAPSHOT
 from .replay import ChunkWriter
 from .session import default_log, episode_rng, finish, open_run, progress_line
 
 
-# The learner steps aside (model/pace.py) from GATE_LEAD_S before each observation until the command
-# has left, GATE_HOLD_S after the observation at most. With train.rt_priority the learner also runs at
-# SCHED_FIFO 1 during the lead, so it reaches its next yield point (about every 0.5 ms at the default
-# preset) even when other processes hold both cores. Simulator only: the rig's observation time is the
-# device's.
+# The snapshot watcher, the one thread of this interpreter besides the writer that does real work,
+# starts a load only while the pace gate (model/pace.py) is open: not from GATE_LEAD_S before each
+# observation until the command has left (GATE_HOLD_S after the observation at most). Simulator only:
+# the rig's observation time is the device's. The learner is in its own process and needs no gate.
 GATE_LEAD_S = 0.004
 GATE_HOLD_S = 0.010
 
 
 class ThreadFailed(RuntimeError):
-    """The collector or learner thread raised; the run was stopped, vented and checkpointed."""
+    """The collector thread raised or the learner process died; the run was stopped and vented, its data kept."""
 
 
 def _innermost_with(env, attr: str):
@@ -89,7 +93,10 @@ class Runtime:
         self.collector = Collector(cfg, self.tracking, self.safety, self.shared, self.handoff, self.chunks,
                                    self.run_.trajs, episode_rng(tc.seed, progress.env_steps), log,
                                    auto_rearm=self.port is None, between_episodes=rig_evals)
-        self.learner = Learner(self.run_, self.shared, self.handoff)
+        nj, nm = int(self.safety.n_joints), int(self.safety.n_muscles)
+        self.learner = LearnerProcess(self.run_, nj, nm, log)
+        self.watcher = SnapshotWatcher(cfg, self.run_dir / SNAPSHOT, self.handoff, nj, nm, sh.stop, log, GATE,
+                                       take_existing=self.agent.updates > 0)
 
     @property
     def recovered(self) -> dict:
@@ -101,6 +108,7 @@ class Runtime:
         old_switch = sys.getswitchinterval()
         old_term = signal.getsignal(signal.SIGTERM) if threading.current_thread() is threading.main_thread() else None
         self._build()
+        self.learner.start()                   # its start-up (imports, replay, agent) overlaps the measurement
         note = ratio_note(measure_update_s(self.agent), self.cfg, self.speed if self.port is None else 1.0)
         if note:
             self.log(note)
@@ -113,12 +121,19 @@ class Runtime:
         interrupted = None
         sigterm_as_interrupt()
         sys.setswitchinterval(tc.switch_interval_s)
-        GATE.bind(self.learner, lift=tc.rt_priority > 0)
+        GATE.bind(self.watcher)
         try:
-            self.learner.start()
-            self.collector.start()
+            died = self.learner.wait_ready()
+            if died is not None:
+                self.log(f"{died}: the run does not start")
+                sh.errors.append(("learner", died))
+                sh.stop.set()
+            else:
+                self.watcher.start()
+                self.collector.start()
             last_report, mark = time.monotonic(), 0
             while not sh.stop.wait(0.05):
+                self._share()
                 now = time.monotonic()
                 if deadline is not None and now >= deadline:
                     sh.stop.set()
@@ -139,25 +154,45 @@ class Runtime:
         self._report(t_start, steps_start, 0)
         if sh.errors:
             name, err = sh.errors[0]
-            raise ThreadFailed(f"the {name} thread failed: {err!r}; data and a checkpoint are in {self.run_dir}") from err
+            what = f"{err}" if name == "learner" else f"the {name} thread failed: {err!r}"
+            raise ThreadFailed(f"{what}; data and a checkpoint are in {self.run_dir}") from err
         if interrupted is not None:
             raise interrupted
         return self._finish(t_start)
 
+    def _share(self) -> None:
+        """Counters both ways, the learner's lines and figures; a learner process that died stops the run."""
+        sh, learner = self.shared, self.learner
+        sh.updates = learner.share(sh.env_steps, sh.episodes)
+        learner.drain()
+        figures = dict(learner.figures)
+        if figures:
+            self.run_.progress.last_eval_mse = figures.pop("last_eval_mse", float("nan"))
+            self.run_.last_metrics = figures
+        died = learner.died() if not sh.stop.is_set() else None
+        if died is not None:
+            self.log(f"{died}: stopping the run; the collector vents and keeps what it collected "
+                     f"(resume with --resume from the last checkpoint)")
+            sh.errors.append(("learner", died))
+            sh.stop.set()
+
     def _shutdown(self) -> None:
-        """Collector vents and flushes, writer drains, learner stops, final checkpoint, env closed."""
-        for t in (self.collector, self.learner):
-            if t.is_alive():
-                t.join()
-        self.writer.close()
-        self.shared.events.append("writer_closed")
-        progress = self.run_.progress
-        progress.env_steps, progress.episodes = self.shared.env_steps, self.shared.episodes
-        try:                                   # a full disk refuses these (StorageError): the env still closes
-            self.run_.ckpts.save(self.agent, progress)     # also with 0 updates: resume keeps the counters
-            self.shared.events.append("checkpoint")
-            if self.agent.updates > 0:
-                save_snapshot(self.agent, self.run_dir / SNAPSHOT, self.agent.updates, self.shared.env_steps)
+        """Collector vents and flushes, writer drains, learner checkpoints at the final counters and ends, env closed."""
+        sh = self.shared
+        try:
+            for t in (self.collector, self.watcher):
+                if t.is_alive():
+                    t.join()
+            self.writer.close()
+            sh.events.append("writer_closed")
+            progress = self.run_.progress
+            progress.env_steps, progress.episodes = sh.env_steps, sh.episodes
+            if self.learner.pid is not None and self.learner.finish(sh.env_steps, sh.episodes):
+                sh.events.append("checkpoint")
+                sh.updates = int(self.learner.counters["updates"])
+            restored = self.run_.ckpts.restore_latest(self.agent, self.log)   # the learner's state, for the final eval
+            if restored is not None:
+                progress.last_eval_mse = restored.last_eval_mse
         finally:
             self.tracking.close()              # SafetyWrapper.close vents again, then closes the device
 
