@@ -10,9 +10,9 @@ import time
 import pytest
 
 from tracker_lite.config import make_config
-from tracker_lite.hw.emulator import Emulator, ToyPlant
 from tracker_lite.hw.rig_env import open_rig_env
 
+import devices
 import hypothesis_profiles
 
 # a hung test dumps its stacks and fails the run instead of blocking it; the limit grows with the
@@ -54,15 +54,29 @@ def no_leaks():
     assert not leaked, f"pty fds leaked: {leaked}"
 
 
+def pytest_generate_tests(metafunc):
+    """A module that sets DEVICES = devices.DEVICES runs each test using a device against the Python
+    emulator and against the C firmware (firmware/); every other module against the emulator only."""
+    if "device" in metafunc.fixturenames:
+        metafunc.parametrize("device", getattr(metafunc.module, "DEVICES", ("python",)), indirect=True)
+
+
 @pytest.fixture
-def emulators():
-    """Factory of started emulators (ToyPlant unless given), all closed at teardown."""
+def device(request):
+    """The device under test, "python" or "c"; `emulators` and devices.Firmware make that one."""
+    with devices.use_device(request.param):
+        yield request.param
+
+
+@pytest.fixture
+def emulators(device):
+    """Factory of started emulators of the device under test (ToyPlant unless given), closed at teardown."""
     made = []
 
     def make(plant=None, **kw):
         kw.setdefault("speed", SPEED)
         kw.setdefault("seed", 0)
-        emu = Emulator(plant or ToyPlant(), **kw).start()
+        emu = devices.Emulator(plant, **kw).start()
         made.append(emu)
         return emu
 

@@ -1,8 +1,16 @@
-"""The emulator's device-side rules (docs/protocol.md section 4), without a pty: clock and frames in."""
+"""The device-side rules (docs/protocol.md section 4), without a pty (clock and frames in) and over one,
+against both devices: the Python emulator and the C firmware (tests/hw/devices.py)."""
 from __future__ import annotations
 
+import pytest
+
 from tracker_lite.hw import protocol as P
-from tracker_lite.hw.emulator import Firmware
+from devices import DEVICES, Firmware  # noqa: F401 - DEVICES: conftest runs every test on both
+
+
+@pytest.fixture(autouse=True)
+def _each_device(device):
+    """Firmware() and emulators() make the device under test."""
 
 ARM = P.Arm((3000, 3000), (-1000,), (1000,), (4000, 4000))
 

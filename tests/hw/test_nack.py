@@ -7,6 +7,7 @@ import pytest
 
 from tracker_lite.envs.safety import SafeStateError
 from tracker_lite.hw import protocol as P
+from devices import DEVICES  # noqa: F401 - conftest runs the device tests on both devices
 from tracker_lite.hw.rig_env import open_rig_env
 from tracker_lite.hw.serial_link import Received, SerialLink
 

@@ -11,6 +11,7 @@ from hypothesis import HealthCheck, example, given, settings, strategies as st
 from tracker_lite.config import make_config
 from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
 from tracker_lite.hw import protocol as P
+from devices import DEVICES  # noqa: F401 - conftest runs the device tests on both devices
 from tracker_lite.hw.rig_env import open_rig_env
 from hypothesis_profiles import examples
 
