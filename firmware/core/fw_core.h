@@ -64,7 +64,8 @@ typedef struct {
     struct {
         int16_t angle[FW_MAX_N];       /* 0.01 deg */
         uint16_t pressure[FW_MAX_M];   /* 0.1 kPa */
-        uint8_t angle_ok, pressure_ok; /* 0: the sensor reads invalid */
+        uint8_t angle_ok, pressure_ok; /* 0: the sensor reads invalid (ARM reads these at once;
+                                          the vent comes with the next fresh sample) */
         uint8_t fresh;
     } in;
     /* outputs: the set-point each valve must hold now (0: exhaust) */

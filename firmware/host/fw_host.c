@@ -333,9 +333,8 @@ static void command(char *line)
         unsigned long bits = strtoul(arg, NULL, 0);
         H.angle_ok = !(bits & FW_F_ANGLE_SENSOR);
         H.pressure_ok = !(bits & FW_F_PRESSURE_SENSOR);
-        timers(now);
-        sample();                  /* the sensors are read at once: ARM sees the condition */
-        step(now, NULL, 0);
+        H.fw.in.angle_ok = (uint8_t)H.angle_ok;       /* the drivers' flags: ARM sees them at once, */
+        H.fw.in.pressure_ok = (uint8_t)H.pressure_ok; /* the vent comes with the next tick's sample */
     } else if (!strcmp(line, "sensor") && arg) {
         char *val = strchr(arg, ' ');
         double v = val ? strtod(val + 1, NULL) : 0.0;

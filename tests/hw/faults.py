@@ -32,7 +32,8 @@ import numpy as np
 from tracker_lite.config import make_config
 from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
 from tracker_lite.hw import protocol as P
-from tracker_lite.hw.emulator import Emulator, ToyPlant
+from tracker_lite.hw.emulator import ToyPlant
+from devices import Emulator, Firmware   # the device selected by devices.use_device (test_matrix)
 from tracker_lite.hw.rig_env import open_rig_env
 
 AT = 5          # step at which a link fault is injected
@@ -498,7 +499,6 @@ def row_l10() -> Row:
 # ----------------------------------------------------------------------------- firmware rows (F)
 
 def row_f1() -> Row:
-    from tracker_lite.hw.emulator import Firmware
     d = drive(policy=lambda k, obs: np.array([1e9, -5.0]) if k >= AT else ACTION, steps=AT + 6)
     assert d.reason is None, d.message
     limit = P.pressure_limit_to_wire(make_config().env.p_limit_kpa)
@@ -515,7 +515,6 @@ def row_f1() -> Row:
 
 
 def row_f2() -> Row:
-    from tracker_lite.hw.emulator import Firmware
     d = drive(policy=lambda k, obs: np.array([300.0, 0.0]) if k >= AT else np.zeros(2), steps=AT + 6,
               cfg_over={"env.rate_limit_kpa_s": 1000.0})
     assert d.reason is None, d.message

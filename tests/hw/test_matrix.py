@@ -9,9 +9,13 @@ from __future__ import annotations
 
 import pytest
 
+from devices import DEVICE_ROWS, use_device
 from faults import ALL_ROWS, rows
 
 ROW_IDS = list(rows())
+# every row against the Python emulator; the device-side rows also against the C firmware (firmware/)
+ROW_DEVICES = [pytest.param(r, "python", id=r) for r in ROW_IDS] + \
+    [pytest.param(r, "c", id=f"{r}-c") for r in ROW_IDS if r in DEVICE_ROWS]
 
 
 def test_rows_are_the_reference_rows_in_order():
@@ -19,9 +23,10 @@ def test_rows_are_the_reference_rows_in_order():
     assert ROW_IDS == list(ALL_ROWS)
 
 
-@pytest.mark.parametrize("row", ROW_IDS)
-def test_row(row):
-    out = rows()[row]()
+@pytest.mark.parametrize("row,device_kind", ROW_DEVICES)
+def test_row(row, device_kind):
+    with use_device(device_kind):
+        out = rows()[row]()
     for r in out if isinstance(out, list) else [out]:
         assert r.row == row
         r.check_bound()
