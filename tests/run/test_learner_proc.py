@@ -159,3 +159,12 @@ def test_the_watcher_hands_over_each_new_snapshot_and_ignores_an_old_runs(tmp_pa
     resumed = SnapshotWatcher(cfg, tmp_path / "none.npz", Handoff(), 1, 2, threading.Event(), logs.append,
                               take_existing=True)
     assert not resumed.check()                            # no file yet
+
+
+def test_a_residual_controller_run_trains_and_acts_on_its_pid_across_the_process_boundary(tmp_path):
+    cfg = cfg_for(**{"ac.controller": "tracker+pid", "train.steps": 700})
+    rt = Runtime(cfg, tmp_path, speed=50.0, eval_limit_steps=10, log=lambda m: None)
+    summary = rt.run()
+    assert summary["updates"] > 0 and rt.shared.swaps >= 1
+    assert rt.collector.policy.pid is not None                          # the snapshot carried the PID's gains
+    assert rt.collector.policy.pid.gains == rt.agent.pid.gains

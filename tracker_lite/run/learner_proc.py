@@ -42,7 +42,7 @@ from .checkpoints import Checkpoints, Progress
 from .collector import Handoff
 from .driver import training_trajectories
 from .learner import LearnerCore
-from .policy import SNAPSHOT, load_snapshot, save_snapshot
+from .policy import SNAPSHOT, load_snapshot, pid_from_record, pid_record, save_snapshot
 from .replay import Replay, validate_chunk
 from .schedules import Clock
 from .session import MetricsLog, TrainingRun
@@ -102,8 +102,8 @@ class DiskReplay(Replay):
 def learner_main(spec: dict, counters: Counters, stop, messages) -> None:
     """The learner process: train from the run directory's replay until `stop`, then checkpoint and exit.
 
-    `spec`: run_dir, config (dict), n_joints, n_muscles, port, restore (a checkpoint to restore),
-    progress (env_steps, episodes, last_eval_mse), ratio_start_steps, eval_limit_steps, parent (pid).
+    `spec`: run_dir, config (dict), n_joints, n_muscles, port, restore (a checkpoint to restore), pid
+    (tracker+pid: the residual's base as policy.pid_record, else None), progress (env_steps, episodes, last_eval_mse), ratio_start_steps, eval_limit_steps, parent (pid).
     `messages` carries ("log", text), ("figures", dict) and ("error", text) to the runtime.
     """
     for sig in (signal.SIGINT, signal.SIGTERM):   # Ctrl-C and systemd's stop reach the whole group: the runtime
@@ -124,7 +124,9 @@ def _open(spec: dict, log: Callable[[str], None]) -> TrainingRun:
     run_dir, tc = Path(spec["run_dir"]), cfg.train
     trajs = training_trajectories(cfg, tc.seed)
     replay = DiskReplay(run_dir / "episodes", tc.replay_capacity, tc.seed, cfg.finetune.this_fitting_share)
-    agent = Agent(cfg, trajs, spec["n_joints"], spec["n_muscles"], seed=tc.seed)
+    nj, nm = spec["n_joints"], spec["n_muscles"]
+    pid = None if spec["pid"] is None else pid_from_record(spec["pid"], nj, nm)
+    agent = Agent(cfg, trajs, nj, nm, seed=tc.seed, pid=pid)
     ckpts = Checkpoints(run_dir, tc.keep_checkpoints)
     if spec["restore"] and ckpts.restore_latest(agent, log) is None:
         raise RuntimeError(f"the learner could not restore the checkpoint the runtime restored in {run_dir}")
@@ -242,8 +244,9 @@ class SnapshotWatcher(threading.Thread):
             self.gate.point()
         try:
             params, _, meta = load_snapshot(self.path)
+            pid = pid_from_record(meta["pid"], *self.shape) if "pid" in meta else None
             policy = ActingPolicy.from_params(self.cfg, params, *self.shape,
-                                              seed=[self.cfg.train.seed, 9, meta["version"]])
+                                              seed=[self.cfg.train.seed, 9, meta["version"]], pid=pid)
         except (DamagedFileError, OSError, ValueError, KeyError) as e:
             self.log(f"snapshot watcher: {self.path.name} not loaded ({e}); the collector keeps its policy")
             self.seen = stamp
@@ -265,7 +268,8 @@ class LearnerProcess:
         self.log, self.error, self.figures = log, None, {}
         p = run.progress
         spec = {"run_dir": str(run.run_dir), "config": to_dict(run.cfg), "n_joints": n_joints, "n_muscles": n_muscles,
-                "port": run.port, "restore": run.recovered.get("checkpoint_env_steps") is not None,
+                "port": run.port, "pid": None if run.agent.pid is None else pid_record(run.agent.pid),
+                "restore": run.recovered.get("checkpoint_env_steps") is not None,
                 "progress": (p.env_steps, p.episodes, p.last_eval_mse), "ratio_start_steps": run.ratio_start_steps,
                 "eval_limit_steps": run.eval_limit_steps, "parent": os.getpid()}
         self.counters["env_steps"], self.counters["episodes"] = p.env_steps, p.episodes
