@@ -4,9 +4,11 @@
     OPENBLAS_NUM_THREADS=1 python benchmarks/torch_anchor.py [--sizes default,large] [--rounds 5]
     OPENBLAS_NUM_THREADS=1 python benchmarks/torch_anchor.py --no-timing   # the agreement check only
 
-The script follows the config: the check runs once per imagined reward source (ac.reward_source
-"head", the learnt reward head, and "decoded", the paper's reward of the decoded observation), and
-exits with status 1 when any agreement figure exceeds 1e-9 (TOLERANCE), naming it.
+The script follows the config: the check runs once per variant of the imagination (VARIANTS): the
+imagined reward from the learnt head (ac.reward_source "head") or the paper's reward of the decoded
+observation ("decoded"), and the residual controller (ac.controller "tracker+pid": the tuned PID runs
+on the decoded observation, its state carried, and the actor's output is a residual on its command).
+It exits with status 1 when any agreement figure exceeds 1e-9 (TOLERANCE), naming it.
 
 Check (float64): the project's agent is built, trained for a few updates (so no term sits at its
 init point), and its weights are copied into PyTorch tensors. Both sides then run one world-model
@@ -22,7 +24,9 @@ final ELU; the layer-normalised GRU with its -1 update bias; straight-through on
 KL balancing with the project's free nats after averaging; the loss scales; the truncated
 normal's reparameterised sample (implicit gradient at fixed noise, straight-through clip), its
 analytic entropy and mean; tau windows drawn per imagined step; reward (the head, or the paper's
-formula on the decoder's output) and slow-critic heads after the loop; lambda-returns with gamma^k weights; the critic regressed to sg(R); the slow
+formula on the decoder's output) and slow-critic heads after the loop; the residual controller's PID (error on the first target, integral with clamping
+anti-windup, low-passed derivative on the measured angle, the antagonistic split and both clamps)
+and the command it sums with the residual; lambda-returns with gamma^k weights; the critic regressed to sg(R); the slow
 critic starting as a copy of the critic; Adam with global-norm clipping over every part.
 
 Timing (float32, one thread each): per part, a NumPy block then a PyTorch block, alternating for
@@ -55,9 +59,11 @@ except ImportError:                               # pragma: no cover - the messa
     raise SystemExit("torch_anchor.py needs PyTorch: pip install torch==2.13.0 (a benchmark-only extra)")
 
 from tracker_lite.config import make_config  # noqa: E402
+from tracker_lite.control import build_pid  # noqa: E402
+from tracker_lite.control.pid import PIDLaw  # noqa: E402
 from tracker_lite.model import actor_critic as AC  # noqa: E402
 from tracker_lite.model import world_model as WM  # noqa: E402
-from tracker_lite.model.agent import Agent  # noqa: E402
+from tracker_lite.model.agent import Agent, pid_states_along  # noqa: E402
 from tracker_lite.nn import distributions as D  # noqa: E402
 from tracker_lite.nn.adam import adam_init, adam_update  # noqa: E402
 from tracker_lite.nn.special import _COEF, _P_LOW  # noqa: E402
@@ -67,7 +73,11 @@ from tracker_lite.run.driver import training_trajectories  # noqa: E402
 SQRT2 = math.sqrt(2.0)
 CLIP = 1.0 - 1e-6
 TOLERANCE = 1e-9                                  # float64 agreement: round-off is ~1e-15, a wrong term ~1
-SOURCES = ("head", "decoded")                     # ac.reward_source values
+VARIANTS = {                                      # what the imagination runs, as config overrides
+    "head": {"ac.reward_source": "head"},
+    "decoded": {"ac.reward_source": "decoded"},
+    "tracker+pid": {"ac.reward_source": "decoded", "ac.controller": "tracker+pid"},
+}
 WIRE_PER_KPA = 10.0                               # the reward's pressure term is in the wire unit, 0.1 kPa
 
 
@@ -246,14 +256,67 @@ def decoded_reward(wm, cfg, d, feat, tau):
             - ((pressure / t.gamma) ** 2).sum(-1))
 
 
-def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform):
-    """Imagined rollout and both losses: returns (actor loss, critic inputs, returns, weights, raws)."""
+def clip_st(x, lo, hi, closed=False):
+    """clip(x, lo, hi) whose gradient passes strictly inside (lo, hi), as the project's clamps do (closed:
+    on [lo, hi], as the PID's integral clamp does)."""
+    inside = ((x >= lo) & (x <= hi)) if closed else ((x > lo) & (x < hi))
+    return torch.where(inside, x, torch.minimum(torch.maximum(x, lo), hi).detach())
+
+
+def pid_step(law, state, angle, target):
+    """One PID step for a batch (control/pid.py's law, written out): angle, target (N, n) deg -> (kPa (N, m), state).
+
+    e = target - angle; D = a D + (1 - a) (-(angle - prev) / dt) once there is a previous angle;
+    I = I + e dt, held by clamping anti-windup where e drives the output past a limit (set to the value
+    that reaches the limit when that is beyond I), then kept within the effort range over ki;
+    u = kff (target - centre) + kp e + ki I + kd D clipped to the effort range; p_flexor = floor + max(u, 0),
+    p_extensor = floor + max(-u, 0), both clipped to [0, p_limit].
+    """
+    g, dt, f64 = law.gains, law.dt, angle.dtype
+    lo_np, hi_np = law.effort_limits()
+    lo, hi = torch.tensor(lo_np, dtype=f64), torch.tensor(hi_np, dtype=f64)
+    e = target - angle
+    has_prev = state["has_prev"]
+    d_raw = torch.where(has_prev, -(angle - state["prev_angle"]) / dt, torch.zeros_like(angle))
+    d_state = g.d_filter * state["d_state"] + (1.0 - g.d_filter) * d_raw
+    base = g.kff * (target - g.ff_center_deg) + g.kp * e + g.kd * d_state
+    i_prev = state["integral"]
+    integral = i_prev + e * dt
+    if g.ki > 0:
+        u_try = base + g.ki * integral
+        at_hi, at_lo = (u_try > hi) & (e > 0), (u_try < lo) & (e < 0)
+        to_hi, to_lo = (hi - base) / g.ki, (lo - base) / g.ki
+        integral = torch.where(at_hi, torch.where(to_hi > i_prev, to_hi, i_prev), integral)
+        integral = torch.where(at_lo, torch.where(to_lo < i_prev, to_lo, i_prev), integral)
+        integral = clip_st(integral, lo / g.ki, hi / g.ki, closed=True)
+    u = clip_st(base + g.ki * integral, lo, hi)
+    p = torch.stack([g.floor_kpa + F.relu(u), g.floor_kpa + F.relu(-u)], -1).reshape(u.shape[0], -1)  # f0 e0 f1 e1
+    p = clip_st(p, torch.zeros((), dtype=f64), torch.tensor(law.p_limit, dtype=f64))
+    return p, {"integral": integral, "d_state": d_state, "prev_angle": angle, "has_prev": torch.ones_like(has_prev)}
+
+
+def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform, pid=None):
+    """Imagined rollout and both losses: returns (actor loss, critic inputs, returns, weights, raws).
+
+    pid (the residual controller): {"law", "state" (start states' PID state as tensors)}; the PID acts on
+    the decoded observation of s_k and tau_k's first target, and the actor's sample is a residual on it.
+    """
     ac = cfg.ac
     H = noise.shape[1]
     feats, raws = [torch.cat([z, h], -1)], []
+    n = (d.obs - d.act) // 2
+    if pid is not None:
+        t = cfg.task
+        state = pid["state"]
+        p_limit = torch.tensor(pid["law"].p_limit, dtype=h.dtype)
     for k in range(H):
         raw = mlp(actor, torch.cat([feats[k].detach(), taus[:, k]], -1))       # sg(s_k), tau drawn for step k
         a = trunc_sample(raw, noise[:, k])
+        if pid is not None:                                                     # the command sent, as an action
+            angle = mlp(wm["dec"], feats[k])[:, :n] * t.angle_scale_deg         # decoded, gradient into s_k
+            p_pid, state = pid_step(pid["law"], state, angle, taus[:, k, :n] * t.angle_scale_deg)
+            cmd = clip_st(p_pid + ac.residual_kpa * a, torch.zeros((), dtype=h.dtype), p_limit)
+            a = cmd * (2.0 / cfg.env.p_limit_kpa) - 1.0
         h = transition(wm, h, z, a)
         z = onehot_st(mlp(wm["prior"], h).reshape(-1, d.groups, d.classes), uniform[:, k]).reshape(-1, d.stoch)
         feats.append(torch.cat([z, h], -1))
@@ -315,11 +378,21 @@ def rel(a, b) -> float:
 
 # ----------------------------------------------------------------------------- agreement check (float64)
 
-def trained_agent(size: str, updates: int, source: str = "decoded"):
-    cfg = make_config("default", {**SIZES[size], "ac.reward_source": source})
+def variant_config(size: str, variant: str):
+    return make_config("default", {**SIZES[size], **VARIANTS[variant]})
+
+
+def residual_pid(cfg) -> PIDLaw:
+    """The PID a tracker+pid agent learns its residual on: the preset's gains, one joint, two muscles."""
+    return PIDLaw.make(build_pid(cfg).gains, 1, 2, cfg.env.p_limit_kpa, cfg.env.control_period_s)
+
+
+def trained_agent(size: str, updates: int, variant: str = "decoded"):
+    cfg = variant_config(size, variant)
     if cfg.finetune.fitting_input:
         raise SystemExit("torch_anchor.py covers the preset without finetune.fitting_input")
-    agent = Agent(cfg, training_trajectories(cfg, 0), seed=0)
+    pid = residual_pid(cfg) if cfg.ac.controller == "tracker+pid" else None
+    agent = Agent(cfg, training_trajectories(cfg, 0), seed=0, pid=pid)
     slow_init = rel(np.concatenate([v.ravel() for v in leaves(agent.slow_critic)]),
                     np.concatenate([v.ravel() for v in leaves(agent.critic)]))
     batch = synthetic_batch(cfg, agent.d)
@@ -328,19 +401,27 @@ def trained_agent(size: str, updates: int, source: str = "decoded"):
     return cfg, agent, batch, slow_init
 
 
-def check(size: str, source: str = "decoded", warm: int = 3, torch_source: str | None = None):
-    """The agreement check at one size and reward source; returns (lines, {figure: relative difference}).
+def pid_start(law: PIDLaw, batch: dict, idx: np.ndarray, as_tensor: bool):
+    """The PID's state before each chosen start state (the collector's PID run along the replay window)."""
+    state = {k: v[idx] for k, v in pid_states_along(law, batch)[0].items()}
+    if not as_tensor:
+        return state
+    return {k: torch.as_tensor(v) if v.dtype == bool else torch.tensor(v, dtype=torch.float64) for k, v in state.items()}
 
-    torch_source gives the PyTorch side another reward source than the NumPy side (a check that must fail).
+
+def check(size: str, variant: str = "decoded", warm: int = 3, torch_variant: str | None = None):
+    """The agreement check at one size and variant (VARIANTS); returns (lines, {figure: relative difference}).
+
+    torch_variant gives the PyTorch side another variant than the NumPy side (a check that must fail).
     """
     f64 = torch.float64
-    cfg, agent, batch, slow_init = trained_agent(size, warm, source)
-    cfg_t = make_config("default", {**SIZES[size], "ac.reward_source": torch_source or source})
+    cfg, agent, batch, slow_init = trained_agent(size, warm, variant)
+    cfg_t = variant_config(size, torch_variant or variant)
     d, rng = agent.d, np.random.default_rng(5)
     B, T = batch["obs"].shape[:2]
     fig = {"slow critic copy": slow_init}
-    out = [f"size {size}, ac.reward_source {source}, float64, after {warm} updates; "
-           f"relative difference NumPy vs PyTorch (norm-wise):",
+    out = [f"size {size}, {variant} ({', '.join(f'{k} {v}' for k, v in VARIANTS[variant].items())}), float64, after "
+           f"{warm} updates; relative difference NumPy vs PyTorch (norm-wise):",
            f"  slow critic starts as a copy of the critic: {slow_init:.1e}"]
 
     # world model: loss and every gradient
@@ -387,14 +468,22 @@ def check(size: str, source: str = "decoded", warm: int = 3, torch_source: str |
     taus = agent.tau_bank.sample(rng, n, H + 1).astype(np.float64)               # a window per start, per step
     noise, uni = rng.random((n, H, d.act)), rng.random((n, H, d.groups))
     actor64, critic64, slow64 = (tree_astype(t, np.float64) for t in (agent.actor, agent.critic, agent.slow_critic))
-    img, c_img = AC.imagine_forward(wm64, d, actor64, slow64, cfg, h0, z0, taus, noise, uni)
+    base = None if agent.pid is None else AC.PIDBase(agent.pid.step, agent.pid.step_backward, agent.pid.p_limit,
+                                                     pid_start(agent.pid, batch, idx, False), cfg.ac.residual_kpa,
+                                                     cfg.env.p_limit_kpa)
+    img, c_img = AC.imagine_forward(wm64, d, actor64, slow64, cfg, h0, z0, taus, noise, uni, base=base)
     a_loss = AC.actor_loss(img, cfg)
     a_grads = AC.actor_backward(wm64, d, actor64, slow64, cfg, img, c_img)
     c_loss, c_grads = AC.critic_loss_and_grads(critic64, img)
     actor_t, critic_t = to_torch(actor64, f64, True), to_torch(critic64, f64, True)
     wm_c, slow_c = to_torch(wm64, f64), to_torch(slow64, f64)
     T_ = lambda a: torch.tensor(a, dtype=f64)
-    aloss_t, x_t, R_t, w_t, raws_t = imagine(wm_c, actor_t, slow_c, cfg_t, d, T_(h0), T_(z0), T_(taus), T_(noise), T_(uni))
+    pid_t = None
+    if cfg_t.ac.controller == "tracker+pid":
+        law = agent.pid or residual_pid(cfg_t)
+        pid_t = {"law": law, "state": pid_start(law, batch, idx, True)}
+    aloss_t, x_t, R_t, w_t, raws_t = imagine(wm_c, actor_t, slow_c, cfg_t, d, T_(h0), T_(z0), T_(taus), T_(noise), T_(uni),
+                                             pid_t)
     ga_t = torch.autograd.grad(aloss_t, leaves(actor_t))
     closs_t = critic_loss(critic_t, x_t, R_t, w_t)
     gc_t = torch.autograd.grad(closs_t, leaves(critic_t))
@@ -413,7 +502,19 @@ def check(size: str, source: str = "decoded", warm: int = 3, torch_source: str |
     out.append(f"  critic gradients, worst leaf: {wc[0]:.1e} ({wc[1]})")
     out.append(f"  mean action of the truncated normal over the imagined raws: {fig['mean action']:.1e}; "
                f"entropy {fig['entropy']:.1e}")
+    if base is not None:
+        out.append("  " + pid_branches(c_img[0]))
     return out, fig
+
+
+def pid_branches(steps) -> str:
+    """How often the rollout's PID steps took each branch, so the agreement is seen to cover them."""
+    src = np.stack([s[1][2][1] for s in steps])                        # (H, N, n): 0 plain, 1 held, 2 set, 3 clipped
+    u_free = np.stack([s[1][2][2] for s in steps])
+    free = np.stack([s[1][3] for s in steps])                          # the command strictly inside (0, p_limit)
+    share = lambda x: f"{100 * float(np.mean(x)):.0f} %"               # noqa: E731
+    return (f"PID in imagination, share of steps: integral held {share(src == 1)}, set to the limit {share(src == 2)}, "
+            f"clipped {share(src == 3)}; effort clipped {share(~u_free)}; command clamped {share(~free)}")
 
 
 def failures(fig: dict) -> list[str]:
@@ -435,6 +536,10 @@ class TorchLearner:
                     for k, t in (("wm", self.wm), ("actor", self.actor), ("critic", self.critic))}
         self.rng = np.random.default_rng(1)
         self.post = None
+        self.pid_state = None                    # tracker+pid: the PID's state before each replay step (B*T, ...)
+        if agent.pid is not None:
+            self.pid_state = {k: torch.as_tensor(v) if v.dtype == bool else torch.tensor(v, dtype=f32)
+                              for k, v in pid_states_along(agent.pid, batch)[0].items()}
 
     def wm_update(self):
         cfg, d = self.cfg, self.d
@@ -453,8 +558,10 @@ class TorchLearner:
         idx = torch.as_tensor(self.rng.choice(N, size=n, replace=False))
         taus = torch.from_numpy(self.agent.tau_bank.sample(self.rng, n, H + 1))
         wm = tree_map(lambda v: v.detach(), self.wm)
+        pid = None if self.pid_state is None else {
+            "law": self.agent.pid, "state": {k: v[idx] for k, v in self.pid_state.items()}}
         aloss, x, R, w, _ = imagine(wm, self.actor, self.slow, cfg, d, h[idx], z[idx], taus,
-                                    torch.rand(n, H, d.act), torch.rand(n, H, d.groups))
+                                    torch.rand(n, H, d.act), torch.rand(n, H, d.groups), pid)
         ap = leaves(self.actor)
         adam_step(ap, list(torch.autograd.grad(aloss, ap)), self.opt["actor"], cfg.ac.actor_lr, cfg.ac.eps, cfg.ac.clip)
         cp = leaves(self.critic)
@@ -481,9 +588,12 @@ class TorchLearner:
         self.carry = (h, z, a, torch.zeros(1))
 
 
-def timing(size: str, rounds: int, updates: int, steps: int, source: str) -> list[str]:
+def timing(size: str, rounds: int, updates: int, steps: int, variant: str) -> list[str]:
+    """Interleaved NumPy / PyTorch timing of one variant. With the residual controller both sides get the PID's
+    states along the batch ready (Agent.train computes them per update); the policy step times the networks only."""
     torch.set_num_threads(1)
-    cfg, agent, batch, _ = trained_agent(size, 1, source)
+    cfg, agent, batch, _ = trained_agent(size, 1, variant)
+    pid_state = None if agent.pid is None else pid_states_along(agent.pid, batch)[0]
     tl = TorchLearner(agent, cfg, batch)
     post = [agent.train_world_model(batch)[1]]
     carry = [agent.init_state(1)]
@@ -494,7 +604,7 @@ def timing(size: str, rounds: int, updates: int, steps: int, source: str) -> lis
 
     def np_ac():
         h, z, tau, ctx = post[0]
-        agent._train_actor_critic(h, z, tau, None, ctx)
+        agent._train_actor_critic(h, z, tau, None, ctx, pid_state)
 
     def np_pol():
         carry[0], _ = agent.act(carry[0], obs, tau1, explore=False)
@@ -513,7 +623,7 @@ def timing(size: str, rounds: int, updates: int, steps: int, source: str) -> lis
                     fn()
                     ts.append(time.perf_counter() - t0)
                 res[name][side].append(1e3 * statistics.median(ts))
-    out = [f"size {size}, ac.reward_source {source}, float32, one thread; {rounds} rounds, NumPy then PyTorch per part; ms per call, median [min - max]",
+    out = [f"size {size}, {variant}, float32, one thread; {rounds} rounds, NumPy then PyTorch per part; ms per call, median [min - max]",
            f"  {'part':<12}{'NumPy':>26}{'PyTorch':>26}   NumPy/PyTorch per round: median [min - max]"]
     for name, (a, b) in res.items():
         r = [x / y for x, y in zip(a, b)]
@@ -525,9 +635,9 @@ def timing(size: str, rounds: int, updates: int, steps: int, source: str) -> lis
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="default,large", help="comma list of: " + ", ".join(SIZES))
-    ap.add_argument("--sources", default=",".join(SOURCES), help="ac.reward_source values the check covers")
-    ap.add_argument("--timing-source", default=make_config("default").ac.reward_source, choices=SOURCES,
-                    help="ac.reward_source of the timing [the config's default]")
+    ap.add_argument("--variants", default=",".join(VARIANTS), help="what the check covers: " + ", ".join(VARIANTS))
+    ap.add_argument("--timing-variant", default=make_config("default").ac.reward_source, choices=list(VARIANTS),
+                    help="the variant timed [the config's default reward source]")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--updates", type=int, default=3, help="WM and AC updates per block [3]")
     ap.add_argument("--steps", type=int, default=200, help="policy steps per block [200]")
@@ -535,20 +645,20 @@ def main() -> None:
     ap.add_argument("--no-timing", action="store_true", help="agreement check only")
     args = ap.parse_args()
     sizes = [s for s in args.sizes.split(",") if s]
-    sources = [s for s in args.sources.split(",") if s]
-    if any(s not in SIZES for s in sizes) or any(s not in SOURCES for s in sources) or args.rounds < 1:
-        raise SystemExit(f"torch_anchor.py: sizes among {', '.join(SIZES)}, sources among {', '.join(SOURCES)}, "
+    variants = [s for s in args.variants.split(",") if s]
+    if any(s not in SIZES for s in sizes) or any(v not in VARIANTS for v in variants) or args.rounds < 1:
+        raise SystemExit(f"torch_anchor.py: sizes among {', '.join(SIZES)}, variants among {', '.join(VARIANTS)}, "
                          f"rounds >= 1")
     print(f"torch {torch.__version__}, numpy {np.__version__}, OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
     bad = []
     for size in sizes:
         if not args.no_check:
-            for source in sources:
-                lines, fig = check(size, source)
+            for variant in variants:
+                lines, fig = check(size, variant)
                 print("\n".join(lines), flush=True)
-                bad += [f"size {size}, {source}: {f}" for f in failures(fig)]
+                bad += [f"size {size}, {variant}: {f}" for f in failures(fig)]
         if not args.no_timing:
-            print("\n".join(timing(size, args.rounds, args.updates, args.steps, args.timing_source)), flush=True)
+            print("\n".join(timing(size, args.rounds, args.updates, args.steps, args.timing_variant)), flush=True)
     if bad:
         print(f"torch_anchor.py: {len(bad)} agreement figure(s) above {TOLERANCE:g}:\n  " + "\n  ".join(bad),
               file=sys.stderr)
