@@ -3,6 +3,10 @@
 Runs the real command in a child process (default preset, manipulator simulator at its 100 ms
 clock), then prints observation-to-command latency (median, p99, max), missed periods, the train
 ratio reached, the learner's busy share, snapshot versions and the machine's load while it ran.
+The learner runs in its own process; its median update time over the run is set beside the same
+update benchmarked on its own (`budget.measure_update_s`, a copy of a fresh agent on a synthetic
+batch, in a child process) just before and just after the run, at the same load, with
+--bench-updates N (N updates each time).
 With --compare-sync it then trains the synchronous loop for the same number of env steps and the
 same number of updates (train.train_ratio = the ratio the threaded run reached) and prints both
 runs' suite MSE.
@@ -10,6 +14,7 @@ runs' suite MSE.
     python benchmarks/bench_realtime.py --minutes 10 --compare-sync
     python benchmarks/bench_realtime.py --minutes 1 --preset debug      # a quick look
     python benchmarks/bench_realtime.py --minutes 2 --rt-priority 0     # without SCHED_FIFO, to compare
+    python benchmarks/bench_realtime.py --minutes 10 --bench-updates 60 # in-run update time against the benchmark
 """
 from __future__ import annotations
 
@@ -23,6 +28,22 @@ import time
 from pathlib import Path
 
 CLI = "from tracker_lite.cli import main; main()"
+BENCH = """import sys
+from tracker_lite.config import make_config
+from tracker_lite.model.agent import Agent
+from tracker_lite.run.budget import measure_update_s
+from tracker_lite.run.driver import training_trajectories
+cfg = make_config(sys.argv[1])
+print(1e3 * measure_update_s(Agent(cfg, training_trajectories(cfg, 0), seed=0), int(sys.argv[2])))
+"""
+
+
+def bench_update_ms(preset: str, updates: int) -> float:
+    """Median ms of one full learner update benchmarked in a child process (one BLAS thread)."""
+    env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
+    out = subprocess.run([sys.executable, "-c", BENCH, preset, str(updates)], env=env, capture_output=True, text=True,
+                         check=True).stdout
+    return float(out.split()[-1])
 
 
 def other_load() -> str:
@@ -66,6 +87,8 @@ def main() -> None:
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                     help="extra config override for the threaded run (repeatable)")
     ap.add_argument("--compare-sync", action="store_true")
+    ap.add_argument("--bench-updates", type=int, default=0,
+                    help="benchmark this many updates before and after the run, beside the in-run update time [0: no]")
     ap.add_argument("--out", type=Path, default=None, help="where the runs go [default: a temp dir]")
     a = ap.parse_args()
     out = a.out or Path(tempfile.mkdtemp(prefix="bench-realtime-"))
@@ -78,6 +101,9 @@ def main() -> None:
         args += ["--set", f"train.rt_priority={a.rt_priority}"]
     for kv in a.sets:
         args += ["--set", kv]
+    before = bench_update_ms(a.preset, a.bench_updates) if a.bench_updates > 0 else None
+    if before is not None:
+        print(f"benchmark before: update {before:.1f} ms (median of {a.bench_updates}); {other_load()}", flush=True)
     print(f"running: tracker-lite {' '.join(args)}", flush=True)
     wall = run_cli(args, out / "threaded.log")
     print(f"after: {other_load()}", flush=True)
@@ -95,6 +121,14 @@ def main() -> None:
         ages = [r["policy/age_s"] for r in prog if r.get("policy/age_s") is not None]
         print(f"worst p99 of {len(prog)} report intervals {fmt(worst.get('control/latency_p99_ms'))} ms at step {worst['step']}; "
               f"snapshot age at reports: max {max(ages) if ages else float('nan'):.1f} s")
+    in_run = s.get("learner_update_ms")
+    print(f"learner process: median update {fmt(in_run, '.1f')} ms over the run", flush=True)
+    if before is not None:
+        after = bench_update_ms(a.preset, a.bench_updates)
+        mean = (before + after) / 2
+        print(f"benchmark after: update {after:.1f} ms; in-run / benchmark (mean of before and after {mean:.1f} ms): "
+              f"{fmt(in_run and in_run / mean, '.2f')}x (before {fmt(in_run and in_run / before, '.2f')}x, "
+              f"after {fmt(in_run and in_run / after, '.2f')}x); {other_load()}", flush=True)
     print(f"threaded eval MSE {s['eval_mse_mean']:.1f} +/- {s['eval_mse_std']:.1f} deg^2", flush=True)
     if not a.compare_sync:
         return

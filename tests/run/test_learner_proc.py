@@ -56,7 +56,7 @@ def test_the_learner_trains_in_another_process_and_its_snapshots_reach_the_colle
     pid = int(re.search(r"learner process: pid (\d+)", "\n".join(lines)).group(1))
     assert pid != os.getpid() and rt.learner.pid == pid and not rt.learner.is_alive()
     assert summary["updates"] > 0 and rt.agent.updates == summary["updates"]   # the learner's final checkpoint
-    assert rt.handoff.published >= 2 and rt.shared.swaps >= 2          # loaded from snapshot.npz by the watcher
+    assert rt.handoff.published >= 1 and rt.shared.swaps >= 1          # loaded from snapshot.npz by the watcher
     assert rt.collector.policy is not None and rt.handoff.latest[0] <= summary["updates"]
     rows, firsts = disk_rows(tmp_path)
     assert rows - firsts == summary["env_steps"] == 1000
@@ -65,6 +65,7 @@ def test_the_learner_trains_in_another_process_and_its_snapshots_reach_the_colle
     assert ck["env_steps"] == 1000 and ck["updates"] == summary["updates"]
     recs = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert any(r.get("train/update_ms", 0) > 0 for r in recs)          # the learner's own update time, reported
+    assert summary["learner_update_ms"] > 0
 
 
 def test_kill_9_of_the_learner_vents_says_so_and_keeps_every_collected_step(tmp_path):

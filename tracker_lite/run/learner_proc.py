@@ -47,7 +47,7 @@ from .replay import Replay, validate_chunk
 from .schedules import Clock
 from .session import MetricsLog, TrainingRun
 
-SLOTS = ("env_steps", "episodes", "updates", "busy", "update_ms", "ready", "final", "saved")
+SLOTS = ("env_steps", "episodes", "updates", "busy", "update_ms", "run_update_ms", "ready", "final", "saved")
 REFRESH_S = 0.2                 # how often the learner looks for new chunk files
 WATCH_S = 0.05                  # how often the watcher looks at snapshot.npz's version
 FIGURES_EVERY_S = 0.5           # how often the learner sends its losses to the runtime's progress line
@@ -157,9 +157,10 @@ def _train(run: TrainingRun, spec: dict, counters: Counters, stop, messages) -> 
             continue
         if math.isnan(t_data):
             t_data = time.monotonic()
-        t0 = time.perf_counter()
+        t0, pretrain = time.perf_counter(), agent.updates == 0
         core.update(steps, stop)
-        times.append(time.perf_counter() - t0)
+        if not pretrain:                         # the first call also runs train.pretrain_updates world-model updates
+            times.append(time.perf_counter() - t0)
         counters["updates"] = agent.updates
         if agent.updates == 1 or publish():
             _publish(run, counters)
@@ -168,8 +169,11 @@ def _train(run: TrainingRun, spec: dict, counters: Counters, stop, messages) -> 
         counters["busy"] = 1.0 - idle / since if since > 0 else math.nan
         if figures() and times:
             counters["update_ms"] = 1e3 * statistics.median(times[-50:])
+            counters["run_update_ms"] = 1e3 * statistics.median(times)
             messages.put(("figures", {**run.last_metrics, "train/update_ms": counters["update_ms"],
                                       "last_eval_mse": run.progress.last_eval_mse}))
+    if times:
+        counters["run_update_ms"] = 1e3 * statistics.median(times)
     _final(run, core, counters, parent)
 
 

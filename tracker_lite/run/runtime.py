@@ -247,7 +247,9 @@ class Runtime:
         return finish(self.run_, t_start, {
             "runtime": "threaded", "timing": self.timing(),
             "ratio_reached": self.agent.updates / after_prefill if after_prefill else None,
-            "learner_busy": self.learner.busy_fraction(), "snapshots_published": self.handoff.published,
+            "learner_busy": self.learner.busy_fraction(),
+            "learner_update_ms": self.learner.counters["run_update_ms"] or None,   # median over the run, in its process
+            "snapshots_published": self.handoff.published,
             "snapshot_swaps": sh.swaps, "chunks_written": self.writer.chunks, "safety": dict(self.safety.counters),
             **stop})
 
