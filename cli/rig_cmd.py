@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import glob
 import os
+import signal
+import subprocess
 import time
 
 import click
@@ -38,7 +40,11 @@ def _status(msg: str) -> None:
               help="Also create a symlink at this path to the pty (a stable name for --port).")
 @click.option("--duration", type=click.FloatRange(min=0.0), default=None,
               help="Stop after this many wall seconds [default: run until Ctrl-C].")
-def emulate(preset, participant, reattach, speed, fault, fault_after, p_ceiling, seed, link_path, duration):
+@click.option("--firmware", "firmware_path", type=click.Path(exists=True, dir_okay=False), default=None,
+              metavar="PATH", help="Run the C reference firmware's host build instead (firmware/build/fw_host, "
+              "built by `make -C firmware`): the firmware's own code on the pty, with a simple plant.")
+def emulate(preset, participant, reattach, speed, fault, fault_after, p_ceiling, seed, link_path, duration,
+            firmware_path):
     """Run the simulator behind a pseudo-terminal that speaks docs/protocol.md, like a real rig.
 
     Prints the device path (to stdout) to pass as --port to play, train, calibrate, finetune.
@@ -50,9 +56,16 @@ def emulate(preset, participant, reattach, speed, fault, fault_after, p_ceiling,
       tracker-lite emulate --speed 5                 # prints e.g. /dev/pts/3
       tracker-lite play trajectories/slow.csv --port /dev/pts/3 --controller pid
       tracker-lite emulate --preset finger --participant p2 --fault bitflip --link /tmp/finger-rig
+      make -C firmware && tracker-lite emulate --firmware firmware/build/fw_host --link /tmp/c-rig
     """
 
     sigterm_as_interrupt()                 # kill / systemd stop: clean up the pty and the --link like Ctrl-C
+    if firmware_path is not None:
+        if participant is not None or reattach is not None or fault != "none" or preset != "manip":
+            raise click.UsageError("--firmware runs the firmware's host build with its own simple plant: "
+                                   "--preset, --participant, --reattach and --fault do not apply; drop them")
+        _emulate_firmware(firmware_path, speed, p_ceiling, seed, link_path, duration)
+        return
 
     # The plant accepts what the firmware would pass (up to its ceiling); the host's user limit
     # (env.p_limit_kpa of the host's own config) is enforced by the host and by ARM.
@@ -69,12 +82,7 @@ def emulate(preset, participant, reattach, speed, fault, fault_after, p_ceiling,
     emu = Emulator(plant, speed=speed, fault=fault, fault_after_s=fault_after, seed=seed,
                    p_ceiling_kpa=p_ceiling, log=_status)
     try:
-        if link_path:
-            if os.path.lexists(link_path):
-                if not os.path.islink(link_path):
-                    raise click.ClickException(f"--link {link_path}: exists and is not a symlink; choose another path")
-                os.unlink(link_path)
-            os.symlink(emu.path, link_path)
+        _make_link(link_path, emu.path)
         click.echo(emu.path)
         _status(f"emulating a {preset} rig ({cfg.env.participant}) at {emu.path}"
                 f"{' -> ' + link_path if link_path else ''}: speed x{speed:g}, fault {fault}. Ctrl-C to stop.")
@@ -90,6 +98,54 @@ def emulate(preset, participant, reattach, speed, fault, fault_after, p_ceiling,
             os.unlink(link_path)
         _status(f"emulator stopped: received {emu.decoder.counts['ok']} valid frames, "
                 f"dropped {emu.decoder.dropped}")
+
+
+def _make_link(link_path: str | None, target: str) -> None:
+    if not link_path:
+        return
+    if os.path.lexists(link_path):
+        if not os.path.islink(link_path):
+            raise click.ClickException(f"--link {link_path}: exists and is not a symlink; choose another path")
+        os.unlink(link_path)
+    os.symlink(target, link_path)
+
+
+def _emulate_firmware(path: str, speed: float, p_ceiling: float, seed: int, link_path: str | None,
+                      duration: float | None) -> None:
+    """The firmware's host build as a child process (never imported or linked): it prints "PTY <path>"."""
+    try:
+        proc = subprocess.Popen([os.path.abspath(path), "--speed", repr(speed), "--seed", str(seed),
+                                 "--p-ceiling-kpa", repr(p_ceiling)], stdout=subprocess.PIPE, text=True)
+    except OSError as e:
+        raise click.ClickException(f"--firmware {path}: cannot run it ({e}); build it with `make -C firmware`")
+    try:
+        first = (proc.stdout.readline() or "").split()
+        if len(first) != 2 or first[0] != "PTY":
+            raise click.ClickException(f"--firmware {path}: not the firmware's host build (it printed {first!r}, "
+                                       "not 'PTY <path>'); build firmware/build/fw_host with `make -C firmware`")
+        pty = first[1]
+        _make_link(link_path, pty)
+        click.echo(pty)
+        _status(f"firmware {path} at {pty}{' -> ' + link_path if link_path else ''}: speed x{speed:g}. "
+                "Ctrl-C to stop.")
+        end = None if duration is None else time.monotonic() + duration
+        while (end is None or time.monotonic() < end) and proc.poll() is None:
+            time.sleep(0.2)
+        if proc.poll() is not None:
+            raise click.ClickException(f"the firmware's host build exited ({proc.returncode})")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        if link_path and os.path.islink(link_path):
+            os.unlink(link_path)
+        _status("emulator stopped (firmware host build)")
 
 
 def candidate_ports() -> list[tuple[str, str]]:
