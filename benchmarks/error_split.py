@@ -52,13 +52,11 @@ from tracker_lite.nn.layers import mlp_forward
 from tracker_lite.run.controllers import build_controller
 from tracker_lite.run.policy import PolicyController, policy_from_run
 from tracker_lite.run.driver import run_episode
-from tracker_lite.task import generate as g
 from tracker_lite.task.reward import reward_parts
 from tracker_lite.task.tau import tau_windows
-from tracker_lite.task.trajectory import PERIOD_S, from_angles
+from tracker_lite.task.trajectory import PERIOD_S
+from tracker_lite.task.typed import HOLD_APPROACH, typed_trajectories
 
-TYPES = ("steps", "holds", "slow reaches", "ramps", "fast sines")
-HOLD_APPROACH = 20                 # steps of a hold trajectory before it is scored (the approach from rest)
 
 
 # ----------------------------------------------------------------------------------- the split
@@ -87,27 +85,6 @@ def split_error(measured, true, target, skip: int = 1, dt: float = PERIOD_S, lag
     return {"mse": measured_mse, "sensor": measured_mse - float(np.mean(e0 ** 2)), "offset2": offset ** 2,
             "lag": float(np.var(e0)) - spread[k], "oscillation": spread[k], "offset_deg": offset,
             "lag_s": float(grid[k] * dt)}
-
-
-# ----------------------------------------------------------------------------------- trajectories
-def typed_trajectories(lo: float, hi: float, seed: int = 2026, n_steps: int = 200) -> dict[str, list]:
-    """Two seeded trajectories of each type inside [lo, hi] (never the suites' files)."""
-    rng = np.random.default_rng(seed)
-    span, mid = hi - lo, 0.5 * (lo + hi)
-    out = {
-        "steps": [g.staircase(n_steps, lo + 0.1 * span, hi - 0.1 * span, 0.15 * span, 25, mid, name="steps_up"),
-                  g.staircase(n_steps, lo + 0.1 * span, hi - 0.1 * span, -0.2 * span, 30, mid, name="steps_down")],
-        "holds": [from_angles(f"hold_{q:g}", np.full(n_steps, lo + q * span), source=f"hold({lo + q * span:g})")
-                  for q in (0.3, 0.7)],
-        "slow reaches": [g.human_like(rng, n_steps, "slow", lo, hi, name=f"slow_reach_{i}") for i in range(2)],
-        "ramps": [g.constant_velocity(n_steps, lo + 0.15 * span, hi - 0.15 * span, 10.0, start_deg=mid,
-                                      name="ramp_10dps"),
-                  g.constant_velocity(n_steps, lo + 0.15 * span, hi - 0.15 * span, 20.0, start_deg=mid,
-                                      name="ramp_20dps")],
-        "fast sines": [g.sine(n_steps, mid, 0.3 * span, 1.5, name="sine_1.5s"),
-                       g.sine(n_steps, mid, 0.2 * span, 1.0, name="sine_1s")],
-    }
-    return out
 
 
 # ----------------------------------------------------------------------------------- the policy's side

@@ -18,7 +18,7 @@ from tracker_lite.report.episode_log import write_episode_csv, write_episode_svg
 from tracker_lite.resources import user_path
 from tracker_lite.run.controllers import CONTROLLERS, build_controller, is_learned
 from tracker_lite.run.driver import EpisodeInterrupted, run_episode
-from tracker_lite.run.evaluate import SuiteInterrupted, evaluate_suite, format_table
+from tracker_lite.run.evaluate import TYPED, SuiteInterrupted, evaluate_suite, format_table
 from tracker_lite.run.policy import policy_run_for
 from tracker_lite.run.wm_check import check_run, format_report
 from tracker_lite.task.reward import mse
@@ -204,12 +204,15 @@ def suite_config_options(fn):
 @click.option("--only", multiple=True, metavar="NAME", help="Evaluate only these trajectories (repeatable).")
 @click.option("--limit-steps", default=None, type=click.IntRange(min=2), help="Cut every trajectory to N rows.")
 @click.option("--json", "as_json", is_flag=True, help="Print the results as JSON instead of a table.")
+@click.option("--by-type", is_flag=True,
+              help="Instead of the suite's files: the typed set in the suite's preset and range, two trajectories "
+                   "each of steps, holds, slow reaches, ramps and fast sines, with the MSE per type.")
 @click.option("--baseline/--no-baseline", default=None,
               help="Beside a learned policy, also evaluate the tuned PID on the same trajectories and seeds "
                    "[default: on the simulator; on a rig only when asked].")
 @user_option(help="Calibrated user: their limits, zero offset and range (the suite clipped to it), their latest policy.")
-def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed, only, limit_steps, as_json, baseline,
-             user):
+def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed, only, limit_steps, as_json, by_type,
+             baseline, user):
     """Evaluate a controller on a suite: per-trajectory MSE (deg^2) and mean +/- std.
 
     With --world-model RUN, check RUN's world model instead (the paper's section VI-C): roll
@@ -226,6 +229,7 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
       tracker-lite eval --suite manip --controller pid
       tracker-lite eval --suite finger --controller pid --set env.participant=p2 --json
       tracker-lite eval --suite finger --user alice         # alice's latest policy, her range and limits
+      tracker-lite eval --suite finger --by-type --from-run runs/p1   # per type, beside the tuned PID
       tracker-lite eval --world-model runs/train-20261213-080000
     """
     if world_model:
@@ -249,6 +253,7 @@ def eval_cmd(suite, controller, world_model, cfg, port, from_run, run_dir, seed,
     if controller in ("pid", "pid-zn") and from_run is None:    # the user's tuned gains (tune-pid --user)
         from_run = tune_cmd.pid_gains_dir(cfg, user, run_dir)
     loaded = policy_run(cfg, controller, from_run or run_dir, port, user, "--from-run/--run-dir RUN_DIR")
+    suite = TYPED if by_type else suite
     try:
         res = evaluate_suite(cfg, controller, suite, seed=seed, run_dir=run_dir, port=port, only=only,
                              limit_steps=limit_steps, controller_run_dir=loaded or from_run or run_dir)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from tracker_lite.config import ConfigError, load_config, make_config, with_overrides
+from tracker_lite.config import CONTROLLERS, ConfigError, load_config, make_config, with_overrides
 from tracker_lite.files import StorageError
 from tracker_lite.hw.factory import make_env_for
 from tracker_lite.hw.serial_link import LinkError
@@ -40,7 +40,11 @@ from .users_cmd import check_user_fitting, config_for_user, user_option, user_ru
                    "(--port always uses it).")
 @click.option("--speed", type=click.FloatRange(min=0.01), default=1.0,
               help="With --realtime: simulator clock speed-up (1 = real time).")
-def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtime, speed, reattach, user):
+@click.option("--controller", type=click.Choice(CONTROLLERS), default=None,
+              help="What the actor learns: tracker (the paper: the command itself) or tracker+pid (a bounded "
+                   "residual on the tuned PID: the user's runs/NAME/pid_gains.json with --user, else the "
+                   "preset's shipped gains) [default: the preset's ac.controller].")
+def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtime, speed, reattach, user, controller):
     """Train Tracker (world model + actor-critic in imagination) and save the policy.
 
     Trains on the built-in simulator unless --port names the rig. Writes config.json,
@@ -61,6 +65,8 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
     """
 
     over = {}
+    if controller is not None:
+        over["ac.controller"] = controller
     if steps is not None:
         over["train.steps"] = steps
     if seed is not None:

@@ -74,8 +74,12 @@ def format_with_baseline(res: dict) -> str:
     """The eval table with the tuned PID's column and the headline ratio."""
     base = res["baseline"]
     text = format_table([res, base])
-    return (text + f"\n\n{res['controller']} / tuned PID: {res['ratio_to_baseline']:.2f} "
-            f"(mean MSE {res['mean']:.3g} vs {base['mean']:.3g} deg^2; PID gains: {base['gains_from']})")
+    text += (f"\n\n{res['controller']} / tuned PID: {res['ratio_to_baseline']:.2f} "
+             f"(mean MSE {res['mean']:.3g} vs {base['mean']:.3g} deg^2; PID gains: {base['gains_from']})")
+    if res.get("types") and base.get("types"):
+        text += "; per type: " + ", ".join(f"{k} {v / base['types'][k]:.2f}" for k, v in res["types"].items()
+                                         if base["types"].get(k))
+    return text
 
 
 def method_line(record: dict) -> str:

@@ -12,11 +12,16 @@ from ..envs.user_frame import frame_record
 from ..files import atomic_write_json
 from ..hw import factory
 from ..report.episode_log import write_episode_csv, write_episode_svg
+from ..task.reward import mse as task_mse
 from ..task.suites import load_suite, suite_for
+from ..task.typed import TYPES, scored_from, typed_trajectories
 from ..task.trajectory import Trajectory, clip_trajectory
 from .controllers import build_controller, is_learned
 from .driver import EpisodeInterrupted, run_episode
 from .policy import PolicyController
+
+
+TYPED = "typed"      # the suite name of the typed set (task/typed.py): per-type figures in the preset's range
 
 
 class SuiteInterrupted(KeyboardInterrupt):
@@ -65,7 +70,13 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
             label = controller_name_or_factory
         loaded = getattr(ctrl, "run_dir", None) or (controller_run_dir if is_learned(label) else None)
         rng = getattr(env, "angle_range_deg", None)
-        if getattr(env, "clip_suite_to_range", False):   # a calibrated user's env: the suite clipped to their range
+        kinds: dict[str, str] = {}
+        if suite_name == TYPED:                           # the typed set, generated inside the env's target range
+            lo, hi = (float(v) for v in (rng if rng is not None else (cfg.task.angle_min_deg, cfg.task.angle_max_deg)))
+            by_type = typed_trajectories(lo, hi)
+            trajs = [t for ts in by_type.values() for t in ts]
+            kinds = {t.name: k for k, ts in by_type.items() for t in ts}
+        elif getattr(env, "clip_suite_to_range", False):   # a calibrated user's env: the suite clipped to their range
             trajs = [clip_trajectory(t, *rng) for t in load_suite(suite_name, None, cfg.task.max_speed_dps)]
         else:
             trajs = load_suite(suite_name, rng, cfg.task.max_speed_dps)
@@ -89,6 +100,10 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
             rows.append({"name": traj.name, "mse": scores[0], "rmse": scores[1], "max_error": scores[2],
                          "steps": log.n_steps, "total_reward": log.total_reward, "stopped_by": log.stopped_by,
                          "steps_completed": log.steps_completed, "steps_planned": log.planned_steps})
+            if traj.name in kinds:                        # a hold is scored after its approach from rest
+                skip = scored_from(kinds[traj.name])
+                rows[-1].update(type=kinds[traj.name], mse=task_mse(log.angle_deg[skip:], log.target_deg[skip:])
+                                if log.n_steps > skip else None)
             if out_dir is not None:
                 write_episode_csv(log, out_dir / f"{traj.name}.csv")
                 write_episode_svg(log, out_dir / f"{traj.name}.svg", f"{suite_name}/{traj.name} ({label})")
@@ -108,6 +123,9 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
                "steps_completed": int(sum(r["steps_completed"] for r in rows)),
                "steps_planned": int(sum(_truncate(t, limit_steps).n_steps - 1 for t in trajs)),
                "measured": measured_where(cfg, port), "policy_run": None if loaded is None else str(loaded)}
+    if kinds:
+        results["types"] = {k: float(np.mean([r["mse"] for r in done if r["type"] == k]))
+                            for k in TYPES if any(r["type"] == k for r in done)}
     if out_dir is not None:
         atomic_write_json(out_dir / "results.json", results)
     if stop == "interrupted":
@@ -145,6 +163,9 @@ def format_table(results) -> str:
     lines.append("| **mean +/- std** | " + " | ".join(
         f"**{_fmt(c['mean'])} +/- {_fmt(c['std'])}**" if c["mean"] is not None else "**none complete**"
         for c in cols) + " |")
+    for kind in r.get("types", {}):
+        lines.append(f"| type: {kind} | " + " | ".join(_fmt(c["types"][kind]) if kind in c.get("types", {}) else "-"
+                                                       for c in cols) + " |")
     for c in cols:
         if c.get("stopped_by"):
             lines.append(f"\nstopped by {c['stopped_by']} after {c['trajectories_completed']} of "
