@@ -32,6 +32,14 @@ angle) carried from step to step; the actor's sample x_k in [-1, 1] is a residua
 
 The gradient reaches the actor through x_k, and through the PID's inputs: the decoded angle of
 every s_k (k >= 1) and the state the PID carries, back into earlier actions.
+
+Its reward keeps the paper's tracking terms of dec(s_{k+1}) but charges the effort to the residual,
+
+    r_{k+1} = -((theta - theta_hat) / alpha)^2 - I / beta - sum_j (10 residual_kpa x_kj / gamma)^2,
+
+not to the pressure: the PID's co-contraction is the user's tuned choice for precision, and charged for
+it the actor learns to undo it (it cut both muscles to near 0 kPa and lost 10x the PID's MSE on the
+simulator: docs/results.md, the residual). At x = 0 the reward is the PID's tracking reward.
 """
 from __future__ import annotations
 
@@ -43,6 +51,7 @@ from ..config import Config
 from ..nn import distributions as D
 from ..nn.layers import GradSink, mlp_backward, mlp_forward, mlp_init
 from .pace import point
+from ..task.reward import KPA_TO_WIRE
 from ..task.tau import tau_scale
 from .world_model import (Dims, decoded_reward_backward, decoded_reward_forward, prior_sample_backward,
                           prior_sample_forward, raw_obs, transition_backward, transition_forward)
@@ -176,7 +185,10 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
         steps.append((c_act, c_dist, c_tr, c_pr))
     point()
     if cfg.ac.reward_source == "decoded":                              # the paper's formula on the decoded o_{k+1}
-        rewards, c_rew = decoded_reward_forward(wm, d, cfg, feats[:, 1:], taus[:, :H])          # (N, H)
+        rewards, c_rew = decoded_reward_forward(wm, d, cfg, feats[:, 1:], taus[:, :H], effort=base is None)  # (N, H)
+        if base is not None:                                           # the residual pays the effort (docstring)
+            w = (KPA_TO_WIRE / cfg.task.gamma) ** 2
+            rewards -= (w * np.sum(residuals ** 2, axis=-1)).astype(rewards.dtype)
     else:
         r, c_rew = mlp_forward(wm["rew"], np.concatenate([feats[:, 1:], taus[:, :H]], axis=-1))  # (N, H, 1)
         rewards = r[..., 0]
@@ -232,7 +244,9 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
                 dfd, _ = mlp_backward(wm["dec"], c_dec, do.astype(dfeat.dtype), need_grads=False)
                 dz_next += dfd[:, :d.stoch]
                 dh_next += dfd[:, d.stoch:]
-            da = (base.residual_kpa * dcmd).astype(da.dtype)
+            w = (KPA_TO_WIRE / cfg.task.gamma) ** 2                    # r_{k+1} -= w |residual_k|^2
+            dres = dcmd - 2.0 * w * dr[:, k, None] * img.residuals[:, k]
+            da = (base.residual_kpa * dres).astype(da.dtype)
         draw = D.actor_dist_backward(c_dist, da)
         draw += draw_ent[:, k]
         mlp_backward(actor, c_act, draw, need_dx=False, sink=sink)

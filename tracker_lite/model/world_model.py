@@ -351,11 +351,12 @@ def prepare_batch(batch: dict, cfg: Config, n_joints: int = 1) -> dict:
 
 # ----------------------------------------------------------------------------- the task's reward of a decoded state
 
-def decoded_reward_forward(p: dict, d: Dims, cfg: Config, feat: np.ndarray, tau: np.ndarray):
+def decoded_reward_forward(p: dict, d: Dims, cfg: Config, feat: np.ndarray, tau: np.ndarray, effort: bool = True):
     """The paper's reward of the decoded observation of feat (..., feat) against tau's first target (..., tau).
 
     Both normalised as the model's inputs; the reward in its own units, as the replay holds it
-    (and the reward head learns it). Returns (reward (...), cache).
+    (and the reward head learns it). effort=False leaves out the pressure term (the residual controller
+    charges its residual instead: actor_critic.py). Returns (reward (...), cache).
     """
     n = (d.obs - d.act) // 2                                             # obs = [angle (n), velocity (n), pressure (m)]
     t = cfg.task
@@ -363,10 +364,10 @@ def decoded_reward_forward(p: dict, d: Dims, cfg: Config, feat: np.ndarray, tau:
     r, d_angle, d_pressure = task_reward.reward_with_grads(
         o[..., :n] * t.angle_scale_deg, tau[..., :n] * t.angle_scale_deg,
         o[..., n:2 * n] * t.velocity_scale_dps, tau[..., n:2 * n] * t.velocity_scale_dps,
-        o[..., 2 * n:] * cfg.env.p_limit_kpa, t)
+        o[..., 2 * n:] * (cfg.env.p_limit_kpa if effort else 0.0), t)
     do = np.zeros_like(o)                                                # dr / d(normalised decoded obs); velocity: 0
     do[..., :n] = d_angle * t.angle_scale_deg
-    do[..., 2 * n:] = d_pressure * cfg.env.p_limit_kpa
+    do[..., 2 * n:] = d_pressure * (cfg.env.p_limit_kpa if effort else 0.0)
     return r.astype(feat.dtype), (c_dec, do)
 
 
