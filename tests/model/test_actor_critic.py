@@ -152,6 +152,21 @@ def test_decoded_reward_backward_matches_finite_differences():
     assert rel_error(dfeat, numerical_grad(f, feat)) < 1e-7
 
 
+class FrozenValues:
+    """The slow critic's values held at the recorded forward (the residual's actor sees them as constants)."""
+
+    def __init__(self, critic, inner):
+        self.critic, self.inner, self.out, self.replay = critic, inner, None, False
+
+    def __call__(self, p, x):
+        if p is self.critic:
+            if self.replay:
+                return self.out
+            self.out = self.inner(p, x)
+            return self.out
+        return self.inner(p, x)
+
+
 def pid_base(cfg, N, law=None, seed=4):
     """The residual controller's base for `tiny`: a tuned-looking PID with a warm, random start state."""
     from tracker_lite.control.pid import PIDGains, PIDLaw, pid_backward, pid_forward
@@ -172,12 +187,13 @@ def test_residual_actor_gradient_through_the_pid_matches_finite_differences(froz
     cfg = with_overrides(cfg, {"ac.controller": "tracker+pid"})
     x["base"] = pid_base(cfg, x["h0"].shape[0])
     frozen_in = FrozenActorInput(actor, AC.mlp_forward)
-    monkeypatch.setattr(AC, "mlp_forward", frozen_in)
+    frozen_v = FrozenValues(critic, frozen_in)                      # the residual's values are constants
+    monkeypatch.setattr(AC, "mlp_forward", frozen_v)
     img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
     grads = AC.actor_backward(wm, d, actor, critic, cfg, img, cache)
     assert np.abs(img.residuals).max() > 1.0                        # the residual moves the command
     frozen_st.start_replay()
-    frozen_in.replay = True
+    frozen_in.replay = frozen_v.replay = True
 
     def f():
         frozen_st.rewind()
@@ -210,3 +226,18 @@ def test_untrained_residual_actor_has_mean_exactly_zero():
     from tracker_lite.nn import distributions as D
     assert np.all(D.actor_mean(AC.mlp_forward(actor, x)[0]) == 0.0)
     assert np.abs(actor["out"]["w"][:, d.act:]).sum() > 0          # the spread is learnt as before
+
+
+def test_residual_actor_gradient_ignores_the_critics_state_gradient():
+    """Scaling the critic's weights changes the values (constants for the actor), not the residual's gradient."""
+    cfg, d, wm, actor, critic, x = tiny(0.0, horizon=4, reward_source="decoded")
+    cfg = with_overrides(cfg, {"ac.controller": "tracker+pid"})
+    x["base"] = pid_base(cfg, x["h0"].shape[0])
+    img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
+    g1 = flatten(AC.actor_backward(wm, d, actor, critic, cfg, img, cache))
+    other = tree_astype(critic, np.float64)
+    for v in flatten(other).values():
+        v *= 3.0
+    img, cache = AC.imagine_forward(wm, d, actor, other, cfg, **x)
+    g2 = flatten(AC.actor_backward(wm, d, actor, other, cfg, img, cache))
+    assert max(rel_error(g1[k], g2[k]) for k in g1) < 1e-12

@@ -76,16 +76,15 @@ def test_pid_states_along_a_replay_window_are_the_collectors():
     batch = {k: np.stack([r[k] for r in rows])[None] for k in ("obs", "tau", "is_first")}      # (1, T, ...)
     law = pid.law
     states, warm = pid_states_along(law, batch)
-    assert warm.all()                                          # the window starts at the episode's start
+    assert not warm[:10].any() and warm[10:].all()             # a window's first row is_first says nothing
     pid.reset()
     for t, r in enumerate(rows[:-1]):
         for k in ("integral", "d_state", "prev_angle"):
             np.testing.assert_array_equal(states[k][t], pid.state[k][0])
         pid.act(r["obs"].astype(np.float64), r["tau"].astype(np.float64))
-    late = {k: v[:, 5:] for k, v in batch.items()}              # a window that starts mid-episode
-    late["is_first"] = np.zeros_like(late["is_first"])
-    _, warm = pid_states_along(law, late)
-    assert not warm[:10].any() and warm[10:].all()
+    two = {k: np.concatenate([v[:, -6:], v[:, :20]], axis=1) for k, v in batch.items()}   # an episode starts at t=6
+    _, warm = pid_states_along(law, two)
+    assert not warm[:6].any() and warm[6:].all()
 
 
 def test_snapshot_carries_the_pid_it_was_trained_on(tmp_path):

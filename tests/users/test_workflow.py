@@ -96,7 +96,7 @@ def test_finetune_resumes_and_changes_only_that_users_files(world):
     assert rec["base_run"] == str(base) and rec["base_env_steps"] == 600 and rec["finetune_env_steps"] == 600
     assert f"{rec['before']['mean']:.2f}" == m.group(1) and f"{rec['after']['mean']:.2f}" == m.group(2)
     ckpt = base / "checkpoints" / "ckpt-00000600.npz"
-    assert (new / "checkpoints" / "ckpt-00001200.npz").is_file()
+    assert (new / ("checkpoints" if rec["kept"] == "after" else "finetuned-checkpoints") / "ckpt-00001200.npz").is_file()
     assert len(list((new / "episodes").glob("*.npz"))) > len(list((base / "episodes").glob("*.npz")))
     cfg = json.loads((new / "config.json").read_text())
     assert cfg["env"]["reattach_seed"] == 3 and cfg["env"]["user"] == "alice" and cfg["train"]["steps"] == 1200
@@ -255,3 +255,31 @@ def test_finetune_with_the_fitting_input(world, gain):
     assert res.exit_code == 0, res.output                           # the fine-tuned run plays with its c
     changed = {k for k, v in _state(root).items() if before.get(k) != v}
     assert not any(k.startswith(f"runs/{user}/{base.name}/") for k in changed)
+
+
+def test_finetune_keeps_the_better_of_before_and_after(world, monkeypatch):
+    """A fine-tune that scores worse than the policy it started from leaves that policy as the user's latest."""
+    import tracker_lite.users.finetune as F
+    from tracker_lite.run.policy import load_snapshot
+    root, run = world
+    real = F.evaluate_checkpoint
+
+    def worse_after(cfg, ckpt, out=None, *args, **kw):
+        res = real(cfg, ckpt, out, *args, **kw)
+        return dict(res, mean=res["mean"] + 100.0) if out is not None and out.name == "after" else res
+
+    monkeypatch.setattr(F, "evaluate_checkpoint", worse_after)
+    _calibrate_and_train(world, "erin", "p1", "--preset", "finger+tiny")
+    res = run(["finetune", "--user", "erin", "--preset", "finetune+tiny", "--limit-steps", "40",
+               "--set", "train.train_ratio=0.2"])
+    assert res.exit_code == 0, res.output
+    assert "kept the policy from before fine-tuning" in res.output, res.output
+    (new,) = list((root / "runs" / "erin").glob("finetune-*"))
+    rec = json.loads((new / "finetune.json").read_text())
+    assert rec["kept"] == "before" and rec["after"]["mean"] > rec["before"]["mean"]
+    assert (new / "snapshot-finetuned.npz").is_file() and (new / "finetuned-checkpoints" / "ckpt-00001200.npz").is_file()
+    assert [p.name for p in (new / "checkpoints").glob("ckpt-*.npz")] == ["ckpt-00000600.npz"]
+    _, _, meta = load_snapshot(new / "snapshot.npz")
+    assert meta["env_steps"] == 600                                  # the policy before fine-tuning
+    _, _, meta = load_snapshot(new / "snapshot-finetuned.npz")
+    assert meta["env_steps"] == 1200

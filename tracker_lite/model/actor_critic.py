@@ -40,6 +40,12 @@ Its reward keeps the paper's tracking terms of dec(s_{k+1}) but charges the effo
 not to the pressure: the PID's co-contraction is the user's tuned choice for precision, and charged for
 it the actor learns to undo it (it cut both muscles to near 0 kPa and lost 10x the PID's MSE on the
 simulator: docs/results.md, the residual). At x = 0 the reward is the PID's tracking reward.
+
+And its gradient comes from the rewards of the horizon only: the values still bootstrap R_k, but as
+constants. Through the critic's gradient by the state the actor drove both residuals to their bound
+within 2,000 updates, to imagined rewards worse than x = 0's (the critic, fitted on the actor's own
+states, rated them higher); the rewards alone put x = 0 near the optimum of a constant residual
+(docs/results.md, the residual). Tracking is a short-horizon task: 50 steps (5 s) see its consequences.
 """
 from __future__ import annotations
 
@@ -220,8 +226,11 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
     else:
         dfr, _ = mlp_backward(wm["rew"], c_rew, dr[..., None], need_grads=False)  # (N, H, feat+tau)
     point()
-    dfv, _ = mlp_backward(slow_critic, c_val, dv[..., None], need_grads=False)    # (N, H+1, feat+tau)
-    dfeat = dfv[..., :d.feat].copy()
+    if base is None:
+        dfv, _ = mlp_backward(slow_critic, c_val, dv[..., None], need_grads=False)    # (N, H+1, feat+tau)
+        dfeat = dfv[..., :d.feat].copy()
+    else:                                                              # the residual: no gradient through the values
+        dfeat = np.zeros((N, H + 1, d.feat), dfr.dtype)
     dfeat[:, 1:] += dfr[..., :d.feat]
     draw_ent = D.actor_entropy_backward(c_ent, cfg.ac.entropy * dR)    # (N, H, 2m)
     sink = GradSink()                                                  # the actor's grads, formed after the loop

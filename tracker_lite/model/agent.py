@@ -35,8 +35,9 @@ def pid_states_along(pid, batch: dict) -> tuple[dict, np.ndarray]:
     """The PID's state before each step of a replay batch, as the collector's PID had it; ((B*T, ...) per key, (B*T,)).
 
     The PID is run along each window on the replayed observations and tau, reset where an episode starts.
-    A window that starts mid-episode misses the integral's history before it: its states count as warm
-    from PID_WARMUP_STEPS on, or from an episode's start inside the window (`warm`, False before).
+    A window misses the integral's history before it (the replay marks every window's first row is_first,
+    episode start or not): its states count as warm from PID_WARMUP_STEPS on, or from an episode's start
+    later in the window (`warm`, False before).
     """
     obs, tau, first = np.asarray(batch["obs"]), np.asarray(batch["tau"]), np.asarray(batch["is_first"], bool)
     B, T = obs.shape[:2]                                                  # (B, T, obs)
@@ -48,7 +49,7 @@ def pid_states_along(pid, batch: dict) -> tuple[dict, np.ndarray]:
     for t in range(T):
         if first[:, t].any():
             st = {k: np.where(first[:, t, None], fresh[k], v) for k, v in st.items()}
-        began |= first[:, t]
+        began |= first[:, t] & (t > 0)
         warm[:, t] = began | (t >= PID_WARMUP_STEPS)
         for k, v in st.items():
             out[k][:, t] = v

@@ -31,7 +31,9 @@ from ..model.fitting import widen_fitting_input
 from ..model.world_model import Dims
 from ..run.driver import training_trajectories
 from ..run.evaluate import evaluate_suite
-from ..run.policy import PolicyController
+from ..control import GAINS_FILE
+from ..run.controllers import residual_base
+from ..run.policy import SNAPSHOT, PolicyController, save_snapshot
 from ..run.replay import mark_base_chunks
 from ..run.runtime import train_threaded
 from ..run.train_loop import train
@@ -80,6 +82,8 @@ def seed_run(base: Path, new: Path) -> dict:
     (new / "episodes").mkdir(parents=True, exist_ok=True)
     for src in (ckpt, ckpt.with_suffix(".json")):      # fresh mtimes: the new run is the user's latest from now on
         shutil.copyfile(src, new / "checkpoints" / src.name)
+    if (base / GAINS_FILE).is_file():                  # a tracker+pid run: the residual's PID goes with it
+        shutil.copyfile(base / GAINS_FILE, new / GAINS_FILE)
     episodes = sorted((base / "episodes").glob("*.npz"))
     for ep in episodes:
         _link_or_copy(ep, new / "episodes" / ep.name)
@@ -174,8 +178,7 @@ def evaluate_checkpoint(cfg: Config, ckpt: Path, out: Path | None = None, limit_
     """
     if repeats < 1:
         raise ValueError(f"repeats {repeats}: must be >= 1")
-    agent = Agent(cfg, training_trajectories(cfg, cfg.train.seed), 1, 2, seed=cfg.train.seed)
-    agent.restore(ckpt)
+    agent = checkpoint_agent(cfg, ckpt)
     suite = "finger" if cfg.env.preset == "finger" else "manip"
     make = lambda c, run_dir=None, env=None: PolicyController(agent, cfg.env.p_limit_kpa)   # noqa: E731
     passes = [evaluate_suite(cfg, make, suite, seed=cfg.train.seed + REPEAT_SEED_STRIDE * k,
@@ -192,6 +195,37 @@ def evaluate_checkpoint(cfg: Config, ckpt: Path, out: Path | None = None, limit_
     mses = np.array([r["mse"] for r in rows])                                    # (n_trajectories,)
     return dict(passes[0], trajectories=rows, mean=float(mses.mean()), std=float(mses.std()), repeats=repeats,
                 repeat_means=[float(p["mean"]) for p in passes])
+
+
+def checkpoint_agent(cfg: Config, ckpt: Path) -> Agent:
+    """The agent of a run's checkpoint (the run folder holds its residual's PID gains, if any)."""
+    agent = Agent(cfg, training_trajectories(cfg, cfg.train.seed), 1, 2, seed=cfg.train.seed,
+                  pid=residual_base(cfg, Path(ckpt).parent.parent))
+    agent.restore(ckpt)
+    return agent
+
+
+def keep_better(cfg: Config, new: Path, before_ckpt: Path, before: dict, after: dict) -> str:
+    """Leave the better of before and after as the run's policy (by the fine-tune's own evaluation); "before"/"after".
+
+    When before wins, the fine-tuned policy stays in the run folder as snapshot-finetuned.npz and its
+    checkpoints move to finetuned-checkpoints/; snapshot.npz and checkpoints/ then hold the base policy in
+    this fitting, so play, eval and the next finetune use it.
+    """
+    if after["mean"] <= before["mean"]:
+        return "after"
+    snap = new / SNAPSHOT
+    if snap.is_file():
+        os.replace(snap, new / "snapshot-finetuned.npz")
+    aside = new / "finetuned-checkpoints"
+    aside.mkdir(exist_ok=True)
+    for f in sorted((new / "checkpoints").glob("ckpt-*")):
+        if f.stem != before_ckpt.stem:
+            os.replace(f, aside / f.name)
+    agent = checkpoint_agent(cfg, before_ckpt)
+    meta = json.loads(before_ckpt.with_suffix(".json").read_text(encoding="utf-8"))
+    save_snapshot(agent, snap, agent.updates, int(meta["env_steps"]))
+    return "before"
 
 
 def score_record(res: dict) -> dict:
@@ -255,11 +289,15 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     after = evaluate_checkpoint(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port, repeats)
     deployed = f" (the averaged actor, ac.actor_ema {cfg.ac.actor_ema:g})" if cfg.ac.actor_ema > 0 else ""
     log(f"after fine-tuning: MSE {after['mean']:.2f} +/- {after['std']:.2f} deg^2 measured {after['measured']}{deployed}")
+    kept = keep_better(cfg, new, new / "checkpoints" / seeded["checkpoint"], before, after)
+    log("kept the fine-tuned policy (after <= before)" if kept == "after" else
+        f"kept the policy from before fine-tuning: it scored better in this fitting ({before['mean']:.2f} against "
+        f"{after['mean']:.2f} deg^2); the fine-tuned one is in {new / 'snapshot-finetuned.npz'}")
     record = {"user": user, "base_run": str(base), "run_dir": str(new), "base_env_steps": base_steps,
               "finetune_env_steps": summary["env_steps"] - base_steps, "zero_offset_deg": profile.zero_offset_deg,
               "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,
               "eval_repeats": repeats,
               "knobs": {k: config_value(cfg, k) for k in FINETUNE_KNOBS},
-              "before": score_record(before), "after": score_record(after)}
+              "before": score_record(before), "after": score_record(after), "kept": kept}
     atomic_write_json(new / "finetune.json", record)
     return record
