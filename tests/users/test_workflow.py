@@ -269,12 +269,12 @@ def test_finetune_keeps_the_better_of_before_and_after(world, monkeypatch):
         return dict(res, mean=res["mean"] + 100.0) if out is not None and out.name == "after" else res
 
     monkeypatch.setattr(F, "evaluate_checkpoint", worse_after)
-    _calibrate_and_train(world, "erin", "p1", "--preset", "finger+tiny")
-    res = run(["finetune", "--user", "erin", "--preset", "finetune+tiny", "--limit-steps", "40",
+    _calibrate_and_train(world, "hana", "p1", "--preset", "finger+tiny")
+    res = run(["finetune", "--user", "hana", "--preset", "finetune+tiny", "--limit-steps", "40",
                "--set", "train.train_ratio=0.2"])
     assert res.exit_code == 0, res.output
     assert "kept the policy from before fine-tuning" in res.output, res.output
-    (new,) = list((root / "runs" / "erin").glob("finetune-*"))
+    (new,) = list((root / "runs" / "hana").glob("finetune-*"))
     rec = json.loads((new / "finetune.json").read_text())
     assert rec["kept"] == "before" and rec["after"]["mean"] > rec["before"]["mean"]
     assert (new / "snapshot-finetuned.npz").is_file() and (new / "finetuned-checkpoints" / "ckpt-00001200.npz").is_file()
