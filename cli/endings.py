@@ -39,11 +39,18 @@ def end(stopped_by: str | None) -> None:
         click.get_current_context().exit(code)
 
 
+def interrupted(line: str) -> None:
+    """Leave a command that Ctrl-C or SIGTERM cut short (vented already) with status 130 and `line` saying so."""
+    click.echo(line)
+    click.get_current_context().exit(EXIT_INTERRUPTED)
+
+
 def frame_of(cfg) -> dict | None:
     """The angle frame of a --user run (zero offset and its source); None without --user."""
     return frame_record(cfg)
 
 
-__all__ = ["EXIT_INTERRUPTED", "EXIT_SAFE_STATE", "end", "exit_status", "frame_of", "measured_where", "stopped_line"]
+__all__ = ["EXIT_INTERRUPTED", "EXIT_SAFE_STATE", "end", "exit_status", "frame_of", "interrupted", "measured_where",
+           "stopped_line"]
 
 

@@ -9,15 +9,17 @@ from pathlib import Path
 import click
 
 from tracker_lite.config import CONTROLLERS, ConfigError, load_config, make_config, with_overrides
+from tracker_lite.envs.safety import sigterm_as_interrupt
 from tracker_lite.files import StorageError
 from tracker_lite.hw.factory import make_env_for
 from tracker_lite.hw.serial_link import LinkError
 from tracker_lite.run.evaluate import format_table
 from tracker_lite.run.runtime import ThreadFailed, train_threaded
 from tracker_lite.run.train_loop import train as run_train
+from tracker_lite.users.finetune import checkpoint_steps
 
 from .app import config_options, main, port_option, runs_root
-from .endings import end, stopped_line
+from .endings import end, interrupted, stopped_line
 from .users_cmd import check_user_fitting, config_for_user, user_option, user_runs
 
 
@@ -101,6 +103,7 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
     click.echo(f"training {cfg.preset} preset ({cfg.env.preset}, participant {cfg.env.participant}) for "
                f"{cfg.train.steps} env steps, seed {cfg.train.seed} -> {run_dir}", err=True)
     fresh = not resume and not run_dir.exists()
+    sigterm_as_interrupt()                     # kill / systemd stop ends a training as Ctrl-C does: 130
     try:
         if realtime or port is not None:
             summary = train_threaded(cfg, run_dir, resume=resume, port=port, minutes=minutes, speed=speed)
@@ -115,8 +118,10 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
     except StorageError as e:              # disk full or read-only: the previous files were kept (files.py)
         raise click.ClickException(f"{e}; the data and checkpoints written before are in {run_dir} "
                                    "(free some space, then resume with --resume)") from None
-    except KeyboardInterrupt:
-        raise click.ClickException(f"interrupted; data and a checkpoint are in {run_dir} (resume with --resume)") from None
+    except KeyboardInterrupt:                  # vented already (the collector, the safety wrapper)
+        done = checkpoint_steps(run_dir)
+        interrupted(f"{'stopped by interrupted' if done is None else stopped_line('interrupted', done, cfg.train.steps)}"
+                    f"; data and a checkpoint are in {run_dir} (resume with --resume)")
     if summary.get("stopped_by"):
         click.echo(stopped_line(summary["stopped_by"], summary["steps_completed"], summary["steps_planned"]))
     if summary["eval_mse_mean"] is None:

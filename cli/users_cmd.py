@@ -11,7 +11,7 @@ from click.core import ParameterSource
 from tracker_lite.config import ConfigError, make_config, parse_set, with_overrides
 from tracker_lite.envs import make_env
 from tracker_lite.envs.range_gate import GateParams, for_preset
-from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
+from tracker_lite.envs.safety import SafeStateError, SafetyWrapper, sigterm_as_interrupt
 from tracker_lite.files import atomic_write_json, atomic_write_text
 from tracker_lite.hw import protocol as P
 from tracker_lite.hw.rig_env import open_rig_env
@@ -19,13 +19,13 @@ from tracker_lite.run.controllers import is_learned
 from tracker_lite.run.policy import latest_run
 from tracker_lite.users.calibrate import (CalibrationError, Procedure, build_profile, planned_steps, ramps_svg,
                                           run_procedure, summary_lines)
-from tracker_lite.users.finetune import check_knobs, finetune as run_finetune, user_runs_dir
+from tracker_lite.users.finetune import FinetuneInterrupted, check_knobs, finetune as run_finetune, user_runs_dir
 from tracker_lite.users.profile import (CONFIG_MAX_KPA, ProfileError, UserNameError, calibration_dir, check_user_name,
                                         inside, load_profile, profile_path, save_profile)
 from tracker_lite.users.ranges import apply_profile, check_fitting
 
 from .app import main, port_option
-from .endings import end, stopped_line
+from .endings import end, interrupted, stopped_line
 
 
 def _status(msg: str) -> None:
@@ -316,6 +316,7 @@ def finetune(user, port, minutes, steps, base, preset, participant, reattach, ru
     """
     if minutes is not None and steps is not None:
         raise click.UsageError("give --minutes or --steps, not both")
+    sigterm_as_interrupt()                     # kill / systemd stop ends a fine-tune as Ctrl-C does: 130
     try:
         knobs = check_knobs(parse_set(sets))
     except ConfigError as e:
@@ -331,8 +332,13 @@ def finetune(user, port, minutes, steps, base, preset, participant, reattach, ru
     except (ConfigError, ProfileError, UserNameError, FileNotFoundError, FileExistsError, ValueError,
             RuntimeError) as e:
         raise click.ClickException(str(e)) from None
-    except KeyboardInterrupt:
-        raise click.ClickException("interrupted; the new run keeps its data and a checkpoint") from None
+    except FinetuneInterrupted as e:            # vented already: the same ending as play and train (130)
+        at = "stopped by interrupted" if e.done is None else stopped_line("interrupted", e.done, e.planned)
+        interrupted(f"{at} during {e.stage}; {e.run_dir} keeps the data and a checkpoint")
+        return
+    except KeyboardInterrupt:                  # before the new run existed (the re-zero): nothing to keep
+        interrupted("stopped by interrupted before fine-tuning began; the profile and the base run are unchanged")
+        return
     b, a = rec["before"], rec["after"]
     click.echo(f"user {user}: MSE before fine-tuning {b['mean']:.2f} +/- {b['std']:.2f} deg^2, after "
                f"{a['mean']:.2f} +/- {a['std']:.2f} deg^2, measured {a.get('measured', 'on the simulator')} "

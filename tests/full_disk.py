@@ -1,4 +1,5 @@
-"""A full disk for tests: an `os` for tracker_lite.files whose fsync of a replay chunk fails with ENOSPC."""
+"""A refusing disk for tests: an `os` for tracker_lite.files whose fsync of a replay chunk fails (ENOSPC by default,
+or any errno: EACCES, EPERM, EROFS, ...)."""
 from __future__ import annotations
 
 import errno
@@ -7,12 +8,12 @@ from typing import Callable
 
 
 class FullDisk:
-    """The first `ok` chunk writes go through, then every one fails with ENOSPC until `full` is cleared.
+    """The first `ok` chunk writes go through, then every one fails with `err` until `full` is cleared.
 
     `clock` (optional, device ms) stamps the first refusal in `refused_at_ms`, for rows that time the vent."""
 
-    def __init__(self, ok: int, clock: Callable[[], int] | None = None):
-        self.ok, self.full, self.refused, self.clock = ok, True, 0, clock
+    def __init__(self, ok: int, clock: Callable[[], int] | None = None, err: int = errno.ENOSPC):
+        self.ok, self.full, self.refused, self.clock, self.err = ok, True, 0, clock, err
         self.refused_at_ms: int | None = None
 
     def __getattr__(self, name):
@@ -29,5 +30,5 @@ class FullDisk:
             self.refused += 1
             if self.refused_at_ms is None and self.clock is not None:
                 self.refused_at_ms = self.clock()
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            raise OSError(self.err, os.strerror(self.err))
         return os.fsync(fd)

@@ -5,8 +5,8 @@ file raises `DamagedFileError` naming the file and, where known, the key.
 
 Before the rename, the temp file is read back and compared with what was meant (and, for
 `.npz`, by an optional `verify` that reloads it), so a file that did not reach the disk intact
-is never promoted over the previous copy. A full or read-only disk (ENOSPC, EDQUOT, EFBIG,
-EROFS) raises `StorageError` saying so; the temp file is removed and the previous copy is kept.
+is never promoted over the previous copy. A full, read-only or forbidden disk (ENOSPC, EDQUOT,
+EFBIG, EROFS, EACCES, EPERM) raises `StorageError` saying so; the temp file is removed and the previous copy is kept.
 `write_manifest` / `check_manifest` keep a sidecar `<file>.sha256` (sha256, size) for
 files whose corruption a loader must notice (checkpoints).
 """
@@ -34,7 +34,9 @@ class StorageError(OSError):
 
 
 STORAGE_ERRNOS = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is exceeded",
-                  errno.EFBIG: "the file is larger than the system allows", errno.EROFS: "the file system is read-only"}
+                  errno.EFBIG: "the file is larger than the system allows", errno.EROFS: "the file system is read-only",
+                  errno.EACCES: "writing there is not permitted (permission denied)",
+                  errno.EPERM: "the operation is not permitted"}
 MANIFEST_SUFFIX = ".sha256"          # JSON inside; not *.json, so no loader of .json files meets it
 
 
@@ -79,7 +81,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes,
         if isinstance(e, OSError) and e.errno in STORAGE_ERRNOS:
             raise StorageError(e.errno, f"storage: {STORAGE_ERRNOS[e.errno]} while writing {path} "
                                         f"({os.strerror(e.errno)}); nothing was replaced, the previous copy "
-                                        f"is kept. Free space (or remount read-write) and resume") from e
+                                        f"is kept. Free space, fix the folder's permissions or remount it "
+                                        f"read-write, then resume") from e
         raise
     _fsync_dir(path.parent)
     return path

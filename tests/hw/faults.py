@@ -679,17 +679,33 @@ def row_t1() -> Row:
 
 
 def row_t2() -> Row:
-    from tracker_lite.hw.rig_env import MISSED_LIMIT
-
     def slow(k, obs):
         if k >= AT:
             time.sleep(0.15)                     # a step that overruns its 100 ms period
         return ACTION
     d = drive(policy=slow, speed=1.0, steps=AT + 6)
     _assert_safe(d, "overrun", "late", by=("host VENT", "ttl"))
-    assert d.counters["overruns"] == MISSED_LIMIT
-    return link_row("T2", "control step overruns (150 ms of 100)", d, MISSED_LIMIT * 250 + PERIOD_MS,
-                    f"{MISSED_LIMIT} late steps in a row -> S: overrun")
+    assert d.counters["overruns"] == 3 and d.counters["late_skipped"] >= 1, d.counters
+
+    # one late step: its action was computed from a TELEM a newer one has replaced, so it is skipped (a PING holds
+    # the device on the CMD before), counted, and never sent against the newer TELEM with a fresh ttl
+    late = np.array([140.0, 20.0])
+
+    def once(k, obs):
+        if k == AT:
+            time.sleep(0.15)
+            return late
+        return ACTION
+    one = drive(policy=once, speed=1.0, steps=AT + 6)
+    assert one.reason is None and one.kept == AT + 6, one.message
+    assert one.counters["late_skipped"] == 1 and one.counters["skipped"] == 1 and one.counters["overruns"] == 1
+    late_raw = tuple(P.pressure_cmd_to_wire(float(x), P.pressure_limit_to_wire(300.0)) for x in late)
+    cmds = [m for m in one.sent if isinstance(m, P.Cmd)]
+    assert all(tuple(m.pressure) != late_raw for m in cmds), "the late action went out"
+    assert len(cmds) == AT + 5, len(cmds)            # every step but the skipped one sent its CMD
+    return link_row("T2", "control step overruns (150 ms of 100)", d, 3 * 250 + PERIOD_MS,
+                    f"a late step skipped (PING, counted: {one.counters['late_skipped']}) and never sent against a "
+                    f"newer TELEM; 3 late steps in a row -> S: overrun")
 
 
 def row_t3() -> Row:

@@ -8,6 +8,7 @@ mid-write; RLIMIT_FSIZE makes the kernel refuse the write, as a full disk would)
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import signal
@@ -227,17 +228,25 @@ def _d5_writers() -> Row:
                errs[0].split("StorageError: ", 1)[1][:110])
 
 
-def _d5_collection() -> Row:
-    """The threaded runtime collecting on an emulated rig over a pty; the disk refuses chunk writes (ENOSPC)."""
+STORAGE_SAYS = {errno.ENOSPC: "the disk is full", errno.EACCES: "permission denied",
+                errno.EPERM: "the operation is not permitted", errno.EROFS: "the file system is read-only"}
+
+
+def _d5_collection(err: int = errno.ENOSPC, frees: bool = True) -> Row:
+    """The threaded runtime collecting on an emulated rig over a pty; the disk refuses chunk writes with `err`.
+
+    With `frees` the operator frees the disk once collection stopped and every held chunk is written; without,
+    the run ends with the chunks still refused and `unwritten_steps` counts exactly the steps not on disk."""
     import tracker_lite.files as files
+    import tracker_lite.run.collector as collector
     from tracker_lite.hw.emulator import Emulator, ToyPlant
     from tracker_lite.run.runtime import Runtime
     cfg = make_config("tiny", {"train.steps": 2000, "train.prefill_steps": 2000, "train.chunk_len": 16,
                                "env.episode_steps": 100, "train.eval_every": 0, "train.report_every_s": 60})
     logs: list[str] = []
     emu = Emulator(ToyPlant(), speed=2.0, seed=0).start()     # the watchdog is 150 ms of wall time: a busy
-    disk = FullDisk(ok=2, clock=emu.now_ms)                                 # test machine does not trip it
-    real_os = files.os
+    disk = FullDisk(ok=2, clock=emu.now_ms, err=err)                        # test machine does not trip it
+    real_os, real_wait = files.os, collector.STORAGE_CLOSE_WAIT_S
     try:
         with _tmp() as d:
             rt = Runtime(cfg, d / "run", port=emu.path, minutes=0.5, log=logs.append)
@@ -247,16 +256,17 @@ def _d5_collection() -> Row:
                 while "storage_vent" not in rt.shared.events and time.monotonic() < end:
                     time.sleep(0.01)
                 time.sleep(0.2)
-                disk.full = False
-            frees = threading.Thread(target=operator, daemon=True)
+                disk.full = not frees
+            frees_t = threading.Thread(target=operator, daemon=True)
             files.os = disk
+            collector.STORAGE_CLOSE_WAIT_S = real_wait if frees else 0.3
             try:
-                frees.start()
+                frees_t.start()
                 summary = rt.run()
             finally:
-                files.os = real_os
+                files.os, collector.STORAGE_CLOSE_WAIT_S = real_os, real_wait
                 disk.full = False
-                frees.join()
+                frees_t.join()
             vents = emu.vents_after(disk.refused_at_ms) if disk.refused_at_ms is not None else []
             snap = emu.snapshot()
             ep = d / "run" / "episodes"
@@ -264,26 +274,38 @@ def _d5_collection() -> Row:
             temps = [f.name for f in (d / "run").rglob("*.tmp")]
     finally:
         emu.close()
+    name = errno.errorcode[err]
     assert disk.refused_at_ms is not None and disk.refused >= 1, "the disk never refused a write"
-    assert summary.get("stopped_by") == "storage", summary.get("stopped_by")
+    assert summary.get("stopped_by") == "storage", (name, summary.get("stopped_by"))
     said = next(ln for ln in logs if ln.startswith("collector: storage"))
-    assert "the disk is full" in said and "muscles vented" in said, said
+    assert STORAGE_SAYS[err] in said and "muscles vented" in said, said
+    assert not any("not written (" in ln for ln in logs), logs           # no chunk dropped with a log line
     assert vents and vents[0][1] == "host VENT" and not snap["armed"], vents
     rows = sum(len(c["obs"]) for c in chunks)
     firsts = sum(int(c["is_first"].sum()) for c in chunks)
-    assert rows - firsts == summary["env_steps"] and rt.writer.unwritten_steps == 0 and not temps, \
-        (rows, firsts, summary["env_steps"], temps)                   # every step collected reached the disk
-    assert any("every held chunk is written" in ln for ln in logs), logs[-5:]
-    r = Row("D5", "disk full (ENOSPC) while collecting on the rig", "E 'storage: the disk is full', collection "
-            "stopped in S (host VENT), refused chunks held and written once the disk had space", vents[0][1],
-            float(vents[0][0] - disk.refused_at_ms), 2 * PERIOD_MS,
-            f"{len(chunks)} chunks, all {summary['env_steps']} steps", said[len("collector: "):][:110])
+    on_disk = rows - firsts
+    assert not temps, temps
+    if frees:                                                            # every step collected reached the disk
+        assert on_disk == summary["env_steps"] and rt.writer.unwritten_steps == 0, (rows, firsts, summary)
+        assert any("every held chunk is written" in ln for ln in logs), logs[-5:]
+        kept = f"{len(chunks)} chunks, all {summary['env_steps']} steps"
+    else:                                                                # what is lost is counted, exactly
+        held_firsts = sum(int(c["is_first"].sum()) for c in list(rt.writer._held))     # rows, not transitions
+        assert rt.writer.unwritten_steps > 0, rt.writer.unwritten_steps
+        assert on_disk + rt.writer.unwritten_steps - held_firsts == summary["env_steps"], \
+            (on_disk, rt.writer.unwritten_steps, held_firsts, summary["env_steps"])
+        assert any(f"{rt.writer.unwritten_steps} steps (" in ln and "could not be written" in ln for ln in logs), logs
+        kept = f"{on_disk} steps on disk, {rt.writer.unwritten_steps} counted as unwritten"
+    r = Row("D5", f"disk refuses writes ({name}) while collecting on the rig", f"E 'storage: {STORAGE_SAYS[err]}', "
+            "collection stopped in S (host VENT), " + ("refused chunks held and written once the disk took them"
+                                                       if frees else "the chunks never written counted"),
+            vents[0][1], float(vents[0][0] - disk.refused_at_ms), 2 * PERIOD_MS, kept, said[len("collector: "):][:110])
     r.check_bound()
     return r
 
 
 def row_d5() -> list[Row]:
-    return [_d5_writers(), _d5_collection()]
+    return [_d5_writers(), *(_d5_collection(e) for e in STORAGE_SAYS), _d5_collection(errno.EACCES, frees=False)]
 
 
 def row_d6() -> Row:

@@ -150,3 +150,52 @@ def test_handoff_is_a_reference_swap():
     h.publish(7, obj)
     version, agent, _ = h.latest
     assert version == 7 and agent is obj and h.published == 1
+
+
+def test_a_resume_below_the_floor_collects_and_never_waits_for_itself(tmp_path):
+    """A base run that ended below the fine-tune's floor: the floor counts from the resume, so nothing deadlocks."""
+    base = debug_cfg(**{"train.train_ratio": 0.05, "train.steps": 600})
+    summary = Runtime(base, tmp_path, speed=SPEED, eval_limit_steps=10, log=lambda m: None).run()
+    done, updates = summary["env_steps"], summary["updates"]
+    floor = 0.4
+    assert updates < floor * (done - base.train.prefill_steps), "the base run must end below the resume's floor"
+    resumed = debug_cfg(**{"train.train_ratio": 0.5, "train.ratio_floor": floor, "train.steps": done + 300})
+    said = []
+    rt = Runtime(resumed, tmp_path, resume=True, speed=SPEED, minutes=1.0, eval_limit_steps=10, log=said.append)
+    summary = rt.run()
+    assert summary["env_steps"] == done + 300, "the resumed run stalled below its floor"
+    new_updates = summary["updates"] - updates
+    ep = resumed.env.episode_steps          # the floor is checked at episode starts: one episode may run below it
+    assert new_updates >= int(floor * (300 - ep)), (new_updates, summary)
+    assert not any("holding (vented)" in m and f"at {done} env steps" in m for m in said), said
+
+
+def test_a_floor_hold_longer_than_five_periods_says_what_it_waits_for():
+    import threading
+    from types import SimpleNamespace
+    from tracker_lite.run.collector import Collector, Shared
+    cfg = debug_cfg(**{"train.train_ratio": 0.5, "train.ratio_floor": 0.4, "env.control_period_s": 0.02})
+    sh = Shared(env_steps=1200, updates=100, ratio_start_steps=1000, ratio_start_updates=100)   # due: 80 more
+    said, vents = [], []
+    fake = SimpleNamespace(cfg=cfg, shared=sh, safety=SimpleNamespace(vent=lambda: vents.append(1)), log=said.append)
+    t = threading.Thread(target=Collector._hold_for_floor, args=(fake,))
+    t.start()
+    time.sleep(0.5)                            # 25 periods of 20 ms
+    assert t.is_alive() and vents == [1]
+    assert said == ["collector: holding (vented) for the learner: 100 updates, train.ratio_floor 0.4 needs 180 at "
+                    "1200 env steps"], said
+    sh.updates = 180                           # the learner catches up: the hold ends and says so
+    t.join(2.0)
+    assert not t.is_alive() and said[-1].startswith("collector: the learner reached 180 updates after ")
+    sh2 = Shared(env_steps=1200, updates=100, ratio_start_steps=1200, ratio_start_updates=100)   # a fresh resume
+    Collector._hold_for_floor(SimpleNamespace(cfg=cfg, shared=sh2, safety=fake.safety, log=said.append))
+    assert vents == [1], "a resume is not held for the steps of its base run"
+
+
+def test_progress_line_eta_is_dashes_when_nothing_moves(tmp_path):
+    from tracker_lite.run.session import open_run, progress_line
+    run = open_run(debug_cfg(), tmp_path, 1, 2, log=lambda m: None)
+    assert progress_line(run, 1300, 4392, 0.0, 1e13).endswith("ETA --")
+    assert progress_line(run, 1300, 0, 5.0, 120.0).endswith("ETA 2.0 min")
+    assert "prefill (no updates yet)" in progress_line(run, 100, 0, 5.0, 120.0)
+    assert "prefill (no updates yet)" not in progress_line(run, 1300, 4392, 0.0, 1e13)

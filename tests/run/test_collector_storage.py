@@ -1,11 +1,16 @@
-"""A full disk while the threaded runtime collects on the simulator: collection pauses vented, no step is lost.
+"""A full, read-only or forbidden disk while the threaded runtime collects on the simulator: collection pauses
+vented, no step is lost.
 
 (On a rig the run stops instead, since re-arming needs the operator: tests/hw/faults_data.py, row D5.)
 """
 from __future__ import annotations
 
+import errno
+import os
 import threading
 import time
+
+import pytest
 
 import tracker_lite.files as files
 from tracker_lite.config import PRESETS, make_config
@@ -16,11 +21,13 @@ from full_disk import FullDisk
 PRESET = "tiny" if "tiny" in PRESETS else "debug"
 
 
-def test_a_full_disk_pauses_collection_vented_and_loses_no_step(tmp_path, monkeypatch):
+@pytest.mark.parametrize("err", [errno.ENOSPC, errno.EACCES, errno.EPERM, errno.EROFS],
+                         ids=["ENOSPC", "EACCES", "EPERM", "EROFS"])
+def test_a_refusing_disk_pauses_collection_vented_and_loses_no_step(tmp_path, monkeypatch, err):
     cfg = make_config(PRESET, {"train.steps": "400", "train.prefill_steps": "400", "train.chunk_len": "16",
                                "env.episode_steps": "100", "train.eval_every": "0", "train.report_every_s": "60"})
     logs: list[str] = []
-    disk = FullDisk(ok=2)
+    disk = FullDisk(ok=2, err=err)
     rt = Runtime(cfg, tmp_path, speed=50.0, eval_limit_steps=10, log=logs.append)
 
     def frees_space():
@@ -36,6 +43,8 @@ def test_a_full_disk_pauses_collection_vented_and_loses_no_step(tmp_path, monkey
     t.join()
     assert disk.refused >= 1 and "storage_vent" in rt.shared.events
     assert summary["env_steps"] == cfg.train.steps and not summary.get("stopped_by")     # it went on
+    assert not any("not written (" in ln for ln in logs), logs          # never dropped with only a log line
+    assert any(f"({os.strerror(err)})" in ln and "Collection paused (vented)" in ln for ln in logs), logs
     assert any("Collection paused (vented)" in ln for ln in logs) and any("collection goes on" in ln for ln in logs)
     chunks = [load_npz(p) for p in sorted((tmp_path / "episodes").glob("*.npz"))]
     rows, firsts = sum(len(c["obs"]) for c in chunks), sum(int(c["is_first"].sum()) for c in chunks)

@@ -91,7 +91,8 @@ class RigEnv:
         self.armed = False
         self._vent_warned = False
         self.latencies_s: list[float] = []       # TELEM arrival -> CMD written, per step
-        self.counters = {"telem": 0, "late_telem": 0, "steps": 0, "overruns": 0, "slew_limited": 0, "skipped": 0}
+        self.counters = {"telem": 0, "late_telem": 0, "steps": 0, "overruns": 0, "slew_limited": 0, "skipped": 0,
+                         "late_skipped": 0}
         self._missed_in_a_row = 0
         self._sent_raw = (0,) * self.n_muscles      # the last CMD's set-points on the wire (0 after ARM)
         self._held_until: int | None = None         # device ms at which the last CMD's hold ends (None: no CMD yet)
@@ -359,10 +360,9 @@ class RigEnv:
                                             f"slow for this rig (a busy learner or disk?)")
         else:
             self._missed_in_a_row = 0
-        newer = self._newest_queued()            # one came in while the policy thought: answer that one
-        if newer is not None:
-            self.counters["late_telem"] += 1
-            self._last = newer
+        newer = self._newest_queued()            # one came in while the policy thought (matrix row T2)
+        if newer is not None:                    # the action answers an older state: never sent with a fresh ttl
+            return self._skip_late(seen, newer)
         prev = self._last[1]
         lo_hi = self._slew_window(prev.t_ms)
         if lo_hi is None:                        # no set-point is safe whatever the device holds on arrival
@@ -381,6 +381,24 @@ class RigEnv:
         obs = self._obs(telem, prev)
         info = self._info(telem)
         info["cmd_kpa"] = np.array(pressure) * P.PRESSURE_LSB_KPA
+        return obs, 0.0, False, False, info
+
+    def _skip_late(self, seen: P.Telem, newer: tuple[float, P.Telem]):
+        """Skip a step whose action was computed from `seen` when a newer TELEM is already here: PING (the device
+        holds its set-point until that CMD's own ttl runs out), count it, and return the newer TELEM at once so the
+        next action is computed from it."""
+        _, t_sent = self._send(P.Ping())
+        self.counters["late_telem"] += 1
+        self.counters["skipped"] += 1
+        self.counters["late_skipped"] += 1
+        self.latencies_s.append(t_sent - self._last[0])
+        self._last = newer
+        self.counters["steps"] += 1
+        telem = newer[1]
+        obs = self._obs(telem, seen)
+        info = self._info(telem)
+        info["cmd_kpa"] = np.array(self._sent_raw) * P.PRESSURE_LSB_KPA
+        info["skipped"] = "late"
         return obs, 0.0, False, False, info
 
     def _slew_window(self, ref_t_ms: int) -> list[tuple[int, int]] | None:

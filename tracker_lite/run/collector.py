@@ -41,6 +41,7 @@ from ..files import StorageError
 from .driver import draw_episode, prefill_behaviour, run_episode
 from .policy import residual_for
 from .replay import ChunkWriter, Replay
+from .schedules import Ratio
 
 
 @dataclass
@@ -55,6 +56,8 @@ class Shared:
     policy_published_at: float = float("nan")   # collector: monotonic time that snapshot was published
     swaps: int = 0                # collector: snapshots swapped in
     floor_waits_s: float = 0.0    # collector: time held between episodes by the ratio floor
+    ratio_start_steps: int = 0    # runtime, before the threads start: env steps and updates the floor counts from
+    ratio_start_updates: int = 0  # (a resumed run's, e.g. a fine-tune's own start; schedules.Ratio)
     safe_states: int = 0          # collector
     stopped_by: str | None = None  # collector: the safe state that stopped a rig run (it waits for the operator)
     events: list = field(default_factory=list)  # shutdown order ("vent", "flush", ...), for tests and logs
@@ -178,6 +181,7 @@ class PacedEnv:
 
 
 STORAGE_RETRY_S = 1.0       # how often the writer retries chunks a full disk refused
+WAIT_SAY_PERIODS = 5         # a wait longer than this many control periods says what it waits for
 STORAGE_CLOSE_WAIT_S = 10.0  # at the end of a run, how long it keeps retrying them (the operator may free space)
 
 
@@ -334,16 +338,29 @@ class Collector(threading.Thread):
             self.shared.swaps += 1
 
     def _hold_for_floor(self) -> None:
-        """Between episodes only: wait (vented) while updates/env step is below train.ratio_floor."""
+        """Between episodes only: wait (vented) while the learner is a whole update below train.ratio_floor.
+
+        The floor counts from where this run started (a resume's own start, schedules.Ratio) and in whole updates,
+        as the learner's cap does: with the cap at or above the floor, an update is then always due to the learner
+        whenever the collector holds, so the two never wait for each other.
+        """
         tc, sh = self.cfg.train, self.shared
         if tc.ratio_floor <= 0:
             return
-        t0, vented = time.monotonic(), False
-        while not sh.stop.is_set() and sh.updates < tc.ratio_floor * (sh.env_steps - tc.prefill_steps):
+        floor = Ratio(tc.ratio_floor, tc.prefill_steps, sh.ratio_start_steps, sh.ratio_start_updates)
+        t0, vented, said = time.monotonic(), False, False
+        while not sh.stop.is_set() and floor.due(sh.env_steps, sh.updates) > 0:
             if not vented:
                 self.safety.vent()
                 vented = True
+            if not said and time.monotonic() - t0 > WAIT_SAY_PERIODS * self.cfg.env.control_period_s:
+                self.log(f"collector: holding (vented) for the learner: {sh.updates} updates, train.ratio_floor "
+                         f"{tc.ratio_floor:g} needs {int(floor.target(sh.env_steps))} at {sh.env_steps} env steps")
+                said = True
             sh.stop.wait(0.02)
+        if said and not sh.stop.is_set():
+            self.log(f"collector: the learner reached {sh.updates} updates after {time.monotonic() - t0:.1f} s; "
+                     "collection goes on")
         sh.floor_waits_s += time.monotonic() - t0 if vented else 0.0
 
     def _after_step(self) -> bool:

@@ -85,6 +85,7 @@ class Runtime:
         self.agent, self.replay, progress = self.run_.agent, self.run_.replay, self.run_.progress
         self.shared.env_steps, self.shared.episodes = progress.env_steps, progress.episodes
         self.shared.updates = self.agent.updates
+        self.shared.ratio_start_steps, self.shared.ratio_start_updates = self.run_.ratio_start_steps, self.agent.updates
         self.writer = BackgroundWriter(self.replay, log)
         self.chunks = ChunkWriter(self.writer, tc.chunk_len)
         sh = self.shared

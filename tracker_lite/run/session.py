@@ -192,16 +192,27 @@ def _recover(run: TrainingRun, removed: list[str], metrics_cut: bool) -> None:
     log(f"resumed at {run.progress.env_steps} env steps, {run.agent.updates} updates")
 
 
+ETA_MAX_S = 30 * 86400.0         # an ETA beyond a month means the run is not moving: shown as --
+
+
 def progress_line(run: TrainingRun, steps: int, updates: int, sps: float, eta_s: float, extra: str = "") -> str:
     """One progress line: where the run is, the learner's losses (or that it is still in prefill), the last eval."""
     m, p = run.last_metrics, run.progress
-    learning = ("prefill (no updates yet)" if not m else
-                f"wm {m.get('wm/loss', float('nan')):.3f}  actor {m.get('actor/loss', float('nan')):.3f}  "
-                f"critic {m.get('critic/loss', float('nan')):.3f}")
+    if m:
+        learning = (f"wm {m.get('wm/loss', float('nan')):.3f}  actor {m.get('actor/loss', float('nan')):.3f}  "
+                    f"critic {m.get('critic/loss', float('nan')):.3f}")
+    elif updates > 0:                   # resumed: the next update waits for env steps collected from here on
+        learning = f"resumed at {run.ratio_start_steps} env steps, no update since yet"
+    elif steps < run.cfg.train.prefill_steps:
+        learning = "prefill (no updates yet)"
+    else:
+        learning = "prefill done, no update yet"
     where = run.last_eval_measured or "on the simulator"
     ev = "" if not np.isfinite(p.last_eval_mse) else f"  last eval MSE {p.last_eval_mse:.1f} ({where})"
+    known = sps > 0 and np.isfinite(eta_s) and eta_s < ETA_MAX_S     # no steps lately: no honest estimate
+    eta = f"{max(eta_s, 0.0) / 60:.1f} min" if known else "--"
     return (f"step {steps}/{run.cfg.train.steps}  {sps:.1f} env steps/s  updates {updates}  {learning}{ev}"
-            f"{extra}  ETA {max(eta_s, 0.0) / 60:.1f} min")
+            f"{extra}  ETA {eta}")
 
 
 def evaluate_now(run: TrainingRun, steps: int) -> dict:

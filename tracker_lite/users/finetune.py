@@ -57,6 +57,24 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
     return found[-1] if found else None
 
 
+def checkpoint_steps(run_dir: Path) -> int | None:
+    """Env steps of a run's newest checkpoint (None without one)."""
+    ckpt = latest_checkpoint(run_dir)
+    try:
+        return None if ckpt is None else int(json.loads(ckpt.with_suffix(".json").read_text())["env_steps"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+class FinetuneInterrupted(KeyboardInterrupt):
+    """Ctrl-C / SIGTERM during a fine-tune, after venting; `run_dir` keeps what was collected, `done` of `planned`
+    fine-tuning env steps (None before the new run had a checkpoint)."""
+
+    def __init__(self, run_dir: Path, stage: str, done: int | None, planned: int):
+        super().__init__("interrupted")
+        self.run_dir, self.stage, self.done, self.planned = run_dir, stage, done, planned
+
+
 def latest_user_run(user: str, root: Path | None = None) -> Path | None:
     """The user's most recently checkpointed run under runs/<user>/ (None if there is none)."""
     base = user_runs_dir(user, root)
@@ -274,19 +292,27 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
 
     # 3. before, train, after
     repeats = (1 if port is not None else 3) if eval_repeats is None else int(eval_repeats)
-    before = evaluate_checkpoint(cfg, new / "checkpoints" / seeded["checkpoint"], new / "before", eval_limit_steps, port,
-                                 repeats)
-    log(f"before fine-tuning: MSE {before['mean']:.2f} +/- {before['std']:.2f} deg^2 measured {before['measured']}")
-    if port is None:
-        summary = train(cfg, new, resume=True, minutes=minutes, log=log, eval_limit_steps=eval_limit_steps)
-    else:                                           # the rig: collector and learner threads
-        summary = train_threaded(cfg, new, resume=True, port=port, minutes=minutes, log=log,
-                                 eval_limit_steps=eval_limit_steps)
-    if summary.get("stopped_by"):                   # evaluating would open the rig and re-arm it: the operator's call
-        raise SafeStateError(summary["stopped_by"], f"fine-tuning stopped by {summary['stopped_by']} after "
-                             f"{summary['steps_completed']} of {summary['steps_planned']} steps; the rig is vented and "
-                             f"waits for the operator; no 'after' evaluation; {new} keeps the data and a checkpoint")
-    after = evaluate_checkpoint(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port, repeats)
+    stage = "the evaluation before"
+    try:
+        before = evaluate_checkpoint(cfg, new / "checkpoints" / seeded["checkpoint"], new / "before", eval_limit_steps,
+                                     port, repeats)
+        log(f"before fine-tuning: MSE {before['mean']:.2f} +/- {before['std']:.2f} deg^2 measured {before['measured']}")
+        stage = "training"
+        if port is None:
+            summary = train(cfg, new, resume=True, minutes=minutes, log=log, eval_limit_steps=eval_limit_steps)
+        else:                                       # the rig: collector and learner threads
+            summary = train_threaded(cfg, new, resume=True, port=port, minutes=minutes, log=log,
+                                     eval_limit_steps=eval_limit_steps)
+        if summary.get("stopped_by"):               # evaluating would open the rig and re-arm it: the operator's call
+            raise SafeStateError(summary["stopped_by"], f"fine-tuning stopped by {summary['stopped_by']} after "
+                                 f"{summary['steps_completed']} of {summary['steps_planned']} steps; the rig is vented "
+                                 f"and waits for the operator; no 'after' evaluation; {new} keeps the data and a "
+                                 "checkpoint")
+        stage = "the evaluation after"
+        after = evaluate_checkpoint(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port, repeats)
+    except KeyboardInterrupt as e:                  # vented already; the new run keeps its data and a checkpoint
+        done = checkpoint_steps(new)
+        raise FinetuneInterrupted(new, stage, None if done is None else done - base_steps, budget) from e
     deployed = f" (the averaged actor, ac.actor_ema {cfg.ac.actor_ema:g})" if cfg.ac.actor_ema > 0 else ""
     log(f"after fine-tuning: MSE {after['mean']:.2f} +/- {after['std']:.2f} deg^2 measured {after['measured']}{deployed}")
     kept = keep_better(cfg, new, new / "checkpoints" / seeded["checkpoint"], before, after)
