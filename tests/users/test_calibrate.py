@@ -151,3 +151,46 @@ def test_rig_needs_explicit_limit_with_yes(dirs):
     assert res.exit_code == 2 and "--max-kpa" in res.output, res.output     # refused before the port is opened
     res = CliRunner().invoke(main, ["calibrate", "--user", "alice", "--yes", "--max-kpa", "200", "--port", "/dev/null-rig"])
     assert res.exit_code == 1 and "/dev/null-rig" in res.output and not dirs[0].exists()
+
+
+class WanderingFinger(DriftingFinger):
+    """The glove's bias wanders (up, then back down through its start) and goes on across resets: no trend."""
+
+    def __init__(self, amp=0.9, period_s=150.0, **kw):
+        super().__init__(drift_dps=0.0, **kw)
+        self.amp, self.w = amp, 2 * np.pi / period_s
+
+    def _obs(self, p):
+        obs = super()._obs(p)
+        obs[0] += self.amp * np.sin(self.w * self.t)
+        return obs
+
+
+def test_a_wandering_glove_is_no_zero_offset_within_the_calibration():
+    rec = run_procedure(WanderingFinger(), Procedure(300.0))
+    c = rec["closing_rest"]
+    assert abs(c["shift_deg"]) > 0.6                     # more than the two band measurements explain ...
+    assert not c["session"]["steady"] and c["session"]["wander_deg"] > 0.3
+    assert not c["rezeroed"] and rec["zero_offset_deg"] == 0.0, c["message"]      # ... but the glove wandered so
+
+
+def test_a_steady_drift_is_followed_and_a_wander_is_not():
+    from tracker_lite.users.calibrate import session_wander
+    rests = [{"t_s": t, "reading_deg": 20.0 + 0.05 * t} for t in (10.0, 60.0, 110.0)]
+    s = session_wander(rests, 160.0, 28.0)
+    assert s["steady"] and s["wander_deg"] == pytest.approx(5.0)
+    zig = [{"t_s": t, "reading_deg": y} for t, y in ((10.0, 20.0), (60.0, 20.4), (110.0, 19.9))]
+    s = session_wander(zig, 160.0, 19.4)
+    assert not s["steady"] and s["wander_deg"] == pytest.approx(0.4)
+
+
+@pytest.mark.parametrize("old_band, rezeroed", [((19.0, 21.0), False), ((19.5, 20.5), True)])
+def test_rezero_only_when_the_whole_band_moved(old_band, rezeroed):
+    """The rest centre moved +1 deg either way; with the old band's upper edge where the new one is, only the lower
+    edge moved: the joint now rests differently within its band, the sensor did not move."""
+    start = {"rest_angle_deg": 20.0, "zero_offset_deg": 0.0, "p_limit": 300.0,
+             "rest_band": {"band_deg": list(old_band), "uncertainty_deg": 0.05}}
+    z = rezero(DriftingFinger(drift_dps=0.0, rest=21.0), start)
+    assert abs(z["shift_deg"] - 1.0) < 0.05
+    assert z["rezeroed"] is rezeroed and z["edges_moved_together"] is rezeroed, z["message"]
+    assert z["zero_offset_deg"] == pytest.approx(1.0 if rezeroed else 0.0, abs=0.05)

@@ -14,8 +14,11 @@
    The rests before and after each ramp (one pulse pair each) also track a drifting sensor (IMU
    gloves): readings are corrected by the band centre interpolated linearly in time.
 4. A closing re-zero exactly as `finetune` re-measures it (`rezero`): the env is reset and the band
-   measured again; the offset is re-zeroed only when the centre moved by more than the two band
-   measurements explain, and the record says which. A single vented rest reads one edge of the band:
+   measured again; the offset is re-zeroed only when the evidence says the sensor moved, not the joint: the
+   centre moved by more than the two band measurements explain, and both edges of the band moved with it (a
+   sensor shift moves the whole band; friction landing elsewhere does not). In the calibration itself nobody
+   re-fits the glove, so a shift within what the glove wandered between the rests is no offset either, unless
+   the rests show a steady drift (then the offset follows it, as finetune would read it). The record says which. A single vented rest reads one edge of the band:
    with a 12 deg band and no sensor offset at all, that edge is a 6 deg "offset".
 The reachable range is [extensor's top angle, flexor's top angle]. Nothing is written here;
 `build_profile` turns the record into a `Profile` that `save_profile` validates and writes.
@@ -257,7 +260,9 @@ def run_procedure(env, proc: Procedure, log: Callable[[str], None] = lambda m: N
                       "up": up, "down": down})
     start = {"rest_angle_deg": run.rest_ref, "zero_offset_deg": offset0, "rest_band": _band_record(b0, offset0),
              "p_limit": proc.p_limit_kpa}
-    closing = rezero(env, start, band_proc, trace)
+    t_end = run.t                                      # the session's clock; the closing runner's restarts at its reset
+    closing = rezero(env, start, band_proc, trace,
+                     session=lambda dt, y: session_wander(run.rests, t_end + dt, y))
     log(f"closing rest band after a reset (as finetune re-measures it): {closing['message']}")
     band = _band_record(b0, offset0)
     return {"rest_angle_deg": run.rest_ref, "zero_offset_deg": closing["zero_offset_deg"], "closing_rest": closing,
@@ -313,7 +318,28 @@ def measure_rest_band(run: "_Runner", p_limit_kpa: float, band: Band, cycles: in
             "pulse_kpa": pulse, "cycles": n, "pulses_left_band": bool(all(left))}
 
 
-def rezero(env, profile, band: Band | None = None, trace: list | None = None) -> dict:
+def session_wander(rests: list[dict], t_close: float, y_close: float) -> dict:
+    """How far the glove wandered during one calibration, and whether it drifted steadily.
+
+    `rests` are the drift-tracking band centres ({"t_s", "reading_deg"}); (t_close, y_close) the closing band's.
+    Nobody re-fits the glove during a calibration, so a closing shift within the wander the rests saw is no
+    evidence that the sensor's zero moved. A steady drift (a line through the rests and the closing band fits
+    them to a quarter of the change it makes, a change of 1 deg or more) is a sensor moving: the closing reading
+    follows it."""
+    ts = np.array([r["t_s"] for r in rests] + [t_close], np.float64)
+    ys = np.array([r["reading_deg"] for r in rests] + [y_close], np.float64)
+    wander = float(np.max(np.abs(ys[:-1] - ys[0]))) if len(ys) > 1 else 0.0
+    steady = False
+    if len(ys) >= 3 and np.ptp(ts) > 0:
+        slope, icpt = np.polyfit(ts, ys, 1)
+        resid = float(np.sqrt(np.mean((ys - (slope * ts + icpt)) ** 2)))
+        change = abs(float(slope)) * float(np.ptp(ts))
+        steady = change > max(4.0 * resid, 2.0 * MIN_REZERO_DEG)
+    return {"wander_deg": wander, "steady": bool(steady)}
+
+
+def rezero(env, profile, band: Band | None = None, trace: list | None = None,
+           session: Callable[[float, float], dict] | None = None) -> dict:
     """Re-measure the zero offset on `env` (raw sensor frame, reset first) from the rest band, as calibrate and
     finetune both do; re-zero only when the band centre moved by more than the two measurements explain.
 
@@ -327,32 +353,47 @@ def rezero(env, profile, band: Band | None = None, trace: list | None = None) ->
     proc = Procedure(p_limit_kpa=max(p_limit, 1.0), band=b)
     run = _Runner(env, proc, lambda m: None, trace)
     run.reset()
+    t_reset = run.t
     m = measure_rest_band(run, p_limit, b)
     rest, old = float(get("rest_angle_deg")), float(get("zero_offset_deg"))
+    seen = session(m["t_s"] - t_reset, m["center_deg"]) if session is not None else {"wander_deg": 0.0, "steady": False}
+    wander_deg = 0.0 if seen["steady"] else float(seen["wander_deg"])
     proposed = m["center_deg"] - rest
     shift = proposed - old
     before = get("rest_band") if isinstance(profile, dict) else _profile_band(profile)
+    rigid = True
     if before:
         u_old = float(before["uncertainty_deg"])
-        explained = max(3.0 * float(np.hypot(u_old, m["uncertainty_deg"])), MIN_REZERO_DEG)
-        why = "3 x the two band centres' uncertainty"
+        explained = max(3.0 * float(np.hypot(u_old, m["uncertainty_deg"])), MIN_REZERO_DEG) + float(wander_deg)
+        why = "3 x the two band centres' uncertainty" + (
+            f" + the {wander_deg:.2f} deg the glove wandered during the calibration" if wander_deg > 0 else "")
+        # a sensor that moved shifts the whole band; a band whose edges moved apart or one way only is the joint
+        d_lo = (m["lower_deg"] - old) - float(before["band_deg"][0])
+        d_hi = (m["upper_deg"] - old) - float(before["band_deg"][1])
+        rigid = d_lo * shift > 0 and d_hi * shift > 0 and min(abs(d_lo), abs(d_hi)) >= 0.5 * abs(shift)
+        if not rigid:
+            why += f"; its edges moved {d_lo:+.2f} and {d_hi:+.2f} deg, not together: the joint, not the sensor"
     else:
         explained = max(0.5 * m["width_deg"] + 3.0 * m["uncertainty_deg"], MIN_REZERO_DEG)
         why = "half the band (the profile has a one-sided rest)"
-    moved = abs(shift) > explained
+    moved = abs(shift) > explained and rigid
     offset = proposed if moved else old
     band_txt = (f"rest band {band_text(m['lower_deg'], m['upper_deg'])}, "
                 f"centre {m['center_deg']:.2f} +/- {m['uncertainty_deg']:.2f} deg")
     if moved:
         msg = (f"{band_txt}: the rest moved {shift:+.2f} deg, more than the +/-{explained:.2f} deg the band explains "
                f"({why}); re-zeroed: zero offset {old:+.2f} -> {offset:+.2f} deg")
+    elif abs(shift) > explained:
+        msg = (f"{band_txt}: the rest moved {shift:+.2f} deg ({why}); zero offset kept at {old:+.2f} deg")
     else:
         msg = (f"{band_txt}: the rest moved {shift:+.2f} deg, within the +/-{explained:.2f} deg the band explains "
                f"({why}); zero offset kept at {old:+.2f} deg")
     if not m["pulses_left_band"]:
         msg += f" (some {m['pulse_kpa']:g} kPa pulses moved the joint less than {b.min_leave_deg:g} deg)"
     return {"zero_offset_deg": float(offset), "proposed_offset_deg": float(proposed), "shift_deg": float(shift),
-            "explained_deg": float(explained), "rezeroed": bool(moved), "message": msg,
+            "explained_deg": float(explained), "rezeroed": bool(moved), "edges_moved_together": bool(rigid),
+            "session": seen,
+            "message": msg,
             "reading_deg": m["center_deg"], "std_deg": m["uncertainty_deg"], "t_s": m["t_s"],
             "rest_band": _band_record(m, offset), "band": m}
 
