@@ -38,23 +38,50 @@ def _read_record(path: Path) -> dict | None:
         return None
 
 
+def gains_origin(rec: dict | None, path: Path, shipped: bool) -> str:
+    """Which gains a PID runs with, in words: tuned on the rig for a user, tuned offline, or the shipped fallback."""
+    if rec is None:
+        return f"unreadable gains file {path} (built-in defaults)"
+    if shipped:
+        return f"the shipped fallback gains ({path}), tuned offline for the preset, not for this person"
+    fit = rec.get("fitting") or {}
+    who = f"user {fit['user']}" if fit.get("user") else f"participant {fit.get('participant', '?')}"
+    method = rec.get("method", "sweep")
+    where = rec.get("tuned_on") or ("simulator" if method == "sweep" else None)
+    when = f", {rec['made_at']}" if rec.get("made_at") else ""
+    if where == "rig":
+        how = f"tuned on the rig for {who} ({method}, {rec.get('rig_s_used', 0):.0f} s of rig time{when})"
+    elif where == "simulator":
+        how = f"tuned offline on the simulator for {who} ({method}{when})"
+    else:
+        how = f"tuned for {who} by the {method} procedure (rig or simulator: the file does not say{when})"
+    return f"{how}: {path}" + ("" if rec.get("complete", True) else " (stopped early: the best gains found so far)")
+
+
 def pid_gains_dir(cfg, user: str | None, from_run) -> str | None:
     """The folder whose pid_gains.json a PID should use: --from-run, else the user's; None: the shipped gains.
 
-    Says on stderr when the gains found were tuned for another plant, participant or fitting.
+    Says on stderr which gains those are (tuned on the rig for the user, tuned offline, or the shipped fallback),
+    names a user's missing gains file with the command that makes it, and notes gains tuned for another plant,
+    participant or fitting.
     """
+    mine = user_gains_dir(user) / GAINS_FILE if user is not None else None
     if from_run is not None:
         d = Path(from_run)
-    elif user is not None and (user_gains_dir(user) / GAINS_FILE).is_file():
+    elif mine is not None and mine.is_file():
         d = user_gains_dir(user)
     else:
         d = None
-    path = shipped_gains_path(cfg) if d is None or not (d / GAINS_FILE).is_file() else d / GAINS_FILE
+    shipped = d is None or not (d / GAINS_FILE).is_file()
+    path = shipped_gains_path(cfg) if shipped else d / GAINS_FILE
+    if shipped and mine is not None and not mine.is_file():
+        _status(f"note: no PID gains tuned for {user} ({mine} does not exist); make them with "
+                f"`tracker-lite tune-pid --user {user} --port PORT` on the rig (or `tracker-lite tune-pid --user "
+                f"{user} --method relay` on the simulator)")
     rec = _read_record(path)
+    _status(f"PID gains: {gains_origin(rec, path, shipped)}")
     if rec is not None and not same_fitting(rec, cfg):
-        how = f"tracker-lite tune-pid --user {user}" if user else (
-            f"tracker-lite tune-pid --preset {cfg.env.preset} --participant {cfg.env.participant}"
-            + (f" --reattach {cfg.env.reattach_seed}" if cfg.env.reattach_seed >= 0 else ""))
+        how = f"tracker-lite tune-pid --user {user}" if user else "tracker-lite tune-pid with this preset and participant"
         _status(f"note: the PID gains in {path} were tuned for another plant, participant or fitting; "
                 f"run `{how}` for a PID tuned for this one")
     return None if d is None else str(d)
@@ -155,6 +182,7 @@ def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir,
         try:
             record = tune_pid(cfg, lambda: make_env_for(cfg, seed=seed), run_episode, budget_s=budget_s,
                               log=_status, max_evals=max_evals)
+            record["tuned_on"] = "simulator"
         except RuntimeError as e:
             raise click.ClickException(str(e)) from None
     else:
@@ -173,10 +201,12 @@ def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir,
 
         _status(f"tuning on {'the rig at ' + port if port else 'the simulator'} for at most {minutes:g} min "
                 f"(limit {env.p_limit_kpa:g} kPa, targets {env.angle_range_deg[0]:.1f}..{env.angle_range_deg[1]:.1f} deg)")
+        where = "rig" if port else "simulator"
         try:
             with scope:
                 record = tune_relay(cfg, env, run_episode, rig_s=60.0 * minutes, log=_status, max_evals=max_evals,
-                                    on_progress=keep)
+                                    on_progress=lambda rec: keep(dict(rec, tuned_on=where)))
+                record["tuned_on"] = where
         except KeyboardInterrupt:
             raise click.ClickException("interrupted: the muscles were vented" + (
                 f"; the best gains so far are in {gains_path}" if saved else "; no gains were found yet")) from None

@@ -91,10 +91,28 @@ def test_a_users_gains_are_what_play_and_eval_use(tmp_path, monkeypatch):
     ev = ["eval", "--suite", "finger", "--controller", "pid", "--user", "ann", "--limit-steps", "20", "--json"]
     before = run(main, ev)
     assert before.exit_code == 0 and "tuned for another plant, participant or fitting" in before.stderr
+    # which gains, and the missing file named with the command that makes it
+    assert "PID gains: the shipped fallback" in before.stderr, before.stderr
+    assert "runs/ann/pid_gains.json does not exist" in before.stderr and "tune-pid --user ann --port" in before.stderr
     res = run(main, ["tune-pid", "--preset", "finger", "--user", "ann", "--method", "relay", "--minutes", "0.6"])
     assert res.exit_code == 0, res.output
     rec = json.loads((tmp_path / "runs" / "ann" / "pid_gains.json").read_text())
     assert rec["fitting"]["user"] == "ann" and rec["fitting"]["participant"] == "p2"
     after = run(main, ev)
     assert after.exit_code == 0 and "tuned for another" not in after.stderr
+    assert "PID gains: tuned offline on the simulator for user ann (relay" in after.stderr, after.stderr
+    assert "does not exist" not in after.stderr and "shipped fallback" not in after.stderr
     assert json.loads(after.stdout)["mean"] != json.loads(before.stdout)["mean"]     # other gains, same seeds
+
+
+def test_gains_origin_says_rig_offline_or_shipped():
+    from pathlib import Path
+
+    from tracker_lite.cli.tune_cmd import gains_origin
+    rig = {"method": "step-fopdt-simc", "tuned_on": "rig", "rig_s_used": 287.4, "fitting": {"user": "bo"}}
+    assert gains_origin(rig, Path("runs/bo/pid_gains.json"), False).startswith(
+        "tuned on the rig for user bo (step-fopdt-simc, 287 s of rig time")
+    off = {"method": "sweep", "fitting": {"user": "", "participant": "pf12"}}
+    assert gains_origin(off, Path("x.json"), False).startswith("tuned offline on the simulator for participant pf12")
+    assert "stopped early" in gains_origin(dict(rig, complete=False), Path("x.json"), False)
+    assert gains_origin(off, Path("s.json"), True).startswith("the shipped fallback gains (s.json)")
