@@ -241,7 +241,7 @@ static void on_arm(fw_state *fw, tx_buf *tx, uint16_t seq, const uint8_t *p, uin
             send_nack(fw, tx, seq, FW_ARM, FW_R_ABOVE_CEILING);
             return;
         }
-    if (fw->conditions || !fw->in.angle_ok || !fw->in.pressure_ok)   /* the last sample's, or the live flags */
+    if (!fw->in.angle_ok || !fw->in.pressure_ok)   /* a sensor reads invalid now (the drivers' flags) */
         refuse = 1;
     for (i = 0; i < m; i++)       /* an over-pressure still measured against the limits asked for */
         if ((uint32_t)fw->pressure[i] > (uint32_t)fw_get_u16(lim + 2 * i) + FW_OVERPRESSURE_MARGIN)

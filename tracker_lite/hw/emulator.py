@@ -211,6 +211,23 @@ class Firmware:
         self.last_seq = self.last_cmd_seq = seq
         return None
 
+    def receive(self, decoder: P.FrameDecoder, data: bytes, now: int,
+                on_frame: Callable[[P.Frame], None] | None = None) -> list[P.Message]:
+        """Bytes from the host, frame by frame in the order they came: each dropped frame counts
+        toward the bad-frame burst, each valid one is handled; return the replies."""
+        replies: list[P.Message] = []
+        pieces = data.split(b"\x00")
+        for i, piece in enumerate(pieces):
+            before = decoder.dropped
+            frames = decoder.feed(piece if i == len(pieces) - 1 else piece + b"\x00")
+            for _ in range(decoder.dropped - before):
+                self.rx_error(now)
+            for f in frames:
+                if on_frame is not None:
+                    on_frame(f)
+                replies += self.handle(f.seq, f.msg, now)
+        return replies
+
     def rx_error(self, now: int) -> None:
         self.rx_errors = [t for t in self.rx_errors if now - t < RX_ERROR_WINDOW_MS] + [now]
         if len(self.rx_errors) > RX_ERROR_LIMIT:
@@ -472,17 +489,11 @@ class Emulator:
         with self.lock:
             now = self.now_ms()
             self._timers(now)
-            before = self.decoder.dropped
-            frames = self.decoder.feed(data)
-            for _ in range(self.decoder.dropped - before):
-                self.fw.rx_error(now)
-            for f in frames:
-                self.received.append((now, f.seq, f.msg))
-                was_armed = self.fw.armed
-                for reply in self.fw.handle(f.seq, f.msg, now):
-                    self._send(reply)
-                if self.fw.armed and not was_armed and self._first_arm_ms is None:
-                    self._first_arm_ms = now
+            for reply in self.fw.receive(self.decoder, data, now,
+                                         lambda f: self.received.append((now, f.seq, f.msg))):
+                self._send(reply)
+            if self.fw.armed and self._first_arm_ms is None:
+                self._first_arm_ms = now
 
     def _tick(self) -> None:
         with self.lock:
