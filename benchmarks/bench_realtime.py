@@ -28,22 +28,31 @@ import time
 from pathlib import Path
 
 CLI = "from tracker_lite.cli import main; main()"
-BENCH = """import sys
+BENCH = """import copy, statistics, sys, time
 from tracker_lite.config import make_config
 from tracker_lite.model.agent import Agent
-from tracker_lite.run.budget import measure_update_s
+from tracker_lite.run.budget import synthetic_batch
 from tracker_lite.run.driver import training_trajectories
 cfg = make_config(sys.argv[1])
-print(1e3 * measure_update_s(Agent(cfg, training_trajectories(cfg, 0), seed=0), int(sys.argv[2])))
+agent = Agent(cfg, training_trajectories(cfg, 0), seed=0)
+batch = synthetic_batch(cfg, agent.d)
+agent.train(batch)
+wall, cpu = [], []
+for _ in range(int(sys.argv[2])):
+    t0, c0 = time.perf_counter(), time.thread_time()
+    agent.train(batch)
+    wall.append(time.perf_counter() - t0)
+    cpu.append(time.thread_time() - c0)
+print(1e3 * statistics.median(wall), 1e3 * statistics.median(cpu))
 """
 
 
-def bench_update_ms(preset: str, updates: int) -> float:
-    """Median ms of one full learner update benchmarked in a child process (one BLAS thread)."""
+def bench_update_ms(preset: str, updates: int) -> tuple[float, float]:
+    """Median (wall, CPU) ms of one full learner update benchmarked in a child process (one BLAS thread)."""
     env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
     out = subprocess.run([sys.executable, "-c", BENCH, preset, str(updates)], env=env, capture_output=True, text=True,
-                         check=True).stdout
-    return float(out.split()[-1])
+                         check=True).stdout.split()
+    return float(out[-2]), float(out[-1])
 
 
 def other_load() -> str:
@@ -103,7 +112,8 @@ def main() -> None:
         args += ["--set", kv]
     before = bench_update_ms(a.preset, a.bench_updates) if a.bench_updates > 0 else None
     if before is not None:
-        print(f"benchmark before: update {before:.1f} ms (median of {a.bench_updates}); {other_load()}", flush=True)
+        print(f"benchmark before: update {before[0]:.1f} ms wall, {before[1]:.1f} ms CPU (medians of {a.bench_updates}); "
+              f"{other_load()}", flush=True)
     print(f"running: tracker-lite {' '.join(args)}", flush=True)
     wall = run_cli(args, out / "threaded.log")
     print(f"after: {other_load()}", flush=True)
@@ -121,14 +131,17 @@ def main() -> None:
         ages = [r["policy/age_s"] for r in prog if r.get("policy/age_s") is not None]
         print(f"worst p99 of {len(prog)} report intervals {fmt(worst.get('control/latency_p99_ms'))} ms at step {worst['step']}; "
               f"snapshot age at reports: max {max(ages) if ages else float('nan'):.1f} s")
-    in_run = s.get("learner_update_ms")
-    print(f"learner process: median update {fmt(in_run, '.1f')} ms over the run", flush=True)
+    in_run, in_cpu = s.get("learner_update_ms"), s.get("learner_update_cpu_ms")
+    print(f"learner process: median update {fmt(in_run, '.1f')} ms wall, {fmt(in_cpu, '.1f')} ms CPU over the run",
+          flush=True)
     if before is not None:
         after = bench_update_ms(a.preset, a.bench_updates)
-        mean = (before + after) / 2
-        print(f"benchmark after: update {after:.1f} ms; in-run / benchmark (mean of before and after {mean:.1f} ms): "
-              f"{fmt(in_run and in_run / mean, '.2f')}x (before {fmt(in_run and in_run / before, '.2f')}x, "
-              f"after {fmt(in_run and in_run / after, '.2f')}x); {other_load()}", flush=True)
+        print(f"benchmark after: update {after[0]:.1f} ms wall, {after[1]:.1f} ms CPU; {other_load()}", flush=True)
+        for i, what, mine in ((0, "wall", in_run), (1, "CPU", in_cpu)):
+            mean = (before[i] + after[i]) / 2
+            print(f"in-run / benchmark, {what} time: {fmt(mine and mine / mean, '.2f')}x against the mean of before and "
+                  f"after ({mean:.1f} ms; {fmt(mine and mine / before[i], '.2f')}x before, "
+                  f"{fmt(mine and mine / after[i], '.2f')}x after)", flush=True)
     print(f"threaded eval MSE {s['eval_mse_mean']:.1f} +/- {s['eval_mse_std']:.1f} deg^2", flush=True)
     if not a.compare_sync:
         return

@@ -47,7 +47,8 @@ from .replay import Replay, validate_chunk
 from .schedules import Clock
 from .session import MetricsLog, TrainingRun
 
-SLOTS = ("env_steps", "episodes", "updates", "busy", "update_ms", "run_update_ms", "ready", "final", "saved")
+SLOTS = ("env_steps", "episodes", "updates", "busy", "update_ms", "run_update_ms", "run_update_cpu_ms", "ready",
+         "final", "saved")
 REFRESH_S = 0.2                 # how often the learner looks for new chunk files
 WATCH_S = 0.05                  # how often the watcher looks at snapshot.npz's version
 FIGURES_EVERY_S = 0.5           # how often the learner sends its losses to the runtime's progress line
@@ -141,7 +142,7 @@ def _train(run: TrainingRun, spec: dict, counters: Counters, stop, messages) -> 
     """LearnerCore in a loop, as the learner thread does it, with the counters and the replay from the other process."""
     core, agent, tc = LearnerCore(run), run.agent, run.cfg.train
     publish, refresh, figures = Clock(tc.snapshot_every_s), Clock(REFRESH_S), Clock(FIGURES_EVERY_S)
-    parent, times, idle, t_data = spec["parent"], [], 0.0, math.nan
+    parent, times, cpu, idle, t_data = spec["parent"], [], [], 0.0, math.nan
     stop = _Stop(stop, parent)
     if agent.updates > 0:                        # resumed: the collector acts with the restored policy at once
         _publish(run, counters)
@@ -157,10 +158,11 @@ def _train(run: TrainingRun, spec: dict, counters: Counters, stop, messages) -> 
             continue
         if math.isnan(t_data):
             t_data = time.monotonic()
-        t0, pretrain = time.perf_counter(), agent.updates == 0
+        t0, c0, pretrain = time.perf_counter(), time.thread_time(), agent.updates == 0
         core.update(steps, stop)
         if not pretrain:                         # the first call also runs train.pretrain_updates world-model updates
             times.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)  # CPU time: what the update costs whatever else the machine runs
         counters["updates"] = agent.updates
         if agent.updates == 1 or publish():
             _publish(run, counters)
@@ -174,6 +176,7 @@ def _train(run: TrainingRun, spec: dict, counters: Counters, stop, messages) -> 
                                       "last_eval_mse": run.progress.last_eval_mse}))
     if times:
         counters["run_update_ms"] = 1e3 * statistics.median(times)
+        counters["run_update_cpu_ms"] = 1e3 * statistics.median(cpu)
     _final(run, core, counters, parent)
 
 
@@ -213,6 +216,32 @@ def _publish(run: TrainingRun, counters: Counters) -> None:
 
 # ----------------------------------------------------------------------------- the runtime's side
 
+HELPER_PRIORITY = 1            # SCHED_FIFO priority of the collector process's other threads, below the collector's
+
+
+def helper_priority(native_ids, on: bool) -> bool:
+    """SCHED_FIFO HELPER_PRIORITY (on) or normal scheduling (off) for these threads of this process.
+
+    The collector thread shares its interpreter with the main thread, the replay writer and the snapshot
+    watcher. Each holds the GIL only for short bursts (a report, a chunk file, a snapshot load), but at
+    normal priority on a loaded machine the OS may preempt it inside one, and the control thread then
+    waits for the GIL until that thread runs again: milliseconds. At FIFO 1 no normal process preempts
+    them, and they sleep between bursts, so they cannot starve anything. False where the OS refuses.
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        return False
+    policy, prio = (os.SCHED_FIFO, HELPER_PRIORITY) if on else (os.SCHED_OTHER, 0)
+    ok = True
+    for tid in native_ids:
+        if tid is None:
+            continue
+        try:
+            os.sched_setscheduler(tid, policy, os.sched_param(prio))
+        except OSError:                          # no CAP_SYS_NICE, or the thread has ended
+            ok = False
+    return ok
+
+
 class SnapshotWatcher(threading.Thread):
     """Loads snapshot.npz when the learner has written a new one and hands the acting copy to the collector.
 
@@ -236,6 +265,8 @@ class SnapshotWatcher(threading.Thread):
         return st.st_ino, st.st_mtime_ns, st.st_size
 
     def run(self) -> None:
+        if self.cfg.train.rt_priority > 0:
+            helper_priority([threading.get_native_id()], True)
         while not self.stop.wait(WATCH_S):
             self.check()
 

@@ -33,7 +33,7 @@ from ..model.pace import GATE
 from .budget import measure_update_s, ratio_note
 from .collector import BackgroundWriter, Collector, Handoff, PacedEnv, Shared, timing_summary
 from .learner import RigEvaluations
-from .learner_proc import LearnerProcess, SnapshotWatcher
+from .learner_proc import LearnerProcess, SnapshotWatcher, helper_priority
 from .policy import SNAPSHOT
 from .replay import ChunkWriter
 from .session import default_log, episode_rng, finish, open_run, progress_line
@@ -115,7 +115,6 @@ class Runtime:
             self.log(note)
         sh, tc = self.shared, self.cfg.train
         t_start, steps_start = time.monotonic(), sh.env_steps
-        deadline = None if self.minutes is None else t_start + 60.0 * self.minutes
         self.log(f"threaded runtime: {'rig on ' + self.port if self.port else f'simulator at {self.speed:g}x real time'}, "
                  f"period {self.cfg.env.control_period_s * 1000:.0f} ms, train ratio cap {tc.train_ratio:g}"
                  f" floor {tc.ratio_floor:g}, switch interval {tc.switch_interval_s * 1000:g} ms")
@@ -132,6 +131,9 @@ class Runtime:
             else:
                 self.watcher.start()
                 self.collector.start()
+                if tc.rt_priority > 0:         # the watcher lifts itself; see learner_proc.helper_priority
+                    helper_priority(self._helpers(), True)
+            deadline = None if self.minutes is None else time.monotonic() + 60.0 * self.minutes   # collection time
             last_report, mark = time.monotonic(), 0
             while not sh.stop.wait(0.05):
                 self._share()
@@ -147,7 +149,10 @@ class Runtime:
         finally:
             sh.stop.set()
             GATE.open()
-            self._shutdown()
+            try:
+                self._shutdown()
+            finally:
+                helper_priority(self._helpers(), False)
             GATE.bind(None)
             sys.setswitchinterval(old_switch)
             if old_term is not None:
@@ -160,6 +165,10 @@ class Runtime:
         if interrupted is not None:
             raise interrupted
         return self._finish(t_start)
+
+    def _helpers(self) -> list:
+        """Native ids of the threads besides the collector and the watcher that share its interpreter."""
+        return [threading.get_native_id(), getattr(getattr(self.writer, "_thread", None), "native_id", None)]
 
     def _share(self) -> None:
         """Counters both ways, the learner's lines and figures; a learner process that died stops the run."""
@@ -250,6 +259,7 @@ class Runtime:
             "ratio_reached": self.agent.updates / after_prefill if after_prefill else None,
             "learner_busy": self.learner.busy_fraction(),
             "learner_update_ms": self.learner.counters["run_update_ms"] or None,   # median over the run, in its process
+            "learner_update_cpu_ms": self.learner.counters["run_update_cpu_ms"] or None,
             "snapshots_published": self.handoff.published,
             "snapshot_swaps": sh.swaps, "chunks_written": self.writer.chunks, "safety": dict(self.safety.counters),
             **stop})
