@@ -11,8 +11,8 @@ CORE = core/fw_codec.c core/fw_core.c core/fw_hal.c
 HDRS = core/fw_codec.h core/fw_core.h core/fw_hal.h
 FUZZ_ITERS ?= 20000
 
-.PHONY: all check esp32-syntax clean
-all: $(B)/fw_host $(B)/libfwcore.so check
+.PHONY: all check esp32-syntax esp32-sketch clean
+all: $(B)/fw_host $(B)/libfwcore.so check esp32-syntax
 
 $(B):
 	mkdir -p $(B)
@@ -32,9 +32,17 @@ $(B)/fw_selftest_san: host/fw_selftest.c $(CORE) $(HDRS) | $(B)
 check: $(B)/fw_selftest_san $(B)/fw_host_san
 	./$(B)/fw_selftest_san $(FUZZ_ITERS)
 
+# both Arduino-ESP32 cores the sketch supports (3.x: IDF 5; 2.x: IDF 4.4), and the core as the sketch sees it
 esp32-syntax:
-	$(CC) -std=gnu++17 -x c++ -fsyntax-only -Wall -Wextra -Werror -Iesp32/stubs -Icore esp32/tracker_rig/tracker_rig.ino
-	$(CC) $(WARN) -fsyntax-only -Iesp32/stubs -Icore $(CORE)
+	$(CC) -std=gnu++17 -x c++ -fsyntax-only -Wall -Wextra -Werror -DSTUB_ARDUINO_MAJOR=3 -Iesp32/stubs -Icore esp32/tracker_rig/tracker_rig.ino
+	$(CC) -std=gnu++17 -x c++ -fsyntax-only -Wall -Wextra -Werror -DSTUB_ARDUINO_MAJOR=2 -Iesp32/stubs -Icore esp32/tracker_rig/tracker_rig.ino
+	$(CC) -std=gnu++17 -x c++ -fsyntax-only -Wall -Wextra -Werror -Icore core/fw_hal.h
+	$(CC) $(WARN) -fsyntax-only -Icore $(CORE)
+
+# a self-contained Arduino IDE sketch folder: the sketch, its pins and the core side by side
+esp32-sketch: | $(B)
+	rm -rf $(B)/tracker_rig && mkdir -p $(B)/tracker_rig
+	cp esp32/tracker_rig/tracker_rig.ino esp32/tracker_rig/rig_pins.h core/*.c core/*.h $(B)/tracker_rig/
 
 clean:
 	rm -rf $(B)

@@ -7,6 +7,10 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 #define FW_PROTO_VERSION 2u
 #define FW_MAX_FRAME 64u                   /* decoded bytes: header + payload + crc */
 #define FW_MIN_FRAME 8u                    /* header (4) + crc (4) */
@@ -66,5 +70,9 @@ uint16_t fw_get_u16(const uint8_t *p);
 uint32_t fw_get_u32(const uint8_t *p);
 void fw_put_u16(uint8_t *p, uint16_t v);
 void fw_put_u32(uint8_t *p, uint32_t v);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

@@ -16,6 +16,10 @@
 
 #include "fw_codec.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 #define FW_MAX_N 4u
 #define FW_MAX_M 4u
 #define FW_FW_VERSION 2u
@@ -127,5 +131,9 @@ int fw_pop_event(fw_state *fw, fw_event *ev);
 
 /* Total frames dropped by a rule of section 2.3 (not counting empty ones). */
 uint32_t fw_rx_dropped(const fw_state *fw);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

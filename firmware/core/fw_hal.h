@@ -6,6 +6,10 @@
 
 #include "fw_core.h"
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 typedef struct {
     void *ctx;
     uint32_t (*clock_ms)(void *ctx);                                   /* ms since boot */
@@ -23,5 +27,9 @@ typedef struct {
  * whatever the serial port holds, write the replies, set the valves. Returns the device ms. Call
  * it at least once per ms; a TELEM goes out on the first pass at or after its due time. */
 uint32_t fw_service(fw_state *fw, const fw_hal *hal, uint8_t *tx, size_t tx_cap);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif

@@ -49,3 +49,17 @@ def test_a_program_that_is_not_the_host_build_is_named(tmp_path):
     exe.chmod(0o755)
     res = CliRunner().invoke(main, ["emulate", "--firmware", str(exe), "--duration", "1"])
     assert res.exit_code != 0 and "not the firmware's host build" in res.output
+
+
+def test_the_package_never_loads_the_firmware():
+    """tracker_lite and cli run the firmware only as a program named on the command line."""
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    found = []
+    for top in ("tracker_lite", "cli"):
+        for dirpath, _, files in os.walk(os.path.join(root, top)):
+            for name in files:
+                if name.endswith(".py"):
+                    text = open(os.path.join(dirpath, name), encoding="utf-8").read()
+                    found += [f"{name}: {w}" for w in ("libfwcore", "fw_step", "fwp_", "import firmware",
+                                                       "from firmware", ".so\"") if w in text]
+    assert not found, found
