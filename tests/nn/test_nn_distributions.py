@@ -211,3 +211,22 @@ def test_gauss_nll_gradient_and_value(lead, d, weighted, seed):
     assert loss == pytest.approx(float(np.mean(per * (weight if weighted else 1.0))), rel=1e-12)
     check_grads(lambda: 0.7 * D.gauss_nll_forward(pred, target, weight)[0], {"pred": pred},
                 {"pred": D.gauss_nll_backward(c, 0.7)}, tol=TOL)
+
+
+@SETTINGS
+@given(st.integers(0, 2**31 - 1), st.floats(-3.0, 3.0), st.floats(-4.0, 4.0))
+def test_actor_mean_backward_matches_finite_differences(seed, m_shift, s_shift):
+    """The residual controller imagines with the mean action: its gradient by (mean_raw, std_raw)."""
+    rng = np.random.default_rng(seed)
+    raw = np.concatenate([rng.normal(size=(4, 2)) + m_shift, rng.normal(size=(4, 2)) + s_shift], axis=-1)
+    w = rng.normal(size=(4, 2))
+    mean, cache = D.actor_mean_forward(raw)
+    assume(np.all(np.abs(mean) < D.CLIP if hasattr(D, "CLIP") else np.abs(mean) < 1 - 1e-6))
+    check_grads(lambda: float(np.sum(w * D.actor_mean_forward(raw)[0])), {"raw": raw},
+                {"raw": D.actor_mean_backward(cache, w)}, tol=TOL)
+    np.testing.assert_array_equal(mean, D.actor_mean(raw))
+
+
+def test_actor_mean_is_zero_at_zero_mean_raw():
+    raw = np.concatenate([np.zeros((3, 2)), np.random.default_rng(0).normal(size=(3, 2))], axis=-1).astype(np.float32)
+    assert np.all(D.actor_mean_forward(raw)[0] == 0.0)

@@ -41,7 +41,10 @@ not to the pressure: the PID's co-contraction is the user's tuned choice for pre
 it the actor learns to undo it (it cut both muscles to near 0 kPa and lost 10x the PID's MSE on the
 simulator: docs/results.md, the residual). At x = 0 the reward is the PID's tracking reward.
 
-And its gradient comes from the rewards of the horizon only: the values still bootstrap R_k, but as
+It imagines with the residual's mean, the deployed action, not a sample: with sampled residuals the
+actor co-contracted (+69 / +41 kPa on the simulator) where stiffness damps its own noise, which the
+deterministic deployment never has; the samples explore when collecting. And its gradient comes from
+the rewards of the horizon only: the values still bootstrap R_k, but as
 constants. Through the critic's gradient by the state the actor drove both residuals to their bound
 within 2,000 updates, to imagined rewards worse than x = 0's (the critic, fitted on the actor's own
 states, rated them higher); the rewards alone put x = 0 near the optimum of a constant residual
@@ -175,7 +178,10 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
     for k in range(H):
         point()                                                        # the learner steps aside here if the control thread acts
         raw, c_act = mlp_forward(actor, np.concatenate([feats[:, k], taus[:, k]], axis=-1))  # sg(s_k): no grad to s_k
-        a, c_dist = D.actor_dist_forward(raw, noise[:, k])
+        if base is None:
+            a, c_dist = D.actor_dist_forward(raw, noise[:, k])
+        else:                                                          # the residual's mean: what is deployed
+            a, c_dist = D.actor_mean_forward(raw)
         if base is not None:                                          # a is the residual; the PID acts on dec(s_k)
             o, c_dec = mlp_forward(wm["dec"], feats[:, k])                                   # (N, obs) normalised
             p_pid, pid_state, c_pid = base.step(pid_state, raw_obs(o, cfg, n), tau_raw[:, k])
@@ -256,7 +262,9 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
             w = (KPA_TO_WIRE / cfg.task.gamma) ** 2                    # r_{k+1} -= w |residual_k|^2
             dres = dcmd - 2.0 * w * dr[:, k, None] * img.residuals[:, k]
             da = (base.residual_kpa * dres).astype(da.dtype)
-        draw = D.actor_dist_backward(c_dist, da)
+            draw = D.actor_mean_backward(c_dist, da)
+        else:
+            draw = D.actor_dist_backward(c_dist, da)
         draw += draw_ent[:, k]
         mlp_backward(actor, c_act, draw, need_dx=False, sink=sink)
     return sink.grads(actor)

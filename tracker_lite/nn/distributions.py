@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 from .truncnorm import (actor_mean, actor_dist_backward, actor_dist_forward, actor_entropy_backward,  # noqa: F401
-                        actor_entropy_forward, actor_entropy_of, actor_noise, stack_steps)
+                        actor_entropy_forward, actor_entropy_of, actor_mean_backward, actor_mean_forward,
+                        actor_noise, stack_steps)
 
 
 # The class axis is short (K = 8 or 16) and the rows (batch x groups) many. NumPy pays a loop

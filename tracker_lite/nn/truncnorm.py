@@ -106,14 +106,35 @@ def actor_mean(raw: np.ndarray) -> np.ndarray:
     Unlike the mode tanh(m), it moves inside [-1, 1] when a wide distribution presses against
     a bound, so it summarises what the sampled policy does on average.
     """
+    return actor_mean_forward(raw)[0]
+
+
+def actor_mean_forward(raw: np.ndarray) -> tuple[np.ndarray, dict]:
+    """`actor_mean` and its cache (the statistics, usable by `stack_steps` and the entropy too)."""
     st = _stats(raw, "actor_mean")
-    mean = st["phi_a"] - st["phi_b"]
-    mean *= st["sigma"]
-    mean /= st["Z"]
+    g = st["phi_a"] - st["phi_b"]
+    g /= st["Z"]                                  # g = (phi(alpha) - phi(beta)) / Z
+    mean = g * st["sigma"]
     mean += st["mu"]
     np.maximum(mean, -CLIP, out=mean)
     np.minimum(mean, CLIP, out=mean)
-    return mean.astype(st["dtype"], copy=False)
+    st["g"] = g
+    return mean.astype(st["dtype"], copy=False), st
+
+
+def actor_mean_backward(cache: dict, dmean: np.ndarray) -> np.ndarray:
+    """d mean -> d raw (the clip is straight-through). With g = (phi(alpha) - phi(beta)) / Z:
+
+        d mean / d mu    = 1 + (alpha phi(alpha) - beta phi(beta)) / Z - g^2     (= Var / sigma^2)
+        d mean / d sigma = g + (alpha^2 phi(alpha) - beta^2 phi(beta) + g (beta phi(beta) - alpha phi(alpha))) / Z
+    """
+    st = cache
+    al, be, pa, pb, Z, g = st["alpha"], st["beta"], st["phi_a"], st["phi_b"], st["Z"], st["g"]
+    d = np.asarray(dmean, np.float64)
+    apa, bpb = al * pa, be * pb
+    dmu = 1.0 + (apa - bpb) / Z - g * g
+    dsigma = g + (al * apa - be * bpb + g * (bpb - apa)) / Z
+    return _to_raw(st, dmu * d, dsigma * d)
 
 
 def actor_dist_forward(raw: np.ndarray, noise: np.ndarray) -> tuple[np.ndarray, dict]:
