@@ -167,9 +167,9 @@ def main() -> None:
             print(rows[0], flush=True)
     final = {k: v for k, v in cells.items() if "@" not in k}
     worst = {k: max(v["types"].values()) for k, v in final.items()}
+    per_run = ", ".join(f"{v['typed']:.2f}" for v in final.values())
     summary = [f"Typed-set mean ratio over the {len(final)} final runs: {np.mean([v['typed'] for v in final.values()]):.2f}"
-               f" (per run {', '.join(f'{v['typed']:.2f}' for v in final.values())}); suite ratio "
-               f"{np.mean([v['suite'] for v in final.values()]):.2f}.",
+               f" (per run {per_run}); suite ratio {np.mean([v['suite'] for v in final.values()]):.2f}.",
                f"Runs with every type <= 1.0: {sum(w <= 1.0 for w in worst.values())} of {len(final)}; "
                f"below the PID on the typed mean: {sum(v['typed'] < 1 for v in final.values())} of {len(final)}; "
                f"above 1.2x: {sum(v['typed'] > 1.2 for v in final.values())}.",

@@ -52,10 +52,10 @@ def test_pid_backward_matches_central_differences(ki):
         lm = rollout(law, a, targets)[0]
         num[idx] = (lp - lm) / (2 * eps)
     np.testing.assert_allclose(dangles, num, rtol=1e-5, atol=1e-6)
-    srcs = np.concatenate([c[1].ravel() for c in caches])
+    srcs = np.concatenate([c[0][1].ravel() for c in caches])
     if ki > 0:                                         # every branch of the anti-windup was taken and checked
         assert set(np.unique(srcs)) >= {0, 1, 2}, np.unique(srcs)
-    assert any(not c[2].all() for c in caches)        # the output clamp held somewhere (no gradient there)
+    assert any(not c[0][2].all() for c in caches)     # the output clamp held somewhere (no gradient there)
     assert np.abs(dangles).sum() > 0
 
 

@@ -169,15 +169,13 @@ class FrozenValues:
 
 def pid_base(cfg, N, law=None, seed=4):
     """The residual controller's base for `tiny`: a tuned-looking PID with a warm, random start state."""
-    from tracker_lite.control.pid import PIDGains, PIDLaw, pid_backward, pid_forward
+    from tracker_lite.control.pid import PIDGains, PIDLaw
     law = law or PIDLaw.make(PIDGains(kp=4.0, ki=30.0, kd=0.3, kff=2.0, ff_center_deg=10.0, floor_kpa=40.0), 1, 2,
                              cfg.env.p_limit_kpa, 0.1)
     rng = np.random.default_rng(seed)
     state0 = {"integral": rng.normal(scale=0.5, size=(N, 1)), "d_state": rng.normal(size=(N, 1)),
               "prev_angle": rng.normal(scale=20.0, size=(N, 1)), "has_prev": np.ones((N, 1), bool)}
-    return AC.PIDBase(step=lambda st, o, t: pid_forward(law, st, o, t),
-                      step_backward=lambda c, dp, ds, od: pid_backward(law, c, dp, ds, od),
-                      p_limit=law.p_limit, state0=state0, residual_kpa=75.0, p_scale=cfg.env.p_limit_kpa)
+    return AC.PIDBase(pid=law, state0=state0, residual_kpa=75.0, p_scale=cfg.env.p_limit_kpa)
 
 
 @pytest.mark.parametrize("entropy,horizon", [(0.0, 3), (0.05, 4)])
@@ -212,7 +210,16 @@ def test_residual_gradient_needs_the_pid_path(frozen_st, monkeypatch):
     x["base"] = pid_base(cfg, x["h0"].shape[0])
     img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
     full = flatten(AC.actor_backward(wm, d, actor, critic, cfg, img, cache))
-    cut = dataclasses.replace(x["base"], step_backward=lambda c, dp, ds, od: (np.zeros((dp.shape[0], od)), None))
+    law = x["base"].pid
+
+    class NoInputGradient:                                           # the PID with its input gradient cut
+        def __getattr__(self, name):
+            return getattr(law, name)
+
+        def effort_step_backward(self, c, du, ds, od):
+            return np.zeros((du.shape[0], od)), None
+
+    cut = dataclasses.replace(x["base"], pid=NoInputGradient())
     img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **dict(x, base=cut))
     part = flatten(AC.actor_backward(wm, d, actor, critic, cfg, img, cache))
     assert max(rel_error(full[k], part[k]) for k in full) > 1e-3

@@ -95,6 +95,22 @@ class PIDLaw:
         """`pid_backward` with this law."""
         return pid_backward(self, cache, dp, dstate, obs_dim)
 
+    def effort_step(self, state: dict, obs: np.ndarray, tau: np.ndarray):
+        """`effort_forward` with this law."""
+        return effort_forward(self, state, obs, tau)
+
+    def effort_step_backward(self, cache, du: np.ndarray, dstate: dict | None = None, obs_dim: int | None = None):
+        """`effort_backward` with this law."""
+        return effort_backward(self, cache, du, dstate, obs_dim)
+
+    def split(self, u: np.ndarray):
+        """`split_forward` with this law."""
+        return split_forward(self, u)
+
+    def split_backward(self, cache, dp: np.ndarray) -> np.ndarray:
+        """`split_backward` with this law."""
+        return split_backward(self, cache, dp)
+
     def init_state(self, batch: int = 1) -> dict:
         """The state after reset, (B, n) each: no integral, no derivative, no previous angle."""
         z = np.zeros((batch, self.n))
@@ -106,6 +122,40 @@ STATE_KEYS = ("integral", "d_state", "prev_angle")      # the differentiable par
 
 def pid_forward(law: PIDLaw, state: dict, obs: np.ndarray, tau: np.ndarray):
     """One step for a batch: raw obs (B, 2n + m) and raw tau (B, 2 l n) -> (pressures (B, m) kPa, state, cache)."""
+    u, new, c_effort = effort_forward(law, state, obs, tau)
+    p, c_split = split_forward(law, u)
+    return p, new, (c_effort, c_split)
+
+
+def pid_backward(law: PIDLaw, cache, dp: np.ndarray, dstate: dict | None = None, obs_dim: int | None = None):
+    """Given dL/dp (B, m) and dL/d(new state) (or None), return (dL/dobs (B, obs_dim), dL/d(old state)).
+
+    Only the angle columns of obs get a gradient (the PID reads the angle, and its own finite difference
+    for the derivative); the target is data. A clamp that holds passes no gradient.
+    """
+    c_effort, c_split = cache
+    return effort_backward(law, c_effort, split_backward(law, c_split, dp), dstate, obs_dim)
+
+
+def split_forward(law: PIDLaw, u: np.ndarray):
+    """Effort u (B, n) kPa -> pressures (B, m): floor + max(u, 0) on the flexor, floor + max(-u, 0) on the extensor,
+    clamped to [0, p_limit]; and the cache."""
+    g = law.gains
+    p = np.empty((u.shape[0], law.m))
+    p[:, 0::2] = g.floor_kpa + np.maximum(u, 0.0)
+    p[:, 1::2] = g.floor_kpa + np.maximum(-u, 0.0)
+    return np.clip(p, 0.0, law.p_limit), (u, (p > 0.0) & (p < law.p_limit))
+
+
+def split_backward(law: PIDLaw, cache, dp: np.ndarray) -> np.ndarray:
+    """dL/dp (B, m) -> dL/du (B, n)."""
+    u, p_free = cache
+    dp = np.where(p_free, dp, 0.0)
+    return dp[:, 0::2] * (u > 0.0) - dp[:, 1::2] * (u < 0.0)
+
+
+def effort_forward(law: PIDLaw, state: dict, obs: np.ndarray, tau: np.ndarray):
+    """The PID's effort u (B, n) kPa, inside `effort_limits`, before the split into two pressures; state, cache."""
     g, n = law.gains, law.n
     angle = np.asarray(obs, np.float64)[:, :n]                                # (B, n)
     target = np.asarray(tau, np.float64)[:, :n]                               # angle(t+1), (B, n)
@@ -133,27 +183,16 @@ def pid_forward(law: PIDLaw, state: dict, obs: np.ndarray, tau: np.ndarray):
         src[clipped] = 3
     pre = base + g.ki * integral
     u = np.clip(pre, lo, hi)                                                  # (B, n)
-    p = np.empty((angle.shape[0], law.m))
-    p[:, 0::2] = g.floor_kpa + np.maximum(u, 0.0)
-    p[:, 1::2] = g.floor_kpa + np.maximum(-u, 0.0)
-    out = np.clip(p, 0.0, law.p_limit)
     new = {"integral": integral, "d_state": d_state, "prev_angle": angle.copy(),
            "has_prev": np.ones_like(has_prev)}
-    cache = (has_prev, src, (pre > lo) & (pre < hi), u, (p > 0.0) & (p < law.p_limit))
-    return out, new, cache
+    return u, new, (has_prev, src, (pre > lo) & (pre < hi))
 
 
-def pid_backward(law: PIDLaw, cache, dp: np.ndarray, dstate: dict | None = None, obs_dim: int | None = None):
-    """Given dL/dp (B, m) and dL/d(new state) (or None), return (dL/dobs (B, obs_dim), dL/d(old state)).
-
-    Only the angle columns of obs get a gradient (the PID reads the angle, and its own finite difference
-    for the derivative); the target is data. A clamp that holds passes no gradient.
-    """
+def effort_backward(law: PIDLaw, cache, du: np.ndarray, dstate: dict | None = None, obs_dim: int | None = None):
+    """Given dL/du (B, n) and dL/d(new state) (or None), return (dL/dobs (B, obs_dim), dL/d(old state))."""
     g, n, dt = law.gains, law.n, law.dt
-    has_prev, src, u_free, u, p_free = cache
-    B = dp.shape[0]
-    dp = np.where(p_free, dp, 0.0)
-    du = dp[:, 0::2] * (u > 0.0) - dp[:, 1::2] * (u < 0.0)                    # (B, n)
+    has_prev, src, u_free = cache
+    B = du.shape[0]
     dpre = np.where(u_free, du, 0.0)
     ds = dstate or {}
     di = g.ki * dpre + ds.get("integral", 0.0)
@@ -203,6 +242,10 @@ class PIDController:
 
     def act(self, obs, tau_raw) -> np.ndarray:
         """(m,) pressures in kPa for observation obs_t and raw tau_t (targets t+1..t+l)."""
+        return split_forward(self.law, self.effort(obs, tau_raw)[None])[0][0]
+
+    def effort(self, obs, tau_raw) -> np.ndarray:
+        """(n,) the step's effort u in kPa (before the split into two pressures); advances the state as `act` does."""
         obs = np.asarray(obs, np.float64)[None]
-        p, self.state, _ = pid_forward(self.law, self.state, obs, np.asarray(tau_raw, np.float64)[None])
-        return p[0]
+        u, self.state, _ = effort_forward(self.law, self.state, obs, np.asarray(tau_raw, np.float64)[None])
+        return u[0]

@@ -27,15 +27,21 @@ The residual controller (ac.controller "tracker+pid") changes only what an actio
 decoded observation o_k = dec(s_k) and tau_k with its state (integral, derivative filter, last
 angle) carried from step to step; the actor's sample x_k in [-1, 1] is a residual on it:
 
-    cmd_k = clip(pid(dec(s_k), tau_k; state_k) + residual_kpa * x_k, 0, p_limit)     [kPa]
+    r_k   = residual_kpa (x_k,flexor - x_k,extensor) / 2                                  [kPa of effort]
+    cmd_k = split(clip(u(dec(s_k), tau_k; state_k) + r_k))       u: the PID's effort, split: its two pressures
     a_k   = cmd_k / p_scale * 2 - 1          (the replay's action: what the world model learns from)
+
+The residual is an effort, added where the PID's own output is, before its split into the two
+muscles' pressures: it cannot change the co-contraction the PID was tuned with. As a pressure per
+muscle it co-contracted (+40 / +32 kPa on the simulator) in every variant tried, stiffening the joint
+against the model's errors and losing precision on the plant (docs/results.md, the residual).
 
 The gradient reaches the actor through x_k, and through the PID's inputs: the decoded angle of
 every s_k (k >= 1) and the state the PID carries, back into earlier actions.
 
 Its reward keeps the paper's tracking terms of dec(s_{k+1}) but charges the effort to the residual,
 
-    r_{k+1} = -((theta - theta_hat) / alpha)^2 - I / beta - sum_j (10 residual_kpa x_kj / gamma)^2,
+    r_{k+1} = -((theta - theta_hat) / alpha)^2 - I / beta - sum_i (10 r_k,i / gamma)^2,
 
 not to the pressure: the PID's co-contraction is the user's tuned choice for precision, and charged for
 it the actor learns to undo it (it cut both muscles to near 0 kPa and lost 10x the PID's MSE on the
@@ -130,25 +136,29 @@ class Imagined:
     returns: np.ndarray    # (N, H)    R_k
     weights: np.ndarray    # (H,)      gamma^k
     entropy: np.ndarray    # (N, H)
-    actions: np.ndarray    # (N, H, act)   the applied a_k (with a base: the PID's command plus the residual)
-    residuals: np.ndarray | None = None   # (N, H, act) kPa, the residual part of cmd_k (with a base)
+    actions: np.ndarray    # (N, H, act)   the applied a_k (with a base: the PID's command with the residual)
+    residuals: np.ndarray | None = None   # (N, H, n) kPa, the residual effort r_k (with a base)
 
 
 @dataclass
 class PIDBase:
-    """The residual controller's base in imagination: the PID's step and backward, its start states.
+    """The residual controller's base in imagination: the tuned PID, and its state at the start states.
 
-    step(state, obs_raw (N, obs), tau_raw (N, tau)) -> (kPa (N, m), state, cache);
-    step_backward(cache, dkpa (N, m), dstate | None, obs_dim) -> (dobs_raw (N, obs), dstate);
-    p_limit (m,) kPa clamps the sum; state0 holds the start states' PID state, (N, ...) per key.
+    pid is a control.pid.PIDLaw, duck-typed (model/ imports nothing above it): effort_step(state, obs_raw,
+    tau_raw) -> (u (N, n) kPa, state, cache), effort_step_backward(cache, du, dstate, obs_dim) -> (dobs_raw,
+    dstate), effort_limits() -> (lo, hi) (n,), split(u) -> (pressures (N, m), cache), split_backward(cache, dp) -> du.
+    state0 holds the start states' PID state, (N, ...) per key.
     """
 
-    step: object
-    step_backward: object
-    p_limit: np.ndarray
+    pid: object
     state0: dict
     residual_kpa: float
-    p_scale: float         # the action's pressure scale (cfg.env.p_limit_kpa): a = cmd / p_scale * 2 - 1
+    p_scale: float         # the action's pressure scale (cfg.env.p_limit_kpa): a = p / p_scale * 2 - 1
+
+
+def residual_effort(x: np.ndarray, residual_kpa: float) -> np.ndarray:
+    """The actor's output x (..., m) in [-1, 1] -> the residual effort (..., n) kPa: R (x_flexor - x_extensor) / 2."""
+    return residual_kpa * 0.5 * (x[..., 0::2] - x[..., 1::2])
 
 
 def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Config,
@@ -167,7 +177,7 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
     assert uniform.shape == (N, H, d.groups), f"uniform must be {(N, H, d.groups)}, got {uniform.shape}"
     feats = np.empty((N, H + 1, d.feat), h0.dtype)
     actions = np.empty((N, H, d.act), h0.dtype)
-    residuals = None if base is None else np.empty((N, H, d.act))
+    residuals = None if base is None else np.empty((N, H, (d.obs - d.act) // 2))   # (N, H, n) kPa of effort
     n = (d.obs - d.act) // 2
     if base is not None:
         tau_raw = taus * tau_scale(cfg.task, n)                        # (N, H+1, tau) deg, deg/s
@@ -182,14 +192,16 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
             a, c_dist = D.actor_dist_forward(raw, noise[:, k])
         else:                                                          # the residual's mean: what is deployed
             a, c_dist = D.actor_mean_forward(raw)
-        if base is not None:                                          # a is the residual; the PID acts on dec(s_k)
+        if base is not None:                                           # a is the residual; the PID acts on dec(s_k)
             o, c_dec = mlp_forward(wm["dec"], feats[:, k])                                   # (N, obs) normalised
-            p_pid, pid_state, c_pid = base.step(pid_state, raw_obs(o, cfg, n), tau_raw[:, k])
-            residuals[:, k] = base.residual_kpa * a
-            cmd = p_pid + residuals[:, k]
-            free = (cmd > 0.0) & (cmd < base.p_limit)                 # (N, m): the clamp passes the gradient
-            a = (np.clip(cmd, 0.0, base.p_limit) * (2.0 / base.p_scale) - 1.0).astype(h0.dtype)
-            c_dist = (c_dist, c_dec, c_pid, free)
+            u, pid_state, c_pid = base.pid.effort_step(pid_state, raw_obs(o, cfg, n), tau_raw[:, k])   # (N, n)
+            residuals[:, k] = residual_effort(a, base.residual_kpa)
+            lo, hi = base.pid.effort_limits()
+            u = u + residuals[:, k]
+            free = (u > lo) & (u < hi)                                 # (N, n): the clamp passes the gradient
+            p, c_split = base.pid.split(np.clip(u, lo, hi))                                 # (N, m) kPa
+            a = (p * (2.0 / base.p_scale) - 1.0).astype(h0.dtype)
+            c_dist = (c_dist, c_dec, c_pid, free, c_split)
         h, c_tr = transition_forward(wm, h, z, a, fitting, d.gated_action)
         z, _, c_pr = prior_sample_forward(wm, h, uniform[:, k], d)
         np.concatenate([z, h], axis=-1, out=feats[:, k + 1])
@@ -250,19 +262,21 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
         dh = dfeat[:, k + 1, d.stoch:] + dh_next
         dh += prior_sample_backward(wm, c_pr, dz, d, None)
         dh_next, dz_next, da = transition_backward(wm, c_tr, dh, None, d.stoch, d.act)
-        if base is not None:                                          # a_k = clip(pid(dec(s_k)) + R x_k) / scale
-            c_dist, c_dec, c_pid, free = c_dist
-            dcmd = np.where(free, da * (2.0 / base.p_scale), 0.0)    # (N, m) dL/dcmd_k
+        if base is not None:                                           # a_k = split(clip(u(dec(s_k)) + r_k)) / scale
+            c_dist, c_dec, c_pid, free, c_split = c_dist
+            du = np.where(free, base.pid.split_backward(c_split, da * (2.0 / base.p_scale)), 0.0)   # (N, n)
             if k > 0:                                                  # s_0 and the PID's start state are data
-                dobs, d_pid = base.step_backward(c_pid, dcmd, d_pid, d.obs)
+                dobs, d_pid = base.pid.effort_step_backward(c_pid, du, d_pid, d.obs)
                 do = dobs * raw_obs(np.ones(d.obs), cfg, (d.obs - d.act) // 2)   # raw = o * scale
                 dfd, _ = mlp_backward(wm["dec"], c_dec, do.astype(dfeat.dtype), need_grads=False)
                 dz_next += dfd[:, :d.stoch]
                 dh_next += dfd[:, d.stoch:]
             w = (KPA_TO_WIRE / cfg.task.gamma) ** 2                    # r_{k+1} -= w |residual_k|^2
-            dres = dcmd - 2.0 * w * dr[:, k, None] * img.residuals[:, k]
-            da = (base.residual_kpa * dres).astype(da.dtype)
-            draw = D.actor_mean_backward(c_dist, da)
+            dres = du - 2.0 * w * dr[:, k, None] * img.residuals[:, k]  # (N, n)
+            dx = np.empty(da.shape)
+            dx[:, 0::2] = 0.5 * base.residual_kpa * dres
+            dx[:, 1::2] = -0.5 * base.residual_kpa * dres
+            draw = D.actor_mean_backward(c_dist, dx)
         else:
             draw = D.actor_dist_backward(c_dist, da)
         draw += draw_ent[:, k]

@@ -163,8 +163,8 @@ class Agent:
         uniform = self.rng.random((n, H, d.groups)).astype(np.float32)
         base = None
         if self.pid is not None:
-            base = AC.PIDBase(self.pid.step, self.pid.step_backward, self.pid.p_limit,
-                              {k: v[idx] for k, v in pid_state.items()}, cfg.ac.residual_kpa, cfg.env.p_limit_kpa)
+            base = AC.PIDBase(self.pid, {k: v[idx] for k, v in pid_state.items()}, cfg.ac.residual_kpa,
+                              cfg.env.p_limit_kpa)
         img, cache = AC.imagine_forward(self.wm, d, self.actor, self.slow_critic, cfg, h[idx], z[idx], taus, noise,
                                         uniform, None if fitting is None else fitting[idx], base)
         a_loss = AC.actor_loss(img, cfg)

@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Config, from_dict, to_dict
-from ..control.pid import PIDController, PIDGains, PIDLaw
+from ..control.pid import PIDController, PIDGains, PIDLaw, split_forward
 from ..files import DamagedFileError, atomic_save_npz, load_npz
 from ..envs.spaces import action_to_kpa, kpa_to_action
 from ..model.acting import ActingPolicy
+from ..model.actor_critic import residual_effort
 from ..model.agent import Agent
 
 SNAPSHOT = "snapshot.npz"
@@ -109,27 +110,29 @@ def policy_run_for(cfg: Config, run_dir=None) -> Path:
 
 
 class Residual:
-    """The residual controller's command: the PID's plus the actor's residual, clamped to the PID's limits.
+    """The residual controller's command: the actor's residual effort added to the PID's, then split.
 
-        cmd = clip(pid(obs, tau) + residual_kpa * x, 0, p_limit)       x in [-1, 1], the actor's output
+        r = residual_kpa (x_flexor - x_extensor) / 2,    cmd = split(clip(u_pid(obs, tau) + r))    (model/actor_critic.py)
 
     The world model's next input is the command sent (scaled like the replay's action), not x. At x = 0
-    (an untrained actor's mean) cmd is the PID's command bit for bit: pid + 0.0 is pid, already in range.
+    (an untrained actor's mean) cmd is the PID's command bit for bit: u + 0.0 is u, already in range.
     """
 
     def __init__(self, law: PIDLaw, residual_kpa: float, p_scale: float, p_limit_kpa=None) -> None:
         lim = law.p_limit if p_limit_kpa is None else np.minimum(law.p_limit, p_limit_kpa)
         self.pid = PIDController(law.gains, law.n, law.m, lim, law.dt)
         self.residual_kpa, self.p_scale = float(residual_kpa), float(p_scale)
-        self.last_residual_kpa = np.zeros(law.m)
+        self.last_residual_kpa = np.zeros(law.n)
 
     def reset(self) -> None:
         self.pid.reset()
 
     def command(self, carry: dict, x: np.ndarray, obs: np.ndarray, tau_raw: np.ndarray) -> np.ndarray:
         """(m,) kPa for the actor's output x (m,); sets carry["a"] to the command as an action."""
-        self.last_residual_kpa = self.residual_kpa * np.asarray(x, np.float64)
-        cmd = np.clip(self.pid.act(obs, tau_raw) + self.last_residual_kpa, 0.0, self.pid.p_limit)
+        self.last_residual_kpa = residual_effort(np.asarray(x, np.float64), self.residual_kpa)     # (n,)
+        lo, hi = self.pid.effort_limits()
+        u = np.clip(self.pid.effort(obs, tau_raw) + self.last_residual_kpa, lo, hi)
+        cmd = split_forward(self.pid.law, u[None])[0][0]
         carry["a"] = kpa_to_action(cmd, self.p_scale)[None]
         return cmd
 
