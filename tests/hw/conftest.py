@@ -56,9 +56,12 @@ def no_leaks():
 
 def pytest_generate_tests(metafunc):
     """A module that sets DEVICES = devices.DEVICES runs each test using a device against the Python
-    emulator and against the C firmware (firmware/); every other module against the emulator only."""
+    emulator and against the C firmware (firmware/); every other module against the emulator only.
+    FW_DEVICES=c (or python) keeps one of them."""
     if "device" in metafunc.fixturenames:
-        metafunc.parametrize("device", getattr(metafunc.module, "DEVICES", ("python",)), indirect=True)
+        kinds = getattr(metafunc.module, "DEVICES", ("python",))
+        only = os.environ.get("FW_DEVICES")               # e.g. FW_DEVICES=c: the C cases alone (.ci/run)
+        metafunc.parametrize("device", [k for k in kinds if only is None or k in only.split(",")], indirect=True)
 
 
 @pytest.fixture

@@ -10,7 +10,8 @@
 
 Test code only: the tracker_lite package never imports, loads or links the firmware.
 `build()` runs `make -C firmware` once per process; without a C compiler the C cases skip, except
-with CI=true, where they fail.
+with CI=true, where they fail. FW_SANITIZE=1 runs the host build compiled with AddressSanitizer and
+UBSan (firmware/build/fw_host_san): a memory or UB error aborts it, and its exit fails the test.
 """
 from __future__ import annotations
 
@@ -56,12 +57,16 @@ def build() -> Path:
         missing = [tool for tool in ("make", os.environ.get("CC", "gcc")) if shutil.which(tool) is None]
         if missing:
             raise FirmwareUnavailable(f"cannot build firmware/: {', '.join(missing)} not found")
-        res = subprocess.run(["make", "-C", str(FIRMWARE), "build/fw_host", "build/libfwcore.so"],
-                             capture_output=True, text=True)
+        res = subprocess.run(["make", "-C", str(FIRMWARE), "build/fw_host", "build/libfwcore.so"]
+                             + (["build/fw_host_san"] if _sanitize() else []), capture_output=True, text=True)
         if res.returncode != 0:
             raise RuntimeError(f"make -C firmware failed:\n{res.stdout}\n{res.stderr}")
         _built = BUILD
         return BUILD
+
+
+def _sanitize() -> bool:
+    return os.environ.get("FW_SANITIZE", "") not in ("", "0")
 
 
 def require_firmware() -> Path:
@@ -208,7 +213,7 @@ class CEmulator:
             raise ValueError("the C host build has its own plant: the default ToyPlant")
         if fault != "none":
             raise ValueError(f"the C host build injects no fault mode {fault!r}")
-        exe = build() / "fw_host"
+        exe = build() / ("fw_host_san" if _sanitize() else "fw_host")
         self.fw = SimpleNamespace(n=1, m=2, period_ms=100, watchdog_ms=int(watchdog_ms))
         self.shape = P.Shape(1, 2)
         self.log = log or (lambda msg: None)
@@ -233,6 +238,7 @@ class CEmulator:
         self._ask_lock = threading.Lock()
         self._lock = threading.Lock()
         self._tx_seq = 0x8000
+        self._reported = False
         self._reader = threading.Thread(target=self._read_events, name="fw_host-events", daemon=True)
         self._reader.start()
 
@@ -358,6 +364,10 @@ class CEmulator:
         if self._reader is not threading.current_thread():
             self._reader.join(timeout=2.0)
         self.master = None
+        if self._proc.returncode not in (0, -9) and not self._reported:   # 0: quit; -9: killed after a hang
+            self._reported = True
+            raise RuntimeError(f"fw_host ended with status {self._proc.returncode} (a sanitizer report or a "
+                               "crash: see its stderr)")
 
     def __enter__(self) -> "CEmulator":
         return self
