@@ -72,6 +72,58 @@ def test_vent_acks_and_sets_the_vent_bit():
     assert not fw.armed and fw.faults == P.F_VENT_REQUESTED
 
 
+def test_arm_with_an_empty_range_is_refused():
+    fw = Firmware()
+    for lo, hi in ((1000, 1000), (1001, 1000)):
+        assert fw.handle(10, P.Arm((3000, 3000), (lo,), (hi,), (4000, 4000)), 0) == [P.Nack(10, P.ARM, P.R_OUT_OF_RANGE)]
+    assert not fw.armed
+
+
+def test_cmd_with_a_ttl_of_0_or_above_1000_is_refused_vents_and_latches():
+    for ttl in (0, 1001, 65535):
+        fw = armed()
+        assert fw.handle(11, P.Cmd(ttl, 0, (1000, 0)), 0) == [P.Nack(11, P.CMD, P.R_OUT_OF_RANGE)]
+        assert not fw.armed and fw.faults == P.F_CMD_RANGE and fw.applied(1) == (0, 0)
+    fw = armed()
+    assert fw.handle(11, P.Cmd(1000, 0, (1000, 0)), 0) == [] and fw.applied(999) == (1000, 0)
+
+
+def test_a_sensor_found_invalid_vents_and_arm_is_refused_while_it_stays():
+    for bit in (P.F_ANGLE_SENSOR, P.F_PRESSURE_SENSOR):
+        fw = armed()
+        fw.conditions = bit
+        fw.check(100, (0,), (0, 0))
+        assert not fw.armed and fw.faults == bit
+        assert fw.handle(11, ARM, 150) == [P.Nack(11, P.ARM, P.R_FAULT_LATCHED)]
+        fw.conditions = 0
+        fw.check(200, (0,), (0, 0))
+        assert fw.handle(12, ARM, 250) == [P.Ack(12, P.ARM)] and fw.faults == 0
+
+
+def test_the_arm_seq_starts_a_new_command_stream():
+    fw = armed()
+    fw.handle(500, P.Cmd(250, 0, (1000, 0)), 0)
+    assert fw.handle(3, ARM, 10) == [P.Ack(3, P.ARM)]                  # a restarted host counts from 0 again
+    assert fw.handle(3, P.Cmd(250, 10, (1000, 0)), 10) == [P.Nack(3, P.CMD, P.R_STALE_SEQ)]   # not newer than its ARM
+    assert fw.handle(4, P.Cmd(250, 10, (1000, 0)), 10) == [] and fw.last_cmd_seq == 4
+
+
+def test_frame_errors_vent_only_above_8_within_1_s():
+    fw = Firmware(watchdog_ms=5000)                            # a watchdog that stays out of the way
+    fw.handle(10, ARM, 0)
+    for t in range(8):
+        fw.rx_error(t)
+    assert fw.armed                                            # 8 are tolerated
+    fw.rx_error(999)
+    assert not fw.armed and fw.faults == P.F_FRAME_ERRORS     # the 9th within 1 s of the first
+    fw = Firmware(watchdog_ms=5000)
+    fw.handle(10, ARM, 0)
+    for t in (0, 100, 200, 300, 400, 500, 600, 700):
+        fw.rx_error(t)
+    fw.rx_error(1000)                                          # the first is 1000 ms old: 8 in the window
+    assert fw.armed
+
+
 def test_seq_must_be_newer_modulo_wrap():
     fw = Firmware()
     fw.handle(65534, ARM, 0)
