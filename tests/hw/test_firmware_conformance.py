@@ -14,7 +14,7 @@ import random
 import struct
 import zlib
 
-from hypothesis import given, settings, strategies as st
+from hypothesis import Phase, given, settings, strategies as st
 
 from tracker_lite.hw import protocol as P
 from tracker_lite.hw.emulator import Firmware
@@ -22,6 +22,9 @@ from devices import CFirmware, require_firmware
 from hypothesis_profiles import examples
 
 SHAPE = P.Shape(1, 2)
+# no shrinking: on a 40-step session it can outlast the test's time limit (tests/hw/conftest.py), which
+# ends the whole run; the assertion names the step, the operation and the device time instead
+PHASES = [Phase.explicit, Phase.reuse, Phase.generate]
 u16 = st.integers(0, 0xFFFF)
 pressure = st.one_of(st.integers(0, 4500), st.sampled_from([0, 1, 3000, 3999, 4000, 4001, 0xFFFF]))
 angle = st.one_of(st.integers(-6000, 6000), st.sampled_from([-32768, 32767, -1000, 1000, 999, 1001]))
@@ -106,7 +109,7 @@ def _state(fw, now):
     return (fw.armed, fw.faults, fw.last_cmd_seq, fw.applied(now), fw.slew_limited, list(fw.vent_log))
 
 
-@settings(max_examples=examples(200), deadline=None)
+@settings(max_examples=examples(200), deadline=None, phases=PHASES)
 @given(session, st.integers(0, 2 ** 16 - 1))
 def test_c_core_behaves_as_the_emulator(steps, seq0):
     require_firmware()
@@ -144,7 +147,7 @@ def test_c_core_behaves_as_the_emulator(steps, seq0):
         {r: decoder.counts[r] for r in P.DROP_REASONS + ("ok", "empty")}
 
 
-@settings(max_examples=examples(200), deadline=None)
+@settings(max_examples=examples(200), deadline=None, phases=PHASES)
 @given(st.lists(st.one_of(damaged(), st.binary(max_size=100),
                           st.builds(lambda m, s: P.encode(m, s, SHAPE),
                                     st.sampled_from([P.Ping(), P.Vent(), P.Cmd(250, 0, (1, 2)),
