@@ -35,6 +35,12 @@ class EnvConfig:
     zero_offset_source: str = ""       # where that offset comes from (the profile, when it was measured, how sure)
     hard_min_deg: float = 0.0          # that user's hard angle range (the safety supervisor's and ARM's), in the
     hard_max_deg: float = 0.0          # user's frame; both 0: the target range widened by 10 deg
+    response_gain_deg_per_kpa: float = 0.0   # that user's calibrated response (envs/plausibility.py, fitted from the
+    response_dead_kpa: float = 0.0     # profile's ramps): angle per kPa above the dead zone, the ramps' hysteresis
+    response_hysteresis_deg: float = 0.0   # and the vented rest (user frame); gain 0: none calibrated (the
+    response_rest_deg: float = 0.0     # simulator's statics, else a cautious generic response)
+    response_extensor_gain_deg_per_kpa: float = 0.0   # the same for the extensor (the gain above is the flexor's)
+    response_extensor_dead_kpa: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -335,7 +341,8 @@ def validate(cfg: Config) -> None:
 CONTROLLERS = ("tracker", "tracker+pid")     # ac.controller: what the learnt actor's output is
 
 
-SIGNED = {"env.zero_offset_deg", "env.hard_min_deg", "env.hard_max_deg", "task.angle_min_deg", "task.angle_max_deg"}   # may be below 0
+SIGNED = {"env.zero_offset_deg", "env.hard_min_deg", "env.hard_max_deg", "task.angle_min_deg", "task.angle_max_deg",
+          "env.response_rest_deg"}                                           # may be below 0
 POSITIVE = {"model.stoch_groups", "model.stoch_classes", "model.hidden", "ac.hidden", "train.keep_checkpoints",
             "train.replay_capacity"}                                         # sizes; 0 makes no model or no file
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from tracker_lite.envs.plausibility import Response
 from tracker_lite.envs.range_gate import GateParams
 from tracker_lite.envs.safety import SafeStateError, SafetyWrapper, safe_range, sigterm_as_interrupt
 
@@ -131,8 +132,9 @@ def test_angle_outside_the_hard_range_is_a_trigger(fake):
 def test_rom_gate_brakes_at_an_edge(fake):
     env, safe = fake
     safe.step([100.0, 50.0])                               # last command
-    env.next_obs = np.array([49.0, 5.0, 100.0, 50.0])      # 1 deg from the upper edge, moving up
-    safe.step([100.0, 50.0])
+    for angle in (10.0, 20.0, 30.0, 40.0, 49.0):           # up to 1 deg from the upper edge, moving up (no step
+        env.next_obs = np.array([angle, 5.0, 100.0, 50.0])  # is a jump no finger makes)
+        safe.step([100.0, 50.0])
     safe.step([250.0, 0.0])                                 # wants more flexion, less extension
     assert env.actions[-1][0] == 0.0 and env.actions[-1][1] >= 50.0   # flexor vented, the extensor may not fall
     assert safe.counters["rom_gated"] >= 1
@@ -274,35 +276,88 @@ def timed():
     return env, safe
 
 
-def test_frozen_angle_while_the_pressures_swing_is_a_latched_safe_state(timed):
-    env, safe = timed
-    obs = [[13.4, 0.0, 30.0 * k, 0.0] for k in range(12)]                 # 0 -> 330 kPa, angle fixed
-    *_, truncated, info = _feed(safe, env, obs)
-    assert truncated and info["safe_state"] == "sensor_frozen" and "frozen at" in info["safe_state_message"]
-    assert env.vents == 1
+# the joint of these tests: 0.2 deg/kPa above 40 kPa, 6 deg of hysteresis, resting at 13.4 deg
+JOINT = Response(gain_deg_per_kpa=0.2, dead_kpa=40.0, hysteresis_deg=6.0, rest_deg=13.4)
+
+
+@pytest.fixture
+def calibrated():
+    env = TimedEnv()
+    env.response, env.angle = JOINT, JOINT.rest_deg
+    safe = SafetyWrapper(env, log=lambda m: None)
+    safe.reset()
+    return env, safe
+
+
+def _frozen_at(safe, env, readings, pressures):
+    """The step (1-based) at which the wrapper called the reading frozen, or None; readings and (pf, pe) per step."""
+    for k, (a, (pf, pe)) in enumerate(zip(readings, pressures), start=1):
+        env.next_obs = np.array([a, 0.0, pf, pe])
+        *_, truncated, info = safe.step([pf, pe])
+        if truncated:
+            assert info["safe_state"] == "sensor_frozen", info
+            return k
+    return None
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.03, 0.05])
+def test_a_reading_that_stops_following_the_commands_is_caught_within_1_s(calibrated, noise):
+    """The pressures wind up as a PID's against a stuck reading: +5 kPa a period from the rest, so the joint
+    should be moving from the first period past its dead zone; the stuck reading (exact or noisy) is caught
+    within 10 periods (1 s at 100 ms) of that."""
+    env, safe = calibrated
+    rng = np.random.default_rng(3)
+    steps = 40
+    pf = [40.0 + 5.0 * k for k in range(1, steps + 1)]          # past the 40 kPa dead zone from step 1
+    readings = 13.4 + noise * rng.standard_normal(steps)
+    at = _frozen_at(safe, env, readings, [(p, 0.0) for p in pf])
+    assert at is not None and at <= 10, at
+    assert "frozen at" in safe.events[0][1] and env.vents == 1
     with pytest.raises(SafeStateError):
         safe.step([0.0, 0.0])
 
 
-def test_a_slow_wind_up_against_a_frozen_reading_is_caught_too(timed):
-    env, safe = timed
-    obs = [[13.4, 0.0, 100.0 + 3.0 * k, 0.0] for k in range(60)]          # +3 kPa a period, as a PID integrates
-    *_, truncated, info = _feed(safe, env, obs)
-    assert truncated and info["safe_state"] == "sensor_frozen" and "over 50 periods" in info["safe_state_message"]
+def test_a_stuck_reading_is_caught_whatever_it_reads(calibrated):
+    """Stuck far from where the pressures hold the joint, at the same pressures swinging the other way."""
+    env, safe = calibrated
+    env.angle = 33.0
+    safe.reset()
+    pe = [60.0 + 10.0 * k for k in range(20)]                   # extensor drive: the joint should go down
+    at = _frozen_at(safe, env, [33.0] * 20, [(0.0, p) for p in pe])
+    assert at is not None and at <= 10, at
 
 
-def test_a_moving_or_a_quiet_joint_is_not_frozen(timed):
-    env, safe = timed
-    moving = [[13.4 + 0.03 * k, 0.0, 30.0 * k, 0.0] for k in range(12)]
-    assert not _feed(safe, env, moving)[3]
-    quiet = [[13.4, 0.0, 100.0, 0.0]] * 15                                  # held pressure, still angle
-    assert not _feed(safe, env, quiet)[3]
+def test_a_following_or_a_quiet_or_a_hysteretic_joint_is_not_frozen(calibrated):
+    env, safe = calibrated
+    rng = np.random.default_rng(4)
+    pf = [40.0 + 5.0 * k for k in range(30)]
+    follows = [JOINT.angle(p, 0.0) - 1.0 + 0.05 * rng.standard_normal() for p in pf]   # lagging a degree
+    assert _frozen_at(safe, env, follows, [(p, 0.0) for p in pf]) is None
+    quiet = [13.4 + 0.02 * rng.standard_normal() for _ in range(30)]
+    assert _frozen_at(safe, env, quiet, [(40.0, 0.0)] * 30) is None          # held pressure, the joint still
+    # a reversal inside the hysteresis (6 deg: 30 kPa at 0.2 deg/kPa) moves nothing: not a frozen reading
+    wiggle = [60.0 + 12.0 * np.sin(k / 3.0) for k in range(30)]
+    assert _frozen_at(safe, env, [JOINT.angle(60.0, 0.0)] * 30, [(p, 0.0) for p in wiggle]) is None
+    assert not safe.events
 
 
-def test_an_impossible_jump_is_a_safe_state(timed):
+def test_an_impossible_jump_inside_the_range_is_a_safe_state(calibrated):
+    env, safe = calibrated
+    *_, truncated, info = _feed(safe, env, [[10.0, 0, 0, 0], [10.5, 0, 0, 0], [31.0, 0, 0, 0]])   # steady pressure
+    assert truncated and info["safe_state"] == "sensor_jump" and "jumped 20.5 deg" in info["safe_state_message"]
+    assert "the 11.0 deg the calibrated response allows" in info["safe_state_message"]      # 6 + 5 at rest
+
+
+def test_a_fast_move_the_pressures_explain_is_not_a_jump(calibrated):
+    env, safe = calibrated
+    # flexor 40 -> 140 kPa in one period: the response moves 20 deg, so a 20 deg step is believable
+    assert not _feed(safe, env, [[13.4, 0, 40, 0], [13.4, 0, 40, 0], [33.4, 0, 140, 0]])[3]
+
+
+def test_beyond_the_range_is_reported_as_out_of_range_not_as_a_jump(timed):
     env, safe = timed
     *_, truncated, info = _feed(safe, env, [[10.0, 0, 0, 0], [10.5, 0, 0, 0], [-85.0, 0, 0, 0]])
-    assert truncated and info["safe_state"] == "sensor_jump" and "jumped 95.5 deg" in info["safe_state_message"]
+    assert truncated and info["safe_state"] == "angle_out_of_range"
 
 
 def test_a_reading_that_stops_updating_is_a_safe_state(timed):

@@ -561,34 +561,55 @@ def _sweep(k: int, obs: np.ndarray) -> np.ndarray:
     return np.array([150.0 + 150.0 * np.sin(k / 2.0), 20.0])
 
 
+def _stuck_with_noise(emu: Emulator, env, noise_deg: float) -> None:
+    """The angle sticks on the device; the host reads it with `noise_deg` of white noise on top (a stuck IMU whose
+    noise goes on)."""
+    emu.sensor_fault("stuck")
+    rng, read = np.random.default_rng(7), env._obs
+
+    def noisy(telem, prev):
+        obs = read(telem, prev)
+        obs[0] += noise_deg * rng.standard_normal()
+        return obs
+    env._obs = noisy
+
+
 def row_f4() -> list[Row]:
     rows = []
     d = drive(lambda emu, env, safe: emu.inject(P.F_ANGLE_SENSOR))
     _assert_safe(d, "fault", "angle sensor invalid", by=("device sensor check",))
     rows.append(link_row("F4", "angle sensor invalid (flag)", d, 2 * PERIOD_MS, "device vents, FAULT(sensor); host S"))
-    from tracker_lite.envs.plausibility import FROZEN_WINDOW
-    d = drive(lambda emu, env, safe: emu.sensor_fault("stuck"), policy=_sweep)
+    # the rig's calibrated response as users.ranges.apply_profile would put a user's in the config: the emulator's
+    # ToyPlant moves 0.1 deg per kPa of pressure difference; declared with a 25 kPa dead zone per muscle (above the
+    # PID's 20 kPa floor, so a muscle at the floor is not co-contraction) and 2 deg of hysteresis (its 0.3 s lag)
+    toy = {"env.response_gain_deg_per_kpa": 0.1, "env.response_dead_kpa": 25.0, "env.response_hysteresis_deg": 2.0,
+           "env.response_rest_deg": 0.0, "env.response_extensor_gain_deg_per_kpa": 0.1,
+           "env.response_extensor_dead_kpa": 25.0}
+    d = drive(lambda emu, env, safe: emu.sensor_fault("stuck"), policy=_sweep, cfg_over=toy)
     _assert_safe(d, "sensor_frozen", "looks frozen", by=("host VENT",))
-    rows.append(link_row("F4", "angle sensor stuck while the pressures swing", d, (FROZEN_WINDOW + 2) * PERIOD_MS))
+    rows.append(link_row("F4", "angle sensor stuck while the pressures swing", d, 1000 + PERIOD_MS,
+                         "S within 1 s (+ the period the host vents in)"))
+    for noise in (0.03, 0.05):                   # stuck, with the sensor's noise still on it
+        d = drive(lambda emu, env, safe, noise=noise: _stuck_with_noise(emu, env, noise), policy=_sweep, cfg_over=toy)
+        _assert_safe(d, "sensor_frozen", "looks frozen", by=("host VENT",))
+        rows.append(link_row("F4", f"angle stuck with {noise:g} deg of noise while the pressures swing", d,
+                             1000 + PERIOD_MS))
     from tracker_lite.control.pid import PIDController, PIDGains
-    from tracker_lite.envs.plausibility import FROZEN_LONG
     pid = PIDController(PIDGains(), 1, 2, 300.0)
     d = drive(lambda emu, env, safe: emu.sensor_fault("stuck"), policy=lambda k, obs: pid.act(obs, np.array([30.0, 0.0])),
-              steps=AT + FROZEN_LONG + 5)
+              steps=AT + 40, cfg_over=toy)
     _assert_safe(d, "sensor_frozen", "looks frozen", by=("host VENT",))
-    rows.append(link_row("F4", "angle stuck mid-run under the PID (it winds up slowly)", d,
-                         (FROZEN_LONG + 2) * PERIOD_MS))
+    rows.append(link_row("F4", "angle stuck mid-run under the PID (it winds up slowly)", d, 1000 + PERIOD_MS))
     d = drive(lambda emu, env, safe: emu.sensor_fault("stale"), speed=1.0)
     _assert_safe(d, "sensor_stale", "stopped updating", by=("host VENT",))
     # bound: the device's first repeated sample comes within 2 periods of the injection; the host checks
     # every TELEM it reads (not only those it answers) and is given one period to vent
     rows.append(link_row("F4", "reading stops updating (stale sample repeated)", d, 3 * PERIOD_MS))
-    from tracker_lite.envs.plausibility import MAX_JUMP_DEG
-    wide = {"task.angle_min_deg": -25.0, "task.angle_max_deg": 90.0}   # armed range -35..100 deg: the jump stays
-    d = drive(lambda emu, env, safe: emu.sensor_fault("offset", MAX_JUMP_DEG + 5.0), cfg_over=wide)   # inside it
-    _assert_safe(d, "sensor_jump", "jumped", by=("host VENT",))
+    wide = {"task.angle_min_deg": -25.0, "task.angle_max_deg": 90.0, **toy}   # armed range -35..100 deg
+    d = drive(lambda emu, env, safe: emu.sensor_fault("offset", 20.0), cfg_over=wide)   # a jump inside it
+    _assert_safe(d, "sensor_jump", "jumped 20", by=("host VENT",))
     assert not d.snapshot["faults"] & P.F_ANGLE_RANGE                 # the device's range check did not fire
-    rows.append(link_row("F4", f"angle reading jumps {MAX_JUMP_DEG + 5:g} deg in a period (inside the range)", d,
+    rows.append(link_row("F4", "angle reading jumps 20 deg in a period at steady pressure (inside the range)", d,
                          2 * PERIOD_MS))
     return rows
 

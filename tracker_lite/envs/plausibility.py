@@ -1,55 +1,208 @@
 """Is the angle reading believable? Checks the host runs on every observation (R9, row F4).
 
 A sensor can fail without saying so: an IMU or encoder that freezes keeps reporting its last
-value, a loose connector or a wrapped counter jumps, a stalled sensor task resends an old
-sample. The range protection trusts the reading, so each of these must end in the safe state:
+value (exactly, or with its noise still on it), a loose connector or a wrapped counter jumps, a
+stalled sensor task resends an old sample. The range protection trusts the reading, so each of
+these must end in the safe state. The checks are held against the joint's calibrated response
+(`Response`: the angle per kPa above a dead zone, the hysteresis, the rest and the range, from
+the user's profile; else from the simulator's statics; else a generic, cautious one):
 
-- frozen: over the last `FROZEN_WINDOW` periods, or 2, 3 times that, or the last `FROZEN_LONG`
-  (a controller that winds up slowly against a frozen reading: the sooner the faster it winds), the measured pressure difference (flexor minus
-  extensor) spread over more than `FROZEN_DP_KPA` while the angle stayed within
-  `FROZEN_EPS_DEG`. 120 kPa is above the two muscles' dead-zones together (each pulls only
-  above about 37 kPa, muscle_sim.md 2.3), so a real joint moves; even pinned at a hard stop the
-  stop's stiffness lets it move more than 0.02 deg (two LSBs of the wire);
-- jump: the angle moved more than `MAX_JUMP_DEG` in one period. Under the default rate limit,
-  flipping the muscles between (300, 0) and (0, 300) kPa every few periods, the simulator's
-  finger preset moved at most 33 deg in a period and the manipulator preset 70 deg (its whole
-  range: the link is light); 80 deg is beyond both, so only a sensor can do it (a wrapped
-  counter, a loose connector);
+- frozen: within `FROZEN_S` of device time (the window), the measured pressures drive the joint's
+  static angle by more than `MOVE_DEG` in the calibrated response (a play operator of the
+  hysteresis' width, started where the reading was, so a reversal inside the hysteresis moves
+  nothing; the last `LAG_PERIODS` left for the joint to follow), while the reading's standard
+  deviation over the window stayed at or below `STILL_DEG`. A live joint that moves `MOVE_DEG`
+  has a deviation several times that; a frozen reading with noise up to 0.05 deg stays under it.
+- jump: the reading moved, in one period, more than the response allows: the span of the static
+  angle over the last periods' pressures plus the hysteresis plus `JUMP_SLACK_DEG`. With the
+  pressures steady that is a few degrees: a jump inside the range that no finger makes;
 - stale: the reading's time stamp (`info["t_s"]`) did not advance since the previous step.
 """
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 
-FROZEN_WINDOW = 10          # periods
-FROZEN_LONG = 50            # periods
-FROZEN_DP_KPA = 120.0
-FROZEN_EPS_DEG = 0.02
-MAX_JUMP_DEG = 80.0         # per period
+FROZEN_S = 0.8              # device seconds of readings the frozen check looks at: with the detector's own step, a
+                            # reading that stops following the commands is caught within 1 s
+MOVE_DEG = 2.0              # the response must move the joint this much in the window to call a still reading frozen
+STILL_DEG = 0.1             # sample std (deg) of a still reading: 2 x the largest frozen-sensor noise, 0.05 deg
+LAG_PERIODS = 2             # the joint settles within two periods of a pressure change (simulator, ramps)
+JUMP_SLACK_DEG = 5.0        # what a period's jump may exceed the response's span and hysteresis by
+BAND_SLACK_DEG = 1.0        # added to the hysteresis' half-width: the rest and the gain are known to about that
+
+
+@dataclass(frozen=True)
+class Response:
+    """A joint's static response to its two muscles' pressures (flexor raises the angle, extensor lowers it).
+
+    angle = clip(rest + gain * max(0, pf - dead) - extensor_gain * max(0, pe - extensor_dead), lo, hi); the angle
+    of a real joint sits within `hysteresis_deg` of it (the ramps up and down differ by that much).
+    """
+
+    gain_deg_per_kpa: float                  # the flexor's
+    dead_kpa: float
+    hysteresis_deg: float
+    rest_deg: float
+    lo_deg: float = -math.inf
+    hi_deg: float = math.inf
+    extensor_gain_deg_per_kpa: float = math.nan   # NaN: the flexor's
+    extensor_dead_kpa: float = math.nan
+
+    def co_contracted(self, pf: float, pe: float) -> bool:
+        """Both muscles above their dead zones (by 10 kPa): the joint is stiffer than either ramp measured."""
+        de = self.dead_kpa if math.isnan(self.extensor_dead_kpa) else self.extensor_dead_kpa
+        return pf > self.dead_kpa + 10.0 and pe > de + 10.0
+
+    def angle(self, pf: float, pe: float) -> float:
+        """The static angle at these pressures (kPa); relative to an unknown rest (then unclipped) as if it were 0."""
+        ge = self.gain_deg_per_kpa if math.isnan(self.extensor_gain_deg_per_kpa) else self.extensor_gain_deg_per_kpa
+        de = self.dead_kpa if math.isnan(self.extensor_dead_kpa) else self.extensor_dead_kpa
+        move = self.gain_deg_per_kpa * max(0.0, pf - self.dead_kpa) - ge * max(0.0, pe - de)
+        if not math.isfinite(self.rest_deg):
+            return float(move)
+        return float(min(self.hi_deg, max(self.lo_deg, self.rest_deg + move)))
+
+
+def config_response(env_cfg) -> Response | None:
+    """A user's calibrated response from the config's env section (users.ranges.apply_profile puts it there)."""
+    e = env_cfg
+    if not e.response_gain_deg_per_kpa > 0:
+        return None
+    return Response(e.response_gain_deg_per_kpa, e.response_dead_kpa, e.response_hysteresis_deg, e.response_rest_deg,
+                    extensor_gain_deg_per_kpa=e.response_extensor_gain_deg_per_kpa,
+                    extensor_dead_kpa=e.response_extensor_dead_kpa)
+
+
+# No calibration and no simulator to ask (a rig without a user): the flattest ramps and widest hysteresis the
+# simulated participants p1-p3 and pf showed in calibration (0.12 deg/kPa, 60 kPa, 16.5 deg); the rest unknown.
+GENERIC = Response(gain_deg_per_kpa=0.1, dead_kpa=60.0, hysteresis_deg=17.0, rest_deg=math.nan)
+
+
+def fit_ramps(ramps: list[dict], rest_deg: float, hysteresis_deg: float, lo_deg: float, hi_deg: float) -> Response:
+    """The response of a calibration's ramps (each {"up"/"down": {"pressure_kpa", "angle_deg"}}, flexor then extensor).
+
+    Per muscle, the dead zone is the highest pressure of the ramp up whose angle is within 1 deg of the rest, the
+    gain the smaller of the ramps' slopes between 10 % and 80 % of their excursion (the response must never promise
+    more motion than the joint makes).
+    """
+    gains, deads = [], []
+    for i, ramp in enumerate(ramps[:2]):
+        sign = 1.0 if i == 0 else -1.0
+        up_p = np.asarray(ramp["up"]["pressure_kpa"], float)
+        up_a = sign * (np.asarray(ramp["up"]["angle_deg"], float) - rest_deg)          # (levels,) motion away
+        near = up_p[np.abs(up_a) <= 1.0]
+        deads.append(float(near.max()) if near.size else 0.0)
+        slopes = [_slope(np.asarray(ramp[side]["pressure_kpa"], float),
+                         sign * (np.asarray(ramp[side]["angle_deg"], float) - rest_deg)) for side in ("up", "down")]
+        slopes = [x for x in slopes if x is not None]
+        if slopes:
+            gains.append(max(0.0, float(min(slopes))))
+    if len(gains) < 2:
+        return Response(GENERIC.gain_deg_per_kpa, GENERIC.dead_kpa, max(GENERIC.hysteresis_deg, hysteresis_deg),
+                        rest_deg, lo_deg, hi_deg, GENERIC.gain_deg_per_kpa, GENERIC.dead_kpa)
+    return Response(gains[0], deads[0], float(hysteresis_deg), float(rest_deg), float(lo_deg), float(hi_deg),
+                    gains[1], deads[1])
+
+
+def _slope(p: np.ndarray, a: np.ndarray) -> float | None:
+    """deg/kPa of a ramp between where its motion `a` first reaches 10 % and 80 % of its largest (interpolated)."""
+    order = np.argsort(p)
+    p, a = p[order], np.maximum.accumulate(a[order])              # motion so far, as the pressure rises
+    top = float(a[-1])
+    if top <= 2.0 or np.any(np.diff(p) <= 0):
+        return None
+    lo, hi = np.interp([0.1 * top, 0.8 * top], a, p)               # a is non-decreasing: its inverse
+    return None if hi <= lo else 0.7 * top / float(hi - lo)
+
+
+def sim_response(sim, p_limit_kpa: float, hysteresis_deg: float = GENERIC.hysteresis_deg) -> Response:
+    """The response of a simulator (`MuscleSim.equilibrium`) from its statics, ramps of 61 levels each way."""
+    levels = np.linspace(0.0, p_limit_kpa, 61)
+    rest = math.degrees(sim.equilibrium(0.0, 0.0))
+    ramps = []
+    for i in (0, 1):
+        angles = [math.degrees(sim.equilibrium(p * 1e3 if i == 0 else 0.0, p * 1e3 if i == 1 else 0.0))
+                  for p in levels]
+        side = {"pressure_kpa": list(levels), "angle_deg": angles}
+        ramps.append({"up": side, "down": side})
+    top = math.degrees(sim.equilibrium(p_limit_kpa * 1e3, 0.0))
+    bottom = math.degrees(sim.equilibrium(0.0, p_limit_kpa * 1e3))
+    return fit_ramps(ramps, rest, hysteresis_deg, bottom, top)
 
 
 class SensorCheck:
     """Feed every observation [angle (n), velocity (n), pressure (m)] with its time stamp."""
 
-    def __init__(self, n: int, m: int):
+    def __init__(self, n: int, m: int, period_s: float = 0.1, response: Response | None = None,
+                 range_deg: tuple[float, float] = (-math.inf, math.inf)):
         self.n, self.m = n, m
-        self._angles: deque = deque(maxlen=FROZEN_LONG + 1)        # (n,) each
-        self._dp: deque = deque(maxlen=FROZEN_LONG + 1)            # pressure difference, kPa
+        self.window = max(2, int(round(FROZEN_S / float(period_s))))             # periods
+        r = GENERIC if response is None else response
+        lo, hi = max(r.lo_deg, range_deg[0]), min(r.hi_deg, range_deg[1])        # it cannot move past the range
+        self.response = dataclasses.replace(r, lo_deg=lo, hi_deg=hi)
+        self._angles: deque = deque(maxlen=self.window + 1)       # (n,) each
+        self._static: deque = deque(maxlen=self.window + 1)       # the response's angle at each reading's pressures
+        self._both: deque = deque(maxlen=self.window + 1)         # both muscles above their dead zones then?
         self._t: float | None = None
 
     def reset(self, obs: np.ndarray, t_s: float | None = None) -> None:
         self._angles.clear()
-        self._dp.clear()
+        self._static.clear()
+        self._both.clear()
         self._t = None
         self._push(obs, t_s)
 
     def _push(self, obs: np.ndarray, t_s: float | None) -> None:
         p = obs[2 * self.n:]                                       # (m,)
         self._angles.append(np.array(obs[:self.n], dtype=np.float64))
-        self._dp.append(float(p[0] - p[1]) if self.m >= 2 else float(p[0]))
+        self._static.append(self.response.angle(float(p[0]), float(p[1]) if self.m >= 2 else 0.0))
+        self._both.append(self.m >= 2 and self.response.co_contracted(float(p[0]), float(p[1])))
         self._t = None if t_s is None else float(t_s)
+
+    def _band(self) -> float:
+        return 0.5 * self.response.hysteresis_deg + BAND_SLACK_DEG
+
+    def jump_limit_deg(self, static_now: float) -> float:
+        """The most the reading may move in one period: the response's span over the last periods' pressures and
+        this one's (`static_now`), its hysteresis, the slack."""
+        recent = list(self._static)[-(LAG_PERIODS + 1):] + [static_now]
+        return float(max(recent) - min(recent)) + self.response.hysteresis_deg + JUMP_SLACK_DEG
+
+    def driven_motion_deg(self) -> float:
+        """How far the window's pressures must have moved the joint (0 when hysteresis can explain standing still).
+
+        A play operator of half-width `_band()` around the static angle, started at the first reading (or, if the
+        rest is unknown, at whichever place in the band moves least), run over the static angles up to
+        LAG_PERIODS before the last reading; returns its largest excursion from the start. The static angles are
+        the median of three (the pressure sensors' noise times the gain is not motion); a reading taken with both
+        muscles above their dead zones holds the operator where it is (co-contraction stiffens the joint by an
+        amount the ramps, each taken with the other muscle vented, do not measure).
+        """
+        raw = list(self._static)[:len(self._static) - LAG_PERIODS]
+        if len(raw) < 2:
+            return 0.0
+        static = [float(np.median(raw[max(0, i - 1):i + 2])) for i in range(len(raw))]
+        both = list(self._both)[:len(raw)]
+        w = self._band()
+        first = float(self._angles[0][0])
+        if math.isfinite(self.response.rest_deg):
+            starts = [min(static[0] + w, max(static[0] - w, first))]
+        else:
+            starts = list(static[0] + np.linspace(-w, w, 9))
+        best = math.inf
+        for y0 in starts:
+            y, far = y0, 0.0
+            for u, held in zip(static[1:], both[1:]):
+                if not held:
+                    y = min(u + w, max(u - w, y))
+                far = max(far, abs(y - y0))
+            best = min(best, far)
+        return best
 
     def check(self, obs: np.ndarray, t_s: float | None = None) -> tuple[str, str] | None:
         """(reason, message) if the new reading is implausible, else None; then remembers it."""
@@ -58,21 +211,23 @@ class SensorCheck:
             return ("sensor_stale", f"the sensor reading stopped updating: its time stamp stayed at "
                                     f"{self._t:.3f} s; check the sensor and its cable")
         if self._angles:
-            jump = np.abs(angle - self._angles[-1])
-            if np.any(jump > MAX_JUMP_DEG):
-                return ("sensor_jump", f"the angle jumped {float(jump.max()):.1f} deg in one period "
-                                       f"({self._angles[-1]} -> {angle} deg), more than the {MAX_JUMP_DEG:g} deg "
-                                       f"the finger can move; check the angle sensor")
+            p = obs[2 * self.n:]
+            jump = float(np.abs(angle - self._angles[-1]).max())
+            limit = self.jump_limit_deg(self.response.angle(float(p[0]), float(p[1]) if self.m >= 2 else 0.0))
+            if jump > limit:
+                return ("sensor_jump", f"the angle jumped {jump:.1f} deg in one period ({self._angles[-1]} -> "
+                                       f"{angle} deg), more than the {limit:.1f} deg the calibrated response "
+                                       f"allows at these pressures; check the angle sensor")
         self._push(obs, t_s)
-        for w in (FROZEN_WINDOW, 2 * FROZEN_WINDOW, 3 * FROZEN_WINDOW, FROZEN_LONG):
-            if len(self._angles) <= w:
-                break
-            a = np.stack(list(self._angles)[-(w + 1):])                # (w+1, n)
-            dp = list(self._dp)[-(w + 1):]
-            spread_a = float((a.max(axis=0) - a.min(axis=0)).max())
-            spread_p = max(dp) - min(dp)
-            if spread_a <= FROZEN_EPS_DEG and spread_p > FROZEN_DP_KPA:
-                return ("sensor_frozen", f"the angle sensor looks frozen at {angle} deg: it moved "
-                                         f"{spread_a:.3f} deg over {w} periods while the pressure "
-                                         f"difference changed by {spread_p:.0f} kPa; check the angle sensor")
+        if len(self._angles) <= self.window:
+            return None
+        readings = np.stack(list(self._angles))                         # (window+1, n)
+        still = float(readings.std(axis=0).max())
+        if still > STILL_DEG:
+            return None
+        moved = self.driven_motion_deg()
+        if moved > MOVE_DEG:
+            return ("sensor_frozen", f"the angle sensor looks frozen at {angle} deg: over {self.window} periods the "
+                                     f"pressures should have moved the joint {moved:.1f} deg (the calibrated "
+                                     f"response) but the reading moved {still:.3f} deg (std); check the angle sensor")
         return None

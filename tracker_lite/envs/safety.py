@@ -41,7 +41,7 @@ import numpy as np
 
 from . import range_gate
 
-from .plausibility import SensorCheck
+from .plausibility import Response, SensorCheck, sim_response
 
 
 class SafeStateError(RuntimeError):
@@ -66,6 +66,21 @@ def safe_range(env) -> tuple[float, float]:
         return float(rng[0]), float(rng[1])
     lo, hi = env.angle_range_deg
     return float(lo) - SAFE_MARGIN_DEG, float(hi) + SAFE_MARGIN_DEG
+
+
+def joint_response(env, p_limit_kpa: float) -> Response | None:
+    """The env's calibrated joint response (`env.response`, a user's, set by hw/factory.py), else the simulator's
+    statics (`env.sim`), else None (plausibility's cautious generic response)."""
+    given = getattr(env, "response", None)
+    if isinstance(given, Response):
+        return given
+    sim = getattr(env, "sim", None)
+    if sim is not None and hasattr(sim, "equilibrium") and getattr(env, "zero_offset_deg", 0.0) == 0.0:
+        try:
+            return sim_response(sim, p_limit_kpa)
+        except (RuntimeError, ValueError):
+            return None
+    return None
 
 
 def _stderr(msg: str) -> None:
@@ -96,7 +111,8 @@ class SafetyWrapper:
             raise ValueError(f"rate_limit_kpa_s={rate_limit_kpa_s!r}: must be finite and > 0 per muscle")
         self.rate_limit_kpa_s = rate.copy()                                          # (m,)
         self.max_step_kpa = rate * float(getattr(env, "period_s", 0.1))           # (m,) per step
-        self.sensor = SensorCheck(self.n, self.m)
+        self.sensor = SensorCheck(self.n, self.m, float(getattr(env, "period_s", 0.1)),
+                                  joint_response(env, float(self.p_limit.min())), (self.lo, self.hi))
         self.log = log or _stderr
         self.latched: SafeStateError | None = None
         self.counters = {"clamped": 0, "rom_gated": 0, "rate_limited": 0, "safe_states": 0}
@@ -221,16 +237,17 @@ class SafetyWrapper:
         obs = np.asarray(obs, dtype=np.float64)
         if not np.all(np.isfinite(obs)):
             return self._tripped("non_finite_observation", f"the env returned a non-finite observation {obs}")
-        implausible = self.sensor.check(obs, (info or {}).get("t_s"))
-        if implausible is not None:
-            return self._tripped(*implausible)
-        self._obs = obs
         angle = obs[:self.n]
-        if np.any(angle < self.lo) or np.any(angle > self.hi):
+        if np.any(angle < self.lo) or np.any(angle > self.hi):     # first: the range is what a reading risks
+            self._obs = obs
             info = dict(info)
             r = self._tripped("angle_out_of_range", f"joint angle {angle} deg left the safe range "
                                                      f"[{self.lo:g}, {self.hi:g}] deg")
             return obs, r[1], r[2], r[3], {**info, **r[4]}
+        implausible = self.sensor.check(obs, (info or {}).get("t_s"))
+        if implausible is not None:
+            return self._tripped(*implausible)
+        self._obs = obs
         info = dict(info)
         info["action_applied_kpa"] = p
         return obs, reward, terminated, truncated, info

@@ -5,11 +5,20 @@ A config that names a calibrated user (`env.user`) gets the user's frame, range 
 """
 from __future__ import annotations
 
+import dataclasses
+
 from ..envs import make_env
 from ..envs.range_gate import for_preset
+from ..envs.plausibility import Response, config_response, sim_response
 from ..envs.safety import SafetyWrapper
 from ..envs.user_frame import UserFrame, user_ranges
 from .rig_env import open_rig_env
+
+
+def _shifted(r: Response, offset_deg: float) -> Response:
+    """`r` in a frame `offset_deg` below the simulator's (the user's frame subtracts the zero offset)."""
+    return dataclasses.replace(r, rest_deg=r.rest_deg - offset_deg, lo_deg=r.lo_deg - offset_deg,
+                               hi_deg=r.hi_deg - offset_deg)
 
 
 def make_env_for(cfg, port: str | None = None, seed: int | None = None):
@@ -23,9 +32,13 @@ def make_env_for(cfg, port: str | None = None, seed: int | None = None):
         off = float(cfg.env.zero_offset_deg)
         (lo, hi), safe = user_ranges(cfg)
         if port is None:
-            return UserFrame(make_env(cfg.env, sim_seed), off, (lo, hi), safe)
+            frame = UserFrame(make_env(cfg.env, sim_seed), off, (lo, hi), safe)
+            frame.response = config_response(cfg.env) or _shifted(sim_response(frame.env.sim, cfg.env.p_limit_kpa), off)
+            return frame
         rig = open_rig_env(port, cfg, angle_range_deg=(lo + off, hi + off), safe_range_deg=(safe[0] + off, safe[1] + off))
-        return SafetyWrapper(UserFrame(rig, off, (lo, hi), safe), gate=for_preset(cfg.env.preset))
+        frame = UserFrame(rig, off, (lo, hi), safe)
+        frame.response = config_response(cfg.env)        # None: the supervisor's cautious generic response
+        return SafetyWrapper(frame, gate=for_preset(cfg.env.preset))
     if port is None:
         return make_env(cfg.env, sim_seed)
     return SafetyWrapper(open_rig_env(port, cfg), gate=for_preset(cfg.env.preset))   # a rig names no plant

@@ -28,6 +28,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..envs.plausibility import config_response
 from ..envs.safety import DEFAULT_RATE_LIMIT_KPA_S, SafeStateError, sigterm_as_interrupt
 from ..envs.spaces import Box
 from . import protocol as P
@@ -481,8 +482,11 @@ def open_rig_env(port: str, cfg, *, angle_range_deg: tuple[float, float] | None 
     try:
         link.handshake(hello_timeout)
         rng = angle_range_deg or (cfg.task.angle_min_deg, cfg.task.angle_max_deg)
-        return RigEnv(link, cfg.env.p_limit_kpa, rng, safe_range_deg, log=log,
-                      rate_limit_kpa_s=getattr(cfg.env, "rate_limit_kpa_s", DEFAULT_RATE_LIMIT_KPA_S))
+        env = RigEnv(link, cfg.env.p_limit_kpa, rng, safe_range_deg, log=log,
+                     rate_limit_kpa_s=getattr(cfg.env, "rate_limit_kpa_s", DEFAULT_RATE_LIMIT_KPA_S))
+        if not cfg.env.user:                # a user's response is in their frame: hw/factory.py puts it on the frame
+            env.response = config_response(cfg.env)
+        return env
     except BaseException:
         link.close()
         raise

@@ -5,6 +5,7 @@ import numpy as np
 
 from ..config import Config, ConfigError, with_overrides
 from ..task.trajectory import Trajectory, clip_trajectory, finite_difference_velocity  # noqa: F401 (re-exported)
+from ..envs.plausibility import Response, fit_ramps
 from ..envs.user_frame import frame_record  # noqa: F401 (callers import it from here too)
 from .frame import hard_range_from
 from .profile import MIN_RANGE_WIDTH_DEG, Profile, ordered_band
@@ -60,6 +61,12 @@ def apply_profile(cfg: Config, profile: Profile) -> Config:
             "env.hard_min_deg": h_lo, "env.hard_max_deg": h_hi}
     if profile.rate_limit_kpa_s is not None:
         over["env.rate_limit_kpa_s"] = float(profile.rate_limit_kpa_s)
+    resp = profile_response(profile)
+    if resp is not None:
+        over.update({"env.response_gain_deg_per_kpa": resp.gain_deg_per_kpa, "env.response_dead_kpa": resp.dead_kpa,
+                     "env.response_hysteresis_deg": resp.hysteresis_deg, "env.response_rest_deg": resp.rest_deg,
+                     "env.response_extensor_gain_deg_per_kpa": resp.extensor_gain_deg_per_kpa,
+                     "env.response_extensor_dead_kpa": resp.extensor_dead_kpa})
     rig = profile.rig
     if rig.get("kind") == "simulator":
         if rig.get("preset") and rig["preset"] != cfg.env.preset:
@@ -71,6 +78,18 @@ def apply_profile(cfg: Config, profile: Profile) -> Config:
         if fit is not None:
             over["env.reattach_seed"] = fit
     return with_overrides(cfg, over)
+
+
+def profile_response(profile: Profile) -> Response | None:
+    """The joint's calibrated response (envs/plausibility.py) from the profile's ramps, in the user's frame; None
+    when the profile holds no usable ramps."""
+    ramps = profile.measured.get("ramps") if isinstance(profile.measured, dict) else None
+    try:
+        resp = fit_ramps(ramps, float(profile.rest_angle_deg), float(max(profile.hysteresis_deg)),
+                         *map(float, profile.reachable_range_deg))
+    except (TypeError, KeyError, ValueError, IndexError):
+        return None
+    return resp if resp.gain_deg_per_kpa > 0 else None
 
 
 def offset_source(profile: Profile) -> str:
