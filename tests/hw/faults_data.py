@@ -305,7 +305,9 @@ def _d5_collection(err: int = errno.ENOSPC, frees: bool = True) -> Row:
 
 
 def row_d5() -> list[Row]:
-    return [_d5_writers(), *(_d5_collection(e) for e in STORAGE_SAYS), _d5_collection(errno.EACCES, frees=False)]
+    # on the rig: the disk full (freed again) and writing forbidden (never freed: what is lost is counted); every
+    # errno of STORAGE_SAYS on the simulator and the writer in tests/run/test_collector_storage.py
+    return [_d5_writers(), _d5_collection(errno.ENOSPC), _d5_collection(errno.EACCES, frees=False)]
 
 
 def row_d6() -> Row:
