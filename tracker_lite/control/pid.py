@@ -5,8 +5,12 @@ Per joint i (muscles 2i = flexor, 2i+1 = extensor), at control step t with perio
     e_t   = theta_hat_{t+1} - theta_t           (the first target of tau_t; the action lands at t+1)
     I_t   = I_{t-1} + e_t dt                    (clamped: never beyond what saturates the output)
     D_t   = lowpass(-(theta_t - theta_{t-1}) / dt)   (derivative on measurement: no kick on steps)
-    u_t   = kff (theta_hat_{t+1} - ff_center) + kp e_t + ki I_t + kd D_t        [kPa]
+    u_t   = kff (theta_hat_{t+1} - ff_center) + kv omega_hat_{t+1} + kp e_t + ki I_t + kd D_t        [kPa]
     p_f   = floor + max(u_t, 0),   p_e = floor + max(-u_t, 0),   both clamped to [0, p_limit]
+
+`kv` is the feedforward on the target's velocity omega_hat_{t+1} (tau's second block): the effort a moving
+target needs that the static map kff does not give (the joint's damping and lag), so the feedback does
+not have to wait for an error to build up. Like the target, it is data: it adds no gradient term.
 
 `floor` is the co-contraction both muscles always get (keeps them engaged past the pressure
 threshold and stiffens the joint). Anti-windup by clamping: while the error drives the output
@@ -27,12 +31,13 @@ import numpy as np
 
 @dataclass(frozen=True)
 class PIDGains:
-    """Gains in kPa per degree (kp, kff), kPa/(deg s) (ki), kPa s/deg (kd)."""
+    """Gains in kPa per degree (kp, kff), kPa/(deg s) (ki), kPa s/deg (kd, kv)."""
 
     kp: float = 4.0
     ki: float = 4.0
     kd: float = 0.2
     kff: float = 0.0              # static feedforward on the target angle
+    kv: float = 0.0               # feedforward on the target's velocity, kPa s/deg
     ff_center_deg: float = 0.0    # angle the joint holds with both muscles at the floor
     floor_kpa: float = 20.0       # co-contraction floor
     d_filter: float = 0.5         # derivative low-pass: D <- a D + (1 - a) D_raw, a in [0, 1)
@@ -159,12 +164,13 @@ def effort_forward(law: PIDLaw, state: dict, obs: np.ndarray, tau: np.ndarray):
     g, n = law.gains, law.n
     angle = np.asarray(obs, np.float64)[:, :n]                                # (B, n)
     target = np.asarray(tau, np.float64)[:, :n]                               # angle(t+1), (B, n)
+    target_vel = np.asarray(tau, np.float64)[:, n:2 * n]                      # velocity(t+1), (B, n)
     e = target - angle
     has_prev = state["has_prev"]                                              # (B, 1)
     d_raw = np.where(has_prev, -(angle - state["prev_angle"]) / law.dt, 0.0)
     d_state = g.d_filter * state["d_state"] + (1.0 - g.d_filter) * d_raw
     lo, hi = law.effort_limits()
-    base = g.kff * (target - g.ff_center_deg) + g.kp * e + g.kd * d_state
+    base = g.kff * (target - g.ff_center_deg) + g.kv * target_vel + g.kp * e + g.kd * d_state
     i_prev = state["integral"]
     integral = i_prev + e * law.dt
     src = np.zeros(integral.shape, np.int8)              # where I_t came from, for the backward pass

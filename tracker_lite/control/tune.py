@@ -13,7 +13,7 @@ Two procedures share the PID maths and the search. `tune_pid` (the simulator, th
    sweep is what is used.
 3. Classic Ziegler-Nichols PID: kp = 0.6 Ku, Ti = Tu / 2, Td = Tu / 8 (ki = kp / Ti, kd = kp Td).
 4. Refinement (what the paper did by hand in a few trials): a coordinate search over kp, ki,
-   kd, kff and the co-contraction floor, multiplying each by 1.5 / 1/1.5 (then smaller
+   kd, kff, the velocity feedforward kv and the co-contraction floor, multiplying each by 1.5 / 1/1.5 (then smaller
    steps) and keeping a change when the mean MSE on a tuning set drops. The tuning set is
    seeded and of the same families as the evaluation suite, but never its files, so the
    reported suite MSE is not tuned on. Bounded by a wall-clock budget.
@@ -39,7 +39,8 @@ from ..task import generate as g
 from ..task.trajectory import Trajectory
 from .pid import PIDController, PIDGains
 
-SEARCH_KEYS = ("kp", "ki", "kd", "kff", "floor_kpa")
+SEARCH_KEYS = ("kp", "ki", "kd", "kff", "kv", "floor_kpa")
+KV_START_S = 0.1            # a zero velocity feedforward is first tried at kv = this x kff (one control period)
 Rollout = Callable[..., object]          # (tracking_env, controller, trajectory, seed) -> log (.mse, .n_steps)
 
 
@@ -377,6 +378,10 @@ def refine(tracking_env, gains: PIDGains, trajs: list[Trajectory], p_lim, rollou
                     val = getattr(best, key) * f
                     if key == "floor_kpa":
                         val = float(np.clip(val if getattr(best, key) > 0 else 5.0, 0.0, 0.5 * float(np.min(p_lim))))
+                    if key == "kv" and getattr(best, key) == 0.0:     # x f leaves 0 at 0: start it once
+                        if f < 1.0:
+                            continue
+                        val = KV_START_S * max(best.kff, 1.0)
                     cand = best.replace(**{key: val})
                     try:
                         m = mean_mse(tracking_env, cand, trajs, p_lim, rollout, bounds=bounds)
