@@ -115,7 +115,8 @@ class Runtime:
             self.log(note)
         sh, tc = self.shared, self.cfg.train
         t_start, steps_start = time.monotonic(), sh.env_steps
-        self.log(f"threaded runtime: {'rig on ' + self.port if self.port else f'simulator at {self.speed:g}x real time'}, "
+        t_collect = t_start
+        self.log(f"real-time runtime, the learner in its own process: {'rig on ' + self.port if self.port else f'simulator at {self.speed:g}x real time'}, "
                  f"period {self.cfg.env.control_period_s * 1000:.0f} ms, train ratio cap {tc.train_ratio:g}"
                  f" floor {tc.ratio_floor:g}, switch interval {tc.switch_interval_s * 1000:g} ms")
         interrupted = None
@@ -133,7 +134,8 @@ class Runtime:
                 self.collector.start()
                 if tc.rt_priority > 0:         # the watcher lifts itself; see learner_proc.helper_priority
                     helper_priority(self._helpers(), True)
-            deadline = None if self.minutes is None else time.monotonic() + 60.0 * self.minutes   # collection time
+            t_collect = time.monotonic()       # rates and --minutes count collection, not the learner's start-up
+            deadline = None if self.minutes is None else t_collect + 60.0 * self.minutes
             last_report, mark = time.monotonic(), 0
             while not sh.stop.wait(0.05):
                 self._share()
@@ -141,7 +143,7 @@ class Runtime:
                 if deadline is not None and now >= deadline:
                     sh.stop.set()
                 if now - last_report >= tc.report_every_s:
-                    mark = self._report(t_start, steps_start, mark)
+                    mark = self._report(t_collect, steps_start, mark)
                     last_report = now
         except KeyboardInterrupt as e:
             interrupted = e
@@ -157,7 +159,7 @@ class Runtime:
             sys.setswitchinterval(old_switch)
             if old_term is not None:
                 signal.signal(signal.SIGTERM, old_term)
-        self._report(t_start, steps_start, 0)
+        self._report(t_collect, steps_start, 0)
         if sh.errors:
             name, err = sh.errors[0]
             what = f"{err}" if name == "learner" else f"the {name} thread failed: {err!r}"
