@@ -37,7 +37,10 @@ def _check_user(ctx, param, value):
     if value is None:
         return None
     try:
-        return check_user_name(value)
+        name = check_user_name(value)
+        profile_path(name)                      # its profile and runs may not lead outside (a planted symlink)
+        user_runs_dir(name)
+        return name
     except UserNameError as e:
         raise click.BadParameter(str(e)) from None
 

@@ -264,21 +264,32 @@ def row_l2() -> Row:
 
 
 def row_l3() -> Row:
-    emu = Emulator(ToyPlant(), speed=SPEED, seed=0)
+    """The garbage reaches the host: written once the port is open (the open flushes what came before), before
+    the host's first PING asks for HELLO."""
+    from tracker_lite.hw.serial_link import SerialLink
+    from tracker_lite.hw.rig_env import RigEnv
+    emu = Emulator(ToyPlant(), speed=SPEED, seed=0).start()
     try:
-        emu.write_raw(b"ets Jun  8 2016 00:22:57\r\nrst:0x1 (POWERON_RESET),boot:0x13\r\n" * 20 + os.urandom(64))
-        emu.start()
-        env = open_rig_env(emu.path, make_config(), log=lambda m: None)
+        link = SerialLink(emu.path, log=lambda m: None)
         try:
-            assert env.hello.boot_id == emu.fw.boot_id and not env.armed
+            emu.write_raw(b"ets Jun  8 2016 00:22:57\r\nrst:0x1 (POWERON_RESET),boot:0x13\r\n" * 20
+                          + os.urandom(64) + b"\x00")
+            end = time.monotonic() + 2.0
+            while link.decoder.dropped == 0 and time.monotonic() < end:
+                time.sleep(0.005)
+            dropped = link.decoder.dropped
+            assert dropped >= 1, "the garbage never reached the host"
+            hello = link.handshake(2.0)
+            env = RigEnv(link, 300.0, (-25.0, 40.0), log=lambda m: None)
+            assert hello.boot_id == emu.fw.boot_id and not env.armed
             time.sleep(0.05)
             assert not emu.snapshot()["armed"] and not any(isinstance(m, P.Arm) for _, _, m in emu.received)
         finally:
-            env.link.close()
+            link.close()
     finally:
         emu.close()
     return Row("L3", "boot log / garbage before HELLO", "garbage ignored, HELLO accepted, stays DISARMED",
-               "- (never armed)", None, None, "-", "")
+               "- (never armed)", None, None, "-", f"{dropped} garbage frame(s) dropped before the HELLO")
 
 
 def row_l4() -> Row:
@@ -307,13 +318,24 @@ def row_l6() -> Row:
 
 
 def row_l7() -> Row:
+    """An earlier CMD's seq replayed with 300 kPa on both muscles: NACK 2 (stale) for that very frame, the 300 kPa
+    never applied (the pressures the device reports stay at the host's 100 / 20 kPa), the host's safe state."""
+    old, seen = [], []
+
     def replay(emu, env, safe):
-        old = next(seq for _, seq, m in env.link.sent if isinstance(m, P.Cmd))
-        write_as_host(emu.path, P.encode(P.Cmd(TTL_MS, emu.now_ms(), (3000, 3000)), old))
-    d = drive(replay, speed=1.0)
+        old.append(next(seq for _, seq, m in env.link.sent if isinstance(m, P.Cmd)))
+        write_as_host(emu.path, P.encode(P.Cmd(TTL_MS, emu.now_ms(), (3000, 3000)), old[0]))
+
+    def watch(k, obs):
+        seen.append(obs[2:4].copy())
+        return ACTION
+    d = drive(replay, policy=watch, speed=1.0)
     _assert_safe(d, "nack", "NACK 2 (stale", by=("host VENT",))
-    assert any(isinstance(m, P.Nack) and m.reason == P.R_STALE_SEQ for m in d.replies)
-    return link_row("L7", "old-seq CMD replayed", d, 2 * PERIOD_MS, "NACK 2 (stale), pressure unchanged; host S")
+    nacks = [m for m in d.replies if isinstance(m, P.Nack)]
+    assert [(m.ack_seq, m.ack_type, m.reason) for m in nacks] == [(old[0], P.CMD, P.R_STALE_SEQ)], nacks
+    assert max(float(p[0]) for p in seen) < 150.0 and max(float(p[1]) for p in seen) < 50.0, seen[-3:]
+    return link_row("L7", "old-seq CMD replayed", d, 2 * PERIOD_MS, "NACK 2 (stale) for the replayed seq, its 300 kPa "
+                    "never applied; host S")
 
 
 def row_l8() -> Row:
@@ -371,12 +393,20 @@ def row_l11() -> Row:
         end = time.monotonic() + 1.5
         while time.monotonic() < end and not any(isinstance(m, P.Nack) for m in emu.replies):
             time.sleep(0.01)
+        d.extra["fed"] = [t for t, _, m in emu.received if isinstance(m, (P.Cmd, P.Ping))]
     d = drive(lambda emu, env, safe: emu.delay_host_frames(400), speed=1.0, steps=AT + 8, after=wait_nack)
     _assert_safe(d, "fault", "watchdog", by=("ttl",), then="device watchdog")
     late = [m for m in d.replies if isinstance(m, P.Nack)]
     assert late and all(m.ack_type == P.CMD and m.reason in (P.R_STALE_SEQ, P.R_NOT_ARMED) for m in late), late
-    first = link_row("L11", "all host frames delayed 400 ms (a stalled USB stack)", d, TTL_MS,
-                     "ttl vents the muscles, the watchdog disarms, the late CMDs are refused; host S")
+    # the bound on the device's own rule: its watchdog disarms 301 ms after the last CMD or PING that reached it
+    # (the ttl, at most 250 ms after the TELEM a CMD answers, vents before it by construction)
+    t_wd = next(t for t, c in d.vents if c == "device watchdog")
+    last = max(t for t in d.extra["fed"] if t <= t_wd)
+    assert t_wd - last == 301, (t_wd, last, d.vents)
+    first = Row("L11", "all host frames delayed 400 ms (a stalled USB stack)", "ttl vents the muscles, the "
+                "watchdog disarms 301 ms after the last frame that arrived, the late CMDs are refused; host S",
+                d.vented_by, float(t_wd - last), 301, _kept(d), d.message)
+    first.check_bound()
     d = drive(lambda emu, env, safe: emu.delay_host_frames(400, once=True), speed=1.0, steps=AT + 8)
     _assert_safe(d, "nack", "NACK 2 (stale", by=("host VENT",))
     # bound: the CMD held back is written up to a period after the injection, reaches the device 400 ms
@@ -423,15 +453,14 @@ def row_l14() -> Row:
 
 
 def row_l15() -> Row:
-    # A device watchdog of 1 s, not 300 ms: filling the pty takes the host's time, and on a starved CI
-    # host (three shards on two cores) it took 500 ms, so the device's watchdog fault reached the host
-    # before its own write could time out. The ttl still exhausts the muscles 250 ms after the last CMD.
-    d = drive(lambda emu, env, safe: (emu.set_reading(False), fill_output(emu.path)), speed=1.0,
-              emu_kw={"watchdog_ms": 1000})
-    _assert_safe(d, "write_timeout", "not reading", by=("ttl", "device watchdog"), then="device watchdog")
-    assert max(d.step_s) < 0.5, f"the control loop blocked {max(d.step_s):.3f} s"
+    """The device stops reading and the pty fills: the host's write times out at 50 ms (every step within 2 x 50 ms),
+    the host vents (best effort) and stops; the device's ttl and its 300 ms watchdog vent on their own."""
+    d = drive(lambda emu, env, safe: (emu.set_reading(False), fill_output(emu.path)), speed=1.0)
+    _assert_safe(d, "write_timeout", "not reading", by=("ttl", "device watchdog", "host VENT"))
+    blocked = max(d.step_s[AT:])
+    assert blocked <= 2 * 0.050, f"the control loop blocked {blocked * 1000:.0f} ms (write timeout 50 ms)"
     return link_row("L15", "device stops reading (host writes block)", d, WATCHDOG_MS + PERIOD_MS,
-                    f"S: write_timeout; longest step {max(d.step_s) * 1000:.0f} ms")
+                    f"S: write_timeout; longest step {blocked * 1000:.0f} ms (<= 2 x the 50 ms write timeout)")
 
 
 def row_l16() -> Row:
@@ -472,8 +501,12 @@ def row_l10() -> Row:
                 lines.append(proc.stdout.readline().strip())
         proc.send_signal(signal.SIGSTOP)
         t_ms = emu.mark()[0]
-        vents = _await_vent(emu, t_ms, 1.0)
+        end = time.monotonic() + 2.0                 # the ttl vents first; wait for the watchdog's own
+        while time.monotonic() < end and "device watchdog" not in [c for _, c in emu.vents_after(t_ms)]:
+            time.sleep(0.002)
+        vents = emu.vents_after(t_ms)
         snap = emu.snapshot()
+        fed = [t for t, _, m in emu.received if isinstance(m, (P.Cmd, P.Ping))]   # the frames that feed it
         proc.send_signal(signal.SIGCONT)
         out, _ = proc.communicate(timeout=20)
         lines += out.splitlines()
@@ -485,12 +518,16 @@ def row_l10() -> Row:
         emu.close()
     assert vents and vents[0][1] in ("ttl", "device watchdog") and "device watchdog" in [c for _, c in vents], vents
     assert not snap["armed"] and snap["faults"] & P.F_WATCHDOG              # FAULT(watchdog) latched
+    t_wd = next(t for t, c in vents if c == "device watchdog")
+    last = max(t for t in fed if t <= t_wd)
+    # the matrix: "sim vents at 300 ms": the first ms more than 300 ms after the last CMD or PING it received
+    assert t_wd - last == 301, (t_wd, last, vents)
     safe_line = next(ln for ln in lines if ln.startswith("SAFE"))
     kept = int(next(ln for ln in lines if ln.startswith("kept")).split()[1])
     assert kept >= AT + 1 and proc.returncode == 0, lines[-5:]
-    r = Row("L10", "host frozen (SIGSTOP) mid-episode", "device vents at its watchdog, FAULT(watchdog) latched; "
-            "the host, resumed, reports it", ", then ".join(f"{c} at {t - t_ms} ms" for t, c in vents[:2]),
-            float(vents[0][0] - t_ms), WATCHDOG_MS + PERIOD_MS,
+    r = Row("L10", "host frozen (SIGSTOP) mid-episode", "device vents at its watchdog, 301 ms after the last CMD it "
+            "received; FAULT(watchdog) latched; the host, resumed, reports it",
+            ", then ".join(f"{c} at {t - t_ms} ms" for t, c in vents[:2]), float(t_wd - last), 301,
             f"{kept} transitions", safe_line.split(" ", 2)[-1])
     r.check_bound()
     return r
@@ -729,6 +766,31 @@ def row_t2() -> Row:
                     f"newer TELEM; 3 late steps in a row -> S: overrun")
 
 
+def wall_clock_uses(source: str) -> list[str]:
+    """Every use of the wall clock in `source`: time.time / time.time_ns under any alias of the module,
+    `from time import time` (or time_ns) under any name, datetime's now / utcnow / today."""
+    import ast
+    tree = ast.parse(source)
+    aliases, names, found = set(), set(), []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            aliases |= {a.asname or a.name for a in node.names if a.name == "time"}
+        elif isinstance(node, ast.ImportFrom) and node.module == "time":
+            for a in node.names:
+                if a.name in ("time", "time_ns"):
+                    names.add(a.asname or a.name)
+                    found.append(f"from time import {a.name}")
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and node.attr in ("time", "time_ns") and \
+                isinstance(node.value, ast.Name) and node.value.id in aliases:
+            found.append(f"{node.value.id}.{node.attr} (line {node.lineno})")
+        elif isinstance(node, ast.Attribute) and node.attr in ("now", "utcnow", "today"):
+            found.append(f".{node.attr} (line {node.lineno})")
+        elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in names:
+            found.append(f"{node.func.id}() (line {node.lineno})")
+    return found
+
+
 def row_t3() -> Row:
     real = time.time
 
@@ -741,10 +803,11 @@ def row_t3() -> Row:
         time.time = real
     _assert_safe(d, "telemetry_stopped", "no valid TELEM", by=("ttl", "host VENT", "device watchdog"))
     import inspect
-    from tracker_lite.envs import safety
+    from tracker_lite.envs import plausibility, safety
     from tracker_lite.hw import rig_env, serial_link
-    for mod in (rig_env, serial_link, safety):
-        assert "time.time(" not in inspect.getsource(mod), mod.__name__
+    for mod in (rig_env, serial_link, safety, plausibility):
+        uses = wall_clock_uses(inspect.getsource(mod))
+        assert not uses, (mod.__name__, uses)
     return link_row("T3", "wall clock jumps back 1 h, then telemetry stops", d, WATCHDOG_MS + PERIOD_MS,
                     "deadlines unaffected (monotonic): S on time")
 

@@ -311,38 +311,46 @@ def row_d5() -> list[Row]:
 
 
 def row_d6() -> Row:
+    """Two profiles, one fault each: a NaN pressure limit, a range beyond the anatomical norms. Each is refused
+    naming its own field, and play --user on the rig never reaches ARM."""
     from click.testing import CliRunner
     from tracker_lite.cli import main
     from tracker_lite.hw.emulator import Emulator, ToyPlant
     from tracker_lite.users.profile import FORMAT, VERSION
-    with _tmp() as d:
-        cal = d / "calibration"
-        cal.mkdir()
-        ramp = {"command_kpa": [0.0, 300.0], "pressure_kpa": [0.1, 299.5], "angle_deg": [20.0, 45.0]}
-        prof = {"format": FORMAT, "version": VERSION, "user": "bob", "created_at": "2026-12-13T08:00:00Z",
-                "rig": {"kind": "rig", "port": "x"}, "rest_angle_deg": 20.0, "zero_offset_deg": 0.5,
-                "reachable_range_deg": [-20.0, 140.0], "p_limit_kpa": [300.0, float("nan")],
-                "device_ceiling_kpa": 400.0, "hysteresis_deg": [5.0, 6.0],
-                "measured": {"ramps": [{"muscle": "flexor", "up": ramp, "down": ramp}]}, "history": []}
-        (cal / "bob.json").write_text(json.dumps(prof))
-        csv = d / "t.csv"
-        csv.write_text("t_s,mcp_deg\n" + "".join(f"{k / 10:.1f},10\n" for k in range(20)))
-        emu = Emulator(ToyPlant(), speed=5.0, seed=0).start()
-        try:
-            res = CliRunner().invoke(main, ["play", str(csv), "--controller", "pid", "--user", "bob",
-                                            "--run-dir", str(d / "run")],
-                                     env={"TRACKER_LITE_PORT": emu.path, "TRACKER_LITE_CALIBRATION_DIR": str(cal),
-                                          "TRACKER_LITE_RUNS": str(d / "runs")})
-            time.sleep(0.05)
-            armed = any(isinstance(m, P.Arm) for _, _, m in emu.received)
-        finally:
-            emu.close()
-    text = (res.output or "") + (getattr(res, "stderr", "") or "")
-    assert res.exit_code != 0 and not armed, (res.exit_code, text)
-    assert "p_limit_kpa[1]" in text or "reachable_range_deg" in text, text
-    line = next(ln for ln in text.splitlines() if "bob.json" in ln or "field" in ln)
-    return Row("D6", "calibration profile fails validation (NaN limit)", "refused naming the field; the user "
-               "cannot ARM (no ARM reached the rig)", "- (never armed)", None, None, "-", line[-110:])
+    lines = []
+    for bad, field_says in (({"p_limit_kpa": [300.0, float("nan")]}, "'p_limit_kpa[1]'"),
+                            ({"reachable_range_deg": [-20.0, 140.0]}, "'reachable_range_deg' [-20, 140] deg is outside "
+                                                                      "the anatomical norms")):
+        with _tmp() as d:
+            cal = d / "calibration"
+            cal.mkdir()
+            ramp = {"command_kpa": [0.0, 300.0], "pressure_kpa": [0.1, 299.5], "angle_deg": [20.0, 45.0]}
+            prof = {"format": FORMAT, "version": VERSION, "user": "bob", "created_at": "2026-12-13T08:00:00Z",
+                    "rig": {"kind": "rig", "port": "x"}, "rest_angle_deg": 20.0, "zero_offset_deg": 0.5,
+                    "reachable_range_deg": [-20.0, 45.0], "p_limit_kpa": [300.0, 300.0],
+                    "device_ceiling_kpa": 400.0, "hysteresis_deg": [5.0, 6.0],
+                    "measured": {"ramps": [{"muscle": "flexor", "up": ramp, "down": ramp}]}, "history": [], **bad}
+            (cal / "bob.json").write_text(json.dumps(prof))
+            csv = d / "t.csv"
+            csv.write_text("t_s,mcp_deg\n" + "".join(f"{k / 10:.1f},10\n" for k in range(20)))
+            emu = Emulator(ToyPlant(), speed=5.0, seed=0).start()
+            try:
+                res = CliRunner().invoke(main, ["play", str(csv), "--controller", "pid", "--user", "bob",
+                                                "--run-dir", str(d / "run")],
+                                         env={"TRACKER_LITE_PORT": emu.path, "TRACKER_LITE_CALIBRATION_DIR": str(cal),
+                                              "TRACKER_LITE_RUNS": str(d / "runs")})
+                time.sleep(0.05)
+                armed = any(isinstance(m, P.Arm) for _, _, m in emu.received)
+            finally:
+                emu.close()
+        text = (res.output or "") + (getattr(res, "stderr", "") or "")
+        assert res.exit_code == 1 and not armed, (res.exit_code, text)
+        line = next(ln for ln in text.splitlines() if ln.startswith("Error"))
+        assert "bob.json" in line and field_says in line, (field_says, line)
+        lines.append(line)
+    return Row("D6", "calibration profile fails validation (NaN limit; range beyond the norms)", "each refused "
+               "naming its field; the user cannot ARM (no ARM reached the rig)", "- (never armed)", None, None, "-",
+               lines[0][-110:])
 
 
 # ----------------------------------------------------------------------------- learning rows (M)
@@ -393,6 +401,8 @@ def row_m1() -> Row:
 
 
 def row_m2() -> Row:
+    """The learning rate x 1000: rolled back to the last verified checkpoint at each bad update, said, and after 3
+    bad ones among the last 10 learning is paused (no update due however many steps come)."""
     import tracker_lite.run.learner as learner
     with _tmp() as d:
         run, core, logs = _learner(d)
@@ -403,19 +413,26 @@ def row_m2() -> Row:
         real = learner.lr_scale
         learner.lr_scale = lambda tc, steps: 1000.0 * real(tc, steps)      # the learning rate x 1000
         try:
-            for n in range(1, 21):
+            first = None
+            for n in range(1, 41):
                 m = core.update(0)
-                if m["guard/bad_updates"]:
+                if m["guard/bad_updates"] and first is None:
+                    first = n
+                if core.guard.paused:
                     break
         finally:
             learner.lr_scale = real
-        assert m["guard/bad_updates"] == 1 and m["guard/rollbacks"] == 1, m
+        assert first is not None and m["guard/bad_updates"] == 3 and m["guard/rollbacks"] == 3, m
+        assert core.guard.paused and m["guard/paused"] == 1, m                  # learning paused ...
+        assert core.due(10 ** 6) == 0                                          # ... however many steps come
         assert all(np.array_equal(v, good[k]) for k, v in run.agent.snapshot().items())
         said = next(ln for ln in logs if ln.startswith("learner: bad update"))
-        assert "above its median" in said or "finite" in said, said
-    return Row("M2", "diverging loss (learning rate x 1000)", f"caught at the {n}th update against the loss's own "
-               "history; rolled back to the last verified checkpoint, counted, said", "-", None, None,
-               "weights of the last checkpoint", said[:110])
+        assert "rolled back to the last verified state" in said, said
+        paused = next(ln for ln in logs if "learning paused" in ln)
+        assert paused.startswith("learner: 3 bad updates ") and "learning paused" in paused, paused
+    return Row("M2", "diverging loss (learning rate x 1000)", f"caught at the {first}th update; rolled back to the "
+               f"last verified checkpoint each time; after 3 of the last 10 learning paused (no update due), said", "-",
+               None, None, "weights of the last checkpoint", paused[:110])
 
 
 def row_m3() -> Row:
@@ -542,22 +559,32 @@ def row_i5() -> Row:
 
 
 def row_i6() -> Row:
-    from tracker_lite.users.profile import UserNameError, profile_path
+    """Through the CLI: calibrate --user NAME --yes with each bad name, and with a name whose profile is a planted
+    symlink to a file outside the calibration folder; no file anywhere is written or changed."""
+    from click.testing import CliRunner
+    from tracker_lite.cli import main
     with _tmp() as d:
         root = d / "calibration"
         root.mkdir()
         outside = d / "elsewhere.json"
         outside.write_text("{}")
         (root / "mallory.json").symlink_to(outside)                                 # a planted symlink
+        env = {"TRACKER_LITE_CALIBRATION_DIR": str(root), "TRACKER_LITE_RUNS": str(d / "runs")}
+
+        def state():
+            return {str(p): (p.is_symlink(), p.read_bytes() if p.is_file() else b"")
+                    for p in sorted(d.rglob("*"))}
+        before = state()
         msgs = []
         for name in ("../x", "/etc/passwd", "a/b", "", ".", "a\x00b", "x" * 300, "mallory"):
-            try:
-                profile_path(name, root)
-            except UserNameError as e:
-                msgs.append(str(e))
-            else:
-                raise AssertionError(f"user name {name!r} accepted")
-        assert "does not stay inside" in msgs[-1] and outside.read_text() == "{}"
+            res = CliRunner().invoke(main, ["calibrate", "--user", name, "--yes"], env=env)
+            text = (res.output or "") + (getattr(res, "stderr", "") or "")
+            assert res.exit_code == 2, (name, res.exit_code, text)
+            assert any(w in text for w in ("may only hold", "is empty", "is longer than", "does not stay inside")), \
+                (name, text)
+            msgs.append(next(ln for ln in text.splitlines() if ln.startswith("Error")))
+        assert state() == before, "a file was written or changed"
+        assert "does not stay inside" in msgs[-1] and outside.read_text() == "{}", msgs[-1]
     return Row("I6", "user names '../x', '/etc/passwd', 'a/b', '', '.', NUL, 300 chars, a symlinked file",
                "E 'invalid user name' / 'does not stay inside'; nothing outside touched", "-", None, None, "-",
                msgs[0][:100])

@@ -30,3 +30,13 @@ def test_row(row, device_kind):
     for r in out if isinstance(out, list) else [out]:
         assert r.row == row
         r.check_bound()
+
+
+def test_the_wall_clock_check_sees_every_spelling():
+    """T3's source check must fail on each way of reading the wall clock, not only 'time.time('."""
+    from faults import wall_clock_uses
+    for src in ("import time\nx = time.time()\n", "from time import time\nx = time()\n",
+                "import time as t\nx = t.time_ns()\n", "from time import time as now\nx = now()\n",
+                "import datetime\nx = datetime.datetime.now()\n"):
+        assert wall_clock_uses(src), src
+    assert not wall_clock_uses("import time\nx = time.monotonic()\nfrom time import monotonic\n")

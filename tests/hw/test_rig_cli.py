@@ -22,10 +22,26 @@ def _cli(*args, **kw):
                             stderr=subprocess.PIPE, text=True, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"}, **kw)
 
 
-def test_ports_lists_or_explains():
-    res = CliRunner().invoke(main, ["ports"])
+def test_ports_lists_by_id_first_or_explains(monkeypatch, tmp_path):
+    import types
+    import cli.rig_cmd as rig_cmd
+    target = tmp_path / "ttyACM0"
+    target.write_text("")
+    link = tmp_path / "usb-Espressif_XX-if00"
+    link.symlink_to(target)
+    fake = [types.SimpleNamespace(device=str(target), description="USB JTAG", hwid="n/a"),
+            types.SimpleNamespace(device="/dev/ttyS0", description="n/a", hwid="n/a")]
+    monkeypatch.setattr(rig_cmd.glob, "glob", lambda pattern: [str(link)] if "by-id" in pattern else [])
+    monkeypatch.setattr(rig_cmd.list_ports, "comports", lambda: fake)
+    res = CliRunner().invoke(main, ["ports"], env={"TRACKER_LITE_PORT": str(tmp_path / "gone")})
     assert res.exit_code == 0
-    assert res.output.strip() or "no serial devices" in res.stderr
+    assert res.stdout.splitlines() == [f"{link}\t-> {target} (stable name: use this)", "/dev/ttyS0\tserial device"]
+    assert f"TRACKER_LITE_PORT={tmp_path / 'gone'} (does not exist now)" in res.stderr
+    monkeypatch.setattr(rig_cmd.glob, "glob", lambda pattern: [])
+    monkeypatch.setattr(rig_cmd.list_ports, "comports", lambda: [])
+    res = CliRunner().invoke(main, ["ports"])
+    assert res.exit_code == 0 and res.stdout == ""
+    assert "no serial devices found" in res.stderr and "tracker-lite emulate" in res.stderr
 
 
 def test_emulate_prints_the_path_and_play_runs_against_it(tmp_path):

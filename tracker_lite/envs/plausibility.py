@@ -53,11 +53,6 @@ class Response:
     extensor_gain_deg_per_kpa: float = math.nan   # NaN: the flexor's
     extensor_dead_kpa: float = math.nan
 
-    def co_contracted(self, pf: float, pe: float) -> bool:
-        """Both muscles above their dead zones (by 10 kPa): the joint is stiffer than either ramp measured."""
-        de = self.dead_kpa if math.isnan(self.extensor_dead_kpa) else self.extensor_dead_kpa
-        return pf > self.dead_kpa + 10.0 and pe > de + 10.0
-
     def angle(self, pf: float, pe: float) -> float:
         """The static angle at these pressures (kPa); relative to an unknown rest (then unclipped) as if it were 0."""
         ge = self.gain_deg_per_kpa if math.isnan(self.extensor_gain_deg_per_kpa) else self.extensor_gain_deg_per_kpa
@@ -147,13 +142,11 @@ class SensorCheck:
         self.response = dataclasses.replace(r, lo_deg=lo, hi_deg=hi)
         self._angles: deque = deque(maxlen=self.window + 1)       # (n,) each
         self._static: deque = deque(maxlen=self.window + 1)       # the response's angle at each reading's pressures
-        self._both: deque = deque(maxlen=self.window + 1)         # both muscles above their dead zones then?
         self._t: float | None = None
 
     def reset(self, obs: np.ndarray, t_s: float | None = None) -> None:
         self._angles.clear()
         self._static.clear()
-        self._both.clear()
         self._t = None
         self._push(obs, t_s)
 
@@ -161,7 +154,6 @@ class SensorCheck:
         p = obs[2 * self.n:]                                       # (m,)
         self._angles.append(np.array(obs[:self.n], dtype=np.float64))
         self._static.append(self.response.angle(float(p[0]), float(p[1]) if self.m >= 2 else 0.0))
-        self._both.append(self.m >= 2 and self.response.co_contracted(float(p[0]), float(p[1])))
         self._t = None if t_s is None else float(t_s)
 
     def _band(self) -> float:
@@ -179,27 +171,27 @@ class SensorCheck:
         A play operator of half-width `_band()` around the static angle, started at the first reading (or, if the
         rest is unknown, at whichever place in the band moves least), run over the static angles up to
         LAG_PERIODS before the last reading; returns its largest excursion from the start. The static angles are
-        the median of three (the pressure sensors' noise times the gain is not motion); a reading taken with both
-        muscles above their dead zones holds the operator where it is (co-contraction stiffens the joint by an
-        amount the ramps, each taken with the other muscle vented, do not measure).
+        the median of three (the pressure sensors' noise times the gain is not motion). Where the first reading
+        lies outside the band the response misplaces the joint (co-contraction, a stop): only its changes are
+        trusted, the operator started in the middle of the band.
         """
         raw = list(self._static)[:len(self._static) - LAG_PERIODS]
         if len(raw) < 2:
             return 0.0
         static = [float(np.median(raw[max(0, i - 1):i + 2])) for i in range(len(raw))]
-        both = list(self._both)[:len(raw)]
         w = self._band()
         first = float(self._angles[0][0])
         if math.isfinite(self.response.rest_deg):
+            if abs(first - static[0]) > w:      # the response misplaces the joint here (co-contraction, a stop):
+                static = [u + first - static[0] for u in static]   # trust its changes only, from mid-band
             starts = [min(static[0] + w, max(static[0] - w, first))]
         else:
             starts = list(static[0] + np.linspace(-w, w, 9))
         best = math.inf
         for y0 in starts:
             y, far = y0, 0.0
-            for u, held in zip(static[1:], both[1:]):
-                if not held:
-                    y = min(u + w, max(u - w, y))
+            for u in static[1:]:
+                y = min(u + w, max(u - w, y))
                 far = max(far, abs(y - y0))
             best = min(best, far)
         return best

@@ -8,7 +8,9 @@ learning; the actor's loss is left out, it changes sign).
 On a bad update the agent goes back to the last verified state (`keep`: at the start and after
 every checkpoint that was written and read back), the event is counted in the metrics
 (`guard/bad_updates`, `guard/rollbacks`) and said once with its reason. `PAUSE_AFTER` bad
-updates in a row pause learning (`paused`; `LearnerCore.due` is then 0) with a message. Nothing
+updates among the last `PAUSE_WINDOW` (in a row, or alternating with good ones: a learning rate
+1000 times too high diverges every other update after each rollback) pause learning (`paused`;
+`LearnerCore.due` is then 0) with a message. Nothing
 here raises or touches the rig: acting goes on with the last good policy the collector holds.
 
 `finite_row(step)` is the replay's check of one row (M4): a row with a non-finite value is
@@ -30,6 +32,7 @@ DIVERGE_KEYS = ("wm/loss", "critic/loss")
 HISTORY = 50
 WARMUP = 10
 PAUSE_AFTER = 3
+PAUSE_WINDOW = 10
 _STATE = ("wm", "actor", "critic", "slow_critic", "actor_avg", "opt", "updates")
 
 
@@ -64,6 +67,7 @@ class UpdateGuard:
         self.log = log
         self.counts = {"bad_updates": 0, "rollbacks": 0}
         self.in_a_row = 0
+        self._recent: deque = deque(maxlen=PAUSE_WINDOW)   # True for each bad update of the last PAUSE_WINDOW
         self.paused = False
         self._losses: dict[str, deque] = {}
         self._kept: dict | None = None
@@ -95,6 +99,7 @@ class UpdateGuard:
     def after(self, agent, metrics: dict, why: str | None = None) -> dict:
         """Check one finished update; on a bad one roll `agent` back. Returns the metrics with the counts."""
         why = why or _bad_metric(metrics) or _bad_param(agent) or self._diverged(metrics)
+        self._recent.append(why is not None)
         if why is None:
             self.in_a_row = 0
             for k, v in metrics.items():
@@ -111,9 +116,11 @@ class UpdateGuard:
         else:
             what = "no verified state to roll back to"
         self.log(f"learner: bad update ({why}): skipped, {what}; acting goes on with the last good policy")
-        if self.in_a_row >= PAUSE_AFTER and not self.paused:
+        if sum(self._recent) >= PAUSE_AFTER and not self.paused:
             self.paused = True
-            self.log(f"learner: {PAUSE_AFTER} bad updates in a row: learning paused (check the learning rate and "
-                     f"the replay); collection and the rig are not affected")
+            how = "in a row" if self.in_a_row >= PAUSE_AFTER else f"of the last {len(self._recent)}"
+            self.log(f"learner: {sum(self._recent)} bad updates {how}: "
+                     f"learning paused (check the learning rate and the replay); collection and the rig are not "
+                     f"affected")
         clean = {k: v for k, v in metrics.items() if not (isinstance(v, float) and not math.isfinite(v))}
         return {**clean, **{f"guard/{k}": v for k, v in self.counts.items()}, "guard/paused": int(self.paused)}
