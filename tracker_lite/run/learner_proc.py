@@ -164,6 +164,8 @@ def _train(run: TrainingRun, spec: dict, counters: Counters, stop, messages) -> 
             times.append(time.perf_counter() - t0)
             cpu.append(time.thread_time() - c0)  # CPU time: what the update costs whatever else the machine runs
         counters["updates"] = agent.updates
+        if stop.is_set():                        # the collector has gone (or says stop): no more files from here
+            break
         if agent.updates == 1 or publish():
             _publish(run, counters)
         core.periodic(steps, int(counters["episodes"]))
