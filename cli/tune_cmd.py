@@ -109,6 +109,11 @@ def format_with_baseline(res: dict) -> str:
     return text
 
 
+RETRY_HINT = ("What to try: acknowledge the safe state and run tune-pid again (a sticking joint rests elsewhere "
+              "each time, and its slip differs); if it stops again the same way, recalibrate (`tracker-lite "
+              "calibrate`): a calibrated range that ends near where the joint slips leaves it no room")
+
+
 def method_line(record: dict) -> str:
     """How the gains were found, and on a rig the time it took (device time)."""
     m = record.get("method", "sweep")
@@ -211,8 +216,10 @@ def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir,
             raise click.ClickException("interrupted: the muscles were vented" + (
                 f"; the best gains so far are in {gains_path}" if saved else "; no gains were found yet")) from None
         except (TuningStopped, SafeStateError, RuntimeError) as e:
+            safe = isinstance(e, (TuningStopped, SafeStateError))
             raise click.ClickException(f"tuning stopped: {e}; the muscles were vented" + (
-                f"; the best gains so far are in {gains_path}" if saved else "; no gains were found yet")) from None
+                f"; the best gains so far are in {gains_path}" if saved else "; no gains were found yet")
+                + (f". {RETRY_HINT}" if safe else "")) from None
     if user is None:
         save_config(cfg, out)
     atomic_write_json(gains_path, record)
@@ -227,5 +234,5 @@ def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir,
     _status(method_line(record))
     if not record.get("complete", True):
         raise click.ClickException(f"tuning stopped by a safe state ({ref['stopped_by']}): the muscles were vented; "
-                                   f"the best gains so far are in {gains_path}")
+                                   f"the best gains so far are in {gains_path}. {RETRY_HINT}")
     click.echo(json.dumps(record["gains"], indent=2))

@@ -70,7 +70,7 @@ def test_fault_mid_tuning_vents_and_keeps_the_gains_so_far(tmp_path):
         res = CliRunner().invoke(main, ["tune-pid", "--preset", "finger", "--port", emu.path, "--run-dir", str(out)])
         snap = emu.snapshot()
     assert res.exit_code != 0
-    assert "vented" in res.output and "best gains so far" in res.output, res.output
+    assert "vented" in res.output and "best gains so far" in res.output and "What to try" in res.output, res.output
     assert not snap["armed"] and all(p == 0 for p in snap["applied"])
     rec = json.loads((out / "pid_gains.json").read_text())
     assert rec["method"] == "relay" and not rec["complete"] and rec["refine"]["stopped_by"].startswith("safe_state")
