@@ -171,3 +171,19 @@ def test_a_residual_controller_run_trains_and_acts_on_its_pid_across_the_process
     assert summary["updates"] > 0 and rt.shared.swaps >= 1
     assert rt.collector.policy.pid is not None                          # the snapshot carried the PID's gains
     assert rt.collector.policy.pid.gains == rt.agent.pid.gains
+
+
+def test_a_learner_that_cannot_write_its_final_checkpoint_fails_the_run_and_says_so(tmp_path, monkeypatch):
+    import tracker_lite.run.learner_proc as lp
+    rt = Runtime(cfg_for(**{"train.steps": 400}), tmp_path, speed=50.0, eval_limit_steps=10, log=lambda m: None)
+    real_finish = lp.LearnerProcess.finish
+
+    def finish_after_kill(self, env_steps, episodes, timeout_s=60.0):
+        os.kill(self.pid, signal.SIGKILL)                 # the learner ends between the stop and its checkpoint
+        self.process.join(10)
+        return real_finish(self, env_steps, episodes, timeout_s)
+    monkeypatch.setattr(lp.LearnerProcess, "finish", finish_after_kill)
+    with pytest.raises(ThreadFailed, match="ended without its final checkpoint"):
+        rt.run()
+    rows, firsts = disk_rows(tmp_path)
+    assert rows - firsts == rt.shared.env_steps == 400

@@ -1,6 +1,6 @@
 """Can this machine's learner hold the recipe's update ratio at the control rate? Measured at start-up.
 
-The threaded runtime trains at most `train.train_ratio` updates per environment step. At a control
+The real-time runtime trains at most `train.train_ratio` updates per environment step. At a control
 period P (and a simulator speed-up s) that asks for train_ratio * s / P updates per second; a learner
 whose update takes U seconds manages 1 / U. When it cannot, the run still goes on, and
 `train.ratio_floor` decides how: above 0 the collector holds (vented) between episodes until the

@@ -33,7 +33,7 @@ from ..model.pace import GATE
 from .budget import measure_update_s, ratio_note
 from .collector import BackgroundWriter, Collector, Handoff, PacedEnv, Shared, timing_summary
 from .learner import RigEvaluations
-from .learner_proc import LearnerProcess, SnapshotWatcher, helper_priority
+from .learner_proc import LearnerDied, LearnerProcess, SnapshotWatcher, helper_priority
 from .policy import SNAPSHOT
 from .replay import ChunkWriter
 from .session import default_log, episode_rng, finish, open_run, progress_line
@@ -202,6 +202,10 @@ class Runtime:
             if self.learner.pid is not None and self.learner.finish(sh.env_steps, sh.episodes):
                 sh.events.append("checkpoint")
                 sh.updates = int(self.learner.counters["updates"])
+            elif self.learner.pid is not None and not sh.errors:   # it ended at the stop, before its checkpoint
+                err = self.learner.error.strip().splitlines()[-1] if self.learner.error else "no reason given"
+                sh.errors.append(("learner", LearnerDied(f"the learner process ended without its final checkpoint "
+                                                         f"({err}); --resume continues from the newest one")))
             restored = self.run_.ckpts.restore_latest(self.agent, self.log)   # the learner's state, for the final eval
             if restored is not None:
                 progress.last_eval_mse = restored.last_eval_mse
