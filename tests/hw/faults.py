@@ -21,10 +21,12 @@ from __future__ import annotations
 import errno
 import os
 import struct
+import tempfile
 import threading
 import time
 import zlib
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -34,7 +36,9 @@ from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
 from tracker_lite.hw import protocol as P
 from tracker_lite.hw.emulator import ToyPlant
 from devices import Emulator, Firmware   # the device selected by devices.use_device (test_matrix)
+from tracker_lite.files import load_npz
 from tracker_lite.hw.rig_env import open_rig_env
+from tracker_lite.run.replay import ChunkWriter, Replay
 
 AT = 5          # step at which a link fault is injected
 STEPS = 30      # steps of a scenario without a safe state
@@ -117,9 +121,11 @@ class Drive:
     """One emulated episode with a fault injected at step `at`."""
     reason: str | None = None
     message: str = ""
-    kept: int = 0
+    kept: int = 0                        # steps the loop completed
+    on_disk: int = 0                     # transitions read back from the replay files the run wrote
     truncated: bool = False
     t_inject_ms: int | None = None
+    host_ms_to_safe: float | None = None  # device ms from the injection to the host's safe state (wall x speed)
     vents: list | None = None            # [(device ms, cause)] at or after injection; None: device gone
     snapshot: dict = field(default_factory=dict)
     counters: dict = field(default_factory=dict)
@@ -162,6 +168,8 @@ def drive(inject: Callable | None = None, *, policy: Callable = constant, speed:
     cfg = make_config("default", cfg_over or {})
     emu = Emulator(plant or ToyPlant(), speed=speed, seed=0, **(emu_kw or {})).start()
     env = None
+    disk = tempfile.TemporaryDirectory(prefix="tl-drive-")
+    writer = ChunkWriter(Replay(Path(disk.name) / "episodes"), 16)      # the replay path the collector uses
     try:
         env = open_rig_env(emu.path, cfg, log=out.logs.append)
         env.settle_s = 0.1
@@ -169,9 +177,10 @@ def drive(inject: Callable | None = None, *, policy: Callable = constant, speed:
         try:
             with safe:
                 obs, _ = safe.reset()
+                writer.add(_replay_row(obs, np.zeros(2), first=True))
                 for k in range(steps):
                     if k == at:
-                        out.t_inject_ms = emu.mark()[0]
+                        out.t_inject_ms, t_inject = emu.mark()[0], time.monotonic()
                         if inject is not None:
                             inject(emu, env, safe)
                     a = policy(k, obs)
@@ -180,9 +189,12 @@ def drive(inject: Callable | None = None, *, policy: Callable = constant, speed:
                     out.step_s.append(time.perf_counter() - t0)
                     if truncated:
                         out.truncated = True
+                        if out.t_inject_ms is not None:
+                            out.host_ms_to_safe = (time.monotonic() - t_inject) * 1000.0 * speed
                         out.reason, out.message = info["safe_state"], info["safe_state_message"]
                         break
                     out.kept += 1
+                    writer.add(_replay_row(obs, info.get("action_applied_kpa", a) / 300.0))
                 out.vents = _await_vent(emu, out.t_inject_ms, speed) if out.reason else []
                 out.snapshot = emu.snapshot() if emu.master is not None else {}
                 if after is not None:
@@ -196,12 +208,24 @@ def drive(inject: Callable | None = None, *, policy: Callable = constant, speed:
         out.sent = [m for _, _, m in env.link.sent]
         out.timing = env.timing()
     finally:
+        writer.flush()                           # on the safe state too: what was collected is kept
+        chunks = [load_npz(f) for f in sorted((Path(disk.name) / "episodes").glob("*.npz"))]
+        out.on_disk = sum(len(c["obs"]) - int(c["is_first"].sum()) for c in chunks)
+        disk.cleanup()
         if env is not None:
             env._end_reconnect()
             env.link.close()
         out.replies = list(emu.replies)
         emu.close()
     return out
+
+
+def _replay_row(obs: np.ndarray, action: np.ndarray, first: bool = False) -> dict:
+    """One replay row of `obs` (targets and tau zero: the rows only have to reach the disk)."""
+    z = np.zeros(1, np.float32)
+    return {"obs": np.asarray(obs, np.float32), "action": np.asarray(action, np.float32), "reward": np.float32(0.0),
+            "target": z, "tau": np.zeros(6, np.float32), "tau_prev": np.zeros(6, np.float32),
+            "is_first": bool(first), "is_last": False}
 
 
 def _await_vent(emu: Emulator, t_ms: int | None, speed: float) -> list | None:
@@ -220,7 +244,8 @@ def _await_vent(emu: Emulator, t_ms: int | None, speed: float) -> list | None:
 
 
 def _kept(d: Drive) -> str:
-    return f"{d.kept} transitions"
+    assert d.on_disk == d.kept, f"{d.kept} steps ran but {d.on_disk} transitions reached the disk"
+    return f"{d.on_disk} transitions on disk"
 
 
 def link_row(row: str, fault: str, d: Drive, bound: float | None, outcome: str | None = None) -> Row:
@@ -244,6 +269,7 @@ def _assert_safe(d: Drive, reason: str, word: str, *, by: tuple[str, ...] | None
     if d.vents is not None and d.snapshot:
         assert not d.snapshot["armed"]
     assert d.kept >= AT, f"transitions before the fault were lost: {d.kept}"
+    assert d.on_disk == d.kept, f"{d.kept} steps ran but {d.on_disk} transitions reached the disk"
 
 
 # ----------------------------------------------------------------------------- link rows (L)
@@ -417,18 +443,63 @@ def row_l11() -> Row:
 
 
 def row_l12() -> Row:
-    d = drive(lambda emu, env, safe: emu.vanish())
-    _assert_safe(d, "link_down", "vanished")
-    assert d.vents is None
-    return Row("L12", "USB unplug (pty closed)", "E 'vanished (unplugged)', S; reconnect via by-id (test_link)",
-               d.vented_by, None, None, _kept(d), d.message)
+    """The USB cable pulled mid-episode (the pty closed), then a rig plugged in again under the same stable path
+    (a /dev/serial/by-id link): the host's safe state, its background loop finding the new rig without arming
+    it, the operator's acknowledge taking that HELLO, and the next reset arming the new rig."""
+    logs: list[str] = []
+    first = Emulator(ToyPlant(), speed=SPEED, seed=0).start()
+    second = None
+    with tempfile.TemporaryDirectory(prefix="tl-byid-") as d:
+        stable = Path(d) / "usb-rig-if00"
+        stable.symlink_to(first.path)
+        env = open_rig_env(str(stable), make_config(), log=logs.append)
+        env.settle_s = 0.1
+        safe = SafetyWrapper(env, log=logs.append)
+        try:
+            safe.reset()
+            for _ in range(AT):
+                safe.step(ACTION)
+            first.vanish()
+            for _ in range(10):
+                *_, truncated, info = safe.step(ACTION)
+                if truncated:
+                    break
+            assert truncated and info["safe_state"] == "link_down" and "vanished" in info["safe_state_message"], info
+            second = Emulator(ToyPlant(), speed=SPEED, seed=1).start()          # plugged in again
+            stable.unlink()
+            stable.symlink_to(second.path)
+            end = time.monotonic() + 10.0
+            while not any(ln.startswith("rig: back at") for ln in logs) and time.monotonic() < end:
+                time.sleep(0.02)
+            back = next((ln for ln in logs if ln.startswith("rig: back at")), None)
+            assert back is not None, logs[-4:]                  # found by the host's own background loop
+            assert not any(isinstance(m, P.Arm) for _, _, m in second.received), "re-armed without the operator"
+            safe.acknowledge()                                  # the operator: takes the HELLO the loop found
+            assert env.boot_id == second.fw.boot_id and not second.snapshot()["armed"]
+            safe.reset()
+            assert second.snapshot()["armed"] and sum(isinstance(m, P.Arm) for _, _, m in second.received) == 1
+        finally:
+            env._end_reconnect()
+            env.link.close()
+            first.close()
+            if second is not None:
+                second.close()
+    return Row("L12", "USB unplug (pty closed), then replugged under the same by-id path", "E 'vanished', S; the "
+               "background loop finds the rig, nothing arms until the operator", "device gone (unpowered: exhausts "
+               "open)", None, None, f"{AT} transitions", back[:110])
 
 
 def row_l13() -> Row:
+    """A reset vents the valves at once (the device's own doing); the host must notice the new boot_id from the next
+    TELEM and stop, never re-arming: its safe state within 2 periods of device time after the reset."""
     d = drive(lambda emu, env, safe: emu.reboot())
     _assert_safe(d, "device_reset", "rebooted", by=("device reset",))
     assert sum(isinstance(m, P.Arm) for m in d.sent) == 1 and not d.snapshot["armed"]   # never re-armed
-    return link_row("L13", "ESP32 reset (new boot_id)", d, PERIOD_MS, "E 'rebooted', no auto re-arm")
+    assert d.host_ms_to_safe is not None and d.host_ms_to_safe <= 2 * PERIOD_MS, d.host_ms_to_safe
+    r = Row("L13", "ESP32 reset (new boot_id)", "E 'rebooted', no auto re-arm; the host stops at the first TELEM "
+            "of the new boot", d.vented_by, d.host_ms_to_safe, 2 * PERIOD_MS, _kept(d), d.message)
+    r.check_bound()
+    return r
 
 
 def row_l14() -> Row:
