@@ -17,6 +17,9 @@ SPEED = 4.0
 
 def _finger_emulator(**kw) -> Emulator:
     plant_cfg = make_config("finger", {"env.p_limit_kpa": 400.0})        # the plant passes what the firmware does
+    # a device watchdog of 1 s, not 300 ms: at speed 4 that is 75 ms of wall time, which a host starved on a
+    # busy CI box overran (the emulator's watchdog fires at 301 ms): a tuning test, not a scheduling one
+    kw.setdefault("watchdog_ms", 1000)
     return Emulator(make_plant(plant_cfg.env, seed=0), speed=SPEED, seed=0, **kw)
 
 
