@@ -109,10 +109,7 @@ class Runtime:
         old_switch = sys.getswitchinterval()
         old_term = signal.getsignal(signal.SIGTERM) if threading.current_thread() is threading.main_thread() else None
         self._build()
-        self.learner.start()                   # its start-up (imports, replay, agent) overlaps the measurement
-        note = ratio_note(measure_update_s(self.agent), self.cfg, self.speed if self.port is None else 1.0)
-        if note:
-            self.log(note)
+        self.learner.start()
         sh, tc = self.shared, self.cfg.train
         t_start, steps_start = time.monotonic(), sh.env_steps
         t_collect = t_start
@@ -129,7 +126,10 @@ class Runtime:
                 self.log(f"{died}: the run does not start")
                 sh.errors.append(("learner", died))
                 sh.stop.set()
-            else:
+            else:                              # timed with the learner idle (waiting for data), as it will run
+                note = ratio_note(measure_update_s(self.agent), self.cfg, self.speed if self.port is None else 1.0)
+                if note:
+                    self.log(note)
                 self.watcher.start()
                 self.collector.start()
                 if tc.rt_priority > 0:         # the watcher lifts itself; see learner_proc.helper_priority
