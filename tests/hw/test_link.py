@@ -131,11 +131,15 @@ def test_write_timeout_when_the_device_stops_reading(link):
     emu, lk = link
     emu.set_reading(False)
     fill_output(emu.path)
-    t0 = time.monotonic()
+    took = []
     with pytest.raises(WriteTimeoutError, match="not reading"):
         for _ in range(100):
-            lk.send(P.Ping())
-    assert time.monotonic() - t0 < 1.0             # never blocks much longer than write_timeout
+            t0 = time.monotonic()
+            try:
+                lk.send(P.Ping())
+            finally:
+                took.append(time.monotonic() - t0)
+    assert max(took) <= 2 * 0.050, took[-3:]       # no write blocks beyond 2 x the 50 ms write timeout
 
 
 def test_reconnect_waits_for_hello_and_the_operator_and_never_arms(emulators, tmp_path):
