@@ -28,13 +28,17 @@ import time
 from pathlib import Path
 
 CLI = "from tracker_lite.cli import main; main()"
-BENCH = """import copy, statistics, sys, time
+BENCH = """import json, statistics, sys, time
 from tracker_lite.config import make_config
+from tracker_lite.control import build_pid
+from tracker_lite.control.pid import PIDLaw
 from tracker_lite.model.agent import Agent
 from tracker_lite.run.budget import synthetic_batch
 from tracker_lite.run.driver import training_trajectories
-cfg = make_config(sys.argv[1])
-agent = Agent(cfg, training_trajectories(cfg, 0), seed=0)
+cfg = make_config(sys.argv[1], json.loads(sys.argv[3]))
+pid = (PIDLaw.make(build_pid(cfg).gains, 1, 2, cfg.env.p_limit_kpa, cfg.env.control_period_s)
+       if cfg.ac.controller == "tracker+pid" else None)
+agent = Agent(cfg, training_trajectories(cfg, 0), seed=0, pid=pid)
 batch = synthetic_batch(cfg, agent.d)
 agent.train(batch)
 wall, cpu = [], []
@@ -47,11 +51,12 @@ print(1e3 * statistics.median(wall), 1e3 * statistics.median(cpu))
 """
 
 
-def bench_update_ms(preset: str, updates: int) -> tuple[float, float]:
-    """Median (wall, CPU) ms of one full learner update benchmarked in a child process (one BLAS thread)."""
+def bench_update_ms(preset: str, updates: int, sets: list[str]) -> tuple[float, float]:
+    """Median (wall, CPU) ms of one full learner update of the run's config (preset and --set) in a child process."""
     env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
-    out = subprocess.run([sys.executable, "-c", BENCH, preset, str(updates)], env=env, capture_output=True, text=True,
-                         check=True).stdout.split()
+    over = json.dumps(dict(kv.split("=", 1) for kv in sets))
+    out = subprocess.run([sys.executable, "-c", BENCH, preset, str(updates), over], env=env, capture_output=True,
+                         text=True, check=True).stdout.split()
     return float(out[-2]), float(out[-1])
 
 
@@ -110,7 +115,7 @@ def main() -> None:
         args += ["--set", f"train.rt_priority={a.rt_priority}"]
     for kv in a.sets:
         args += ["--set", kv]
-    before = bench_update_ms(a.preset, a.bench_updates) if a.bench_updates > 0 else None
+    before = bench_update_ms(a.preset, a.bench_updates, a.sets) if a.bench_updates > 0 else None
     if before is not None:
         print(f"benchmark before: update {before[0]:.1f} ms wall, {before[1]:.1f} ms CPU (medians of {a.bench_updates}); "
               f"{other_load()}", flush=True)
@@ -135,7 +140,7 @@ def main() -> None:
     print(f"learner process: median update {fmt(in_run, '.1f')} ms wall, {fmt(in_cpu, '.1f')} ms CPU over the run",
           flush=True)
     if before is not None:
-        after = bench_update_ms(a.preset, a.bench_updates)
+        after = bench_update_ms(a.preset, a.bench_updates, a.sets)
         print(f"benchmark after: update {after[0]:.1f} ms wall, {after[1]:.1f} ms CPU; {other_load()}", flush=True)
         for i, what, mine in ((0, "wall", in_run), (1, "CPU", in_cpu)):
             mean = (before[i] + after[i]) / 2
