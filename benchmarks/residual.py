@@ -12,7 +12,7 @@ else tune-pid's offline procedure, run once and kept in OUT/pid-<participant>/),
 gains is put in each run directory before it trains, so the residual learns on the strongest PID a
 user of that finger has. Each run is `tracker-lite train --controller tracker+pid` (one process per
 run, `--jobs` at a time; finished runs in OUT are reused). The trained residual and that PID are then
-evaluated on the same seeds: on the typed set (task/typed.py; two trajectories of each of five types)
+evaluated on the same seeds (the PID with the run's own copy of its gains, the residual's base): on the typed set (task/typed.py; two trajectories of each of five types)
 and on the preset's suite. `--at N` also evaluates the checkpoint after N env steps.
 
 Printed and written to OUT/residual.md: per run and type the MSE of both and their ratio, the typed
@@ -160,7 +160,7 @@ def main() -> None:
         versions = [(f"{p} s{s}", ("tracker+pid", run_dir))]
         versions += [(f"{p} s{s} @{n}", (checkpoint_policy(run_dir, cfg, n), None)) for n in a.at]
         for label, ctrl in versions:
-            ev = evaluate_pair(cfg, ctrl, gains[p].parent)
+            ev = evaluate_pair(cfg, ctrl, run_dir)               # the PID beside it: the run's own base
             rows, cell = cell_lines(label, ev, residual_size(cfg, ctrl))
             lines += rows
             cells[label] = cell
