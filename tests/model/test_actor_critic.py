@@ -78,12 +78,19 @@ class FrozenActorInput:
 def test_actor_gradient_through_imagination_matches_finite_differences(frozen_st, monkeypatch, entropy, fitting, gain,
                                                                        source):
     cfg, d, wm, actor, critic, x = tiny(entropy, fitting=fitting, gain=gain, reward_source=source)
+    check_actor_gradient(frozen_st, monkeypatch, cfg, d, wm, actor, critic, x)
+
+
+def check_actor_gradient(frozen_st, monkeypatch, cfg, d, wm, actor, critic, x, constant_values=False):
+    """actor_backward against central differences of actor_loss, the ST samples and the actor's inputs frozen
+    (and the values, where the actor sees them as constants); returns the imagined rollout."""
     frozen_in = FrozenActorInput(actor, AC.mlp_forward)
-    monkeypatch.setattr(AC, "mlp_forward", frozen_in)
+    frozen_v = FrozenValues(critic, frozen_in) if constant_values else frozen_in
+    monkeypatch.setattr(AC, "mlp_forward", frozen_v)
     img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
     grads = AC.actor_backward(wm, d, actor, critic, cfg, img, cache)
     frozen_st.start_replay()
-    frozen_in.replay = True
+    frozen_in.replay = frozen_v.replay = True
 
     def f():
         frozen_st.rewind()
@@ -93,6 +100,7 @@ def test_actor_gradient_through_imagination_matches_finite_differences(frozen_st
     for key, val in flatten(actor).items():
         err = rel_error(flatten(grads)[key], numerical_grad(f, val))
         assert err < 1e-6, f"actor {key}: relative error {err:.3g}"
+    return img
 
 
 def test_actor_gradient_is_nonzero_without_entropy():
@@ -184,23 +192,8 @@ def test_residual_actor_gradient_through_the_pid_matches_finite_differences(froz
     cfg, d, wm, actor, critic, x = tiny(entropy, horizon=horizon, reward_source="decoded")
     cfg = with_overrides(cfg, {"ac.controller": "tracker+pid"})
     x["base"] = pid_base(cfg, x["h0"].shape[0])
-    frozen_in = FrozenActorInput(actor, AC.mlp_forward)
-    frozen_v = FrozenValues(critic, frozen_in)                      # the residual's values are constants
-    monkeypatch.setattr(AC, "mlp_forward", frozen_v)
-    img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
-    grads = AC.actor_backward(wm, d, actor, critic, cfg, img, cache)
+    img = check_actor_gradient(frozen_st, monkeypatch, cfg, d, wm, actor, critic, x, constant_values=True)
     assert np.abs(img.residuals).max() > 1.0                        # the residual moves the command
-    frozen_st.start_replay()
-    frozen_in.replay = frozen_v.replay = True
-
-    def f():
-        frozen_st.rewind()
-        frozen_in.i = 0
-        return AC.actor_loss(AC.imagine_forward(wm, d, actor, critic, cfg, **x)[0], cfg)
-
-    for key, val in flatten(actor).items():
-        err = rel_error(flatten(grads)[key], numerical_grad(f, val))
-        assert err < 1e-6, f"actor {key}: relative error {err:.3g}"
 
 
 def test_residual_gradient_needs_the_pid_path(frozen_st, monkeypatch):
