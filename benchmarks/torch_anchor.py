@@ -7,7 +7,8 @@
 The script follows the config: the check runs once per variant of the imagination (VARIANTS): the
 imagined reward from the learnt head (ac.reward_source "head") or the paper's reward of the decoded
 observation ("decoded"), and the residual controller (ac.controller "tracker+pid": the tuned PID runs
-on the decoded observation, its state carried, and the actor's output is a residual on its command).
+on the decoded observation, its state carried; the actor's mean is a residual effort on the PID's, its
+reward charges the effort to the residual, and its gradient does not pass through the values).
 It exits with status 1 when any agreement figure exceeds 1e-9 (TOLERANCE), naming it.
 
 Check (float64): the project's agent is built, trained for a few updates (so no term sits at its
@@ -26,7 +27,7 @@ normal's reparameterised sample (implicit gradient at fixed noise, straight-thro
 analytic entropy and mean; tau windows drawn per imagined step; reward (the head, or the paper's
 formula on the decoder's output) and slow-critic heads after the loop; the residual controller's PID (error on the first target, integral with clamping
 anti-windup, low-passed derivative on the measured angle, the antagonistic split and both clamps)
-and the command it sums with the residual; lambda-returns with gamma^k weights; the critic regressed to sg(R); the slow
+with the residual effort added before the split; lambda-returns with gamma^k weights; the critic regressed to sg(R); the slow
 critic starting as a copy of the critic; Adam with global-norm clipping over every part.
 
 Timing (float32, one thread each): per part, a NumPy block then a PyTorch block, alternating for
@@ -241,7 +242,7 @@ def wm_loss(wm, cfg, d, batch, uniform, dtype):
     return loss, hs, zs, tau, {"kl": value, "dec": dec_loss, "rew": rew_loss}
 
 
-def decoded_reward(wm, cfg, d, feat, tau):
+def decoded_reward(wm, cfg, d, feat, tau, effort=True):
     """The paper's reward (section III-D) of the decoded observation dec(feat) against tau's first target.
 
     r = -sum_i [((theta_i - theta_hat_i) / alpha)^2 + I_i / beta] - sum_j (p_j / gamma)^2, theta in
@@ -251,7 +252,7 @@ def decoded_reward(wm, cfg, d, feat, tau):
     o = mlp(wm["dec"], feat)
     angle, target = o[..., :n] * t.angle_scale_deg, tau[..., :n] * t.angle_scale_deg
     wrong_way = (o[..., n:2 * n] * tau[..., n:2 * n] < 0).to(o.dtype)        # the scales are positive
-    pressure = o[..., 2 * n:] * (cfg.env.p_limit_kpa * WIRE_PER_KPA)
+    pressure = o[..., 2 * n:] * (cfg.env.p_limit_kpa * WIRE_PER_KPA) * (1.0 if effort else 0.0)
     return (-(((angle - target) / t.alpha) ** 2 + wrong_way / t.beta).sum(-1)
             - ((pressure / t.gamma) ** 2).sum(-1))
 
@@ -263,14 +264,14 @@ def clip_st(x, lo, hi, closed=False):
     return torch.where(inside, x, torch.minimum(torch.maximum(x, lo), hi).detach())
 
 
-def pid_step(law, state, angle, target):
-    """One PID step for a batch (control/pid.py's law, written out): angle, target (N, n) deg -> (kPa (N, m), state).
+def pid_step(law, state, angle, target, target_vel):
+    """One PID step for a batch (control/pid.py's law, written out): angle, target (N, n) deg -> (effort u (N, n), state).
 
     e = target - angle; D = a D + (1 - a) (-(angle - prev) / dt) once there is a previous angle;
     I = I + e dt, held by clamping anti-windup where e drives the output past a limit (set to the value
     that reaches the limit when that is beyond I), then kept within the effort range over ki;
-    u = kff (target - centre) + kp e + ki I + kd D clipped to the effort range; p_flexor = floor + max(u, 0),
-    p_extensor = floor + max(-u, 0), both clipped to [0, p_limit].
+    u = kff (target - centre) + kv target_vel + kp e + ki I + kd D clipped to the effort range (`pid_split`
+    makes the pressures).
     """
     g, dt, f64 = law.gains, law.dt, angle.dtype
     lo_np, hi_np = law.effort_limits()
@@ -279,7 +280,7 @@ def pid_step(law, state, angle, target):
     has_prev = state["has_prev"]
     d_raw = torch.where(has_prev, -(angle - state["prev_angle"]) / dt, torch.zeros_like(angle))
     d_state = g.d_filter * state["d_state"] + (1.0 - g.d_filter) * d_raw
-    base = g.kff * (target - g.ff_center_deg) + g.kp * e + g.kd * d_state
+    base = g.kff * (target - g.ff_center_deg) + g.kv * target_vel + g.kp * e + g.kd * d_state
     i_prev = state["integral"]
     integral = i_prev + e * dt
     if g.ki > 0:
@@ -290,16 +291,23 @@ def pid_step(law, state, angle, target):
         integral = torch.where(at_lo, torch.where(to_lo < i_prev, to_lo, i_prev), integral)
         integral = clip_st(integral, lo / g.ki, hi / g.ki, closed=True)
     u = clip_st(base + g.ki * integral, lo, hi)
+    return u, {"integral": integral, "d_state": d_state, "prev_angle": angle, "has_prev": torch.ones_like(has_prev)}
+
+
+def pid_split(law, u):
+    """Effort u (N, n) -> pressures (N, m): p_flexor = floor + max(u, 0), p_extensor = floor + max(-u, 0), in [0, p_limit]."""
+    g, f64 = law.gains, u.dtype
     p = torch.stack([g.floor_kpa + F.relu(u), g.floor_kpa + F.relu(-u)], -1).reshape(u.shape[0], -1)  # f0 e0 f1 e1
-    p = clip_st(p, torch.zeros((), dtype=f64), torch.tensor(law.p_limit, dtype=f64))
-    return p, {"integral": integral, "d_state": d_state, "prev_angle": angle, "has_prev": torch.ones_like(has_prev)}
+    return clip_st(p, torch.zeros((), dtype=f64), torch.tensor(law.p_limit, dtype=f64))
 
 
 def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform, pid=None):
     """Imagined rollout and both losses: returns (actor loss, critic inputs, returns, weights, raws).
 
     pid (the residual controller): {"law", "state" (start states' PID state as tensors)}; the PID acts on
-    the decoded observation of s_k and tau_k's first target, and the actor's sample is a residual on it.
+    the decoded observation of s_k and tau_k's first target; the actor's mean x_k (not a sample) gives the
+    residual effort r_k = residual_kpa (x_flexor - x_extensor) / 2, added to the PID's effort before its split;
+    r_{k+1} charges the effort to r_k, not to the decoded pressure; the values enter R as constants.
     """
     ac = cfg.ac
     H = noise.shape[1]
@@ -308,25 +316,33 @@ def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform, pid=None):
     if pid is not None:
         t = cfg.task
         state = pid["state"]
-        p_limit = torch.tensor(pid["law"].p_limit, dtype=h.dtype)
+        lo, hi = (torch.tensor(v, dtype=h.dtype) for v in pid["law"].effort_limits())
+        residuals = []
     for k in range(H):
         raw = mlp(actor, torch.cat([feats[k].detach(), taus[:, k]], -1))       # sg(s_k), tau drawn for step k
-        a = trunc_sample(raw, noise[:, k])
-        if pid is not None:                                                     # the command sent, as an action
+        if pid is None:
+            a = trunc_sample(raw, noise[:, k])
+        else:                                                                   # the command sent, as an action
+            x = trunc_mean(raw)
             angle = mlp(wm["dec"], feats[k])[:, :n] * t.angle_scale_deg         # decoded, gradient into s_k
-            p_pid, state = pid_step(pid["law"], state, angle, taus[:, k, :n] * t.angle_scale_deg)
-            cmd = clip_st(p_pid + ac.residual_kpa * a, torch.zeros((), dtype=h.dtype), p_limit)
-            a = cmd * (2.0 / cfg.env.p_limit_kpa) - 1.0
+            u, state = pid_step(pid["law"], state, angle, taus[:, k, :n] * t.angle_scale_deg,
+                                taus[:, k, n:2 * n] * t.velocity_scale_dps)
+            residuals.append(ac.residual_kpa * 0.5 * (x[:, 0::2] - x[:, 1::2]))
+            a = pid_split(pid["law"], clip_st(u + residuals[-1], lo, hi)) * (2.0 / cfg.env.p_limit_kpa) - 1.0
         h = transition(wm, h, z, a)
         z = onehot_st(mlp(wm["prior"], h).reshape(-1, d.groups, d.classes), uniform[:, k]).reshape(-1, d.stoch)
         feats.append(torch.cat([z, h], -1))
         raws.append(raw)
     feats, raws = torch.stack(feats, 1), torch.stack(raws, 1)
     if ac.reward_source == "decoded":                                           # heads after the loop: r_{k+1}
-        r = decoded_reward(wm, cfg, d, feats[:, 1:], taus[:, :H])
+        r = decoded_reward(wm, cfg, d, feats[:, 1:], taus[:, :H], effort=pid is None)
+        if pid is not None:
+            r = r - (((torch.stack(residuals, 1) * WIRE_PER_KPA) / cfg.task.gamma) ** 2).sum(-1)
     else:
         r = mlp(wm["rew"], torch.cat([feats[:, 1:], taus[:, :H]], -1))[..., 0]
     v = mlp(slow, torch.cat([feats, taus], -1))[..., 0]                        # v_k, k = 0..H
+    if pid is not None:                                                         # the residual: no gradient through v
+        v = v.detach()
     R, nxt = [None] * H, v[:, H]
     for k in range(H - 1, -1, -1):
         nxt = r[:, k] + ac.discount * ((1 - ac.lam) * v[:, k + 1] + ac.lam * nxt)
@@ -468,9 +484,8 @@ def check(size: str, variant: str = "decoded", warm: int = 3, torch_variant: str
     taus = agent.tau_bank.sample(rng, n, H + 1).astype(np.float64)               # a window per start, per step
     noise, uni = rng.random((n, H, d.act)), rng.random((n, H, d.groups))
     actor64, critic64, slow64 = (tree_astype(t, np.float64) for t in (agent.actor, agent.critic, agent.slow_critic))
-    base = None if agent.pid is None else AC.PIDBase(agent.pid.step, agent.pid.step_backward, agent.pid.p_limit,
-                                                     pid_start(agent.pid, batch, idx, False), cfg.ac.residual_kpa,
-                                                     cfg.env.p_limit_kpa)
+    base = None if agent.pid is None else AC.PIDBase(agent.pid, pid_start(agent.pid, batch, idx, False),
+                                                     cfg.ac.residual_kpa, cfg.env.p_limit_kpa)
     img, c_img = AC.imagine_forward(wm64, d, actor64, slow64, cfg, h0, z0, taus, noise, uni, base=base)
     a_loss = AC.actor_loss(img, cfg)
     a_grads = AC.actor_backward(wm64, d, actor64, slow64, cfg, img, c_img)
