@@ -525,11 +525,13 @@ def check(size: str, variant: str = "decoded", warm: int = 3, torch_variant: str
 def pid_branches(steps) -> str:
     """How often the rollout's PID steps took each branch, so the agreement is seen to cover them."""
     src = np.stack([s[1][2][1] for s in steps])                        # (H, N, n): 0 plain, 1 held, 2 set, 3 clipped
-    u_free = np.stack([s[1][2][2] for s in steps])
-    free = np.stack([s[1][3] for s in steps])                          # the command strictly inside (0, p_limit)
+    u_free = np.stack([s[1][2][2] for s in steps])                     # the PID's effort inside its range
+    free = np.stack([s[1][3] for s in steps])                          # effort + residual inside the range
+    p_free = np.stack([s[1][4][1] for s in steps])                     # each pressure inside (0, p_limit)
     share = lambda x: f"{100 * float(np.mean(x)):.0f} %"               # noqa: E731
     return (f"PID in imagination, share of steps: integral held {share(src == 1)}, set to the limit {share(src == 2)}, "
-            f"clipped {share(src == 3)}; effort clipped {share(~u_free)}; command clamped {share(~free)}")
+            f"clipped {share(src == 3)}; PID effort clipped {share(~u_free)}; with the residual clipped "
+            f"{share(~free)}; a pressure clamped {share(~p_free)}")
 
 
 def failures(fig: dict) -> list[str]:
