@@ -1,0 +1,168 @@
+"""The PID on sticking joints: rig tuning over the emulator, its gains against the offline tune, and the velocity
+feedforward's held-out check. Prints tables for docs/results.md; writes nothing into the repository.
+
+  rig      for each participant, one at a time: the emulator behind a pty, `calibrate --port`, `tune-pid --port`
+           (a run a safe state ended is retried once); then `tune-pid` offline on the simulator
+  compare  per participant: the calibrated band and zero offset, how tune-pid --port found its gains and the rig
+           time it took, and the finger-suite MSE of the rig-tuned and the offline gains on the simulator, under
+           the rig's safety supervisor (what the rig-tuned gains were tuned under) and bare (`eval --from-run`)
+  kv       the velocity feedforward at equal search budget: each participant's offline search without kv, then N
+           more evaluations of the same search with kv among the keys or without; finger suite and typed set
+
+  OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/friction_pid.py rig --out runs/friction
+  python benchmarks/friction_pid.py compare --out runs/friction
+  OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/friction_pid.py kv --out runs/kv --participants rfric31 rfric32
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import tracker_lite.control.tune as tune
+from tracker_lite.config import make_config
+from tracker_lite.control.pid import PIDGains
+from tracker_lite.envs import make_env
+from tracker_lite.envs.range_gate import for_preset
+from tracker_lite.envs.safety import SafetyWrapper
+from tracker_lite.envs.tracking import TrackingEnv
+from tracker_lite.files import atomic_write_json
+from tracker_lite.run.driver import run_episode
+from tracker_lite.run.evaluate import TYPED, evaluate_suite
+
+FIGURE_SET = ["pf", "pf12"] + [f"rfric{i}" for i in range(1, 21)]
+CLI = [sys.executable, "-c", "import sys; from tracker_lite.cli import main; sys.argv[0] = 'tracker-lite'; main()"]
+
+
+def _run(args: list[str], log: Path, env: dict) -> int:
+    with open(log, "w") as f:
+        return subprocess.call(CLI + args, stdout=f, stderr=subprocess.STDOUT, env=env)
+
+
+def rig(a) -> None:
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, TRACKER_LITE_RUNS=str(out / "runs"), TRACKER_LITE_CALIBRATION_DIR=str(out / "cal"))
+    for p in a.participants:
+        for attempt in (1, 2):
+            if (out / f"ok-{p}").exists():
+                break
+            link = out / f"pty-{p}"
+            link.unlink(missing_ok=True)
+            emu = subprocess.Popen(CLI + ["emulate", "--preset", "finger", "--participant", p, "--speed", str(a.speed),
+                                          "--link", str(link)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                   env=env)
+            for _ in range(100):
+                if link.exists():
+                    break
+                time.sleep(0.2)
+            t0 = time.monotonic()
+            crc = _run(["calibrate", "--user", f"u{p}", "--port", str(link), "--yes", "--max-kpa", "300"],
+                       out / f"cal-{p}-{attempt}.log", env)
+            trc = _run(["tune-pid", "--preset", "finger", "--user", f"u{p}", "--port", str(link), "--minutes",
+                        str(a.minutes)], out / f"tune-{p}-{attempt}.log", env)
+            emu.terminate()
+            emu.wait()
+            with open(out / "summary.log", "a") as f:
+                f.write(f"{p} attempt {attempt} calibrate rc {crc} tune rc {trc} wall {time.monotonic() - t0:.0f} s\n")
+            if crc == 0 and trc == 0:
+                (out / f"ok-{p}").touch()
+        if not (out / "off" / p / "pid_gains.json").is_file():
+            _run(["tune-pid", "--preset", "finger", "--set", f"env.participant={p}", "--run-dir", str(out / "off" / p)],
+                 out / f"off-{p}.log", env)
+
+
+def supervised(cfg):
+    """The simulator under the rig's safety supervisor (limit, rate limit, ROM gate), as a rig runs."""
+    return SafetyWrapper(make_env(cfg.env, 0), gate=for_preset(cfg.env.preset), log=lambda m: None)
+
+
+def compare(a) -> None:
+    out = Path(a.out)
+    print("| participant | band (deg) | zero offset (deg) | method (relay tries) | rig s | rig-tuned | offline | ratio | "
+          "bare: rig-tuned / offline |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    ratios, bare = [], []
+    for p in a.participants:
+        rig_d, off_d, cal = out / "runs" / f"u{p}", out / "off" / p, out / "cal" / f"u{p}.json"
+        if not all(x.is_file() for x in (rig_d / "pid_gains.json", off_d / "pid_gains.json", cal)):
+            print(f"| {p} | missing |")
+            continue
+        rec, prof = (json.loads(x.read_text()) for x in (rig_d / "pid_gains.json", cal))
+        cfg = make_config("finger", {"env.participant": p})
+        ev = lambda d, e=None: evaluate_suite(cfg, "pid", "finger", seed=0, controller_run_dir=d, env=e)["mean"]  # noqa: E731
+        m_rig, m_off = ev(rig_d, supervised(cfg)), ev(off_d, supervised(cfg))
+        b_rig, b_off = ev(rig_d), ev(off_d)
+        fmt = lambda x: "safe state" if x is None else f"{x:.2f}"                       # noqa: E731
+        r = m_rig / m_off if m_rig is not None and m_off is not None else None
+        if r is not None:
+            ratios.append(r)
+        bare.append(b_rig / b_off)
+        lo, hi = prof["rest_band_deg"]
+        method = "relay" if rec["method"] == "relay" else "step-FOPDT-SIMC"
+        print(f"| {p} | {hi - lo:.1f} | {prof['zero_offset_deg']:+.2f} | {method} ({len(rec.get('relay_tries') or [])}) | "
+              f"{rec.get('rig_s_used', 0):.0f}{'' if rec.get('complete', True) else ' (stopped)'} | {fmt(m_rig)} | "
+              f"{fmt(m_off)} | {'-' if r is None else f'{r:.2f}'} | {b_rig:.2f} / {b_off:.2f} = {b_rig / b_off:.2f} |",
+              flush=True)
+    ratios, bare = np.array(ratios), np.array(bare)
+    print(f"\nsupervised: {np.sum(ratios <= 1.2)} of {len(ratios)} within 1.2x (median {np.median(ratios):.2f}); "
+          f"bare: {np.sum(bare <= 1.2)} of {len(bare)} (median {np.median(bare):.2f})")
+
+
+def kv(a) -> None:
+    full = tuple(tune.SEARCH_KEYS)
+    arms = (("without kv", tuple(k for k in full if k != "kv")), ("with kv", full))
+    tot = {name: [] for name, _ in arms}
+    for p in a.participants:
+        cfg = make_config("finger", {"env.participant": p})
+        base = Path(a.out) / p / "base" / "pid_gains.json"
+        if not base.is_file():
+            tune.SEARCH_KEYS = arms[0][1]
+            rec = tune.tune_pid(cfg, lambda: make_env(cfg.env, 0), run_episode, budget_s=1e9, log=lambda s: None,
+                                max_evals=a.base_evals)
+            atomic_write_json(base, rec)
+        rec = json.loads(base.read_text())
+        lo, hi = cfg.task.angle_min_deg, cfg.task.angle_max_deg
+        for name, keys in arms:
+            d = Path(a.out) / p / name.replace(" ", "_")
+            if not (d / "pid_gains.json").is_file():
+                tune.SEARCH_KEYS = keys
+                g, ref = tune.refine(TrackingEnv(make_env(cfg.env, 0), cfg.task), PIDGains.from_dict(rec["gains"]),
+                                     tune.tuning_set("finger", lo, hi), cfg.env.p_limit_kpa, run_episode, 1e9,
+                                     max_evals=a.extra_evals)
+                atomic_write_json(d / "pid_gains.json", dict(rec, gains=g.to_dict(), refine=ref))
+            g = json.loads((d / "pid_gains.json").read_text())["gains"]
+            s = evaluate_suite(cfg, "pid", "finger", seed=0, controller_run_dir=d)["mean"]
+            t = evaluate_suite(cfg, "pid", TYPED, seed=0, controller_run_dir=d)
+            tot[name].append((s, t["mean"]))
+            print(f"{p} {name}: kv {g.get('kv', 0.0):.3f}; suite {s:.2f}, typed {t['mean']:.2f} "
+                  + " ".join(f"{k} {v:.2f}" for k, v in t["types"].items()), flush=True)
+    for name, v in tot.items():
+        v = np.array(v)
+        print(f"{name}: mean suite {v[:, 0].mean():.2f}, mean typed {v[:, 1].mean():.2f} over {len(v)}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("what", choices=["rig", "compare", "kv"])
+    ap.add_argument("--out", required=True, help="folder of the runs (made by rig / kv, read by compare)")
+    ap.add_argument("--participants", nargs="+", default=None,
+                    help="default: pf pf12 rfric1..rfric20 (rig, compare); rfric31..rfric36 (kv)")
+    ap.add_argument("--speed", type=float, default=2.0, help="rig: the emulator's speed (device time / wall time)")
+    ap.add_argument("--minutes", type=float, default=5.0, help="rig: tune-pid --minutes")
+    ap.add_argument("--base-evals", type=int, default=60, help="kv: evaluations of the search without kv")
+    ap.add_argument("--extra-evals", type=int, default=40, help="kv: more evaluations, with kv or without")
+    a = ap.parse_args()
+    if a.participants is None:
+        a.participants = [f"rfric{i}" for i in range(31, 37)] if a.what == "kv" else FIGURE_SET
+    {"rig": rig, "compare": compare, "kv": kv}[a.what](a)
+
+
+if __name__ == "__main__":
+    main()
