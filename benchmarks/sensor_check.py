@@ -190,7 +190,8 @@ def main() -> None:
           f"frozen readings caught {len(caught)} of {len(det)}; device time to the safe state from the step the true "
           f"angle left the frozen reading by {APART_DEG:g} deg: max {max(caught, default=float('nan')):.1f} s, median "
           f"{np.median(caught) if caught else float('nan'):.1f} s; from the freeze: max "
-          f"{max(from_freeze, default=float('nan')):.1f} s, median {np.median(from_freeze) if caught else float('nan'):.1f} s;"
+          f"{max(from_freeze, default=float('nan')):.1f} s, median "
+          f"{np.median(from_freeze) if caught else float('nan'):.1f} s;"
           f" wall {time.time() - t0:.0f} s")
 
 

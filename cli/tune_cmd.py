@@ -81,7 +81,9 @@ def pid_gains_dir(cfg, user: str | None, from_run) -> str | None:
     rec = _read_record(path)
     _status(f"PID gains: {gains_origin(rec, path, shipped)}")
     if rec is not None and not same_fitting(rec, cfg):
-        how = f"tracker-lite tune-pid --user {user}" if user else "tracker-lite tune-pid with this preset and participant"
+        how = f"tracker-lite tune-pid --user {user}" if user else (
+            f"tracker-lite tune-pid --preset {cfg.env.preset} --participant {cfg.env.participant}"
+            + (f" --reattach {cfg.env.reattach_seed}" if cfg.env.reattach_seed >= 0 else ""))
         _status(f"note: the PID gains in {path} were tuned for another plant, participant or fitting; "
                 f"run `{how}` for a PID tuned for this one")
     return None if d is None else str(d)

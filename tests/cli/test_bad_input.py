@@ -73,7 +73,7 @@ def test_bad_input_is_one_line_and_a_status(here, argv, says, status):
     assert res.exit_code == status, res.output
     assert "Traceback" not in res.output
     lines = [ln for ln in res.stderr.splitlines() if ln.strip() and not ln.startswith(HINTS)
-             and not ln.startswith("training ")]                   # train's start line comes first
+             and not ln.startswith(("training ", "PID gains: "))]  # train's start line, the PID's gains come first
     assert len(lines) == 1, res.output
     assert lines[0].startswith("Error: ") and says in lines[0], lines[0]
     if argv[0] == "train" and "RUN" not in argv:

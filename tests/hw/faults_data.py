@@ -374,7 +374,6 @@ def _finite_agent(agent) -> bool:
 
 
 def row_m1() -> Row:
-    from tracker_lite.run.guard import PAUSE_AFTER
     with _tmp() as d:
         run, core, logs = _learner(d)
         for _ in range(2):
@@ -389,14 +388,14 @@ def row_m1() -> Row:
             b["obs"][0, 3, 0] = np.nan                             # one NaN in the batch -> NaN loss and grads
             return b
         run.replay.sample = poisoned
-        metrics = [core.update(0) for _ in range(PAUSE_AFTER)]
+        metrics = [core.update(0) for _ in range(3)]                 # 3 bad in a row pause learning
         assert _finite_agent(run.agent) and all(np.array_equal(v, good[k]) for k, v in run.agent.snapshot().items())
         assert metrics[0]["guard/bad_updates"] == 1 and metrics[0]["guard/rollbacks"] == 1
         assert core.guard.paused and core.due(10**6) == 0
         said = [ln for ln in logs if ln.startswith("learner:")]
         assert "non-finite" in said[0] or "not finite" in said[0], said
-    return Row("M1", "NaN in a batch -> NaN loss and gradients", f"update skipped (rolled back to the last verified "
-               f"state), counted; {PAUSE_AFTER} in a row -> learning paused; the rig is never vented for it", "-",
+    return Row("M1", "NaN in a batch -> NaN loss and gradients", "update skipped (rolled back to the last verified "
+               "state), counted; 3 in a row -> learning paused; the rig is never vented for it", "-",
                None, None, "weights of the last checkpoint", said[0][:110])
 
 
