@@ -135,6 +135,7 @@ class Drive:
     replies: list = field(default_factory=list)      # device -> host non-TELEM messages
     step_s: list = field(default_factory=list)       # wall duration of each step
     timing: dict = field(default_factory=dict)
+    latencies_s: list = field(default_factory=list)  # TELEM arrival -> CMD (or PING) written, per step
     logs: list = field(default_factory=list)
     extra: dict = field(default_factory=dict)
 
@@ -169,7 +170,7 @@ def drive(inject: Callable | None = None, *, policy: Callable = constant, speed:
     emu = Emulator(plant or ToyPlant(), speed=speed, seed=0, **(emu_kw or {})).start()
     env = None
     disk = tempfile.TemporaryDirectory(prefix="tl-drive-")
-    writer = ChunkWriter(Replay(Path(disk.name) / "episodes"), 16)      # the replay path the collector uses
+    rows: list[dict] = []                # written after the loop (the collector's writer thread keeps fsync out of it)
     try:
         env = open_rig_env(emu.path, cfg, log=out.logs.append)
         env.settle_s = 0.1
@@ -177,7 +178,7 @@ def drive(inject: Callable | None = None, *, policy: Callable = constant, speed:
         try:
             with safe:
                 obs, _ = safe.reset()
-                writer.add(_replay_row(obs, np.zeros(2), first=True))
+                rows.append(_replay_row(obs, np.zeros(2), first=True))
                 for k in range(steps):
                     if k == at:
                         out.t_inject_ms, t_inject = emu.mark()[0], time.monotonic()
@@ -194,7 +195,7 @@ def drive(inject: Callable | None = None, *, policy: Callable = constant, speed:
                         out.reason, out.message = info["safe_state"], info["safe_state_message"]
                         break
                     out.kept += 1
-                    writer.add(_replay_row(obs, info.get("action_applied_kpa", a) / 300.0))
+                    rows.append(_replay_row(obs, info.get("action_applied_kpa", a) / 300.0))
                 out.vents = _await_vent(emu, out.t_inject_ms, speed) if out.reason else []
                 out.snapshot = emu.snapshot() if emu.master is not None else {}
                 if after is not None:
@@ -207,7 +208,11 @@ def drive(inject: Callable | None = None, *, policy: Callable = constant, speed:
         out.dropped = {k: v for k, v in env.link.decoder.counts.items() if v and k not in ("ok", "before_hello")}
         out.sent = [m for _, _, m in env.link.sent]
         out.timing = env.timing()
+        out.latencies_s = list(env.latencies_s)
     finally:
+        writer = ChunkWriter(Replay(Path(disk.name) / "episodes"), 16)  # the replay path the collector uses
+        for row in rows:
+            writer.add(row)
         writer.flush()                           # on the safe state too: what was collected is kept
         chunks = [load_npz(f) for f in sorted((Path(disk.name) / "episodes").glob("*.npz"))]
         out.on_disk = sum(len(c["obs"]) - int(c["is_first"].sum()) for c in chunks)
@@ -802,6 +807,11 @@ def row_t1() -> Row:
     # the bound: each CMD leaves within its period of the TELEM it answers (over 40 steps the p99 is all but
     # the slowest); a later one is a missed step, counted (T2 shows the counter and its safe state)
     assert tm["n"] == 40 and tm["p99_ms"] <= PERIOD_MS, tm
+    # "> period -> missed-step counter": every step answered more than a period late is counted (5 ms either side
+    # of the period is left to the clocks: the counter reads its clock just before the write the latency ends at)
+    lat = np.array(d.latencies_s[-40:]) * 1000.0
+    assert int((lat > PERIOD_MS + 5).sum()) <= d.counters["overruns"] <= int((lat > PERIOD_MS - 5).sum()), \
+        (d.counters, np.sort(lat)[-3:])
     return Row("T1", "learner hogs the GIL (busy Python thread)", f"never unsafe; TELEM->CMD p99 {tm['p99_ms']:.1f} ms "
                f"(<= {PERIOD_MS} ms), max {tm['max_ms']:.1f} ms; late TELEMs {d.counters['late_telem']}, overruns "
                f"{d.counters['overruns']}", "-", None, None, _kept(d), "")
