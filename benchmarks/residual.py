@@ -176,7 +176,8 @@ def main() -> None:
                "Worst type per run: " + ", ".join(f"{k} {max(v['types'], key=v['types'].get)} {worst[k]:.2f}"
                                                   for k, v in final.items()) + "."]
     text = [f"# The residual controller on {a.preset} (MSE deg^2, evaluation seed {EVAL_SEED})", "", *summary, "",
-            *lines, "", f"PID gains: " + ", ".join(f"{p} {g}" for p, g in gains.items()), "",
+            *lines, "", "PID beside each run: the run's own pid_gains.json, the residual's base (tuned for the "
+            "participant when the run was made: " + ", ".join(f"{p} {g}" for p, g in gains.items()) + ")", "",
             f"Command: `{command}`", ""]
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "residual.md").write_text("\n".join(text))
