@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from tracker_lite.config import CONTROLLERS, ConfigError, load_config, make_config, with_overrides
+from tracker_lite.control import GAINS_FILE
 from tracker_lite.envs.safety import sigterm_as_interrupt
 from tracker_lite.files import StorageError
 from tracker_lite.hw.factory import make_env_for
@@ -103,6 +104,8 @@ def train(cfg, port, steps, minutes, run_dir, seed, resume, participant, realtim
     click.echo(f"training {cfg.preset} preset ({cfg.env.preset}, participant {cfg.env.participant}) for "
                f"{cfg.train.steps} env steps, seed {cfg.train.seed} -> {run_dir}", err=True)
     fresh = not resume and not run_dir.exists()
+    if fresh and user is not None and cfg.ac.controller == "tracker+pid":
+        _user_pid_base(user, run_dir)
     sigterm_as_interrupt()                     # kill / systemd stop ends a training as Ctrl-C does: 130
     try:
         if realtime or port is not None:
@@ -156,6 +159,20 @@ def _check_trains(cfg) -> None:
             f"{tc.steps} env steps train nothing: the {cfg.preset} preset collects {tc.prefill_steps} prefill steps "
             f"before its first update, then {tc.train_ratio:g} updates per env step; give --steps "
             f"{need} or more (the preset's own is {make_config(cfg.preset).train.steps})", param_hint="--steps")
+
+
+def _user_pid_base(user: str, run_dir: Path) -> None:
+    """A tracker+pid run of a user learns its residual on the user's tuned PID (runs/NAME/pid_gains.json): copy it in.
+
+    Without one the run falls back to the preset's shipped gains (run/controllers.py, residual_base), and says so.
+    """
+    src = user_runs(user) / GAINS_FILE
+    if src.is_file():
+        run_dir.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, run_dir / GAINS_FILE)
+    else:
+        click.echo(f"note: {src} does not exist: the residual learns on the preset's shipped PID gains; "
+                   f"run `tracker-lite tune-pid --user {user}` first for a PID tuned for {user}", err=True)
 
 
 def _drop_stub(run_dir: Path) -> None:

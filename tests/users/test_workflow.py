@@ -283,3 +283,20 @@ def test_finetune_keeps_the_better_of_before_and_after(world, monkeypatch):
     assert meta["env_steps"] == 600                                  # the policy before fine-tuning
     _, _, meta = load_snapshot(new / "snapshot-finetuned.npz")
     assert meta["env_steps"] == 1200
+
+
+def test_a_users_residual_learns_on_the_users_tuned_pid(world):
+    """train --user --controller tracker+pid copies runs/NAME/pid_gains.json into the run: its base and its PID column."""
+    root, run = world
+    res = run(["calibrate", "--user", "ivan", "--participant", "p2", "--yes"])
+    assert res.exit_code == 0, res.output
+    shipped = json.loads((Path(__file__).resolve().parents[2] / "tracker_lite" / "control" / "pid_gains_finger.json").read_text())
+    mine = dict(shipped, gains=dict(shipped["gains"], kp=7.75))
+    (root / "runs" / "ivan").mkdir(parents=True, exist_ok=True)
+    (root / "runs" / "ivan" / "pid_gains.json").write_text(json.dumps(mine))
+    res = run(["train", "--user", "ivan", "--preset", "finger+tiny", "--controller", "tracker+pid", *NO_PERIODIC_EVAL])
+    assert res.exit_code == 0, res.output
+    (new,) = list((root / "runs" / "ivan").glob("train-*"))
+    assert json.loads((new / "pid_gains.json").read_text())["gains"]["kp"] == 7.75
+    from tracker_lite.run.policy import load_snapshot
+    assert load_snapshot(new / "snapshot.npz")[2]["pid"]["gains"]["kp"] == 7.75
