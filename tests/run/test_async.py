@@ -36,9 +36,10 @@ def metrics(run_dir):
 
 
 def test_collector_and_learner_run_together_and_stop_cleanly(tmp_path):
-    # 800 steps after the prefill: 1.6 s of paced control, so >= 3 snapshots at 0.1 s apart have room to
-    # happen even on a loaded machine (500 steps left 0.6 s and failed once under 10 busy processes)
-    cfg = debug_cfg(**{"train.steps": 1000})
+    # 800 steps after the prefill, and the collector holds for a ratio floor between episodes: the learner (its
+    # own process, whose start-up can outlast 1.6 s of paced control on a loaded machine) has to publish while
+    # the collector runs, not only at the end
+    cfg = debug_cfg(**{"train.steps": 1000, "train.ratio_floor": 0.05})
     rt = Runtime(cfg, tmp_path, speed=SPEED, eval_limit_steps=10, log=lambda m: None)
     summary = rt.run()
 
