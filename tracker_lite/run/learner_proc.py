@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..config import Config, from_dict, to_dict
-from ..files import DamagedFileError, load_npz
+from ..files import DamagedFileError
 from ..model.acting import ActingPolicy
 from ..model.agent import Agent
 from .checkpoints import Checkpoints, Progress
@@ -43,7 +43,7 @@ from .collector import Handoff
 from .driver import training_trajectories
 from .learner import LearnerCore
 from .policy import SNAPSHOT, load_snapshot, pid_from_record, pid_record, save_snapshot
-from .replay import Replay, validate_chunk
+from .replay import Replay
 from .schedules import Clock
 from .session import MetricsLog, TrainingRun
 
@@ -81,21 +81,9 @@ class DiskReplay(Replay):
 
     def refresh(self) -> int:
         """Load every chunk file not seen yet; return how many steps came in. Damaged files are skipped and named."""
-        added = 0
-        for path in sorted(self.directory.glob("*.npz")):
-            if path.name in self._seen:
-                continue
-            self._seen.add(path.name)
-            try:
-                data = load_npz(path)
-                validate_chunk(data, str(path))
-            except (DamagedFileError, ValueError) as e:
-                self.skipped.append(f"{path.name}: {e}")
-                continue
-            with self._lock:
-                self._append(data, this_fitting=path.name not in self._base_names)
-            added += len(data["obs"])
-        return added
+        new = [p for p in sorted(self.directory.glob("*.npz")) if p.name not in self._seen]
+        self._seen.update(p.name for p in new)
+        return self._load_files(new)
 
 
 # ----------------------------------------------------------------------------- the learner process

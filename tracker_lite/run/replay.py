@@ -102,14 +102,22 @@ class Replay:
 
     # -- persistence ---------------------------------------------------------------
     def _load_existing(self) -> None:
-        for path in sorted(self.directory.glob("*.npz")):
+        self._load_files(sorted(self.directory.glob("*.npz")))
+
+    def _load_files(self, paths) -> int:
+        """Add these chunk files (damaged ones skipped and named in `skipped`); return how many steps came in."""
+        added = 0
+        for path in paths:
             try:
                 data = load_npz(path)
                 validate_chunk(data, str(path))
             except (DamagedFileError, ValueError) as e:
                 self.skipped.append(f"{path.name}: {e}")
                 continue
-            self._append(data, this_fitting=path.name not in self._base_names)
+            with self._lock:
+                self._append(data, this_fitting=path.name not in self._base_names)
+            added += len(data["obs"])
+        return added
 
     def add(self, data: dict[str, np.ndarray]) -> Path:
         """Write one chunk atomically, then make it sampleable. Returns the file written."""
