@@ -23,6 +23,15 @@ def rec_removed(out: str) -> int:
     return int(re.search(r"(\d+) leftover temp file\(s\) removed", out).group(1))
 
 
+def learner_gone(pid: int) -> bool:
+    """True once `pid` no longer runs (ended, or a zombie nobody has reaped yet)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return any(line.startswith("State:") and "Z" in line.split()[1] for line in f)
+    except FileNotFoundError:
+        return True
+
+
 def wait_for(pred, timeout, proc):
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -50,6 +59,15 @@ def test_sigkill_mid_run_then_resume_loses_no_completed_chunk(tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     assert proc.returncode == -signal.SIGKILL
+    # the learner, a process of its own, notices its collector has gone and ends by itself: what the kill left
+    # is what is on disk once it has
+    learner = os.read(proc.stderr.fileno(), 1 << 16).decode(errors="replace")
+    m = re.search(r"learner process: pid (\d+)", learner)
+    assert m, learner[-400:]
+    end = time.monotonic() + 20
+    while not learner_gone(int(m.group(1))) and time.monotonic() < end:
+        time.sleep(0.05)
+    assert learner_gone(int(m.group(1))), "the orphaned learner did not end within 20 s"
 
     # what the killed run left: every chunk file is complete (atomic rename), none half-written
     at_kill = {p.name: len(load_npz(p)["obs"]) for p in (run / "episodes").glob("*.npz")}

@@ -156,6 +156,8 @@ def _train(run: TrainingRun, spec: dict, counters: Counters, stop, messages) -> 
             break
         if agent.updates == 1 or publish():
             _publish(run, counters)
+        if stop.is_set():                        # checked again: a checkpoint takes a while, and none after the end
+            break
         core.periodic(steps, int(counters["episodes"]))
         since = time.monotonic() - t_data
         counters["busy"] = 1.0 - idle / since if since > 0 else math.nan
