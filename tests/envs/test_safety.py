@@ -1,6 +1,7 @@
 """SafetyWrapper around any env: clamps, ROM gate, VENT + message + latch on every trigger, data kept."""
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 
@@ -8,9 +9,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from tracker_lite.envs.plausibility import Response
+from tracker_lite.config import make_config
+from tracker_lite.envs import make_env
+from tracker_lite.envs.plausibility import GENERIC, Response
 from tracker_lite.envs.range_gate import GateParams
 from tracker_lite.envs.safety import SafeStateError, SafetyWrapper, safe_range, sigterm_as_interrupt
+from tracker_lite.users.calibrate import Procedure, run_procedure
 
 
 class FakeEnv:
@@ -352,6 +356,45 @@ def test_a_fast_move_the_pressures_explain_is_not_a_jump(calibrated):
     env, safe = calibrated
     # flexor 40 -> 140 kPa in one period: the response moves 20 deg, so a 20 deg step is believable
     assert not _feed(safe, env, [[13.4, 0, 40, 0], [13.4, 0, 40, 0], [33.4, 0, 140, 0]])[3]
+
+
+def test_a_stick_slip_with_the_pressures_is_not_a_jump_but_one_against_them_is(calibrated):
+    """A sticking joint held at 36.6 deg vented, then an extensor step to 133 kPa: it slips 31.4 deg down in one
+    period (rfric20 in calibration). The response's own span allows 6 + 5 + 18.6 deg; the pressures pushed down,
+    so it is believed. The same jump up, against the extensor, is no finger's."""
+    env, safe = calibrated
+    env.angle = 36.6
+    safe.reset()
+    vented = [[36.6, 0, 0, 0]] * 3
+    assert not _feed(safe, env, vented + [[36.6, 0, 0, 133.0], [5.2, 0, 0, 133.0]])[3]
+    assert not safe.events
+    env.angle = 5.2
+    safe.reset()
+    *_, truncated, info = _feed(safe, env, [[5.2, 0, 0, 0]] * 3 + [[5.2, 0, 0, 133.0], [36.6, 0, 0, 133.0]])
+    assert truncated and info["safe_state"] == "sensor_jump" and "jumped 31.4 deg" in info["safe_state_message"]
+    assert "not the way they pushed it" in info["safe_state_message"]
+
+
+def test_a_slip_wider_than_the_range_is_a_jump(calibrated):
+    env, safe = calibrated
+    safe.sensor.response = dataclasses.replace(safe.sensor.response, lo_deg=0.0, hi_deg=30.0)   # 30 deg reachable
+    env.angle = 36.6
+    safe.reset()
+    *_, truncated, info = _feed(safe, env, [[36.6, 0, 0, 0]] * 3 + [[36.6, 0, 0, 300.0], [3.6, 0, 0, 300.0]])
+    assert truncated and info["safe_state"] == "sensor_jump" and "jumped 33.0 deg" in info["safe_state_message"]
+
+
+def test_calibrating_a_sticking_finger_over_a_rig_is_not_stopped_by_its_slips():
+    """rfric20 behind the supervisor's generic response (a rig before any calibration, as over the emulator): its
+    extensor pulses make 30-32 deg stick-slip jumps in one period; the calibration runs to its end."""
+    cfg = make_config("finger", {"env.participant": "rfric20", "env.p_limit_kpa": 300.0})
+    env = make_env(cfg.env, 0)
+    env.response = GENERIC
+    safe = SafetyWrapper(env, angle_range_deg=(-49.0, 109.0), log=lambda m: None)
+    trace: list = []
+    run_procedure(safe, Procedure(300.0, (-30.0, 90.0), None), trace=trace)
+    steps = np.abs(np.diff(np.array(trace)[:, 3]))
+    assert not safe.events and steps.max() > 30.0, (safe.events, steps.max())
 
 
 def test_beyond_the_range_is_reported_as_out_of_range_not_as_a_jump(timed):

@@ -13,9 +13,15 @@ the user's profile; else from the simulator's statics; else a generic, cautious 
   nothing; the last `LAG_PERIODS` left for the joint to follow), while the reading's standard
   deviation over the window stayed at or below `STILL_DEG`. A live joint that moves `MOVE_DEG`
   has a deviation several times that; a frozen reading with noise up to 0.05 deg stays under it.
-- jump: the reading moved, in one period, more than the response allows: the span of the static
-  angle over the last periods' pressures plus the hysteresis plus `JUMP_SLACK_DEG`. With the
-  pressures steady that is a few degrees: a jump inside the range that no finger makes;
+- jump: the reading moved, in one period, more than the response allows (the span of the static
+  angle over the last periods' pressures plus the hysteresis plus `JUMP_SLACK_DEG`; with the
+  pressures steady that is a few degrees) and the commands did not push it that way: a sticking
+  finger holds while the pressures change, then slips the whole way at once (stick-slip, 30 deg
+  and more in one period), so a jump the way the static angle went, by more than `MOVE_DEG` beyond
+  what the reading followed, within the last `SLIP_S`, is believed up to the width of the range,
+  whatever the response's gain (a generic or calibrated gain is the flattest the joint showed,
+  never the steepest). A jump against the pressures, with them steady, or after the reading had
+  already followed them, is one no finger makes;
 - stale: the reading's time stamp (`info["t_s"]`) did not advance since the previous step.
 """
 from __future__ import annotations
@@ -33,6 +39,8 @@ MOVE_DEG = 2.0              # the response must move the joint this much in the 
 STILL_DEG = 0.1             # sample std (deg) of a still reading: 2 x the largest frozen-sensor noise, 0.05 deg
 LAG_PERIODS = 2             # the joint settles within two periods of a pressure change (simulator, ramps)
 JUMP_SLACK_DEG = 5.0        # what a period's jump may exceed the response's span and hysteresis by
+SLIP_S = 3.0                # device seconds a sticking joint may hold against the pressures before it slips (a
+                            # calibration's slow ramp climbs 2 deg of the flattest response in about that)
 BAND_SLACK_DEG = 1.0        # added to the hysteresis' half-width: the rest and the gain are known to about that
 
 
@@ -142,11 +150,13 @@ class SensorCheck:
         self.response = dataclasses.replace(r, lo_deg=lo, hi_deg=hi)
         self._angles: deque = deque(maxlen=self.window + 1)       # (n,) each
         self._static: deque = deque(maxlen=self.window + 1)       # the response's angle at each reading's pressures
+        self._pushed: deque = deque(maxlen=max(2, int(round(SLIP_S / float(period_s)))) + 1)   # (static, reading)
         self._t: float | None = None
 
     def reset(self, obs: np.ndarray, t_s: float | None = None) -> None:
         self._angles.clear()
         self._static.clear()
+        self._pushed.clear()
         self._t = None
         self._push(obs, t_s)
 
@@ -154,6 +164,7 @@ class SensorCheck:
         p = obs[2 * self.n:]                                       # (m,)
         self._angles.append(np.array(obs[:self.n], dtype=np.float64))
         self._static.append(self.response.angle(float(p[0]), float(p[1]) if self.m >= 2 else 0.0))
+        self._pushed.append((self._static[-1], float(self._angles[-1][0])))
         self._t = None if t_s is None else float(t_s)
 
     def _band(self) -> float:
@@ -164,6 +175,17 @@ class SensorCheck:
         this one's (`static_now`), its hysteresis, the slack."""
         recent = list(self._static)[-(LAG_PERIODS + 1):] + [static_now]
         return float(max(recent) - min(recent)) + self.response.hysteresis_deg + JUMP_SLACK_DEG
+
+    def slip_allowed(self, step_deg: float, static_now: float) -> bool:
+        """Whether a one-period move of `step_deg` can be a sticking joint slipping: over the last SLIP_S the static
+        angle went that way by more than MOVE_DEG beyond what the reading followed of it (motion the joint owes:
+        from some earlier reading to `static_now`, less the reading's own move that way since), and the move is no wider than the
+        range the joint can reach."""
+        sign = 1.0 if step_deg > 0 else -1.0
+        last = float(self._angles[-1][0])
+        owed = max(sign * (static_now - s_k) - max(0.0, sign * (last - y_k)) for s_k, y_k in self._pushed)
+        width = self.response.hi_deg - self.response.lo_deg
+        return owed > MOVE_DEG and not abs(step_deg) > width
 
     def driven_motion_deg(self) -> float:
         """How far the window's pressures must have moved the joint (0 when hysteresis can explain standing still).
@@ -204,12 +226,16 @@ class SensorCheck:
                                     f"{self._t:.3f} s; check the sensor and its cable")
         if self._angles:
             p = obs[2 * self.n:]
-            jump = float(np.abs(angle - self._angles[-1]).max())
-            limit = self.jump_limit_deg(self.response.angle(float(p[0]), float(p[1]) if self.m >= 2 else 0.0))
-            if jump > limit:
+            moved = angle - self._angles[-1]                           # (n,)
+            k = int(np.argmax(np.abs(moved)))
+            jump = float(abs(moved[k]))
+            now = self.response.angle(float(p[0]), float(p[1]) if self.m >= 2 else 0.0)
+            limit = self.jump_limit_deg(now)
+            if jump > limit and not (self.n == 1 and self.slip_allowed(float(moved[k]), now)):
                 return ("sensor_jump", f"the angle jumped {jump:.1f} deg in one period ({self._angles[-1]} -> "
                                        f"{angle} deg), more than the {limit:.1f} deg the calibrated response "
-                                       f"allows at these pressures; check the angle sensor")
+                                       f"allows at these pressures, and not the way they pushed it; check the "
+                                       f"angle sensor")
         self._push(obs, t_s)
         if len(self._angles) <= self.window:
             return None
