@@ -13,6 +13,11 @@ the user's profile; else from the simulator's statics; else a generic, cautious 
   nothing; the last `LAG_PERIODS` left for the joint to follow), while the reading's standard
   deviation over the window stayed at or below `STILL_DEG`. A live joint that moves `MOVE_DEG`
   has a deviation several times that; a frozen reading with noise up to 0.05 deg stays under it.
+- noise: a reading calibrated with noise of at least `NOISY_DEG` (an IMU glove's, sample std at a
+  vented rest) shows it always, moving or not; over `NOISE_S` its standard deviation at or below
+  `STILL_DEG` is a frozen reading, exact or with noise up to 0.05 deg, whatever the pressures did
+  (with a slow target the commands move the joint less than the hysteresis for seconds). A
+  sensor calibrated quieter (an encoder) has only the command test above;
 - jump: the reading moved, in one period, more than the response allows (the span of the static
   angle over the last periods' pressures plus the hysteresis plus `JUMP_SLACK_DEG`; with the
   pressures steady that is a few degrees) and the commands did not push it that way: a sticking
@@ -37,6 +42,9 @@ FROZEN_S = 0.8              # device seconds of readings the frozen check looks 
                             # reading that stops following the commands is caught within 1 s
 MOVE_DEG = 2.0              # the response must move the joint this much in the window to call a still reading frozen
 STILL_DEG = 0.1             # sample std (deg) of a still reading: 2 x the largest frozen-sensor noise, 0.05 deg
+NOISE_S = 1.2               # device seconds of readings the noise test looks at: 13 readings, so a live one at 4 x
+                            # STILL_DEG of noise reads as still with a chance of 2e-7 (chi-square, 12 dof)
+NOISY_DEG = 0.4             # calibrated reading noise (deg) from which the noise test runs: 4 x STILL_DEG
 LAG_PERIODS = 2             # the joint settles within two periods of a pressure change (simulator, ramps)
 JUMP_SLACK_DEG = 5.0        # what a period's jump may exceed the response's span and hysteresis by
 SLIP_S = 3.0                # device seconds a sticking joint may hold against the pressures before it slips (a
@@ -60,6 +68,7 @@ class Response:
     hi_deg: float = math.inf
     extensor_gain_deg_per_kpa: float = math.nan   # NaN: the flexor's
     extensor_dead_kpa: float = math.nan
+    noise_deg: float = math.nan              # the reading's noise (sample std at a vented rest); NaN: not measured
 
     def angle(self, pf: float, pe: float) -> float:
         """The static angle at these pressures (kPa); relative to an unknown rest (then unclipped) as if it were 0."""
@@ -76,9 +85,10 @@ def config_response(env_cfg) -> Response | None:
     e = env_cfg
     if not e.response_gain_deg_per_kpa > 0:
         return None
+    noise = float(getattr(e, "response_noise_deg", 0.0))
     return Response(e.response_gain_deg_per_kpa, e.response_dead_kpa, e.response_hysteresis_deg, e.response_rest_deg,
                     extensor_gain_deg_per_kpa=e.response_extensor_gain_deg_per_kpa,
-                    extensor_dead_kpa=e.response_extensor_dead_kpa)
+                    extensor_dead_kpa=e.response_extensor_dead_kpa, noise_deg=noise if noise > 0 else math.nan)
 
 
 # No calibration and no simulator to ask (a rig without a user): the flattest ramps and widest hysteresis the
@@ -123,8 +133,10 @@ def _slope(p: np.ndarray, a: np.ndarray) -> float | None:
     return None if hi <= lo else 0.7 * top / float(hi - lo)
 
 
-def sim_response(sim, p_limit_kpa: float, hysteresis_deg: float = GENERIC.hysteresis_deg) -> Response:
-    """The response of a simulator (`MuscleSim.equilibrium`) from its statics, ramps of 61 levels each way."""
+def sim_response(sim, p_limit_kpa: float, hysteresis_deg: float = GENERIC.hysteresis_deg,
+                 noise_deg: float = math.nan) -> Response:
+    """The response of a simulator (`MuscleSim.equilibrium`) from its statics, ramps of 61 levels each way; its
+    reading's noise `noise_deg` (the sensors', envs/safety.sim_noise_deg) as given."""
     levels = np.linspace(0.0, p_limit_kpa, 61)
     rest = math.degrees(sim.equilibrium(0.0, 0.0))
     ramps = []
@@ -135,7 +147,7 @@ def sim_response(sim, p_limit_kpa: float, hysteresis_deg: float = GENERIC.hyster
         ramps.append({"up": side, "down": side})
     top = math.degrees(sim.equilibrium(p_limit_kpa * 1e3, 0.0))
     bottom = math.degrees(sim.equilibrium(0.0, p_limit_kpa * 1e3))
-    return fit_ramps(ramps, rest, hysteresis_deg, bottom, top)
+    return dataclasses.replace(fit_ramps(ramps, rest, hysteresis_deg, bottom, top), noise_deg=float(noise_deg))
 
 
 class SensorCheck:
@@ -150,6 +162,7 @@ class SensorCheck:
         self.response = dataclasses.replace(r, lo_deg=lo, hi_deg=hi)
         self._angles: deque = deque(maxlen=self.window + 1)       # (n,) each
         self._static: deque = deque(maxlen=self.window + 1)       # the response's angle at each reading's pressures
+        self._noisy: deque = deque(maxlen=max(2, int(round(NOISE_S / float(period_s)))) + 1)   # (n,) readings
         self._pushed: deque = deque(maxlen=max(2, int(round(SLIP_S / float(period_s)))) + 1)   # (static, reading)
         self._t: float | None = None
 
@@ -157,6 +170,7 @@ class SensorCheck:
         self._angles.clear()
         self._static.clear()
         self._pushed.clear()
+        self._noisy.clear()
         self._t = None
         self._push(obs, t_s)
 
@@ -165,6 +179,7 @@ class SensorCheck:
         self._angles.append(np.array(obs[:self.n], dtype=np.float64))
         self._static.append(self.response.angle(float(p[0]), float(p[1]) if self.m >= 2 else 0.0))
         self._pushed.append((self._static[-1], float(self._angles[-1][0])))
+        self._noisy.append(self._angles[-1])
         self._t = None if t_s is None else float(t_s)
 
     def _band(self) -> float:
@@ -186,6 +201,13 @@ class SensorCheck:
         owed = max(sign * (static_now - s_k) - max(0.0, sign * (last - y_k)) for s_k, y_k in self._pushed)
         width = self.response.hi_deg - self.response.lo_deg
         return owed > MOVE_DEG and not abs(step_deg) > width
+
+    def quiet_deg(self) -> float | None:
+        """The largest per-joint std of the last NOISE_S of readings, when the calibrated noise is at least NOISY_DEG
+        and that much has been read; else None (no noise test)."""
+        if not self.response.noise_deg >= NOISY_DEG or len(self._noisy) < self._noisy.maxlen:
+            return None
+        return float(np.stack(list(self._noisy)).std(axis=0).max())
 
     def driven_motion_deg(self) -> float:
         """How far the window's pressures must have moved the joint (0 when hysteresis can explain standing still).
@@ -237,6 +259,11 @@ class SensorCheck:
                                        f"allows at these pressures, and not the way they pushed it; check the "
                                        f"angle sensor")
         self._push(obs, t_s)
+        quiet = self.quiet_deg()
+        if quiet is not None and quiet <= STILL_DEG:
+            return ("sensor_frozen", f"the angle sensor looks frozen at {angle} deg: over {len(self._noisy) - 1} "
+                                     f"periods its reading varied {quiet:.3f} deg (std), where it was calibrated "
+                                     f"with {self.response.noise_deg:.2f} deg of noise; check the angle sensor")
         if len(self._angles) <= self.window:
             return None
         readings = np.stack(list(self._angles))                         # (window+1, n)

@@ -70,17 +70,26 @@ def safe_range(env) -> tuple[float, float]:
 
 def joint_response(env, p_limit_kpa: float) -> Response | None:
     """The env's calibrated joint response (`env.response`, a user's, set by hw/factory.py), else the simulator's
-    statics (`env.sim`), else None (plausibility's cautious generic response)."""
+    statics (`env.sim`) and its reading's noise, else None (plausibility's cautious generic response)."""
     given = getattr(env, "response", None)
     if isinstance(given, Response):
         return given
     sim = getattr(env, "sim", None)
     if sim is not None and hasattr(sim, "equilibrium") and getattr(env, "zero_offset_deg", 0.0) == 0.0:
         try:
-            return sim_response(sim, p_limit_kpa)
+            return sim_response(sim, p_limit_kpa, noise_deg=sim_noise_deg(env))
         except (RuntimeError, ValueError):
             return None
     return None
+
+
+def sim_noise_deg(env) -> float:
+    """The white noise (deg) of a simulator's angle reading: its sensor's, 0 with the noise off, NaN if unknown."""
+    sensors = getattr(env, "sensors", None)
+    params = getattr(getattr(env, "sim", None), "params", None)
+    if sensors is None or params is None:
+        return float("nan")
+    return float(params.sensor.noise_deg) if getattr(sensors, "noise", False) else 0.0
 
 
 def _stderr(msg: str) -> None:

@@ -10,7 +10,7 @@ import dataclasses
 from ..envs import make_env
 from ..envs.range_gate import for_preset
 from ..envs.plausibility import Response, config_response, sim_response
-from ..envs.safety import SafetyWrapper
+from ..envs.safety import SafetyWrapper, sim_noise_deg
 from ..envs.user_frame import UserFrame, user_ranges
 from .rig_env import open_rig_env
 
@@ -33,7 +33,8 @@ def make_env_for(cfg, port: str | None = None, seed: int | None = None):
         (lo, hi), safe = user_ranges(cfg)
         if port is None:
             frame = UserFrame(make_env(cfg.env, sim_seed), off, (lo, hi), safe)
-            frame.response = config_response(cfg.env) or _shifted(sim_response(frame.env.sim, cfg.env.p_limit_kpa), off)
+            frame.response = config_response(cfg.env) or _shifted(
+                sim_response(frame.env.sim, cfg.env.p_limit_kpa, noise_deg=sim_noise_deg(frame.env)), off)
             return frame
         rig = open_rig_env(port, cfg, angle_range_deg=(lo + off, hi + off), safe_range_deg=(safe[0] + off, safe[1] + off))
         frame = UserFrame(rig, off, (lo, hi), safe)

@@ -1,6 +1,9 @@
 """From a profile to a config: the user's target range, limits and zero offset; trajectories clipped to the range."""
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 
 from ..config import Config, ConfigError, with_overrides
@@ -66,7 +69,8 @@ def apply_profile(cfg: Config, profile: Profile) -> Config:
         over.update({"env.response_gain_deg_per_kpa": resp.gain_deg_per_kpa, "env.response_dead_kpa": resp.dead_kpa,
                      "env.response_hysteresis_deg": resp.hysteresis_deg, "env.response_rest_deg": resp.rest_deg,
                      "env.response_extensor_gain_deg_per_kpa": resp.extensor_gain_deg_per_kpa,
-                     "env.response_extensor_dead_kpa": resp.extensor_dead_kpa})
+                     "env.response_extensor_dead_kpa": resp.extensor_dead_kpa,
+                     "env.response_noise_deg": resp.noise_deg if resp.noise_deg > 0 else 0.0})
     rig = profile.rig
     if rig.get("kind") == "simulator":
         if rig.get("preset") and rig["preset"] != cfg.env.preset:
@@ -89,7 +93,12 @@ def profile_response(profile: Profile) -> Response | None:
                          *map(float, profile.reachable_range_deg))
     except (TypeError, KeyError, ValueError, IndexError):
         return None
-    return resp if resp.gain_deg_per_kpa > 0 else None
+    if not resp.gain_deg_per_kpa > 0:
+        return None
+    rest = profile.measured.get("first_rest")
+    noise = rest.get("std_deg") if isinstance(rest, dict) else None          # the reading's noise at a vented rest
+    ok = isinstance(noise, (int, float)) and math.isfinite(noise) and noise > 0
+    return dataclasses.replace(resp, noise_deg=float(noise)) if ok else resp
 
 
 def offset_source(profile: Profile) -> str:
