@@ -45,6 +45,7 @@ STEPS = 30      # steps of a scenario without a safe state
 SPEED = 2.0
 ACTION = np.array([100.0, 20.0])
 PERIOD_MS, WATCHDOG_MS, TTL_MS = 100, 300, 250
+T1_STEPS = 400  # TELEM->CMD latencies T1's p99 is taken over: 4 above it
 
 
 def _frame(mtype: int = P.TELEM, payload: bytes | None = None, ver: int = P.VERSION, crc_xor: int = 0,
@@ -799,27 +800,31 @@ def row_t1() -> Row:
 
     t = threading.Thread(target=hog, daemon=True)
     t.start()
+    speed, steps = 2.0, T1_STEPS
     try:
-        d = drive(steps=40, speed=1.0)             # real time: the ttl (250 ms) is the host's budget
+        d = drive(steps=steps, speed=speed)         # a device period is 50 ms of wall time: the bound below doubles
     finally:
         stop.set()
         t.join()
-    assert d.reason is None and d.kept == 40, d.message
+    assert d.reason is None and d.kept == steps, d.message
     limit = P.pressure_limit_to_wire(make_config().env.p_limit_kpa)
     assert max(max(m.pressure) for m in d.sent if isinstance(m, P.Cmd)) <= limit
     assert d.snapshot["slew_limited"] == 0 and not d.snapshot["faults"]       # never unsafe, nothing cut
     tm = d.timing
-    # the bound: each CMD leaves within its period of the TELEM it answers (over 40 steps the p99 is all but
-    # the slowest); a later one is a missed step, counted (T2 shows the counter and its safe state)
-    assert tm["n"] == 40 and tm["p99_ms"] <= PERIOD_MS, tm
-    # "> period -> missed-step counter": every step answered more than a period late is counted (5 ms either side
-    # of the period is left to the clocks: the counter reads its clock just before the write the latency ends at)
-    lat = np.array(d.latencies_s[-40:]) * 1000.0
+    # the bound: each CMD leaves within its period of the TELEM it answers, in the device's time (wall x speed);
+    # over 400 steps the p99 is all but the 4 slowest; a later one is a missed step, counted (T2: the safe state)
+    assert tm["n"] == steps and tm["p99_ms"] * speed <= PERIOD_MS, tm
+    # "> period -> missed-step counter": every step answered more than the host's period (100 ms of its own clock)
+    # late is counted (5 ms either side is left to the clocks: the counter reads its clock just before the write
+    # the latency ends at)
+    lat = np.array(d.latencies_s) * 1000.0
+    assert lat.size == steps
     assert int((lat > PERIOD_MS + 5).sum()) <= d.counters["overruns"] <= int((lat > PERIOD_MS - 5).sum()), \
         (d.counters, np.sort(lat)[-3:])
     return Row("T1", "learner hogs the GIL (busy Python thread)", f"never unsafe; TELEM->CMD p99 {tm['p99_ms']:.1f} ms "
-               f"(<= {PERIOD_MS} ms), max {tm['max_ms']:.1f} ms; late TELEMs {d.counters['late_telem']}, overruns "
-               f"{d.counters['overruns']}", "-", None, None, _kept(d), "")
+               f"wall, {tm['p99_ms'] * speed:.1f} device ms (<= {PERIOD_MS}) over {tm['n']} steps, max "
+               f"{tm['max_ms']:.1f} ms; late TELEMs {d.counters['late_telem']}, overruns {d.counters['overruns']}",
+               "-", None, None, _kept(d), "")
 
 
 def row_t2() -> Row:
