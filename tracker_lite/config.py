@@ -41,7 +41,7 @@ class EnvConfig:
     response_rest_deg: float = 0.0     # simulator's statics, else a cautious generic response)
     response_extensor_gain_deg_per_kpa: float = 0.0   # the same for the extensor (the gain above is the flexor's)
     response_extensor_dead_kpa: float = 0.0
-    response_noise_deg: float = 0.0    # the reading's noise at the calibration's vented rest (std); 0: not measured
+    response_noise_deg: float = 0.0    # the reading's noise at the calibration's vented rests (std); 0: not measured
 
 
 @dataclass(frozen=True)

@@ -113,8 +113,10 @@ def test_a_frozen_reading_under_a_slow_target_is_caught_within_1_s(tmp_path, mon
     monkeypatch.setenv("TRACKER_LITE_RUNS", str(tmp_path))
     res = CliRunner().invoke(main, ["calibrate", "--user", "u1", "--participant", "p1", "--yes"])
     assert res.exit_code == 0, res.output
-    cfg = apply_profile(make_config("finger"), load_profile("u1"))
-    assert cfg.env.response_noise_deg > 0.4                          # the glove's noise, measured at the vented rest
+    profile = load_profile("u1")
+    assert [("noise_deg" in r) for r in profile.measured["rests"]] == [True] * 3     # each rest band's readings
+    cfg = apply_profile(make_config("finger"), profile)
+    assert 0.4 < cfg.env.response_noise_deg < 0.6                   # the glove's 0.5 deg, from its vented rests
     frame = make_env_for(cfg, None, 0)
     at = 30
     safe = SafetyWrapper(Freezer(frame, at, 0.0), log=lambda m: None)
@@ -128,3 +130,21 @@ def test_a_frozen_reading_under_a_slow_target_is_caught_within_1_s(tmp_path, mon
     held = float(np.asarray(log.angle_deg, float).reshape(-1)[at])
     apart = next(k for k in range(at, trip + 1) if abs(true[k] - held) > 2.0)
     assert (trip - apart) * cfg.env.control_period_s <= 1.0, (at, apart, trip)
+
+
+def test_the_reading_noise_pools_every_vented_rest():
+    """A first rest whose 10 readings happened to vary little (0.30 deg) does not switch the noise test off for a
+    0.5 deg glove: the rest bands' readings count too (RMS 0.46)."""
+    from tests.users.conftest import _good_profile
+    from tracker_lite.users.profile import validate
+    from tracker_lite.users.ranges import reading_noise_deg
+    d = _good_profile()
+    d["measured"]["first_rest"] = {"t_s": 3.0, "reading_deg": 20.0, "std_deg": 0.30}
+    d["measured"]["rests"] = [{"t_s": 9.0, "reading_deg": 20.1, "std_deg": 0.1, "band_deg": [19.0, 21.0],
+                               "noise_deg": x} for x in (0.50, 0.49, 0.51)]
+    assert reading_noise_deg(validate(d)) == pytest.approx(np.sqrt((0.09 + 0.25 + 0.2401 + 0.2601) / 4))
+    d["measured"]["rests"] = [{"t_s": 9.0, "reading_deg": 20.1, "std_deg": 0.1}]    # older profiles: the first rest's
+    assert reading_noise_deg(validate(d)) == pytest.approx(0.30)
+    del d["measured"]["first_rest"]
+    d["measured"]["rests"] = []
+    assert reading_noise_deg(validate(d)) == 0.0

@@ -13,8 +13,8 @@ the user's profile; else from the simulator's statics; else a generic, cautious 
   nothing; the last `LAG_PERIODS` left for the joint to follow), while the reading's standard
   deviation over the window stayed at or below `STILL_DEG`. A live joint that moves `MOVE_DEG`
   has a deviation several times that; a frozen reading with noise up to 0.05 deg stays under it.
-- noise: a reading calibrated with noise of at least `NOISY_DEG` (an IMU glove's, sample std at a
-  vented rest) shows it always, moving or not; over `NOISE_S` its standard deviation at or below
+- noise: a reading calibrated with noise of at least `NOISY_DEG` (an IMU glove's, sample std at the
+  vented rests) shows it always, moving or not; over `NOISE_S` its standard deviation at or below
   `STILL_DEG` is a frozen reading, exact or with noise up to 0.05 deg, whatever the pressures did
   (with a slow target the commands move the joint less than the hysteresis for seconds). A
   sensor calibrated quieter (an encoder) has only the command test above;
@@ -42,9 +42,11 @@ FROZEN_S = 0.8              # device seconds of readings the frozen check looks 
                             # reading that stops following the commands is caught within 1 s
 MOVE_DEG = 2.0              # the response must move the joint this much in the window to call a still reading frozen
 STILL_DEG = 0.1             # sample std (deg) of a still reading: 2 x the largest frozen-sensor noise, 0.05 deg
-NOISE_S = 1.2               # device seconds of readings the noise test looks at: 13 readings, so a live one at 4 x
-                            # STILL_DEG of noise reads as still with a chance of 2e-7 (chi-square, 12 dof)
-NOISY_DEG = 0.4             # calibrated reading noise (deg) from which the noise test runs: 4 x STILL_DEG
+NOISE_S = 1.2               # device seconds of readings the noise test looks at: 13 readings, so a live one with
+                            # 0.5 deg of noise reads as still with a chance of 1e-7 (chi-square, 12 dof)
+NOISY_DEG = 0.35            # calibrated reading noise (deg) from which the noise test runs: a 0.5 deg glove's estimate
+                            # (users.ranges.reading_noise_deg over 106 vented readings) falls below it about 1 time
+                            # in 500; from the first rest's 10 readings alone it was 1 in 6
 LAG_PERIODS = 2             # the joint settles within two periods of a pressure change (simulator, ramps)
 JUMP_SLACK_DEG = 5.0        # what a period's jump may exceed the response's span and hysteresis by
 SLIP_S = 3.0                # device seconds a sticking joint may hold against the pressures before it slips (a

@@ -144,7 +144,7 @@ class _Runner:
         """Measure the rest band (`measure_rest_band`) and record its centre as a rest (drift reference)."""
         band = measure_rest_band(self, self.proc.p_limit_kpa, self.proc.band or Band(), cycles)
         rec = {"t_s": band["t_s"], "reading_deg": band["center_deg"], "std_deg": band["uncertainty_deg"],
-               "band_deg": [band["lower_deg"], band["upper_deg"]]}
+               "band_deg": [band["lower_deg"], band["upper_deg"]], "noise_deg": band["noise_deg"]}
         self.rests.append(rec)
         return band
 
@@ -315,7 +315,8 @@ def measure_rest_band(run: "_Runner", p_limit_kpa: float, band: Band, cycles: in
         lower, upper = ordered_band(lower, upper)
     return {"center_deg": float(center), "lower_deg": lower, "upper_deg": upper, "width_deg": upper - lower, "uncertainty_deg": float(np.hypot(spread, floor)),
             "upper_readings_deg": up.tolist(), "lower_readings_deg": lo.tolist(), "t_s": float(np.mean(times)),
-            "pulse_kpa": pulse, "cycles": n, "pulses_left_band": bool(all(left))}
+            "pulse_kpa": pulse, "cycles": n, "pulses_left_band": bool(all(left)),
+            "noise_deg": float(np.sqrt(np.mean(np.square(noise))))}     # the vented readings' noise (RMS of the sides' std)
 
 
 def session_wander(rests: list[dict], t_close: float, y_close: float) -> dict:

@@ -95,10 +95,18 @@ def profile_response(profile: Profile) -> Response | None:
         return None
     if not resp.gain_deg_per_kpa > 0:
         return None
-    rest = profile.measured.get("first_rest")
-    noise = rest.get("std_deg") if isinstance(rest, dict) else None          # the reading's noise at a vented rest
-    ok = isinstance(noise, (int, float)) and math.isfinite(noise) and noise > 0
-    return dataclasses.replace(resp, noise_deg=float(noise)) if ok else resp
+    noise = reading_noise_deg(profile)
+    return dataclasses.replace(resp, noise_deg=noise) if noise > 0 else resp
+
+
+def reading_noise_deg(profile: Profile) -> float:
+    """The angle reading's noise (deg) at the calibration's vented rests: the RMS of the first rest's std (10
+    readings) and each rest band's (6 x 8 readings); 0 when the profile records none."""
+    m = profile.measured
+    rests = [m.get("first_rest")] + list(m.get("rests") or [])
+    got = [r.get("std_deg" if i == 0 else "noise_deg") for i, r in enumerate(rests) if isinstance(r, dict)]
+    got = [float(x) for x in got if isinstance(x, (int, float)) and math.isfinite(x) and x > 0]
+    return float(math.sqrt(sum(x * x for x in got) / len(got))) if got else 0.0
 
 
 def offset_source(profile: Profile) -> str:
