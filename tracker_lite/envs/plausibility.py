@@ -45,7 +45,7 @@ STILL_DEG = 0.1             # sample std (deg) of a still reading: 2 x the large
 NOISE_S = 1.2               # device seconds of readings the noise test looks at: 13 readings, so a live one with
                             # 0.5 deg of noise reads as still with a chance of 1e-7 (chi-square, 12 dof)
 NOISY_DEG = 0.35            # calibrated reading noise (deg) from which the noise test runs: a 0.5 deg glove's estimate
-                            # (users.ranges.reading_noise_deg over 106 vented readings) falls below it about 1 time
+                            # (users.ranges.reading_noise_deg over 90 vented readings) falls below it about 1 time
                             # in 500; from the first rest's 10 readings alone it was 1 in 6
 LAG_PERIODS = 2             # the joint settles within two periods of a pressure change (simulator, ramps)
 JUMP_SLACK_DEG = 5.0        # what a period's jump may exceed the response's span and hysteresis by
