@@ -163,9 +163,9 @@ def constant(k: int, obs: np.ndarray) -> np.ndarray:
 
 def drive(inject: Callable | None = None, *, policy: Callable = constant, speed: float = SPEED,
           steps: int = STEPS, at: int = AT, emu_kw: dict | None = None, cfg_over: dict | None = None,
-          after: Callable | None = None, plant=None) -> Drive:
-    """Arm a fresh emulated rig through SafetyWrapper(RigEnv), run `policy`, call `inject(emu, env, safe)`
-    before step `at`, stop at the first safe state; then read who vented, and when."""
+          after: Callable | None = None, plant=None, setup: Callable | None = None) -> Drive:
+    """Arm a fresh emulated rig through SafetyWrapper(RigEnv) (`setup(emu, env)` first, if given), run `policy`,
+    call `inject(emu, env, safe)` before step `at`, stop at the first safe state; then read who vented, and when."""
     out = Drive()
     cfg = make_config("default", cfg_over or {})
     emu = Emulator(plant or ToyPlant(), speed=speed, seed=0, **(emu_kw or {})).start()
@@ -175,6 +175,8 @@ def drive(inject: Callable | None = None, *, policy: Callable = constant, speed:
     try:
         env = open_rig_env(emu.path, cfg, log=out.logs.append)
         env.settle_s = 0.1
+        if setup is not None:
+            setup(emu, env)
         safe = SafetyWrapper(env, log=out.logs.append)
         try:
             with safe:
@@ -693,6 +695,22 @@ def _stuck_with_noise(emu: Emulator, env, noise_deg: float) -> None:
     env._obs = noisy
 
 
+def _glove(noise_deg: float) -> tuple[Callable, Callable]:
+    """(setup, set_noise): the host reads the ToyPlant's angle with a glove's `noise_deg` of white noise on top;
+    set_noise(x) changes it (a stuck IMU whose noise stops, or goes on smaller)."""
+    rng, noise = np.random.default_rng(11), [noise_deg]
+
+    def setup(emu, env):
+        read = env._obs
+
+        def noisy(telem, prev):
+            obs = read(telem, prev)
+            obs[0] += noise[0] * rng.standard_normal()
+            return obs
+        env._obs = noisy
+    return setup, lambda x: noise.__setitem__(0, x)
+
+
 def row_f4() -> list[Row]:
     rows = []
     d = drive(lambda emu, env, safe: emu.inject(P.F_ANGLE_SENSOR))
@@ -719,6 +737,19 @@ def row_f4() -> list[Row]:
               steps=AT + 40, cfg_over=toy)
     _assert_safe(d, "sensor_frozen", "looks frozen", by=("host VENT",))
     rows.append(link_row("F4", "angle stuck mid-run under the PID (it winds up slowly)", d, 1000 + PERIOD_MS))
+    # a glove read with 0.5 deg of noise, declared by its calibration: at steady pressure the commands say nothing,
+    # a live reading keeps its noise over 60 periods, a stuck one (its noise down to 0.05 deg) loses it
+    glove = {**toy, "env.response_noise_deg": 0.5}
+    setup, _ = _glove(0.5)
+    d = drive(setup=setup, steps=60, cfg_over=glove)
+    assert d.reason is None and d.kept == 60, d.message
+    setup, set_noise = _glove(0.5)
+    d = drive(lambda emu, env, safe: (emu.sensor_fault("stuck"), set_noise(0.05)), setup=setup, steps=AT + 30,
+              cfg_over=glove)
+    _assert_safe(d, "sensor_frozen", "0.50 deg of noise", by=("host VENT",))
+    rows.append(link_row("F4", "glove reading (0.5 deg noise) stuck, 0.05 deg left, at steady pressure", d,
+                         1200 + 2 * PERIOD_MS,
+                         "S within the 1.2 s noise window (+ the period it starts in, the period the host vents in)"))
     d = drive(lambda emu, env, safe: emu.sensor_fault("stale"), speed=1.0)
     _assert_safe(d, "sensor_stale", "stopped updating", by=("host VENT",))
     # bound: the device's first repeated sample comes within 2 periods of the injection; the host checks
