@@ -2,7 +2,8 @@
 feedforward's held-out check. Prints tables for docs/results.md; writes nothing into the repository.
 
   rig      for each participant, one at a time: the emulator behind a pty, `calibrate --port`, `tune-pid --port`
-           (a run a safe state ended is retried once); then `tune-pid` offline on the simulator
+           (a tuning a safe state stopped goes on with `tune-pid --resume`, twice at most, in the same rig time);
+           then `tune-pid` offline on the simulator
   compare  per participant: the calibrated band and zero offset, how tune-pid --port found its gains and the rig
            time it took, and the finger-suite MSE of the rig-tuned and the offline gains on the simulator, under
            the rig's safety supervisor (what the rig-tuned gains were tuned under) and bare (`eval --from-run`)
@@ -50,7 +51,7 @@ def rig(a) -> None:
     out.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, TRACKER_LITE_RUNS=str(out / "runs"), TRACKER_LITE_CALIBRATION_DIR=str(out / "cal"))
     for p in a.participants:
-        for attempt in (1, 2):
+        for attempt in (1, 2, 3):
             if (out / f"ok-{p}").exists():
                 break
             link = out / f"pty-{p}"
@@ -63,17 +64,25 @@ def rig(a) -> None:
                     break
                 time.sleep(0.2)
             t0 = time.monotonic()
-            crc = _run(["calibrate", "--user", f"u{p}", "--port", str(link), "--yes", "--max-kpa", "300"],
-                       out / f"cal-{p}-{attempt}.log", env)
-            trc = _run(["tune-pid", "--preset", "finger", "--user", f"u{p}", "--port", str(link), "--minutes",
-                        str(a.minutes)], out / f"tune-{p}-{attempt}.log", env)
+            crc = 0
+            if not (out / f"cal-ok-{p}").exists():
+                crc = _run(["calibrate", "--user", f"u{p}", "--port", str(link), "--yes", "--max-kpa", "300"],
+                           out / f"cal-{p}-{attempt}.log", env)
+                if crc == 0:
+                    (out / f"cal-ok-{p}").touch()
+            trc = None
+            if crc == 0:                 # a tuning a safe state stopped goes on (--resume) after the acknowledge
+                rec = out / "runs" / f"u{p}" / "pid_gains.json"
+                again = rec.is_file() and not json.loads(rec.read_text()).get("complete", True)
+                trc = _run(["tune-pid", "--preset", "finger", "--user", f"u{p}", "--port", str(link), "--minutes",
+                            str(a.minutes)] + (["--resume"] if again else []), out / f"tune-{p}-{attempt}.log", env)
             emu.terminate()
             emu.wait()
             with open(out / "summary.log", "a") as f:
                 f.write(f"{p} attempt {attempt} calibrate rc {crc} tune rc {trc} wall {time.monotonic() - t0:.0f} s\n")
             if crc == 0 and trc == 0:
                 (out / f"ok-{p}").touch()
-        if not (out / "off" / p / "pid_gains.json").is_file():
+        if a.offline and not (out / "off" / p / "pid_gains.json").is_file():
             _run(["tune-pid", "--preset", "finger", "--set", f"env.participant={p}", "--run-dir", str(out / "off" / p)],
                  out / f"off-{p}.log", env)
 
@@ -156,6 +165,8 @@ def main() -> None:
                     help="default: pf pf12 rfric1..rfric20 (rig, compare); rfric31..rfric36 (kv)")
     ap.add_argument("--speed", type=float, default=2.0, help="rig: the emulator's speed (device time / wall time)")
     ap.add_argument("--minutes", type=float, default=5.0, help="rig: tune-pid --minutes")
+    ap.add_argument("--no-offline", dest="offline", action="store_false",
+                    help="rig: only the rig runs (the offline tunes in OUT/off/ come from another run)")
     ap.add_argument("--base-evals", type=int, default=60, help="kv: evaluations of the search without kv")
     ap.add_argument("--extra-evals", type=int, default=40, help="kv: more evaluations, with kv or without")
     a = ap.parse_args()

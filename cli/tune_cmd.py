@@ -11,7 +11,7 @@ import click
 from tracker_lite.config import save_config
 from tracker_lite.control import GAINS_FILE, shipped_gains_path
 from tracker_lite.control.tune import TuningStopped, same_fitting, tune_pid
-from tracker_lite.control.tune_rig import tune_relay
+from tracker_lite.control.tune_rig import resumable, tune_relay
 from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
 from tracker_lite.files import atomic_write_json
 from tracker_lite.hw.factory import make_env_for
@@ -111,9 +111,12 @@ def format_with_baseline(res: dict) -> str:
     return text
 
 
-RETRY_HINT = ("What to try: acknowledge the safe state and run tune-pid again (a sticking joint rests elsewhere "
-              "each time, and its slip differs); if it stops again the same way, recalibrate (`tracker-lite "
-              "calibrate`): a calibrated range that ends near where the joint slips leaves it no room")
+RETRY_HINT = ("What to try: acknowledge the safe state and run the same tune-pid with --resume: the search goes on "
+              "from the best gains so far within what is left of --minutes, without repeating the experiments "
+              "(a sticking joint rests elsewhere each time, and its slip differs); if it stops again the same way, "
+              "recalibrate (`tracker-lite calibrate`): a calibrated range that ends near where the joint slips leaves "
+              "it no room. A watchdog fault or a CMD refused as \"not armed\" means the host answered the rig "
+              "late for 3 periods: give the tuning a less loaded computer")
 
 
 def method_line(record: dict) -> str:
@@ -129,8 +132,9 @@ def method_line(record: dict) -> str:
         sm = record["step_model"]
         how = (f"step tests (no relay cycled): first order plus dead time K {sm['k_deg_per_kpa']:.3g} deg/kPa, "
                f"tau {sm['tau_s']:.2f} s, dead time {sm['theta_s']:.2f} s, SIMC start")
+    again = f", resumed {record['resumed']}x after a safe state" if record.get("resumed") else ""
     return (f"method: {how}, then the search; rig time {record.get('rig_s_used', 0):.0f} s of "
-            f"{record.get('rig_budget_s', 0):.0f} s")
+            f"{record.get('rig_budget_s', 0):.0f} s{again}")
 
 
 @main.command("tune-pid")
@@ -152,8 +156,12 @@ def method_line(record: dict) -> str:
               help="Where to save pid_gains.json [default: runs/NAME/ with --user, else runs/tune-pid-<timestamp>].")
 @click.option("--save-default", is_flag=True,
               help="Also write the gains as the shipped default for this simulator preset.")
+@click.option("--resume", is_flag=True,
+              help="relay: go on with a tuning a safe state stopped (its gains file, same user and fitting): the "
+                   "search continues from its best gains within what is left of --minutes; the experiments are "
+                   "not repeated.")
 @click.option("--seed", default=0, type=int, help="Simulator seed.")
-def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir, save_default, seed):
+def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir, save_default, resume, seed):
     """Tune the PID: on the simulator (Ziegler-Nichols sweep) or on the rig (relay test), then a bounded search.
 
     Saves pid_gains.json (the gains, the experiments and the search history) and prints the gains.
@@ -184,6 +192,18 @@ def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir,
     else:
         out = runs_root() / f"tune-pid-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
     gains_path = out / GAINS_FILE
+    previous = None
+    if resume:
+        if method != "relay":
+            raise click.UsageError("--resume goes on with a relay tuning (--port, or --method relay)")
+        previous = _read_record(gains_path)
+        where = "rig" if port else "simulator"
+        why = resumable(previous) or (
+            f"it was tuned on the {previous.get('tuned_on')}, not the {where}" if previous.get("tuned_on") != where
+            else None if same_fitting(previous, cfg) else
+            "it was tuned for another plant, participant or fitting (recalibrated?)")
+        if why is not None:
+            raise click.UsageError(f"--resume: {gains_path} cannot be resumed: {why}; run tune-pid without --resume")
 
     if method == "sweep":
         try:
@@ -212,7 +232,7 @@ def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir,
         try:
             with scope:
                 record = tune_relay(cfg, env, run_episode, rig_s=60.0 * minutes, log=_status, max_evals=max_evals,
-                                    on_progress=lambda rec: keep(dict(rec, tuned_on=where)))
+                                    on_progress=lambda rec: keep(dict(rec, tuned_on=where)), resume=previous)
                 record["tuned_on"] = where
         except KeyboardInterrupt:
             raise click.ClickException("interrupted: the muscles were vented" + (

@@ -89,7 +89,7 @@ def test_relay_tuning_keeps_to_the_limit_range_and_rig_time():
 
 def test_a_fault_in_the_refinement_vents_and_keeps_the_best_gains():
     identification = 7 * 20 + 20 + 120                     # steps of the holds and the relay test
-    env = SafetyWrapper(FaultyPlant(fail_at=identification + 4 * 99 + 250))   # after the start and its back-offs
+    env = SafetyWrapper(FaultyPlant(fail_at=identification + 5 * 99 + 250))   # after the start (2 runs), its back-offs
     saved = []
     rec = tune_relay(make_config("manip"), env, run_episode, rig_s=300.0, log=lambda s: None, on_progress=saved.append)
     assert not rec["complete"] and rec["refine"]["stopped_by"] == "safe_state: exception"

@@ -102,3 +102,13 @@ def test_a_joint_nothing_moves_stops_with_a_reason():
     with pytest.raises(NoStepResponse, match="a PID cannot hold this joint"):
         step_model(env, 5.0, ff, 20.0, 300.0, 40.0, (-25.0, 40.0), lambda s: None, out_of_time=lambda: False)
     assert np.max(env.sent) <= 300.0
+
+
+def test_the_start_kp_is_held_to_the_static_map_when_stiction_shrinks_the_relay_cycle():
+    # pf's relay: a 1.15 deg cycle under 40 kPa reads Ku 44 kPa/deg; its identified kff is 8.2 kPa/deg
+    g = tune_rig.relay_start(44.3, 0.574, kff=8.17)
+    assert g["kp"] == pytest.approx(tune_rig.KP_PER_KFF * 8.17) and g["kp"] < 0.33 * 44.3
+    assert g["ki"] == pytest.approx(g["kp"] / (0.574 / 2)) and g["kd"] == pytest.approx(g["kp"] * 0.574 / 8)
+    # a cycle large enough to read Ku right: the relay's rule stands
+    assert tune_rig.relay_start(9.4, 0.5, kff=6.2)["kp"] == pytest.approx(0.33 * 9.4)
+    assert tune_rig.relay_start(44.3, 0.574)["kp"] == pytest.approx(0.33 * 44.3)

@@ -40,6 +40,7 @@ from ..task.trajectory import Trajectory
 from .pid import PIDController, PIDGains
 
 SEARCH_KEYS = ("kp", "ki", "kd", "kff", "kv", "floor_kpa")
+CONFIRM_SEED = 100          # run k of a confirmed candidate uses env seeds from k x this (a rig has no seeds)
 KV_START_S = 0.1            # a zero velocity feedforward is first tried at kv = this x kff (one control period)
 Rollout = Callable[..., object]          # (tracking_env, controller, trajectory, seed) -> log (.mse, .n_steps)
 
@@ -335,11 +336,16 @@ def refine(tracking_env, gains: PIDGains, trajs: list[Trajectory], p_lim, rollou
            log: Callable[[str], None] = lambda s: None, max_evals: int = 400, accept_rel: float = 2e-3,
            out_of_budget: Callable[[], bool] | None = None,
            on_improve: Callable[[PIDGains, float], None] | None = None,
-           bounds: tuple[float, float] | None = None, start_mse: float | None = None) -> tuple[PIDGains, dict]:
+           bounds: tuple[float, float] | None = None, start_mse: float | None = None,
+           confirm: int = 1) -> tuple[PIDGains, dict]:
     """Coordinate search over SEARCH_KEYS with multiplicative steps, bounded by budget_s seconds and max_evals.
 
     A candidate is kept when it lowers the mean MSE by more than `accept_rel` (relative): on a rig,
     where no two episodes see the same noise, that margin keeps the search from following noise.
+    With `confirm` > 1 (a rig), a candidate that passes is run again up to `confirm` runs in all and kept only
+    if the mean of its runs still passes: on a sticking joint one run of an aggressive loop may slip luckily
+    (pf: 2.4 deg^2 on one run, 4.7-25 on others), and a lucky incumbent then blocks every better candidate.
+    `start_mse` should then be the mean of as many runs.
     `out_of_budget()` (e.g. time on the rig) may stop it before an evaluation; `on_improve(gains, mse)`
     is called with every kept candidate (to save it); `bounds` stops candidates that leave them (GuardedPID).
     `start_mse`, if given, is the start gains' score already measured. A safe state during an evaluation stops the
@@ -390,6 +396,21 @@ def refine(tracking_env, gains: PIDGains, trajs: list[Trajectory], p_lim, rollou
                         log(f"refine: stopped by a safe state ({e}); keeping the best gains so far")
                         break
                     evals += 1
+                    runs = [m]
+                    while len(runs) < confirm and m < best_mse * (1 - accept_rel) and spent() is None:
+                        try:
+                            runs.append(mean_mse(tracking_env, cand, trajs, p_lim, rollout, seed=CONFIRM_SEED * len(runs),
+                                                  bounds=bounds))
+                        except (TuningStopped, SafeStateError) as e:
+                            stopped = f"safe_state: {e.reason}"
+                            log(f"refine: stopped by a safe state ({e}); keeping the best gains so far")
+                            break
+                        evals += 1
+                        m = float(np.mean(runs))
+                    if stopped is not None:
+                        break
+                    if len(runs) < confirm and confirm > 1:           # out of budget before it was confirmed
+                        continue
                     if m < best_mse * (1 - accept_rel):                 # keep only real gains
                         best, best_mse, improved = cand, m, True
                         history.append({"key": key, "value": val, "mse": m})

@@ -11,8 +11,11 @@ step within the limit moves the joint does the tuning stop, saying so. The start
 coordinate search of tune.py then runs on one short tuning trajectory within the range, bounded
 by the time on the rig (device time: steps x period plus the vented settle of each reset), each
 candidate stopped if the joint heads out of the range (GuardedPID). A safe state (the env's
-SafetyWrapper vents and cuts the episode short) stops the tuning with the best gains found so far.
-The same procedure runs on the simulator and behind the emulator's pty.
+SafetyWrapper vents and cuts the episode short) stops the tuning with the best gains found so far;
+after the operator's acknowledge, `tune_relay(resume=record)` (`tune-pid --resume`) goes on from them in
+what is left of the rig time. A rig never repeats an episode's noise, and on a sticking joint one run of an
+aggressive loop may slip luckily: the start and every candidate that beats the incumbent are scored on the
+mean of CONFIRM_RUNS runs. The same procedure runs on the simulator and behind the emulator's pty.
 """
 from __future__ import annotations
 
@@ -26,17 +29,19 @@ from ..envs.safety import SafeStateError
 from ..envs.tracking import TrackingEnv
 from ..task.trajectory import Trajectory, from_angles
 from .pid import PIDGains
-from .tune import (NoLimitCycle, NoStepResponse, RelayTooLarge, Rollout, TuningStopped, fit_fopdt, fitting_of,
-                   identify_feedforward, mean_mse, refine, relay_experiment, simc_pid, step_test, zn_classic)
+from .tune import (CONFIRM_SEED, NoLimitCycle, NoStepResponse, RelayTooLarge, Rollout, TuningStopped, fit_fopdt,
+                   fitting_of, identify_feedforward, mean_mse, refine, relay_experiment, simc_pid, step_test, zn_classic)
 
 
 class RigClock:
-    """Device time an env has used: steps x period, plus the vented settle of each reset after the first."""
+    """Device time an env has used: steps x period, plus the vented settle of each reset after the first,
+    plus `before_s` (what an interrupted tuning this one resumes had used)."""
 
-    def __init__(self, env):
+    def __init__(self, env, before_s: float = 0.0):
         self.env = env
         self.steps = 0
         self.resets = 0
+        self.before_s = float(before_s)
 
     def __getattr__(self, name: str):                 # n_joints, period_s, p_limit_kpa, latched, vent ...
         if name == "env":
@@ -46,7 +51,7 @@ class RigClock:
     @property
     def used_s(self) -> float:
         settle = float(getattr(self.env, "settle_s", 0.0) or 0.0)
-        return self.steps * float(self.env.period_s) + max(0, self.resets - 1) * settle
+        return self.before_s + self.steps * float(self.env.period_s) + max(0, self.resets - 1) * settle
 
     def reset(self, seed=None, options=None):
         self.resets += 1
@@ -76,6 +81,8 @@ KFF_START = 0.5             # the static map from holds overstates the feedforwa
 FLOOR_START = 0.15          # co-contraction, x the pressure limit: the refined floor of both presets is 45-50 kPa
                             # at 300 kPa (a stiffer, better damped joint), where the default 20 kPa rings
 GUARD_MARGIN_DEG = 3.0       # a candidate stops this far outside the target range (the hard range is 10 deg out)
+KP_PER_KFF = 0.65           # the start's kp at most this x the identified kff (relay_start)
+CONFIRM_RUNS = 2            # a candidate that beats the incumbent on one run is kept on the mean of this many
 
 
 RELAY_TRIES = 6             # relay tests at most: enlarged x2 while the joint sticks, halved while the cycle is too large
@@ -170,36 +177,133 @@ def step_model(env, setpoint: float, ff: dict, floor: float, p_lim: float, d0: f
             "fits": fits, "tests": tried}
 
 
-def relay_start(ku: float, tu: float) -> dict:
-    """Start gains from a relay test: kp = 0.33 Ku, Ti = Tu / 2, Td = Tu / 8.
+def relay_start(ku: float, tu: float, kff: float | None = None) -> dict:
+    """Start gains from a relay test: kp = 0.33 Ku, at most KP_PER_KFF x the identified static map `kff`;
+    Ti = Tu / 2, Td = Tu / 8.
 
     Classic ZN (kp = 0.6 Ku) from the relay's Ku oscillates on the manipulator (its describing-function
     Ku is 1.8x the swept one); the refined gains of both simulator presets sit at kp 0.2-0.45 Ku_relay
     with ki / kp near 2 / Tu and kd / kp near Tu / 10, so the search starts there, not from an
-    oscillating loop on a person's finger.
+    oscillating loop on a person's finger. On a joint that sticks the relay's cycle is held small by the
+    stiction (1.2-1.5 deg on pf), so 4 d / (pi a) overstates Ku 2-4x; the static map does not depend on the
+    cycle, and the refined kp of both presets' shipped gains is 0.63 and 0.70 x their identified kff.
     """
     kp = 0.33 * ku
+    if kff is not None and kff > 0:
+        kp = min(kp, KP_PER_KFF * kff)
     return {"kp": kp, "ki": kp / (tu / 2.0), "kd": kp * tu / 8.0}
+
+
+def resumable(record: dict | None) -> str | None:
+    """Why a saved record cannot be resumed by `tune_relay(resume=...)`, or None if it can: a relay tuning that a
+    safe state stopped after its experiments (its feedforward and start gains are in it)."""
+    if record is None:
+        return "no gains file"
+    if record.get("method") not in ("relay", "step-fopdt-simc"):
+        return "its gains were not tuned by the relay procedure"
+    if record.get("complete", True):
+        return "that tuning ended (it was not stopped by a safe state)"
+    if not record.get("feedforward") or not record.get("start_gains"):
+        return "it stopped before its experiments were done"
+    return None
 
 
 def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[str], None] = print,
                max_evals: int = 400, accept_rel: float = 0.03,
-               on_progress: Callable[[dict], None] | None = None) -> dict:
+               on_progress: Callable[[dict], None] | None = None, resume: dict | None = None) -> dict:
     """Relay test, then a refinement bounded by `rig_s` seconds of device time, on `env` (rig or simulator).
 
     `env` should be a SafetyWrapper (it clamps to the user's limit, gates the range, vents on faults).
     Returns the record (as `tune_pid`'s, "method": "relay"); `on_progress(record)` gets it after the
     relay and after every kept candidate, with "complete": False, so a caller can save it at once.
     A safe state before the first gains raises TuningStopped; after it the record keeps the best so far.
+    `resume`: such a record (`resumable`): the experiments are not repeated; the search goes on from its best
+    gains within what is left of `rig_s` (its rig time counts), so a safe state costs one episode, not the tuning.
     """
+    settle_s = float(getattr(env, "settle_s", 0.0) or 0.0)
+    p_lim = float(np.min(np.minimum(np.asarray(env.p_limit_kpa, np.float64), cfg.env.p_limit_kpa)))
+    lo, hi = (float(x) for x in getattr(env, "angle_range_deg", (cfg.task.angle_min_deg, cfg.task.angle_max_deg)))
+    traj = rig_tuning_trajectory(lo, hi)
+    cost = traj.n_steps * float(env.period_s) + settle_s
+    if resume is not None:
+        why = resumable(resume)
+        if why is not None:
+            raise ValueError(f"cannot resume that tuning: {why}")
+        clock = RigClock(env, before_s=float(resume.get("rig_s_used", 0.0)))
+        record = dict(resume, rig_budget_s=rig_s, resumed=int(resume.get("resumed", 0)) + 1)
+        start = PIDGains.from_dict(resume["gains"])
+        log(f"resuming the search from the best gains so far ({clock.used_s:.0f} s of {rig_s:.0f} s on the rig used)")
+    else:
+        clock, record, start = _experiments(cfg, env, rig_s, log, p_lim, lo, hi, settle_s, traj)
+
+    def progress(gains: PIDGains, mse: float) -> None:
+        record.update(gains=gains.to_dict(), tuning_mse=mse, rig_s_used=round(clock.used_s, 1))
+        if on_progress is not None:
+            on_progress(dict(record))
+
+    def runs(g: PIDGains, n: int = CONFIRM_RUNS, first: int = 0) -> float:
+        """The mean tuning MSE of `n` runs of `g` (fewer when the rig time runs out; inf if it left the range)."""
+        vals = []
+        while len(vals) < n and clock.used_s + cost <= rig_s:
+            vals.append(mean_mse(tracking, g, [traj], p_lim, rollout, seed=CONFIRM_SEED * (first + len(vals)),
+                                 bounds=bounds))
+            if not np.isfinite(vals[-1]):
+                break
+        return float(np.mean(vals)) if vals else float("nan")
+
+    if on_progress is not None:
+        on_progress(dict(record))
+    bounds = (lo - GUARD_MARGIN_DEG, hi + GUARD_MARGIN_DEG)
+    tracking = TrackingEnv(clock, cfg.task)
+    start_mse, stopped = None, None
+    try:
+        if clock.used_s + cost <= rig_s:
+            start_mse = runs(start)
+            if np.isfinite(start_mse):
+                progress(start, start_mse)
+            else:
+                start_mse = float("inf") if not np.isnan(start_mse) else None
+        base = start                   # the feedback x1/2, x1/4, x1/8, the best kept: a start that leaves the range,
+        for f in (0.5, 0.25, 0.125):   # or rings where the relay's small cycle did not (large commands reshaped by
+            if resume is not None or start_mse is None or clock.used_s + cost > rig_s:     # the safety wrapper's
+                break                  # range gate, more loop delay), is far from where one gain at a time helps;
+                                       # half may ring where a quarter does not. A resumed search has done this.
+            cand = base.replace(kp=f * base.kp, ki=f * base.ki, kd=f * base.kd)
+            m = runs(cand, 1)
+            if CONFIRM_RUNS > 1 and np.isfinite(m) and m < start_mse * (1 - accept_rel) and clock.used_s + cost <= rig_s:
+                m = float(np.mean([m, runs(cand, 1, first=1)]))      # confirmed on a second run, as the search does
+            if (m < start_mse * (1 - accept_rel) or not np.isfinite(start_mse)) and not np.isnan(m):
+                start, start_mse = cand, m
+                log(f"start: feedback x{f:g} (kp {start.kp:.3g}): tuning MSE {m:.2f}")
+                if np.isfinite(m):
+                    progress(start, m)
+    except (TuningStopped, SafeStateError) as e:
+        stopped = f"safe_state: {e.reason}"
+        log(f"refine: stopped by a safe state ({e}); keeping the best start gains so far")
+    if resume is None:
+        record["start_gains"] = start.to_dict()
+    if stopped is None:
+        gains, ref = refine(tracking, start, [traj], p_lim, rollout, float("inf"), log, max_evals, accept_rel,
+                            out_of_budget=lambda: clock.used_s + cost > rig_s, on_improve=progress, bounds=bounds,
+                            start_mse=start_mse if start_mse is not None and np.isfinite(start_mse) else float("inf"),
+                            confirm=CONFIRM_RUNS)
+    else:
+        gains, ref = start, {"mse_before": None, "mse_after": None, "evaluations": 0, "history": [],
+                             "stopped_by": stopped}
+    record.update(gains=gains.to_dict(), refine=ref, rig_s_used=round(clock.used_s, 1),
+                  complete=not ref["stopped_by"].startswith("safe_state"),
+                  made_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+    return record
+
+
+def _experiments(cfg, env, rig_s: float, log: Callable[[str], None], p_lim: float, lo: float, hi: float,
+                 settle_s: float, traj: Trajectory) -> tuple[RigClock, dict, PIDGains]:
+    """The feedforward holds and the relay test (or the step tests): the clock, the record, the start gains."""
     ident_s = (7 * 20 + 20 + 120) * float(env.period_s)
     if rig_s < ident_s:
         raise ValueError(f"{rig_s:g} s on the rig: the holds and the relay test alone take about {ident_s:.0f} s; "
                          "allow more time")
     clock = RigClock(env)
-    settle_s = float(getattr(env, "settle_s", 0.0) or 0.0)
-    p_lim = float(np.min(np.minimum(np.asarray(env.p_limit_kpa, np.float64), cfg.env.p_limit_kpa)))
-    lo, hi = (float(x) for x in getattr(env, "angle_range_deg", (cfg.task.angle_min_deg, cfg.task.angle_max_deg)))
     floor = PIDGains().floor_kpa
     scale = min(1.0, (p_lim - floor) / 140.0)                    # the efforts fit under a low pressure limit
     efforts = tuple(round(u * scale, 1) for u in (0, 60, 120, 0, -60, -120, 0))
@@ -214,7 +318,7 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
         log(f"relay: Ku {relay['ku_kpa_per_deg']:.3g} kPa/deg, Tu {relay['tu_s']:.3g} s, amplitude "
             f"{relay['amplitude_deg']:.2f} deg with a {relay['relay_kpa']:.3g} kPa relay ({clock.used_s:.0f} s on the rig)")
         method, rule = "relay", zn_classic(relay["ku_kpa_per_deg"], relay["tu_s"])
-        st = relay_start(relay["ku_kpa_per_deg"], relay["tu_s"])
+        st = relay_start(relay["ku_kpa_per_deg"], relay["tu_s"], ff["kff"])
         model = None
     else:
         log(f"relay: no usable limit cycle between {min(t['relay_kpa'] for t in tries):.3g} and "
@@ -228,53 +332,9 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
     zn_gains = PIDGains(kp=rule["kp"], ki=rule["ki"], kd=rule["kd"], kff=ff["kff"], ff_center_deg=ff["ff_center_deg"],
                         floor_kpa=floor)
     start = zn_gains.replace(kff=KFF_START * ff["kff"], floor_kpa=FLOOR_START * p_lim, **st)
-    traj = rig_tuning_trajectory(lo, hi)
-    cost = traj.n_steps * float(env.period_s) + float(getattr(env, "settle_s", 0.0) or 0.0)
     record = {"gains": start.to_dict(), "zn_gains": zn_gains.to_dict(), "start_gains": start.to_dict(),
               "method": method, "rule": "ziegler-nichols" if model is None else "simc", "relay": relay,
               "relay_tries": tries, "step_model": model, "feedforward": ff, "refine": None, "preset": cfg.preset,
               "env": asdict(cfg.env), "fitting": fitting_of(cfg), "tuning_set": [traj.source],
               "rig_budget_s": rig_s, "complete": False, "made_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-
-    def progress(gains: PIDGains, mse: float) -> None:
-        record.update(gains=gains.to_dict(), tuning_mse=mse, rig_s_used=round(clock.used_s, 1))
-        if on_progress is not None:
-            on_progress(dict(record))
-
-    if on_progress is not None:
-        on_progress(dict(record))
-    bounds = (lo - GUARD_MARGIN_DEG, hi + GUARD_MARGIN_DEG)
-    tracking = TrackingEnv(clock, cfg.task)
-    start_mse, stopped = None, None
-    try:
-        if clock.used_s + cost <= rig_s:
-            start_mse = mean_mse(tracking, start, [traj], p_lim, rollout, bounds=bounds)
-            if np.isfinite(start_mse):
-                progress(start, start_mse)
-        base = start                   # the feedback x1/2, x1/4, x1/8, the best kept: a start that leaves the range,
-        for f in (0.5, 0.25, 0.125):   # or rings where the relay's small cycle did not (large commands reshaped by
-            if start_mse is None or clock.used_s + cost > rig_s:     # the safety wrapper's range gate, more loop
-                break                                                # delay), is far from where one gain at a
-                                                                     # time helps; half may ring where a quarter does not
-            cand = base.replace(kp=f * base.kp, ki=f * base.ki, kd=f * base.kd)
-            m = mean_mse(tracking, cand, [traj], p_lim, rollout, bounds=bounds)
-            if m < start_mse * (1 - accept_rel) or not np.isfinite(start_mse):
-                start, start_mse = cand, m
-                log(f"start: feedback x{f:g} (kp {start.kp:.3g}): tuning MSE {m:.2f}")
-                if np.isfinite(m):
-                    progress(start, m)
-    except (TuningStopped, SafeStateError) as e:
-        stopped = f"safe_state: {e.reason}"
-        log(f"refine: stopped by a safe state ({e}); keeping the best start gains so far")
-    record["start_gains"] = start.to_dict()
-    if stopped is None:
-        gains, ref = refine(tracking, start, [traj], p_lim, rollout, float("inf"), log, max_evals, accept_rel,
-                            out_of_budget=lambda: clock.used_s + cost > rig_s, on_improve=progress, bounds=bounds,
-                            start_mse=start_mse if start_mse is not None and np.isfinite(start_mse) else float("inf"))
-    else:
-        gains, ref = start, {"mse_before": None, "mse_after": None, "evaluations": 0, "history": [],
-                             "stopped_by": stopped}
-    record.update(gains=gains.to_dict(), refine=ref, rig_s_used=round(clock.used_s, 1),
-                  complete=not ref["stopped_by"].startswith("safe_state"),
-                  made_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
-    return record
+    return clock, record, start
