@@ -45,7 +45,7 @@ STEPS = 30      # steps of a scenario without a safe state
 SPEED = 2.0
 ACTION = np.array([100.0, 20.0])
 PERIOD_MS, WATCHDOG_MS, TTL_MS = 100, 300, 250
-T1_STEPS = 400  # TELEM->CMD latencies T1's p99 is taken over: 4 above it
+T1_STEPS = 200  # TELEM->CMD latencies T1's p99 is taken over (20 s): 2 above it
 
 
 def _frame(mtype: int = P.TELEM, payload: bytes | None = None, ver: int = P.VERSION, crc_xor: int = 0,
@@ -831,9 +831,9 @@ def row_t1() -> Row:
 
     t = threading.Thread(target=hog, daemon=True)
     t.start()
-    speed, steps = 2.0, T1_STEPS
-    try:
-        d = drive(steps=steps, speed=speed)         # a device period is 50 ms of wall time: the bound below doubles
+    steps = T1_STEPS
+    try:                                         # real time: the rig's period, ttl and watchdog as they are (at speed 2
+        d = drive(steps=steps, speed=1.0)        # a 150 ms stall of the starved process is the watchdog's 300 ms)
     finally:
         stop.set()
         t.join()
@@ -842,9 +842,9 @@ def row_t1() -> Row:
     assert max(max(m.pressure) for m in d.sent if isinstance(m, P.Cmd)) <= limit
     assert d.snapshot["slew_limited"] == 0 and not d.snapshot["faults"]       # never unsafe, nothing cut
     tm = d.timing
-    # the bound: each CMD leaves within its period of the TELEM it answers, in the device's time (wall x speed);
-    # over 400 steps the p99 is all but the 4 slowest; a later one is a missed step, counted (T2: the safe state)
-    assert tm["n"] == steps and tm["p99_ms"] * speed <= PERIOD_MS, tm
+    # the bound: each CMD leaves within its period of the TELEM it answers;
+    # over 200 steps the p99 is all but the 2 slowest; a later one is a missed step, counted (T2: the safe state)
+    assert tm["n"] == steps and tm["p99_ms"] <= PERIOD_MS, tm
     # "> period -> missed-step counter": every step answered more than the host's period (100 ms of its own clock)
     # late is counted (5 ms either side is left to the clocks: the counter reads its clock just before the write
     # the latency ends at)
@@ -853,7 +853,7 @@ def row_t1() -> Row:
     assert int((lat > PERIOD_MS + 5).sum()) <= d.counters["overruns"] <= int((lat > PERIOD_MS - 5).sum()), \
         (d.counters, np.sort(lat)[-3:])
     return Row("T1", "learner hogs the GIL (busy Python thread)", f"never unsafe; TELEM->CMD p99 {tm['p99_ms']:.1f} ms "
-               f"wall, {tm['p99_ms'] * speed:.1f} device ms (<= {PERIOD_MS}) over {tm['n']} steps, max "
+               f"(<= {PERIOD_MS} ms) over {tm['n']} steps, max "
                f"{tm['max_ms']:.1f} ms; late TELEMs {d.counters['late_telem']}, overruns {d.counters['overruns']}",
                "-", None, None, _kept(d), "")
 
