@@ -148,3 +148,15 @@ def test_the_reading_noise_pools_every_vented_rest():
     del d["measured"]["first_rest"]
     d["measured"]["rests"] = []
     assert reading_noise_deg(validate(d)) == 0.0
+
+
+def test_without_a_user_the_simulators_own_reading_noise_is_used_and_none_when_it_is_off():
+    from tracker_lite.config import EnvConfig
+    from tracker_lite.envs import make_env
+    assert SafetyWrapper(make_env(EnvConfig(preset="finger"), seed=0)).sensor.response.noise_deg == 0.5
+    quiet = SafetyWrapper(make_env(EnvConfig(preset="finger", sensor_noise=False), seed=0))
+    assert quiet.sensor.response.noise_deg == 0.0 and quiet.sensor.quiet_deg() is None   # no noise test
+    obs, _ = quiet.reset()
+    for _ in range(40):                                    # vented and still, read exactly: not frozen
+        obs, _, _, truncated, info = quiet.step([0.0, 0.0])
+        assert not truncated, info
