@@ -160,3 +160,12 @@ def test_without_a_user_the_simulators_own_reading_noise_is_used_and_none_when_i
     for _ in range(40):                                    # vented and still, read exactly: not frozen
         obs, _, _, truncated, info = quiet.step([0.0, 0.0])
         assert not truncated, info
+
+
+def test_normal_use_on_the_sticking_glove_raises_no_sensor_alarm():
+    """pf (a glove whose joint sticks), 1,500 steps of training-like acting and 1,500 of playing through the
+    supervisor (benchmarks/sensor_check.py's false-alarm count, which runs 12,000 of each on p1-p3 and pf)."""
+    from tests.benchmark_scripts import load
+    out = load("sensor_check").false_alarms(make_config("finger", {"env.participant": "pf"}), 1500, 1)
+    assert out["training"]["sensor"] == 0 and out["playing"]["sensor"] == 0, out
+    assert out["training"]["steps"] >= 1500 and out["playing"]["steps"] >= 1500
