@@ -196,8 +196,8 @@ class SensorCheck:
     def slip_allowed(self, step_deg: float, static_now: float) -> bool:
         """Whether a one-period move of `step_deg` can be a sticking joint slipping: over the last SLIP_S the static
         angle went that way by more than MOVE_DEG beyond what the reading followed of it (motion the joint owes:
-        from some earlier reading to `static_now`, less the reading's own move that way since), and the move is no wider than the
-        range the joint can reach."""
+        from some earlier reading to `static_now`, less the reading's own move that way since), and the move is
+        no wider than the range the joint can reach."""
         sign = 1.0 if step_deg > 0 else -1.0
         last = float(self._angles[-1][0])
         owed = max(sign * (static_now - s_k) - max(0.0, sign * (last - y_k)) for s_k, y_k in self._pushed)
