@@ -375,6 +375,16 @@ def test_a_stick_slip_with_the_pressures_is_not_a_jump_but_one_against_them_is(c
     assert "not the way they pushed it" in info["safe_state_message"]
 
 
+def test_a_jump_after_the_reading_followed_the_pressures_is_a_jump(calibrated):
+    """Flexor 40 -> 110 kPa: the joint follows the 14 deg the response says within two periods; 0.4 s later, the
+    pressure steady, a further 20.5 deg up is owed to nothing (the connector, not a slip)."""
+    env, safe = calibrated
+    followed = [[13.4, 0, 40, 0], [20.4, 0, 110, 0], [27.4, 0, 110, 0]] + [[27.4, 0, 110, 0]] * 4
+    assert not _feed(safe, env, followed)[3]
+    *_, truncated, info = _feed(safe, env, [[47.9, 0, 110, 0]])
+    assert truncated and info["safe_state"] == "sensor_jump" and "jumped 20.5 deg" in info["safe_state_message"]
+
+
 def test_a_slip_wider_than_the_range_is_a_jump(calibrated):
     env, safe = calibrated
     safe.sensor.response = dataclasses.replace(safe.sensor.response, lo_deg=0.0, hi_deg=30.0)   # 30 deg reachable
