@@ -46,6 +46,7 @@ from tracker_lite.envs.tracking import TrackingEnv
 from tracker_lite.envs.spaces import kpa_to_action
 from tracker_lite.files import atomic_write_json
 from tracker_lite.hw.factory import make_env_for
+from tracker_lite.model import actor_critic as AC
 from tracker_lite.model import world_model as WM
 from tracker_lite.nn import distributions as D
 from tracker_lite.nn.layers import mlp_forward
@@ -126,7 +127,7 @@ def in_model(policy, traj, obs0, controller=None) -> tuple[np.ndarray, float, fl
             a = kpa_to_action(controller.act(obs, taus[k]), cfg.env.p_limit_kpa)[None]
         else:
             tau = WM.model_inputs(obs[None], taus[k:k + 1], cfg, policy.n_joints)[1]
-            raw = mlp_forward(policy.actor, np.concatenate([z, h, tau], axis=-1))[0]
+            raw = AC.actor_forward(policy.actor, cfg, n, np.concatenate([z, h], axis=-1), tau)[0]
             a = np.asarray(D.actor_mean(raw), np.float32)
         h, _ = WM.transition_forward(wm, h, z, a, fitting, d.gated_action)
         z = WM.onehot_mode(mlp_forward(wm["prior"], h)[0].reshape(1, d.groups, d.classes)).reshape(1, d.stoch)

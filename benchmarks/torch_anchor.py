@@ -301,14 +301,30 @@ def pid_split(law, u):
     return clip_st(p, torch.zeros((), dtype=f64), torch.tensor(law.p_limit, dtype=f64))
 
 
-def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform, pid=None):
+def actor_raw(actor, feedforward, n, feat, tau):
+    """The actor's raw output: on [sg(s); tau], or for the residual (feedforward) one on the target's motion: the
+    MLP of tau with each angle taken from the window's first, minus its output at a still target (the mean part)."""
+    if not feedforward:
+        return mlp(actor, torch.cat([feat.detach(), tau], -1))
+    N, D = tau.shape
+    w = tau.reshape(N, D // (2 * n), 2, n)                                      # (N, l, [angle|vel], n)
+    phi = torch.stack([w[:, :, 0] - w[:, :1, 0], w[:, :, 1]], 2).reshape(N, D)
+    raw = mlp(actor, torch.cat([phi, torch.zeros(1, D, dtype=tau.dtype)], 0))
+    m = raw.shape[-1] // 2
+    return torch.cat([raw[:N, :m] - raw[N:, :m], raw[:N, m:]], -1)
+
+
+def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform, pid=None, feedforward=None):
     """Imagined rollout and both losses: returns (actor loss, critic inputs, returns, weights, raws).
 
     pid (the residual controller): {"law", "state" (start states' PID state as tensors)}; the PID acts on
     the decoded observation of s_k and tau_k's first target; the actor's mean x_k (not a sample) gives the
     residual effort r_k = residual_kpa (x_flexor - x_extensor) / 2, added to the PID's effort before its split;
     r_{k+1} charges the effort to r_k, not to the decoded pressure; the values enter R as constants.
+    feedforward: the actor's form (actor_raw), by default the residual controller's when cfg has it.
     """
+    if feedforward is None:
+        feedforward = cfg.ac.controller == "tracker+pid"
     ac = cfg.ac
     H = noise.shape[1]
     feats, raws = [torch.cat([z, h], -1)], []
@@ -319,7 +335,7 @@ def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform, pid=None):
         lo, hi = (torch.tensor(v, dtype=h.dtype) for v in pid["law"].effort_limits())
         residuals = []
     for k in range(H):
-        raw = mlp(actor, torch.cat([feats[k].detach(), taus[:, k]], -1))       # sg(s_k), tau drawn for step k
+        raw = actor_raw(actor, feedforward, n, feats[k], taus[:, k])                 # sg(s_k), tau drawn for step k
         if pid is None:
             a = trunc_sample(raw, noise[:, k])
         else:                                                                   # the command sent, as an action
@@ -498,7 +514,7 @@ def check(size: str, variant: str = "decoded", warm: int = 3, torch_variant: str
         law = agent.pid or residual_pid(cfg_t)
         pid_t = {"law": law, "state": pid_start(law, batch, idx, True)}
     aloss_t, x_t, R_t, w_t, raws_t = imagine(wm_c, actor_t, slow_c, cfg_t, d, T_(h0), T_(z0), T_(taus), T_(noise), T_(uni),
-                                             pid_t)
+                                             pid_t, cfg.ac.controller == "tracker+pid")   # the actor's own form
     ga_t = torch.autograd.grad(aloss_t, leaves(actor_t))
     closs_t = critic_loss(critic_t, x_t, R_t, w_t)
     gc_t = torch.autograd.grad(closs_t, leaves(critic_t))
@@ -601,7 +617,7 @@ class TorchLearner:
         h = transition(wm, h * keep, z * keep, a * keep)
         logits = mlp(wm["post"], torch.cat([h, e], -1)).reshape(1, d.groups, d.classes)
         z = onehot_st(logits, torch.rand(1, d.groups)).reshape(1, d.stoch)
-        a = trunc_mean(mlp(self.actor, torch.cat([z, h, self.tau1], -1)))
+        a = trunc_mean(actor_raw(self.actor, self.cfg.ac.controller == "tracker+pid", (d.obs - d.act) // 2, torch.cat([z, h], -1), self.tau1))
         self.carry = (h, z, a, torch.zeros(1))
 
 

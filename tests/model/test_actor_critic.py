@@ -32,18 +32,21 @@ def test_lambda_return_backward_matches_finite_differences():
     assert rel_error(dv, numerical_grad(f, v)) < 1e-8
 
 
-def tiny(entropy=1e-2, horizon=3, fitting=False, gain=False, reward_source="head"):
+def tiny(entropy=1e-2, horizon=3, fitting=False, gain=False, reward_source="head", controller="tracker", lookahead=1):
     cfg = make_config("default", {"model.deter": 4, "model.stoch_groups": 2, "model.stoch_classes": 3,
-                                  "model.hidden": 4, "model.layers": 1, "task.lookahead": 1,
+                                  "model.hidden": 4, "model.layers": 1, "task.lookahead": lookahead,
                                   "ac.hidden": 5, "ac.layers": 1, "ac.horizon": horizon, "ac.entropy": entropy,
                                   "finetune.fitting_input": fitting, "finetune.fitting_gain": gain,
-                                  "ac.reward_source": reward_source})
+                                  "ac.reward_source": reward_source, "ac.controller": controller})
     d = WM.Dims.from_config(cfg)
     rng = np.random.default_rng(3)
     wm = tree_astype(WM.init_params(rng, d), np.float64)
     for v in flatten(wm).values():
         v += rng.normal(scale=0.3, size=v.shape)
     actor = tree_astype(AC.init_actor(rng, d, cfg), np.float64)
+    if controller == "tracker+pid":                                  # a trained residual, not the zero one
+        for v in flatten(actor).values():
+            v += rng.normal(scale=0.5, size=v.shape)
     critic = tree_astype(AC.init_critic(rng, d, cfg), np.float64)
     for v in flatten(critic).values():
         v += rng.normal(scale=0.3, size=v.shape)
@@ -186,11 +189,12 @@ def pid_base(cfg, N, law=None, seed=4):
     return AC.PIDBase(pid=law, state0=state0, residual_kpa=75.0, p_scale=cfg.env.p_limit_kpa)
 
 
-@pytest.mark.parametrize("entropy,horizon", [(0.0, 3), (0.05, 4)])
-def test_residual_actor_gradient_through_the_pid_matches_finite_differences(frozen_st, monkeypatch, entropy, horizon):
+@pytest.mark.parametrize("entropy,horizon,lookahead", [(0.0, 3, 1), (0.05, 4, 3)])
+def test_residual_actor_gradient_through_the_pid_matches_finite_differences(frozen_st, monkeypatch, entropy, horizon,
+                                                                            lookahead):
     """The residual's dynamics gradient: through x_k, and through the PID on every decoded s_k and its carried state."""
-    cfg, d, wm, actor, critic, x = tiny(entropy, horizon=horizon, reward_source="decoded")
-    cfg = with_overrides(cfg, {"ac.controller": "tracker+pid"})
+    cfg, d, wm, actor, critic, x = tiny(entropy, horizon=horizon, reward_source="decoded", controller="tracker+pid",
+                                        lookahead=lookahead)
     x["base"] = pid_base(cfg, x["h0"].shape[0])
     img = check_actor_gradient(frozen_st, monkeypatch, cfg, d, wm, actor, critic, x, constant_values=True)
     assert np.abs(img.residuals).max() > 1.0                        # the residual moves the command
@@ -198,8 +202,7 @@ def test_residual_actor_gradient_through_the_pid_matches_finite_differences(froz
 
 def test_residual_gradient_needs_the_pid_path(frozen_st, monkeypatch):
     """Cutting the PID's input gradient changes the actor's gradient: the check above sees that path."""
-    cfg, d, wm, actor, critic, x = tiny(0.0, horizon=4, reward_source="decoded")
-    cfg = with_overrides(cfg, {"ac.controller": "tracker+pid"})
+    cfg, d, wm, actor, critic, x = tiny(0.0, horizon=4, reward_source="decoded", controller="tracker+pid")
     x["base"] = pid_base(cfg, x["h0"].shape[0])
     img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
     full = flatten(AC.actor_backward(wm, d, actor, critic, cfg, img, cache))
@@ -222,16 +225,39 @@ def test_untrained_residual_actor_has_mean_exactly_zero():
     cfg = with_overrides(tiny()[0], {"ac.controller": "tracker+pid", "ac.reward_source": "decoded"})
     d = WM.Dims.from_config(cfg)
     actor = AC.init_actor(np.random.default_rng(0), d, cfg)
-    x = np.random.default_rng(1).normal(size=(7, d.feat + d.tau)).astype(np.float32)
+    rng = np.random.default_rng(1)
+    feat, tau = rng.normal(size=(7, d.feat)).astype(np.float32), rng.normal(size=(7, d.tau)).astype(np.float32)
     from tracker_lite.nn import distributions as D
-    assert np.all(D.actor_mean(AC.mlp_forward(actor, x)[0]) == 0.0)
+    assert np.all(D.actor_mean(AC.actor_forward(actor, cfg, 1, feat, tau)[0]) == 0.0)
     assert np.abs(actor["out"]["w"][:, d.act:]).sum() > 0          # the spread is learnt as before
+
+
+def test_feedforward_features_are_the_targets_motion():
+    """Angles relative to the window's first target, velocities as they are; layout [a1 v1 a2 v2 ...] per joint."""
+    tau = np.array([[10.0, 20.0, 1.0, 2.0, 13.0, 18.0, 3.0, 4.0, 11.0, 30.0, 5.0, 6.0]])   # l = 3, n = 2
+    phi = AC.feedforward_features(tau, 2)
+    np.testing.assert_array_equal(phi, [[0.0, 0.0, 1.0, 2.0, 3.0, -2.0, 3.0, 4.0, 1.0, 10.0, 5.0, 6.0]])
+    np.testing.assert_array_equal(tau[0, :2], [10.0, 20.0])        # the input is not changed
+
+
+def test_trained_residual_is_exactly_zero_where_the_target_holds_still():
+    """Whatever the weights and the state, a still target gets no residual: the controller is the PID there;
+    a moving one gets one, and it does not depend on the model state."""
+    cfg, d, wm, actor, critic, x = tiny(reward_source="decoded", controller="tracker+pid", lookahead=4)
+    from tracker_lite.nn import distributions as D
+    rng = np.random.default_rng(5)
+    feat = rng.normal(size=(6, d.feat))
+    still = np.tile(np.array([0.3, 0.0] * 4), (6, 1)) * np.arange(1, 7)[:, None]   # (6, tau): six held angles
+    assert np.all(D.actor_mean(AC.actor_forward(actor, cfg, 1, feat, still)[0]) == 0.0)
+    moving = rng.normal(size=(6, d.tau))
+    mean = D.actor_mean(AC.actor_forward(actor, cfg, 1, feat, moving)[0])
+    assert np.abs(mean).min() > 1e-6
+    np.testing.assert_array_equal(mean, D.actor_mean(AC.actor_forward(actor, cfg, 1, feat[::-1], moving)[0]))
 
 
 def test_residual_actor_gradient_ignores_the_critics_state_gradient():
     """Scaling the critic's weights changes the values (constants for the actor), not the residual's gradient."""
-    cfg, d, wm, actor, critic, x = tiny(0.0, horizon=4, reward_source="decoded")
-    cfg = with_overrides(cfg, {"ac.controller": "tracker+pid"})
+    cfg, d, wm, actor, critic, x = tiny(0.0, horizon=4, reward_source="decoded", controller="tracker+pid")
     x["base"] = pid_base(cfg, x["h0"].shape[0])
     img, cache = AC.imagine_forward(wm, d, actor, critic, cfg, **x)
     g1 = flatten(AC.actor_backward(wm, d, actor, critic, cfg, img, cache))

@@ -11,7 +11,6 @@ import numpy as np
 
 from ..config import Config
 from ..nn import distributions as D
-from ..nn.layers import mlp_forward
 from ..nn.tree import flatten, tree_copy, unflatten
 from . import actor_critic as AC
 from . import world_model as WM
@@ -31,7 +30,7 @@ def act_step(wm: dict, actor: dict, d: WM.Dims, cfg: Config, n_joints: int, rng:
     B = o.shape[0]
     uniform = rng.random((B, d.groups)).astype(np.float32)                 # (B, G) latents sampled
     h, z = WM.obs_step(wm, d, carry["h"], carry["z"], carry["a"], o, carry["first"], uniform)
-    raw = mlp_forward(actor, np.concatenate([z, h, t], axis=-1))[0]        # (B, 2 act)
+    raw = AC.actor_forward(actor, cfg, n_joints, np.concatenate([z, h], axis=-1), t)[0]   # (B, 2 act)
     if explore:
         a = D.actor_dist_forward(raw, D.actor_noise(rng, (B, d.act)).astype(np.float32))[0]
     else:

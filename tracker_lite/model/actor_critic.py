@@ -73,17 +73,57 @@ from .world_model import (Dims, decoded_reward_backward, decoded_reward_forward,
 
 
 def init_actor(rng: np.random.Generator, d: Dims, cfg: Config) -> dict:
-    """Actor MLP on [z; h; tau] -> [mean_raw (m), std_raw (m)].
+    """Actor MLP -> [mean_raw (m), std_raw (m)]: on [z; h; tau], or for the residual on phi(tau) (tau).
 
     For the residual controller the mean's output weights start at zero: the untrained mean residual
     is exactly 0 (tanh(0) = 0, and a truncated normal centred in [-1, 1] has mean 0), so before any
     update the deployed controller is the PID, bit for bit.
     """
-    p = mlp_init(rng, d.feat + d.tau, cfg.ac.hidden, cfg.ac.layers, 2 * d.act)
-    if cfg.ac.controller == "tracker+pid":
+    residual = cfg.ac.controller == "tracker+pid"
+    p = mlp_init(rng, d.tau if residual else d.feat + d.tau, cfg.ac.hidden, cfg.ac.layers, 2 * d.act)
+    if residual:
         p["out"]["w"][:, :d.act] = 0.0
         p["out"]["b"][:d.act] = 0.0
     return p
+
+
+def feedforward_features(taus: np.ndarray, n: int) -> np.ndarray:
+    """phi(tau) (..., D) from normalised tau (..., D): every target angle minus the window's first, velocities as
+    they are. A target that holds still gives phi = 0, wherever it holds."""
+    x = np.array(taus, copy=True)
+    v = x.reshape(x.shape[:-1] + (-1, 2, n))                           # (..., l, [angle|vel], n), a view of x
+    v[..., 1:, 0, :] -= v[..., :1, 0, :]
+    v[..., 0, 0, :] = 0.0
+    return x
+
+
+def actor_forward(actor: dict, cfg: Config, n: int, feat: np.ndarray, tau: np.ndarray):
+    """The actor's raw output (N, 2m) for states feat (N, feat) and normalised tau (N, tau); returns (raw, cache).
+
+    The residual's actor is a feedforward on the target's motion (module docstring): it sees phi(tau) only, and
+    its mean is taken relative to phi = 0's, so that it is exactly 0 wherever the target holds still.
+    """
+    if cfg.ac.controller != "tracker+pid":
+        return mlp_forward(actor, np.concatenate([feat, tau], axis=-1))
+    N = tau.shape[0]
+    x = np.concatenate([feedforward_features(tau, n), np.zeros((1, tau.shape[-1]), tau.dtype)], axis=0)  # (N+1, tau)
+    raw, c = mlp_forward(actor, x)                                     # (N+1, 2m): the last row is phi = 0's
+    m = raw.shape[-1] // 2
+    out = raw[:N].copy()
+    out[:, :m] -= raw[N, :m]
+    return out, (c, m)
+
+
+def actor_forward_backward(actor: dict, cfg: Config, cache, draw: np.ndarray, sink: GradSink) -> None:
+    """Accumulate into `sink` the actor's gradient for dL/draw (N, 2m) of `actor_forward`."""
+    if cfg.ac.controller != "tracker+pid":
+        mlp_backward(actor, cache, draw, need_dx=False, sink=sink)
+        return
+    c, m = cache
+    dx = np.zeros((draw.shape[0] + 1, draw.shape[1]), draw.dtype)     # (N+1, 2m)
+    dx[:-1] = draw
+    dx[-1, :m] = -draw[:, :m].sum(axis=0)
+    mlp_backward(actor, c, dx, need_dx=False, sink=sink)
 
 
 def init_critic(rng: np.random.Generator, d: Dims, cfg: Config) -> dict:
@@ -187,7 +227,7 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
     steps = []
     for k in range(H):
         point()                                                        # the learner steps aside here if the control thread acts
-        raw, c_act = mlp_forward(actor, np.concatenate([feats[:, k], taus[:, k]], axis=-1))  # sg(s_k): no grad to s_k
+        raw, c_act = actor_forward(actor, cfg, n, feats[:, k], taus[:, k])   # sg(s_k): no grad to s_k
         if base is None:
             a, c_dist = D.actor_dist_forward(raw, noise[:, k])
         else:                                                          # the residual's mean: what is deployed
@@ -280,7 +320,7 @@ def actor_backward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Confi
         else:
             draw = D.actor_dist_backward(c_dist, da)
         draw += draw_ent[:, k]
-        mlp_backward(actor, c_act, draw, need_dx=False, sink=sink)
+        actor_forward_backward(actor, cfg, c_act, draw, sink)
     return sink.grads(actor)
 
 
