@@ -36,6 +36,14 @@ muscles' pressures: it cannot change the co-contraction the PID was tuned with. 
 muscle it co-contracted (+40 / +32 kPa on the simulator) in every variant tried, stiffening the joint
 against the model's errors and losing precision on the plant (docs/results.md, the residual).
 
+The residual's actor is a feedforward on the target's motion: it sees phi(tau_k), the window with each
+target angle taken from its first (velocities as they are), not the model state, and its mean is taken
+relative to its mean at phi = 0:  x_k = mean(phi(tau_k)) - mean(0) in raw units, before the squash.
+Feedback is the PID's: it holds, removes offsets and sees the joint; the actor adds the anticipation a
+feedback law cannot have. A target that holds still gets exactly the PID, wherever it holds. Seeing
+the model state, the residual learnt to exploit the model's errors: it beat the PID in imagination by
+a third and lost to it on the plant, most on holds (docs/results.md, the residual).
+
 The gradient reaches the actor through x_k, and through the PID's inputs: the decoded angle of
 every s_k (k >= 1) and the state the PID carries, back into earlier actions.
 

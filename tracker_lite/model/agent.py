@@ -57,6 +57,23 @@ def pid_states_along(pid, batch: dict) -> tuple[dict, np.ndarray]:
     return {k: v.reshape((B * T,) + v.shape[2:]) for k, v in out.items()}, warm.reshape(B * T)
 
 
+def targets_along(is_first: np.ndarray, horizon: int) -> np.ndarray:
+    """(B*T,) True where the replay window (B, T) holds the next `horizon` steps of the same episode after a step.
+
+    The residual controller imagines from such a state along the targets that episode tracked from it, not
+    along a trajectory drawn at random: from a random target the imagined PID starts far from it and
+    saturates (two thirds of its efforts at the limit), a regime that tracking never visits, and a residual
+    learnt there made steps and fast sines worse in its own model (docs/results.md, the residual).
+    """
+    first = np.asarray(is_first, bool)
+    B, T = first.shape
+    ok = np.zeros((B, T), bool)
+    if horizon < T:
+        c = np.cumsum(first, axis=1)                                      # (B, T): episode starts at or before t
+        ok[:, :T - horizon] = c[:, horizon:] == c[:, :T - horizon]        # none in t+1 .. t+horizon
+    return ok.reshape(B * T)
+
+
 def _check_extra(path, name: str, flat: dict, like_tree: dict) -> None:
     """extra/<name>/... holds a finite copy of `like_tree`, key by key and shape by shape."""
     like = flatten(like_tree)
@@ -114,10 +131,14 @@ class Agent:
         metrics, (hs, zs, tau, fitting) = self.train_world_model(batch)
         allowed = start_mask(self.cfg, batch.get("this_fitting"), hs.shape[0])
         pid_state = None
-        if self.pid is not None:
+        if self.pid is not None:                                          # warm PID states whose horizon the replay covers
             pid_state, warm = pid_states_along(self.pid, batch)
-            both = warm if allowed is None else allowed & warm
-            allowed = both if both.any() else allowed
+            both = warm & targets_along(batch["is_first"], self.cfg.ac.horizon)
+            allowed = both if allowed is None else allowed & both
+            if not allowed.any():
+                raise ValueError(f"tracker+pid imagines along the replay's own targets: ac.horizon "
+                                 f"{self.cfg.ac.horizon} leaves no warm start state in a train.seq_len "
+                                 f"{hs.shape[0] // len(batch['is_first'])} window (config validation checks this)")
         metrics.update(self._train_actor_critic(hs, zs, tau, allowed, fitting, pid_state))
         self.updates += 1
         if self.updates % self.cfg.ac.slow_critic_every == 1 or self.cfg.ac.slow_critic_every == 1:
@@ -145,16 +166,15 @@ class Agent:
                             allowed: np.ndarray | None = None, fitting: np.ndarray | None = None,
                             pid_state: dict | None = None) -> dict:
         cfg, d = self.cfg, self.d
-        if allowed is not None:                                           # keep to this fitting's (and warm) states
-            h, z, tau_batch = h[allowed], z[allowed], tau_batch[allowed]
-            fitting = None if fitting is None else fitting[allowed]
-            pid_state = None if pid_state is None else {k: v[allowed] for k, v in pid_state.items()}
-        N = h.shape[0]
+        rows = np.arange(h.shape[0]) if allowed is None else np.flatnonzero(allowed)   # this fitting's (and warm) states
+        N = rows.size
         n = cfg.ac.start_states if 0 < cfg.ac.start_states < N else N
-        idx = self.rng.choice(N, size=n, replace=False) if n < N else np.arange(N)
+        idx = rows[self.rng.choice(N, size=n, replace=False)] if n < N else rows
         H = cfg.ac.horizon
         if d.tau == 0:                                                    # ablation: the target is in the state
             taus = np.zeros((n, H + 1, 0), np.float32)
+        elif self.pid is not None:                                        # the targets the replay tracked from s_0 on
+            taus = tau_batch[idx[:, None] + np.arange(H + 1)]             # (n, H+1, tau): targets_along keeps them in
         elif self.tau_bank is not None:
             taus = self.tau_bank.sample(self.rng, n, H + 1)
         else:                                                             # no training set: hold the batch's tau
