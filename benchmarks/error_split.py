@@ -127,7 +127,7 @@ def in_model(policy, traj, obs0, controller=None) -> tuple[np.ndarray, float, fl
             a = kpa_to_action(controller.act(obs, taus[k]), cfg.env.p_limit_kpa)[None]
         else:
             tau = WM.model_inputs(obs[None], taus[k:k + 1], cfg, policy.n_joints)[1]
-            raw = AC.actor_forward(policy.actor, cfg, n, np.concatenate([z, h], axis=-1), tau)[0]
+            raw = AC.actor_forward(policy.actor, cfg, n, np.concatenate([z, h], axis=-1), tau, policy.ff_envelope)[0]
             a = np.asarray(D.actor_mean(raw), np.float32)
         h, _ = WM.transition_forward(wm, h, z, a, fitting, d.gated_action)
         z = WM.onehot_mode(mlp_forward(wm["prior"], h)[0].reshape(1, d.groups, d.classes)).reshape(1, d.stoch)

@@ -64,7 +64,7 @@ from tracker_lite.control import build_pid  # noqa: E402
 from tracker_lite.control.pid import PIDLaw  # noqa: E402
 from tracker_lite.model import actor_critic as AC  # noqa: E402
 from tracker_lite.model import world_model as WM  # noqa: E402
-from tracker_lite.model.agent import Agent, pid_states_along  # noqa: E402
+from tracker_lite.model.agent import Agent, pid_states_along, residual_starts  # noqa: E402
 from tracker_lite.nn import distributions as D  # noqa: E402
 from tracker_lite.nn.adam import adam_init, adam_update  # noqa: E402
 from tracker_lite.nn.special import _COEF, _P_LOW  # noqa: E402
@@ -301,9 +301,10 @@ def pid_split(law, u):
     return clip_st(p, torch.zeros((), dtype=f64), torch.tensor(law.p_limit, dtype=f64))
 
 
-def actor_raw(actor, feedforward, n, feat, tau):
-    """The actor's raw output: on [sg(s); tau], or for the residual (feedforward) one on the target's motion: the
-    MLP of tau with each angle taken from the window's first, minus its output at a still target (the mean part)."""
+def actor_raw(actor, feedforward, n, feat, tau, envelope=None):
+    """The actor's raw output: on [sg(s); tau], or for the residual (feedforward, with its envelope) one on the
+    target's motion: the MLP of tau with each angle taken from the window's first, minus its output at a still
+    target, times a gate that is 1 inside the envelope and falls linearly to 0 at 1.5 times it (the mean part)."""
     if not feedforward:
         return mlp(actor, torch.cat([feat.detach(), tau], -1))
     N, D = tau.shape
@@ -311,10 +312,11 @@ def actor_raw(actor, feedforward, n, feat, tau):
     phi = torch.stack([w[:, :, 0] - w[:, :1, 0], w[:, :, 1]], 2).reshape(N, D)
     raw = mlp(actor, torch.cat([phi, torch.zeros(1, D, dtype=tau.dtype)], 0))
     m = raw.shape[-1] // 2
-    return torch.cat([raw[:N, :m] - raw[N:, :m], raw[:N, m:]], -1)
+    gate = ((1.5 - (phi.abs() / torch.as_tensor(envelope, dtype=tau.dtype)).amax(-1)) / 0.5).clamp(0.0, 1.0)
+    return torch.cat([(raw[:N, :m] - raw[N:, :m]) * gate[:, None], raw[:N, m:]], -1)
 
 
-def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform, pid=None, feedforward=None):
+def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform, pid=None, feedforward=None, envelope=None):
     """Imagined rollout and both losses: returns (actor loss, critic inputs, returns, weights, raws).
 
     pid (the residual controller): {"law", "state" (start states' PID state as tensors)}; the PID acts on
@@ -335,7 +337,7 @@ def imagine(wm, actor, slow, cfg, d, h, z, taus, noise, uniform, pid=None, feedf
         lo, hi = (torch.tensor(v, dtype=h.dtype) for v in pid["law"].effort_limits())
         residuals = []
     for k in range(H):
-        raw = actor_raw(actor, feedforward, n, feats[k], taus[:, k])                 # sg(s_k), tau drawn for step k
+        raw = actor_raw(actor, feedforward, n, feats[k], taus[:, k], envelope)                 # sg(s_k), tau drawn for step k
         if pid is None:
             a = trunc_sample(raw, noise[:, k])
         else:                                                                   # the command sent, as an action
@@ -494,14 +496,14 @@ def check(size: str, variant: str = "decoded", warm: int = 3, torch_variant: str
                f"{fig['WM Adam step']:.1e}")
 
     # actor-critic: imagined returns, both losses, every gradient, the mean action
-    H, n = cfg.ac.horizon, min(cfg.ac.start_states or B * T, B * T)
+    H, n = cfg.ac.imagined_steps, min(cfg.ac.start_states or B * T, B * T)
     idx = rng.choice(B * T, size=n, replace=False)
     h0, z0 = cache[-2].reshape(B * T, -1)[idx], cache[-1].reshape(B * T, -1)[idx]
     taus = agent.tau_bank.sample(rng, n, H + 1).astype(np.float64)               # a window per start, per step
     noise, uni = rng.random((n, H, d.act)), rng.random((n, H, d.groups))
     actor64, critic64, slow64 = (tree_astype(t, np.float64) for t in (agent.actor, agent.critic, agent.slow_critic))
     base = None if agent.pid is None else AC.PIDBase(agent.pid, pid_start(agent.pid, batch, idx, False),
-                                                     cfg.ac.residual_kpa, cfg.env.p_limit_kpa)
+                                                     cfg.ac.residual_kpa, cfg.env.p_limit_kpa, agent.ff_envelope)
     img, c_img = AC.imagine_forward(wm64, d, actor64, slow64, cfg, h0, z0, taus, noise, uni, base=base)
     a_loss = AC.actor_loss(img, cfg)
     a_grads = AC.actor_backward(wm64, d, actor64, slow64, cfg, img, c_img)
@@ -514,7 +516,7 @@ def check(size: str, variant: str = "decoded", warm: int = 3, torch_variant: str
         law = agent.pid or residual_pid(cfg_t)
         pid_t = {"law": law, "state": pid_start(law, batch, idx, True)}
     aloss_t, x_t, R_t, w_t, raws_t = imagine(wm_c, actor_t, slow_c, cfg_t, d, T_(h0), T_(z0), T_(taus), T_(noise), T_(uni),
-                                             pid_t, cfg.ac.controller == "tracker+pid")   # the actor's own form
+                                             pid_t, cfg.ac.controller == "tracker+pid", agent.ff_envelope)   # the actor's own form
     ga_t = torch.autograd.grad(aloss_t, leaves(actor_t))
     closs_t = critic_loss(critic_t, x_t, R_t, w_t)
     gc_t = torch.autograd.grad(closs_t, leaves(critic_t))
@@ -587,14 +589,15 @@ class TorchLearner:
         cfg, d = self.cfg, self.d
         h, z = self.post
         N = h.shape[0]
-        n, H = min(cfg.ac.start_states or N, N), cfg.ac.horizon
+        n, H = min(cfg.ac.start_states or N, N), cfg.ac.imagined_steps
         idx = torch.as_tensor(self.rng.choice(N, size=n, replace=False))
         taus = torch.from_numpy(self.agent.tau_bank.sample(self.rng, n, H + 1))
         wm = tree_map(lambda v: v.detach(), self.wm)
         pid = None if self.pid_state is None else {
             "law": self.agent.pid, "state": {k: v[idx] for k, v in self.pid_state.items()}}
         aloss, x, R, w, _ = imagine(wm, self.actor, self.slow, cfg, d, h[idx], z[idx], taus,
-                                    torch.rand(n, H, d.act), torch.rand(n, H, d.groups), pid)
+                                    torch.rand(n, H, d.act), torch.rand(n, H, d.groups), pid,
+                                    envelope=self.agent.ff_envelope)
         ap = leaves(self.actor)
         adam_step(ap, list(torch.autograd.grad(aloss, ap)), self.opt["actor"], cfg.ac.actor_lr, cfg.ac.eps, cfg.ac.clip)
         cp = leaves(self.critic)
@@ -617,7 +620,8 @@ class TorchLearner:
         h = transition(wm, h * keep, z * keep, a * keep)
         logits = mlp(wm["post"], torch.cat([h, e], -1)).reshape(1, d.groups, d.classes)
         z = onehot_st(logits, torch.rand(1, d.groups)).reshape(1, d.stoch)
-        a = trunc_mean(actor_raw(self.actor, self.cfg.ac.controller == "tracker+pid", (d.obs - d.act) // 2, torch.cat([z, h], -1), self.tau1))
+        a = trunc_mean(actor_raw(self.actor, self.cfg.ac.controller == "tracker+pid", (d.obs - d.act) // 2,
+                                 torch.cat([z, h], -1), self.tau1, self.agent.ff_envelope))
         self.carry = (h, z, a, torch.zeros(1))
 
 
@@ -626,7 +630,7 @@ def timing(size: str, rounds: int, updates: int, steps: int, variant: str) -> li
     states along the batch ready (Agent.train computes them per update); the policy step times the networks only."""
     torch.set_num_threads(1)
     cfg, agent, batch, _ = trained_agent(size, 1, variant)
-    pid_state = None if agent.pid is None else pid_states_along(agent.pid, batch)[0]
+    pid_state, starts = (None, None) if agent.pid is None else residual_starts(agent.pid, batch, cfg.ac.imagined_steps)
     tl = TorchLearner(agent, cfg, batch)
     post = [agent.train_world_model(batch)[1]]
     carry = [agent.init_state(1)]
@@ -637,7 +641,7 @@ def timing(size: str, rounds: int, updates: int, steps: int, variant: str) -> li
 
     def np_ac():
         h, z, tau, ctx = post[0]
-        agent._train_actor_critic(h, z, tau, None, ctx, pid_state)
+        agent._train_actor_critic(h, z, tau, starts, ctx, pid_state)
 
     def np_pol():
         carry[0], _ = agent.act(carry[0], obs, tau1, explore=False)

@@ -47,7 +47,7 @@ def bench_model(cfg: Config, updates: int = 5, steps: int = 300) -> dict:
     return {"preset": cfg.preset, "params": {"world_model": tree_size(agent.wm), "actor": tree_size(agent.actor),
                                              "critic": tree_size(agent.critic)},
             "sizes": {"deter": d.deter, "stoch": f"{d.groups}x{d.classes}", "hidden": d.hidden, "layers": d.layers,
-                      "ac_hidden": cfg.ac.hidden, "batch": B, "seq_len": T, "horizon": cfg.ac.horizon,
+                      "ac_hidden": cfg.ac.hidden, "batch": B, "seq_len": T, "horizon": cfg.ac.imagined_steps,
                       "start_states": cfg.ac.start_states},
             "wm_update_ms": wm_ms, "ac_update_ms": ac_ms, "update_ms": wm_ms + ac_ms, "policy_step_ms": pol_ms}
 

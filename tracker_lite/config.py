@@ -103,6 +103,13 @@ class ActorCriticConfig:
                                        # command is the tuned PID's plus the actor's bounded residual, and imagination
                                        # runs the same PID on the decoded observation (docs/results.md, residual)
     residual_kpa: float = 75.0         # tracker+pid: the residual's bound per muscle, kPa (the actor's [-1, 1] scaled)
+    residual_horizon: int = 15         # tracker+pid: imagined steps, along the replay's own targets, so that they fit
+                                       # in a replay window after the PID's warm-up (<= train.seq_len - 1 - 10)
+
+    @property
+    def imagined_steps(self) -> int:
+        """The imagination horizon H of this controller: `horizon` for the paper's actor, else `residual_horizon`."""
+        return self.residual_horizon if self.controller == "tracker+pid" else self.horizon
 
 
 @dataclass(frozen=True)
@@ -187,7 +194,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "tiny": {                          # mechanics only (tests of loops, files, threads): seconds, learns nothing
         "model.deter": 16, "model.stoch_groups": 4, "model.stoch_classes": 4,
         "model.hidden": 16, "model.layers": 1, "ac.hidden": 16, "ac.layers": 1,
-        "ac.horizon": 8, "ac.start_states": 32, "train.steps": 600, "train.batch": 4,
+        "ac.horizon": 8, "ac.residual_horizon": 4, "ac.start_states": 32, "train.steps": 600, "train.batch": 4,
         "train.seq_len": 16, "train.prefill_steps": 200, "train.pretrain_updates": 20, "train.train_ratio": 0.1,
         "train.eval_every": 300, "train.checkpoint_every": 300, "env.episode_steps": 100,
     },
@@ -315,6 +322,11 @@ def validate(cfg: Config) -> None:
         ("ac.controller", cfg.ac.controller in CONTROLLERS, f"must be one of {', '.join(CONTROLLERS)}"),
         ("ac.residual_kpa", cfg.ac.controller != "tracker+pid" or 0 < cfg.ac.residual_kpa <= cfg.env.p_limit_kpa,
          "must be in (0, env.p_limit_kpa] kPa"),
+        ("ac.residual_horizon", cfg.ac.controller != "tracker+pid"
+         or 1 <= cfg.ac.residual_horizon <= cfg.train.seq_len - 1 - PID_WARMUP_STEPS,
+         f"must be in [1, train.seq_len - 1 - {PID_WARMUP_STEPS}] = [1, {cfg.train.seq_len - 1 - PID_WARMUP_STEPS}]: "
+         f"tracker+pid imagines along the replay's own targets from states whose PID has warmed up "
+         f"(or raise train.seq_len)"),
         ("ac.controller", cfg.ac.controller != "tracker+pid" or cfg.ac.reward_source == "decoded",
          "'tracker+pid' runs the PID on the decoded observation: it needs ac.reward_source=decoded"),
         ("ac.reward_source", cfg.ac.reward_source == "head" or cfg.model.condition_on_tau,
@@ -339,6 +351,7 @@ def validate(cfg: Config) -> None:
             raise ConfigError(f"{key}: {why}")
 
 
+PID_WARMUP_STEPS = 10     # tracker+pid: a replay window that starts mid-episode gives the PID's integral 1 s to settle
 CONTROLLERS = ("tracker", "tracker+pid")     # ac.controller: what the learnt actor's output is
 
 

@@ -186,7 +186,8 @@ def pid_base(cfg, N, law=None, seed=4):
     rng = np.random.default_rng(seed)
     state0 = {"integral": rng.normal(scale=0.5, size=(N, 1)), "d_state": rng.normal(size=(N, 1)),
               "prev_angle": rng.normal(scale=20.0, size=(N, 1)), "has_prev": np.ones((N, 1), bool)}
-    return AC.PIDBase(pid=law, state0=state0, residual_kpa=75.0, p_scale=cfg.env.p_limit_kpa)
+    return AC.PIDBase(pid=law, state0=state0, residual_kpa=75.0, p_scale=cfg.env.p_limit_kpa,
+                      envelope=np.full(WM.Dims.from_config(cfg).tau, 1.5, np.float32))   # some windows gated
 
 
 @pytest.mark.parametrize("entropy,horizon,lookahead", [(0.0, 3, 1), (0.05, 4, 3)])
@@ -228,7 +229,7 @@ def test_untrained_residual_actor_has_mean_exactly_zero():
     rng = np.random.default_rng(1)
     feat, tau = rng.normal(size=(7, d.feat)).astype(np.float32), rng.normal(size=(7, d.tau)).astype(np.float32)
     from tracker_lite.nn import distributions as D
-    assert np.all(D.actor_mean(AC.actor_forward(actor, cfg, 1, feat, tau)[0]) == 0.0)
+    assert np.all(D.actor_mean(AC.actor_forward(actor, cfg, 1, feat, tau, np.ones(d.tau, np.float32))[0]) == 0.0)
     assert np.abs(actor["out"]["w"][:, d.act:]).sum() > 0          # the spread is learnt as before
 
 
@@ -247,12 +248,13 @@ def test_trained_residual_is_exactly_zero_where_the_target_holds_still():
     from tracker_lite.nn import distributions as D
     rng = np.random.default_rng(5)
     feat = rng.normal(size=(6, d.feat))
+    big = np.full(d.tau, 100.0)                                      # every window inside the envelope
     still = np.tile(np.array([0.3, 0.0] * 4), (6, 1)) * np.arange(1, 7)[:, None]   # (6, tau): six held angles
-    assert np.all(D.actor_mean(AC.actor_forward(actor, cfg, 1, feat, still)[0]) == 0.0)
+    assert np.all(D.actor_mean(AC.actor_forward(actor, cfg, 1, feat, still, big)[0]) == 0.0)
     moving = rng.normal(size=(6, d.tau))
-    mean = D.actor_mean(AC.actor_forward(actor, cfg, 1, feat, moving)[0])
+    mean = D.actor_mean(AC.actor_forward(actor, cfg, 1, feat, moving, big)[0])
     assert np.abs(mean).min() > 1e-6
-    np.testing.assert_array_equal(mean, D.actor_mean(AC.actor_forward(actor, cfg, 1, feat[::-1], moving)[0]))
+    np.testing.assert_array_equal(mean, D.actor_mean(AC.actor_forward(actor, cfg, 1, feat[::-1], moving, big)[0]))
 
 
 def test_residual_actor_gradient_ignores_the_critics_state_gradient():
@@ -267,3 +269,25 @@ def test_residual_actor_gradient_ignores_the_critics_state_gradient():
     img, cache = AC.imagine_forward(wm, d, actor, other, cfg, **x)
     g2 = flatten(AC.actor_backward(wm, d, actor, other, cfg, img, cache))
     assert max(rel_error(g1[k], g2[k]) for k in g1) < 1e-12
+
+
+def test_residual_is_gated_to_the_envelope_of_its_training_targets():
+    """Full inside the envelope, fading linearly to 0 at 1.5 times it on any entry; zero beyond, never growing."""
+    cfg, d, wm, actor, critic, x = tiny(reward_source="decoded", controller="tracker+pid", lookahead=2)
+    from tracker_lite.nn import distributions as D
+    env = np.array([1e-6, 2.0, 1.0, 2.0], np.float32)               # [a1 v1 a2 v2]: a1's entry is always 0
+    base = np.array([[5.0, 1.0, 5.5, 1.0]])                          # phi = [0, 1, 0.5, 1]: inside
+    feat = np.zeros((1, d.feat))
+    mean = lambda tau, e: D.actor_mean(AC.actor_forward(actor, cfg, 1, feat, tau, e)[0])
+    full = mean(base, env)
+    np.testing.assert_array_equal(full, mean(base, env * 10))       # inside: the gate is 1
+    assert np.abs(full).min() > 1e-6
+    np.testing.assert_array_equal(mean(base, env / 2.0), full)      # s = 1: the edge, still full
+    np.testing.assert_array_equal(mean(base, env / 3.01), 0.0)      # s just past 1.5 times the envelope: gone
+    np.testing.assert_array_equal(mean(base, env / 4.0), 0.0)       # and beyond
+    half = mean(base, env / 2.5)                                     # s = 1.25: the mean's raw halved
+    assert np.all(np.abs(half) < np.abs(full)) and np.all(np.abs(half) > 0)
+    raw = AC.actor_forward(actor, cfg, 1, feat, base, env)[0]
+    np.testing.assert_allclose(AC.actor_forward(actor, cfg, 1, feat, base, env / 2.5)[0][:, :d.act], 0.5 * raw[:, :d.act])
+    e = AC.ff_envelope(np.array([[[5.0, 1.0, 4.0, -3.0]], [[2.0, 0.5, 2.5, 0.0]]]), 1)
+    np.testing.assert_array_equal(e, np.array([1e-6, 1.0, 1.0, 3.0], np.float32))

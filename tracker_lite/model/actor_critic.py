@@ -105,21 +105,42 @@ def feedforward_features(taus: np.ndarray, n: int) -> np.ndarray:
     return x
 
 
-def actor_forward(actor: dict, cfg: Config, n: int, feat: np.ndarray, tau: np.ndarray):
+FF_FADE = 1.5      # the residual fades linearly from full at its envelope's edge to 0 at FF_FADE times it
+
+
+def ff_envelope(taus: np.ndarray, n: int) -> np.ndarray:
+    """(D,) the residual's envelope: the largest |phi| of each entry over the training targets' windows (..., D)."""
+    phi = np.abs(feedforward_features(taus, n)).reshape(-1, taus.shape[-1])
+    return np.maximum(phi.max(axis=0), 1e-6).astype(np.float32)        # the first angle's entry is always 0
+
+
+def ff_gate(phi: np.ndarray, envelope: np.ndarray) -> np.ndarray:
+    """(N,) in [0, 1]: 1 for a target window inside the envelope, 0 beyond FF_FADE times it on any entry."""
+    s = np.max(np.abs(phi) / envelope, axis=-1)
+    return np.clip((FF_FADE - s) / (FF_FADE - 1.0), 0.0, 1.0).astype(phi.dtype)
+
+
+def actor_forward(actor: dict, cfg: Config, n: int, feat: np.ndarray, tau: np.ndarray,
+                  envelope: np.ndarray | None = None):
     """The actor's raw output (N, 2m) for states feat (N, feat) and normalised tau (N, tau); returns (raw, cache).
 
-    The residual's actor is a feedforward on the target's motion (module docstring): it sees phi(tau) only, and
-    its mean is taken relative to phi = 0's, so that it is exactly 0 wherever the target holds still.
+    The residual's actor is a feedforward on the target's motion (module docstring): it sees phi(tau) only, its
+    mean is taken relative to phi = 0's, so that it is exactly 0 wherever the target holds still, and it is
+    gated to the envelope of the targets it was trained on (`ff_gate`; envelope (tau,), required for it).
     """
     if cfg.ac.controller != "tracker+pid":
         return mlp_forward(actor, np.concatenate([feat, tau], axis=-1))
+    if envelope is None:
+        raise ValueError("the residual's actor acts inside the envelope of its training targets: pass envelope=")
     N = tau.shape[0]
-    x = np.concatenate([feedforward_features(tau, n), np.zeros((1, tau.shape[-1]), tau.dtype)], axis=0)  # (N+1, tau)
-    raw, c = mlp_forward(actor, x)                                     # (N+1, 2m): the last row is phi = 0's
-    m = raw.shape[-1] // 2
+    phi = feedforward_features(tau, n)                                 # (N, tau)
+    raw, c = mlp_forward(actor, np.concatenate([phi, np.zeros((1, tau.shape[-1]), tau.dtype)], axis=0))  # (N+1, 2m)
+    m = raw.shape[-1] // 2                                             # the last row is phi = 0's
+    g = ff_gate(phi, envelope)[:, None]                                # (N, 1)
     out = raw[:N].copy()
     out[:, :m] -= raw[N, :m]
-    return out, (c, m)
+    out[:, :m] *= g
+    return out, (c, m, g)
 
 
 def actor_forward_backward(actor: dict, cfg: Config, cache, draw: np.ndarray, sink: GradSink) -> None:
@@ -127,10 +148,11 @@ def actor_forward_backward(actor: dict, cfg: Config, cache, draw: np.ndarray, si
     if cfg.ac.controller != "tracker+pid":
         mlp_backward(actor, cache, draw, need_dx=False, sink=sink)
         return
-    c, m = cache
+    c, m, g = cache
     dx = np.zeros((draw.shape[0] + 1, draw.shape[1]), draw.dtype)     # (N+1, 2m)
     dx[:-1] = draw
-    dx[-1, :m] = -draw[:, :m].sum(axis=0)
+    dx[:-1, :m] *= g
+    dx[-1, :m] = -dx[:-1, :m].sum(axis=0)
     mlp_backward(actor, c, dx, need_dx=False, sink=sink)
 
 
@@ -202,6 +224,7 @@ class PIDBase:
     state0: dict
     residual_kpa: float
     p_scale: float         # the action's pressure scale (cfg.env.p_limit_kpa): a = p / p_scale * 2 - 1
+    envelope: np.ndarray   # (tau,) the residual's envelope (ff_envelope of the training targets)
 
 
 def residual_effort(x: np.ndarray, residual_kpa: float) -> np.ndarray:
@@ -235,7 +258,8 @@ def imagine_forward(wm: dict, d: Dims, actor: dict, slow_critic: dict, cfg: Conf
     steps = []
     for k in range(H):
         point()                                                        # the learner steps aside here if the control thread acts
-        raw, c_act = actor_forward(actor, cfg, n, feats[:, k], taus[:, k])   # sg(s_k): no grad to s_k
+        raw, c_act = actor_forward(actor, cfg, n, feats[:, k], taus[:, k],   # sg(s_k): no grad to s_k
+                                   None if base is None else base.envelope)
         if base is None:
             a, c_dist = D.actor_dist_forward(raw, noise[:, k])
         else:                                                          # the residual's mean: what is deployed

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Config
+from ..config import PID_WARMUP_STEPS, Config
 from ..nn import distributions as D
 from ..nn.adam import adam_init, adam_update
 from ..nn.alloc import keep_freed_memory
@@ -28,7 +28,6 @@ from .fitting import fitting_input, start_mask
 from .tau_bank import TauBank
 
 
-PID_WARMUP_STEPS = 10     # a replay window that starts mid-episode gives the PID's integral 1 s to settle
 
 
 def pid_states_along(pid, batch: dict) -> tuple[dict, np.ndarray]:
@@ -74,6 +73,18 @@ def targets_along(is_first: np.ndarray, horizon: int) -> np.ndarray:
     return ok.reshape(B * T)
 
 
+def residual_starts(pid, batch: dict, horizon: int) -> tuple[dict, np.ndarray]:
+    """The residual controller's start states in a replay batch: (the PID's state before each step, (B*T,) True
+    where that state is warm and the window holds the next `horizon` targets of its episode)."""
+    pid_state, warm = pid_states_along(pid, batch)
+    ok = warm & targets_along(batch["is_first"], horizon)
+    if not ok.any():
+        B, T = np.shape(batch["is_first"])
+        raise ValueError(f"tracker+pid imagines along the replay's own targets: ac.residual_horizon {horizon} leaves no "
+                         f"warm start state in a train.seq_len {T} window (config validation checks this)")
+    return pid_state, ok
+
+
 def _check_extra(path, name: str, flat: dict, like_tree: dict) -> None:
     """extra/<name>/... holds a finite copy of `like_tree`, key by key and shape by shape."""
     like = flatten(like_tree)
@@ -109,6 +120,11 @@ class Agent:
         self.updates = 0
         self.lr_scale = 1.0                     # multiplies all three learning rates (run.schedules.lr_scale)
         self.tau_bank = TauBank(train_trajectories, cfg) if train_trajectories else None
+        self.ff_envelope = None                 # tracker+pid: where its residual acts (model/actor_critic.py, ff_gate)
+        if pid is not None:
+            if self.tau_bank is None:
+                raise ValueError("a tracker+pid agent needs its training targets: its residual acts inside their envelope")
+            self.ff_envelope = AC.ff_envelope(self.tau_bank.flat, n_joints)
 
     # ------------------------------------------------------------------ acting
     @property
@@ -122,7 +138,8 @@ class Agent:
     def act(self, carry: dict, obs: np.ndarray, tau: np.ndarray, explore: bool = False):
         """One control step (model/acting.py): explore=True samples the actor, False the deployed policy's mean."""
         actor = self.actor if explore else self.deployed_actor
-        return act_step(self.wm, actor, self.d, self.cfg, self.n_joints, self.rng, carry, obs, tau, explore)
+        return act_step(self.wm, actor, self.d, self.cfg, self.n_joints, self.rng, carry, obs, tau, explore,
+                        self.ff_envelope)
 
     # ------------------------------------------------------------------ learning
     def train(self, batch: dict) -> dict:
@@ -131,14 +148,9 @@ class Agent:
         metrics, (hs, zs, tau, fitting) = self.train_world_model(batch)
         allowed = start_mask(self.cfg, batch.get("this_fitting"), hs.shape[0])
         pid_state = None
-        if self.pid is not None:                                          # warm PID states whose horizon the replay covers
-            pid_state, warm = pid_states_along(self.pid, batch)
-            both = warm & targets_along(batch["is_first"], self.cfg.ac.horizon)
-            allowed = both if allowed is None else allowed & both
-            if not allowed.any():
-                raise ValueError(f"tracker+pid imagines along the replay's own targets: ac.horizon "
-                                 f"{self.cfg.ac.horizon} leaves no warm start state in a train.seq_len "
-                                 f"{hs.shape[0] // len(batch['is_first'])} window (config validation checks this)")
+        if self.pid is not None:
+            pid_state, starts = residual_starts(self.pid, batch, self.cfg.ac.imagined_steps)
+            allowed = starts if allowed is None else allowed & starts
         metrics.update(self._train_actor_critic(hs, zs, tau, allowed, fitting, pid_state))
         self.updates += 1
         if self.updates % self.cfg.ac.slow_critic_every == 1 or self.cfg.ac.slow_critic_every == 1:
@@ -170,7 +182,7 @@ class Agent:
         N = rows.size
         n = cfg.ac.start_states if 0 < cfg.ac.start_states < N else N
         idx = rows[self.rng.choice(N, size=n, replace=False)] if n < N else rows
-        H = cfg.ac.horizon
+        H = cfg.ac.imagined_steps
         if d.tau == 0:                                                    # ablation: the target is in the state
             taus = np.zeros((n, H + 1, 0), np.float32)
         elif self.pid is not None:                                        # the targets the replay tracked from s_0 on
@@ -184,7 +196,7 @@ class Agent:
         base = None
         if self.pid is not None:
             base = AC.PIDBase(self.pid, {k: v[idx] for k, v in pid_state.items()}, cfg.ac.residual_kpa,
-                              cfg.env.p_limit_kpa)
+                              cfg.env.p_limit_kpa, self.ff_envelope)
         img, cache = AC.imagine_forward(self.wm, d, self.actor, self.slow_critic, cfg, h[idx], z[idx], taus, noise,
                                         uniform, None if fitting is None else fitting[idx], base)
         a_loss = AC.actor_loss(img, cfg)
@@ -214,6 +226,8 @@ class Agent:
         flat = {f"wm/{k}": v.copy() for k, v in flatten(self.wm).items()}
         deployed = self.actor if self.actor_avg is None else self.actor_avg
         flat.update({f"actor/{k}": v.copy() for k, v in flatten(deployed).items()})
+        if self.ff_envelope is not None:
+            flat["ff/envelope"] = self.ff_envelope.copy()
         return flat
 
     def load(self, params: dict[str, np.ndarray]) -> None:
