@@ -139,6 +139,12 @@ def main() -> None:
     a = ap.parse_args()
     command = "OPENBLAS_NUM_THREADS=1 python " + " ".join(sys.argv)
     cfgs = {p: make_config(a.preset, {**parse_set(a.sets), "env.participant": p}) for p in a.participants}
+    t = next(iter(cfgs.values())).train                     # --at: a checkpoint the run writes and still keeps
+    for n in a.at:
+        if n % t.checkpoint_every or not 0 < n < a.steps or (a.steps - n) // t.checkpoint_every >= t.keep_checkpoints:
+            sys.exit(f"--at {n}: the runs keep checkpoints every train.checkpoint_every={t.checkpoint_every} steps, "
+                     f"the last train.keep_checkpoints={t.keep_checkpoints}; choose a multiple within those or "
+                     f"--set train.keep_checkpoints={(a.steps - n) // t.checkpoint_every + 1}")
     gains = {p: tuned_gains(c, a.out) for p, c in cfgs.items()}
     jobs, runs = [], {}
     for p in a.participants:

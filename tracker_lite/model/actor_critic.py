@@ -44,6 +44,13 @@ feedback law cannot have. A target that holds still gets exactly the PID, wherev
 the model state, the residual learnt to exploit the model's errors: it beat the PID in imagination by
 a third and lost to it on the plant, most on holds (docs/results.md, the residual).
 
+A residual learnt from one kind of target does not carry over to faster or larger ones: trained on
+the manipulator's random moves it beat the PID on them (0.86x) and lost on fast sines and staircases,
+in its own model as on the plant. So it is gated to the envelope of its training targets (`ff_gate`:
+full where every |phi| entry is within the largest the training windows hold, fading linearly to 0 at
+FF_FADE times it): outside what it learnt, the command is the PID's. Imagination runs along the
+replay's own targets (model/agent.py, targets_along), so the gate is 1 there.
+
 The gradient reaches the actor through x_k, and through the PID's inputs: the decoded angle of
 every s_k (k >= 1) and the state the PID carries, back into earlier actions.
 
@@ -62,7 +69,8 @@ the rewards of the horizon only: the values still bootstrap R_k, but as
 constants. Through the critic's gradient by the state the actor drove both residuals to their bound
 within 2,000 updates, to imagined rewards worse than x = 0's (the critic, fitted on the actor's own
 states, rated them higher); the rewards alone put x = 0 near the optimum of a constant residual
-(docs/results.md, the residual). Tracking is a short-horizon task: 50 steps (5 s) see its consequences.
+(docs/results.md, the residual). Tracking is a short-horizon task: ac.residual_horizon = 15 steps
+(1.5 s) see a feedforward's consequences, and fit in a replay window after the PID's warm-up.
 """
 from __future__ import annotations
 
