@@ -42,8 +42,7 @@ CANDIDATES = {
     "32 start states": {"ac.start_states": 32},
     "horizon 25, 32 starts": {"ac.horizon": 25, "ac.start_states": 32},
     "ratio 0.25": {"train.train_ratio": 0.25},
-    "tracker+pid": {"ac.controller": "tracker+pid"},
-    "tracker+pid, horizon 25": {"ac.controller": "tracker+pid", "ac.horizon": 25},
+    "tracker+pid (its residual_horizon 15)": {"ac.controller": "tracker+pid"},
 }
 
 
