@@ -7,12 +7,16 @@ feedforward's held-out check. Prints tables for docs/results.md; writes nothing 
   compare  per participant: the calibrated band and zero offset, how tune-pid --port found its gains and the rig
            time it took, and the finger-suite MSE of the rig-tuned and the offline gains on the simulator, under
            the rig's safety supervisor (what the rig-tuned gains were tuned under) and bare (`eval --from-run`)
+  rigsim   the rig procedure in-process on held-out participants, as a rig sees it (fresh noise every episode, a 1 s
+           settle), in four arms: without the kp rule and the confirmation runs, with either, with both; the bare
+           finger-suite MSE of the gains each arm tunes (lower is better), per participant over --seeds
   kv       the velocity feedforward at equal search budget: each participant's offline search without kv, then N
            more evaluations of the same search with kv among the keys or without; finger suite and typed set
 
   OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/friction_pid.py rig --out runs/friction
   python benchmarks/friction_pid.py compare --out runs/friction
   OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/friction_pid.py kv --out runs/kv --participants rfric31 rfric32
+  OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/friction_pid.py rigsim --out runs/rigsim   # about 12 min
 """
 from __future__ import annotations
 
@@ -27,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 import tracker_lite.control.tune as tune
+import tracker_lite.control.tune_rig as tune_rig
 from tracker_lite.config import make_config
 from tracker_lite.control.pid import PIDGains
 from tracker_lite.envs import make_env
@@ -115,13 +120,58 @@ def compare(a) -> None:
         bare.append(b_rig / b_off)
         lo, hi = prof["rest_band_deg"]
         method = "relay" if rec["method"] == "relay" else "step-FOPDT-SIMC"
-        print(f"| {p} | {hi - lo:.1f} | {prof['zero_offset_deg']:+.2f} | {method} ({len(rec.get('relay_tries') or [])}) | "
+        again = f", resumed {rec['resumed']}x" if rec.get("resumed") else ""
+        print(f"| {p} | {hi - lo:.1f} | {prof['zero_offset_deg']:+.2f} | {method} ({len(rec.get('relay_tries') or [])}{again}) | "
               f"{rec.get('rig_s_used', 0):.0f}{'' if rec.get('complete', True) else ' (stopped)'} | {fmt(m_rig)} | "
               f"{fmt(m_off)} | {'-' if r is None else f'{r:.2f}'} | {b_rig:.2f} / {b_off:.2f} = {b_rig / b_off:.2f} |",
               flush=True)
     ratios, bare = np.array(ratios), np.array(bare)
     print(f"\nsupervised: {np.sum(ratios <= 1.2)} of {len(ratios)} within 1.2x (median {np.median(ratios):.2f}); "
           f"bare: {np.sum(bare <= 1.2)} of {len(bare)} (median {np.median(bare):.2f})")
+
+
+class RigLike:
+    """A simulator env as a rig behaves: every reset draws fresh noise (a rig has no seed), 1 s vented settle."""
+
+    settle_s = 1.0
+
+    def __init__(self, env):
+        self.env = env
+
+    def __getattr__(self, name: str):
+        if name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    def reset(self, seed=None, options=None):
+        return self.env.reset(seed=None, options=options)
+
+    def step(self, action):
+        return self.env.step(action)
+
+
+RIGSIM_ARMS = {"neither": (float("inf"), 1), "kp rule": (tune_rig.KP_PER_KFF, 1),
+               "confirmation": (float("inf"), tune_rig.CONFIRM_RUNS), "both": (tune_rig.KP_PER_KFF, tune_rig.CONFIRM_RUNS)}
+
+
+def rigsim(a) -> None:
+    tot = {arm: [] for arm in RIGSIM_ARMS}
+    for p in a.participants:
+        cfg = make_config("finger", {"env.participant": p})
+        row = []
+        for arm, (kp_per_kff, confirm) in RIGSIM_ARMS.items():
+            tune_rig.KP_PER_KFF, tune_rig.CONFIRM_RUNS = kp_per_kff, confirm
+            vals = []
+            for seed in a.seeds:
+                env = SafetyWrapper(RigLike(make_env(cfg.env, seed)), gate=for_preset(cfg.env.preset), log=lambda m: None)
+                rec = tune_rig.tune_relay(cfg, env, run_episode, rig_s=60.0 * a.minutes, log=lambda s: None)
+                d = Path(a.out) / arm.replace(" ", "_") / f"{p}-s{seed}"
+                atomic_write_json(d / "pid_gains.json", rec)
+                vals.append(evaluate_suite(cfg, "pid", "finger", seed=0, controller_run_dir=d)["mean"])
+            tot[arm].append(float(np.mean(vals)))
+            row.append(f"{arm} {tot[arm][-1]:.2f}")
+        print(f"{p}: " + ", ".join(row), flush=True)
+    print("mean over participants: " + ", ".join(f"{arm} {np.mean(v):.2f}" for arm, v in tot.items()))
 
 
 def kv(a) -> None:
@@ -159,10 +209,11 @@ def kv(a) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["rig", "compare", "kv"])
+    ap.add_argument("what", choices=["rig", "compare", "kv", "rigsim"])
     ap.add_argument("--out", required=True, help="folder of the runs (made by rig / kv, read by compare)")
     ap.add_argument("--participants", nargs="+", default=None,
-                    help="default: pf pf12 rfric1..rfric20 (rig, compare); rfric31..rfric36 (kv)")
+                    help="default: pf pf12 rfric1..rfric20 (rig, compare); rfric31..rfric36 (kv); rfric21..28 (rigsim)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2], help="rigsim: noise seeds of each tuning")
     ap.add_argument("--speed", type=float, default=2.0, help="rig: the emulator's speed (device time / wall time)")
     ap.add_argument("--minutes", type=float, default=5.0, help="rig: tune-pid --minutes")
     ap.add_argument("--no-offline", dest="offline", action="store_false",
@@ -171,8 +222,9 @@ def main() -> None:
     ap.add_argument("--extra-evals", type=int, default=40, help="kv: more evaluations, with kv or without")
     a = ap.parse_args()
     if a.participants is None:
-        a.participants = [f"rfric{i}" for i in range(31, 37)] if a.what == "kv" else FIGURE_SET
-    {"rig": rig, "compare": compare, "kv": kv}[a.what](a)
+        a.participants = ([f"rfric{i}" for i in range(31, 37)] if a.what == "kv" else
+                          [f"rfric{i}" for i in range(21, 29)] if a.what == "rigsim" else FIGURE_SET)
+    {"rig": rig, "compare": compare, "kv": kv, "rigsim": rigsim}[a.what](a)
 
 
 if __name__ == "__main__":

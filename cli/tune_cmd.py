@@ -11,7 +11,7 @@ import click
 from tracker_lite.config import save_config
 from tracker_lite.control import GAINS_FILE, shipped_gains_path
 from tracker_lite.control.tune import TuningStopped, same_fitting, tune_pid
-from tracker_lite.control.tune_rig import resumable, tune_relay
+from tracker_lite.control.tune_rig import KP_PER_KFF, resumable, tune_relay
 from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
 from tracker_lite.files import atomic_write_json
 from tracker_lite.hw.factory import make_env_for
@@ -127,7 +127,7 @@ def method_line(record: dict) -> str:
     if m == "relay":
         r, n = record["relay"], len(record.get("relay_tries") or [1])
         how = (f"relay test ({r['relay_kpa']:.3g} kPa relay, {n} tr{'y' if n == 1 else 'ies'}: Ku "
-               f"{r['ku_kpa_per_deg']:.3g} kPa/deg, Tu {r['tu_s']:.3g} s), Ziegler-Nichols start")
+               f"{r['ku_kpa_per_deg']:.3g} kPa/deg, Tu {r['tu_s']:.3g} s), start kp min(0.33 Ku, {KP_PER_KFF:g} kff)")
     else:
         sm = record["step_model"]
         how = (f"step tests (no relay cycled): first order plus dead time K {sm['k_deg_per_kpa']:.3g} deg/kPa, "
