@@ -28,8 +28,6 @@ from .fitting import fitting_input, start_mask
 from .tau_bank import TauBank
 
 
-
-
 def pid_states_along(pid, batch: dict) -> tuple[dict, np.ndarray]:
     """The PID's state before each step of a replay batch, as the collector's PID had it; ((B*T, ...) per key, (B*T,)).
 
@@ -79,9 +77,9 @@ def residual_starts(pid, batch: dict, horizon: int) -> tuple[dict, np.ndarray]:
     pid_state, warm = pid_states_along(pid, batch)
     ok = warm & targets_along(batch["is_first"], horizon)
     if not ok.any():
-        B, T = np.shape(batch["is_first"])
         raise ValueError(f"tracker+pid imagines along the replay's own targets: ac.residual_horizon {horizon} leaves no "
-                         f"warm start state in a train.seq_len {T} window (config validation checks this)")
+                         f"warm start state in a train.seq_len {np.shape(batch['is_first'])[1]} window "
+                         f"(config validation checks this)")
     return pid_state, ok
 
 
