@@ -207,6 +207,7 @@ def drive(inject: Callable | None = None, *, policy: Callable = constant, speed:
             out.reason, out.message = safe.events[0] if safe.events else ("?", "")
             out.vents = _await_vent(emu, out.t_inject_ms, speed)
             out.snapshot = emu.snapshot() if emu.master is not None else {}
+        _note_host_stall(emu, env, speed)
         out.counters, out.safe_counters = dict(env.counters), dict(safe.counters)
         out.dropped = {k: v for k, v in env.link.decoder.counts.items() if v and k not in ("ok", "before_hello")}
         out.sent = [m for _, _, m in env.link.sent]
@@ -234,6 +235,26 @@ def _replay_row(obs: np.ndarray, action: np.ndarray, first: bool = False) -> dic
     return {"obs": np.asarray(obs, np.float32), "action": np.asarray(action, np.float32), "reward": np.float32(0.0),
             "target": z, "tau": np.zeros(6, np.float32), "tau_prev": np.zeros(6, np.float32),
             "is_first": bool(first), "is_last": False}
+
+
+STALLS: list[str] = []   # host stalls that fired the device's watchdog, as drive() saw them (test_row retries)
+
+
+def _note_host_stall(emu, env, speed: float) -> None:
+    """Record it when the device vented on its watchdog after the host sent nothing for longer than the watchdog.
+
+    That is the watchdog doing its job while the test machine starved the host's process (2 loaded cores can
+    hold it back 150 ms, the 300 ms watchdog at SPEED); a row that fails only then is retried, so the fault
+    under test, not the machine's load, decides the row.
+    """
+    if not hasattr(emu, "vents_after") or getattr(emu, "master", 1) is None or env is None:
+        return
+    if not any(c == "device watchdog" for _, c in emu.vents_after(0)):
+        return
+    times = [t for t, _, _ in env.link.sent]
+    gap_s = max((b - a for a, b in zip(times, times[1:])), default=0.0)
+    if gap_s * speed * 1000.0 > emu.fw.watchdog_ms:
+        STALLS.append(f"the host sent nothing for {gap_s * 1000:.0f} ms of wall time and the device's watchdog fired")
 
 
 def _await_vent(emu: Emulator, t_ms: int | None, speed: float) -> list | None:

@@ -7,9 +7,13 @@ and returns its figures; here the time to vented is also held against the row's 
 """
 from __future__ import annotations
 
+import time
+import warnings
+
 import pytest
 
 from devices import DEVICE_ROWS, use_device
+import faults
 from faults import ALL_ROWS, rows
 
 ROW_IDS = list(rows())
@@ -25,8 +29,18 @@ def test_rows_are_the_reference_rows_in_order():
 
 @pytest.mark.parametrize("row,device_kind", ROW_DEVICES)
 def test_row(row, device_kind):
-    with use_device(device_kind):
-        out = rows()[row]()
+    for attempt in range(3):
+        faults.STALLS.clear()
+        try:
+            with use_device(device_kind):
+                out = rows()[row]()
+            break
+        except AssertionError:
+            # only a failure that came with a starved host (the device's watchdog fired on a gap the host left)
+            # is run again; any other failure, or a third one, stands
+            if not faults.STALLS or attempt == 2:
+                raise
+            warnings.warn(f"{row}: run again: {faults.STALLS[0]}")
     for r in out if isinstance(out, list) else [out]:
         assert r.row == row
         r.check_bound()
@@ -40,3 +54,20 @@ def test_the_wall_clock_check_sees_every_spelling():
                 "import datetime\nx = datetime.datetime.now()\n"):
         assert wall_clock_uses(src), src
     assert not wall_clock_uses("import time\nx = time.monotonic()\nfrom time import monotonic\n")
+
+
+def test_a_starved_host_is_told_apart_from_the_fault_under_test():
+    """The retry in test_row needs evidence: a host that stops sending past the watchdog is recorded; a clean
+    run, or a fault the host drops without a vent (a truncated frame), is not."""
+    from faults import ACTION, drive
+    from tracker_lite.hw import protocol as P
+
+    faults.STALLS.clear()
+    d = drive(policy=lambda k, obs: (time.sleep(0.4) if k == 8 else None) or ACTION, steps=12)
+    assert d.reason is not None and faults.STALLS and "watchdog fired" in faults.STALLS[0]
+
+    telem = P.encode(P.Telem(1, 1, 0, 0, (0,), (0, 0)), 9)
+    for inject in (None, lambda emu, env, safe: emu.write_raw(telem[:len(telem) // 2])):
+        faults.STALLS.clear()
+        d = drive(inject)
+        assert d.reason is None and not faults.STALLS

@@ -95,8 +95,10 @@ def test_train_ratio_cap_holds(tmp_path):
 
 
 def test_ratio_floor_holds_the_next_episode_until_the_learner_catches_up(tmp_path):
-    floor = 0.3
-    cfg = debug_cfg(**{"train.train_ratio": 1.0, "train.ratio_floor": floor, "train.steps": 500})
+    # one update per 1 ms control period is out of any learner's reach (the smallest preset's update takes
+    # several ms), so the floor must hold the collector: the hold itself is exercised, not only its bound
+    floor = 1.0
+    cfg = debug_cfg(**{"train.train_ratio": 1.0, "train.ratio_floor": floor, "train.steps": 400})
     rt = Runtime(cfg, tmp_path, speed=100.0, eval_limit_steps=10, log=lambda m: None)
     summary = rt.run()
     pre, ep = cfg.train.prefill_steps, cfg.env.episode_steps
