@@ -76,7 +76,7 @@ def bench_table(res: dict, cfg) -> str:
     head = (f"preset {m['preset']}: world model {m['params']['world_model']:,} parameters, actor "
             f"{m['params']['actor']:,}, critic {m['params']['critic']:,} (deter {sz['deter']}, latents {sz['stoch']}, "
             f"hidden {sz['hidden']} x {sz['layers']}; batch {sz['batch']} x {sz['seq_len']}, horizon {sz['horizon']}, "
-            f"{sz['start_states']} start states); medians")
+            f"{sz['start_states']} start states, controller {sz.get('controller', 'tracker')}); medians")
     lines = [head, "", "| figure | measured | target | met |", "|---|---|---|---|"]
     rows = bench_rows(res, cfg)
     lines += [f"| {name} | {value} | {target} | {'yes' if met else 'NO'} |" for name, value, target, met in rows]

@@ -12,8 +12,10 @@ import time
 import numpy as np
 
 from .config import Config, EnvConfig
+from .control import build_pid
+from .control.pid import PIDLaw
 from .envs import make_env
-from .model.agent import Agent
+from .model.agent import Agent, residual_starts
 from .nn.tree import tree_size
 from .run.budget import synthetic_batch
 from .run.driver import training_trajectories
@@ -29,15 +31,23 @@ def _median_ms(fn, n: int) -> float:
 
 
 def bench_model(cfg: Config, updates: int = 5, steps: int = 300) -> dict:
-    """Sizes and median timings of the learner's parts for `cfg`, on synthetic replay data."""
-    agent = Agent(cfg, training_trajectories(cfg, 0), seed=0)
+    """Sizes and median timings of the learner's parts for `cfg`, on synthetic replay data.
+
+    A tracker+pid config is timed on the preset's shipped PID gains and imagines from the residual's
+    own start states (warm, with the horizon inside the window), as its training does.
+    """
+    pid = None
+    if cfg.ac.controller == "tracker+pid":
+        pid = PIDLaw.make(build_pid(cfg).gains, 1, 2, cfg.env.p_limit_kpa, cfg.env.control_period_s)
+    agent = Agent(cfg, training_trajectories(cfg, 0), seed=0, pid=pid)
     B, T, d = cfg.train.batch, cfg.train.seq_len, agent.d
     batch = synthetic_batch(cfg, d)
+    pid_state, starts = residual_starts(pid, batch, cfg.ac.imagined_steps) if pid is not None else (None, None)
     post: list = []
     agent.train(batch)                                                   # warm-up
     wm_ms = _median_ms(lambda: post.append(agent.train_world_model(batch)[1]), updates)
     h, z, tau, ctx = post[-1]
-    ac_ms = _median_ms(lambda: agent._train_actor_critic(h, z, tau, None, ctx), updates)
+    ac_ms = _median_ms(lambda: agent._train_actor_critic(h, z, tau, starts, ctx, pid_state), updates)
     carry = [agent.init_state(1)]
     obs, tau1 = batch["obs"][:1, 0], batch["tau"][:1, 0]
 
@@ -48,7 +58,7 @@ def bench_model(cfg: Config, updates: int = 5, steps: int = 300) -> dict:
                                              "critic": tree_size(agent.critic)},
             "sizes": {"deter": d.deter, "stoch": f"{d.groups}x{d.classes}", "hidden": d.hidden, "layers": d.layers,
                       "ac_hidden": cfg.ac.hidden, "batch": B, "seq_len": T, "horizon": cfg.ac.imagined_steps,
-                      "start_states": cfg.ac.start_states},
+                      "start_states": cfg.ac.start_states, "controller": cfg.ac.controller},
             "wm_update_ms": wm_ms, "ac_update_ms": ac_ms, "update_ms": wm_ms + ac_ms, "policy_step_ms": pol_ms}
 
 
