@@ -134,6 +134,35 @@ def stage_commands(p: str, a, reattach: int) -> list[tuple[str, Path, list[str]]
             ("finetune", new / "finetune.json", ft)]
 
 
+# the gains a user's `tune-pid --user` leaves in runs/NAME/pid_gains.json, put there by a stage of its own (its stamp
+# says it ran; the gains file itself exists before, so it cannot be the marker)
+INSTALL_GAINS = ("import os, shutil, sys; from pathlib import Path; src, dst, stamp = sys.argv[1:4]; "
+                 "shutil.copyfile(src, dst + '.tmp'); os.replace(dst + '.tmp', dst); Path(stamp).write_text(src)")
+
+
+def is_residual(a) -> bool:
+    """The first training is the residual controller (`--set ac.controller=tracker+pid`)."""
+    from tracker_lite.config import make_config, parse_set
+    return make_config(a.preset, parse_set(a.sets)).ac.controller == "tracker+pid"
+
+
+def with_tuned_bases(a, p: str, r: int, stages: list) -> list:
+    """The residual's stages: the user's PID tuned for the first fitting before the first training, re-tuned for
+    the re-fitting before the fine-tune, as a user runs `tune-pid --user` each time; the gains are the tuned PID
+    cells' own (tuned_pid_cells' cache), so the residual learns on the very PID it is measured against."""
+    from tracker_lite.control import GAINS_FILE
+    runs = Path(a.out) / "runs" / f"table2-{p}"
+    install = lambda src, stamp: (f"tune-pid ({stamp})", runs / f"pid-installed-{stamp}.txt",   # noqa: E731
+                                  [sys.executable, "-c", INSTALL_GAINS, str(src / GAINS_FILE), str(runs / GAINS_FILE),
+                                   str(runs / f"pid-installed-{stamp}.txt")])
+    first_cfg = first_fitting_config(a, p)
+    out = [stages[0], install(_tuned_gains(first_cfg, runs / "pid-first", a.pid_budget_s), "first"), stages[1]]
+    if len(stages) > 2:                              # a fine-tune follows (not with --first-only)
+        refit_cfg, _ = refit_config(a, p, r, first_cfg)
+        out += [install(_tuned_gains(refit_cfg, runs / f"pid-refit-r{r}", a.pid_budget_s), f"r{r}"), stages[2]]
+    return out
+
+
 def check_first_fitting(out: Path, participants, train_steps: int, trained_ok: bool = True) -> None:
     """Refuse a first training on a profile a fine-tune has re-zeroed: its offset is another fitting's.
 
@@ -558,6 +587,22 @@ def tuned_pid_table(rows: list[dict]) -> list[str]:
     return lines
 
 
+def per_trajectory_table(rows: list[dict]) -> list[str]:
+    """Each kind of target of the finger suite (slow, faster, fast, step) against the tuned PID: a mean hides where
+    a controller loses. First training / the PID tuned for the first fitting; fine-tuned / the PID re-tuned."""
+    lines = ["Per trajectory (MSE [deg^2]; Tracker / tuned PID):", "",
+             "| participant | trajectory | first training | tuned PID | first / PID | fine-tuned | PID re-tuned | "
+             "fine-tuned / re-tuned |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        t = r["tuned_pid"]
+        for i, x in enumerate(r["first"]["trajectories"]):
+            a_, b = x["mse"], t["first"]["trajectories"][i]["mse"]
+            c, d = r["finetuned"]["trajectories"][i]["mse"], t["retuned"]["trajectories"][i]["mse"]
+            lines.append(f"| {r['participant']} | {x['name']} | {a_:.2f} | {b:.2f} | {a_ / b:.2f} | {c:.2f} | {d:.2f} | "
+                         f"{c / d:.2f} |")
+    return lines
+
+
 def first_only_row(a, p: str) -> dict:
     """One participant's first training and the PID tuned for its first fitting, on the same suite and passes."""
     from tracker_lite.config import load_config
@@ -608,7 +653,7 @@ def format_table(rows: list[dict], command: str, a) -> str:
     noise = [(r["participant"], *ratio_noise(r)) for r in rows]
     lines += ["", "fine-tuned / first (the target: <= 1.10), +/- its standard error from the passes' spread: "
               + ", ".join(f"{p} {q:.2f}" + ("" if se is None else f" +/- {se:.2f}") for p, q, se in noise)]
-    lines += ["", *tuned_pid_table(rows)]
+    lines += ["", *tuned_pid_table(rows), "", *per_trajectory_table(rows)]
     lines += ["", "per trajectory (first / re-attached / fine-tuned):"]
     for r in rows:
         names = [t["name"] for t in r["reattached"]["trajectories"]]
@@ -681,12 +726,17 @@ def main() -> None:
                       TRACKER_LITE_RUNS=env["TRACKER_LITE_RUNS"], OPENBLAS_NUM_THREADS="1")
     command = "OPENBLAS_NUM_THREADS=1 python benchmarks/table2.py " + shlex.join(sys.argv[1:])
     if a.first_only:
-        run_chains({p: stage_commands(p, a, 0)[:2] for p in a.participants}, max(1, a.jobs), env)
+        chains = {p: stage_commands(p, a, 0)[:2] for p in a.participants}
+        if is_residual(a):                           # calibrated first: the user's PID is tuned in the profile's frame
+            run_chains({p: c[:1] for p, c in chains.items()}, max(1, a.jobs), env)
+            chains = {p: with_tuned_bases(a, p, 0, c) for p, c in chains.items()}
+        run_chains(chains, max(1, a.jobs), env)
         rows = [first_only_row(a, p) for p in a.participants]
         publish(out / "table2-first", "\n".join(first_only_table(rows, a) + ["", f"command: {command}"]),
                 {"rows": rows, "command": command})
         return
-    if a.reattach == ["auto"] or a.pid_only:        # calibrate everyone first, then choose the re-fitting
+    residual = is_residual(a) and not a.pid_only
+    if a.reattach == ["auto"] or a.pid_only or residual:   # calibrate everyone first, then choose the re-fitting
         run_chains({p: stage_commands(p, a, 0)[:1] for p in a.participants}, max(1, a.jobs), env)
     if a.reattach == ["auto"]:
         a.reattach = [pick_reattach(a, out)]
@@ -698,6 +748,8 @@ def main() -> None:
                 {"rows": rows, "command": command})
         return
     chains = {p: stage_commands(p, a, r) for p, r in zip(a.participants, reattach)}
+    if residual:
+        chains = {p: with_tuned_bases(a, p, r, chains[p]) for p, r in zip(a.participants, reattach)}
     walls = run_chains(chains, max(1, a.jobs), env)
     rows = collect(a, a.participants, reattach)
     publish(out / "table2", format_table(rows, command, a), {"rows": rows, "command": command, "wall_s": walls})

@@ -189,3 +189,26 @@ def test_first_only_reports_the_first_training_against_the_tuned_pid(tmp_path):
     gains = json.loads((out / "runs" / "table2-p2" / "pid-first" / "pid_gains.json").read_text())
     assert gains["fitting"]["reattach_seed"] == -1 and gains["fitting"]["user"] == "table2-p2"
     assert not any(out.glob("runs/table2-p2/finetune-*")) and not (out / "table2.md").exists()
+
+
+def test_the_residual_learns_on_the_pid_each_fitting_was_tuned_for(tmp_path):
+    """With ac.controller=tracker+pid the chain puts the user's tuned PID in place before each training, as a user
+    runs `tune-pid --user` after each calibration: the first training's base is the first fitting's tuned PID,
+    the fine-tune's the re-fitting's, the very PIDs of the table's columns; each kind of target is printed."""
+    out = tmp_path / "t2"
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "table2.py"), "--out", str(out), "--participants", "p2",
+           "--preset", "finger+tiny", "--finetune-preset", "finetune+tiny", "--train-steps", "300",
+           "--finetune-steps", "100", "--limit-steps", "40", "--pid-budget-s", "3", "--eval-repeats", "1",
+           "--set", "ac.controller=tracker+pid"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                         env={"PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1"})
+    assert res.returncode == 0, res.stderr[-2000:]
+    runs = out / "runs" / "table2-p2"
+    gains = lambda f: json.loads(f.read_text())["gains"]                              # noqa: E731
+    (ft,) = list(runs.glob("finetune-*"))
+    assert gains(runs / "train-300" / "pid_gains.json") == gains(runs / "pid-first" / "pid_gains.json")
+    assert gains(ft / "pid_gains.json") == gains(runs / "pid-refit-r3" / "pid_gains.json")
+    assert gains(runs / "pid-first" / "pid_gains.json") != gains(runs / "pid-refit-r3" / "pid_gains.json")
+    assert json.loads((ft / "finetune.json").read_text())["residual_pid"] == str(runs / "pid_gains.json")
+    for name in ("slow", "faster", "fast", "step"):
+        assert re.search(rf"\| p2 \| {name} \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+ \|", res.stdout), res.stdout

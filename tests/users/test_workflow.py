@@ -300,3 +300,17 @@ def test_a_users_residual_learns_on_the_users_tuned_pid(world):
     assert json.loads((new / "pid_gains.json").read_text())["gains"]["kp"] == 7.75
     from tracker_lite.run.policy import load_snapshot
     assert load_snapshot(new / "snapshot.npz")[2]["pid"]["gains"]["kp"] == 7.75
+    # the glove re-fitted and the PID re-tuned for it: the fine-tune learns on the re-tuned PID, and says so
+    (root / "runs" / "ivan" / "pid_gains.json").write_text(json.dumps(dict(mine, gains=dict(mine["gains"], kp=6.5))))
+    res = run(["finetune", "--user", "ivan", "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60"])
+    assert res.exit_code == 0, res.output
+    assert "re-tuned since the base run" in res.output, res.output
+    (ft,) = list((root / "runs" / "ivan").glob("finetune-*"))
+    assert json.loads((ft / "pid_gains.json").read_text())["gains"]["kp"] == 6.5
+    assert json.loads((ft / "finetune.json").read_text())["residual_pid"] == str(root / "runs" / "ivan" / "pid_gains.json")
+    assert load_snapshot(ft / "snapshot.npz")[2]["pid"]["gains"]["kp"] == 6.5
+    # not re-tuned since: the base run's PID goes on, and the message says how to re-tune it
+    res = run(["finetune", "--user", "ivan", "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60",
+               "--base", str(ft)])
+    assert res.exit_code == 0, res.output
+    assert f"(the base run's; after a re-fitting, `tracker-lite tune-pid --user ivan` re-tunes it)" in res.output

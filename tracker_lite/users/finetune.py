@@ -91,8 +91,12 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         shutil.copy2(src, dst)
 
 
-def seed_run(base: Path, new: Path) -> dict:
-    """Fill a new run dir with the base's latest checkpoint (copied) and its episodes (hard-linked)."""
+def seed_run(base: Path, new: Path, user_gains: Path | None = None) -> dict:
+    """Fill a new run dir with the base's latest checkpoint (copied) and its episodes (hard-linked).
+
+    A tracker+pid base takes its residual's PID along; `user_gains` (the user's runs/NAME/pid_gains.json), when it
+    exists and differs from the base's, replaces it: the user re-tuned the PID since, for this fitting.
+    """
     ckpt = latest_checkpoint(base)
     if ckpt is None:
         raise FileNotFoundError(f"{base}: no checkpoint to fine-tune from (checkpoints/ckpt-*.npz)")
@@ -100,14 +104,19 @@ def seed_run(base: Path, new: Path) -> dict:
     (new / "episodes").mkdir(parents=True, exist_ok=True)
     for src in (ckpt, ckpt.with_suffix(".json")):      # fresh mtimes: the new run is the user's latest from now on
         shutil.copyfile(src, new / "checkpoints" / src.name)
+    gains_from = None
     if (base / GAINS_FILE).is_file():                  # a tracker+pid run: the residual's PID goes with it
-        shutil.copyfile(base / GAINS_FILE, new / GAINS_FILE)
+        retuned = user_gains is not None and user_gains.is_file() \
+            and user_gains.read_bytes() != (base / GAINS_FILE).read_bytes()
+        gains_from = user_gains if retuned else base / GAINS_FILE
+        shutil.copyfile(gains_from, new / GAINS_FILE)
     episodes = sorted((base / "episodes").glob("*.npz"))
     for ep in episodes:
         _link_or_copy(ep, new / "episodes" / ep.name)
     mark_base_chunks(new / "episodes", [ep.name for ep in episodes])   # earlier fitting: model/fitting.py
     meta = json.loads(ckpt.with_suffix(".json").read_text(encoding="utf-8"))
-    return {"checkpoint": ckpt.name, "env_steps": int(meta["env_steps"]), "episodes_linked": len(episodes)}
+    return {"checkpoint": ckpt.name, "env_steps": int(meta["env_steps"]), "episodes_linked": len(episodes),
+            "gains_from": None if gains_from is None else str(gains_from)}
 
 
 FINETUNE_KNOBS = ("finetune.this_fitting_share", "finetune.start_in_this_fitting", "finetune.fitting_input",
@@ -276,7 +285,12 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     new = Path(run_dir) if run_dir is not None else user_runs_dir(user) / f"finetune-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}"
     if new.exists() and any(new.iterdir()):
         raise FileExistsError(f"{new}: exists and is not empty; choose another --run-dir")
-    seeded = seed_run(base, new)
+    seeded = seed_run(base, new, user_runs_dir(user) / GAINS_FILE)
+    if seeded["gains_from"] is not None:
+        retuned = Path(seeded["gains_from"]).parent != base
+        log(f"tracker+pid: the residual's PID is {seeded['gains_from']}"
+            + (" (re-tuned since the base run)" if retuned else
+               f" (the base run's; after a re-fitting, `tracker-lite tune-pid --user {user}` re-tunes it)"))
     if cfg.finetune.fitting_input:                      # the new fitting's input starts at zero: see world_model.py
         widen_fitting_input(new / "checkpoints" / seeded["checkpoint"], Dims.from_config(cfg))
     profile.zero_offset_deg = float(z["zero_offset_deg"])
@@ -322,7 +336,7 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     record = {"user": user, "base_run": str(base), "run_dir": str(new), "base_env_steps": base_steps,
               "finetune_env_steps": summary["env_steps"] - base_steps, "zero_offset_deg": profile.zero_offset_deg,
               "participant": cfg.env.participant, "reattach_seed": cfg.env.reattach_seed, "preset": preset,
-              "eval_repeats": repeats,
+              "eval_repeats": repeats, "residual_pid": seeded["gains_from"],
               "knobs": {k: config_value(cfg, k) for k in FINETUNE_KNOBS},
               "before": score_record(before), "after": score_record(after), "kept": kept}
     atomic_write_json(new / "finetune.json", record)
