@@ -100,3 +100,21 @@ def test_rig_env_refuses_a_user_limit_above_the_ceiling_before_arming(emulators)
     with pytest.raises(ValueError, match="above the rig's ceiling 250 kPa"):
         open_rig_env(emu.path, make_config("default", {"env.p_limit_kpa": 300}), log=lambda m: None)
     assert not any(isinstance(m, P.Arm) for _, _, m in emu.received)
+
+
+def test_a_not_armed_nack_says_whether_the_host_stalled_past_the_watchdog():
+    """An armed rig that answers "not armed" disarmed itself: the message tells a stalled host from a device fault."""
+    from types import SimpleNamespace
+
+    from tracker_lite.hw import protocol as P
+    from tracker_lite.hw.rig_env import RigEnv
+
+    def hint(times):
+        env = SimpleNamespace(link=SimpleNamespace(sent=[(t, k, None) for k, t in enumerate(times)]),
+                              hello=SimpleNamespace(watchdog_ms=300))
+        return RigEnv._disarmed_hint(env, P.Nack(9, P.CMD, P.R_NOT_ARMED))
+
+    assert "sent nothing for 450 ms, more than the device's 300 ms watchdog: the host stalled" in hint([0.0, 0.1, 0.55])
+    assert "within its 300 ms watchdog: a device fault vented it" in hint([0.0, 0.1, 0.2])
+    env = SimpleNamespace(link=SimpleNamespace(sent=[]), hello=SimpleNamespace(watchdog_ms=300))
+    assert RigEnv._disarmed_hint(env, P.Nack(9, P.CMD, P.R_STALE_SEQ)) == ""

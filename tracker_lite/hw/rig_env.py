@@ -244,7 +244,7 @@ class RigEnv:
         if isinstance(msg, P.Nack):
             raise self._safe("nack", f"the rig refused {P.TYPE_NAMES.get(msg.ack_type, msg.ack_type)} "
                                      f"seq {msg.ack_seq}: NACK {msg.reason} "
-                                     f"({P.NACK_NAMES.get(msg.reason, 'unknown reason')})")
+                                     f"({P.NACK_NAMES.get(msg.reason, 'unknown reason')}){self._disarmed_hint(msg)}")
         if not isinstance(msg, P.Telem):
             return None
         self.counters["telem"] += 1
@@ -335,6 +335,20 @@ class RigEnv:
                 raise self._safe("nack", f"the rig refused {P.TYPE_NAMES[mtype]}: NACK {msg.reason} "
                                          f"({P.NACK_NAMES.get(msg.reason, 'unknown reason')}){hint}")
         raise self._safe("no_ack", f"no ACK for {P.TYPE_NAMES[mtype]} within {ACK_WAIT_S:g} s")
+
+    def _disarmed_hint(self, nack: P.Nack) -> str:
+        """Why an armed rig answers "not armed": it disarmed itself; the longest silence between this host's frames
+        says whether its watchdog had cause (the host stalled) or a fault vented it."""
+        if nack.reason != P.R_NOT_ARMED:
+            return ""
+        times = [t for t, _, _ in self.link.sent]
+        gap_ms = max((b - a for a, b in zip(times, times[1:])), default=0.0) * 1000.0
+        wd = self.hello.watchdog_ms
+        why = (f"this host sent nothing for {gap_ms:.0f} ms, more than the device's {wd} ms watchdog: the host "
+               f"stalled (CPU load, swapping, a blocked process); give the control loop a core of its own"
+               if gap_ms > wd else f"the longest gap between this host's frames was {gap_ms:.0f} ms, within its "
+               f"{wd} ms watchdog: a device fault vented it (its next TELEM carries the fault bits)")
+        return f"; the rig disarmed itself since its last command: {why}"
 
     def _send(self, msg: P.Message) -> tuple[int, float]:
         try:
