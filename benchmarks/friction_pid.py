@@ -10,6 +10,11 @@ feedforward's held-out check. Prints tables for docs/results.md; writes nothing 
   rigsim   the rig procedure in-process on held-out participants, as a rig sees it (fresh noise every episode, a 1 s
            settle), in four arms: without the kp rule and the confirmation runs, with either, with both; the bare
            finger-suite MSE of the gains each arm tunes (lower is better), per participant over --seeds
+  diagnose where the rig-tuned gains lose to the offline ones (OUT/off/X, made by `rig` or `offline`): per
+           participant the rigsim tune's bare suite MSE per trajectory against the offline gains', their ki / kp and
+           kv, and both gains' mean MSE on the rig's own tuning trajectory over --runs rig-like runs (does the
+           trajectory rank the offline gains lower, or does the search not reach them?)
+  offline  only the offline tunes of `rig` (OUT/off/X)
   kv       the velocity feedforward at equal search budget: each participant's offline search without kv, then N
            more evaluations of the same search with kv among the keys or without; finger suite and typed set
 
@@ -17,6 +22,7 @@ feedforward's held-out check. Prints tables for docs/results.md; writes nothing 
   python benchmarks/friction_pid.py compare --out runs/friction
   OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/friction_pid.py kv --out runs/kv --participants rfric31 rfric32
   OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/friction_pid.py rigsim --out runs/rigsim   # about 12 min
+  OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/friction_pid.py diagnose --out runs/friction   # about 5 min
 """
 from __future__ import annotations
 
@@ -57,6 +63,8 @@ def rig(a) -> None:
     env = dict(os.environ, TRACKER_LITE_RUNS=str(out / "runs"), TRACKER_LITE_CALIBRATION_DIR=str(out / "cal"))
     for p in a.participants:
         for attempt in (1, 2, 3):
+            if a.what == "offline":
+                break
             if (out / f"ok-{p}").exists():
                 break
             link = out / f"pty-{p}"
@@ -174,6 +182,71 @@ def rigsim(a) -> None:
     print("mean over participants: " + ", ".join(f"{arm} {np.mean(v):.2f}" for arm, v in tot.items()))
 
 
+def rig_like_tune(cfg, p: str, seed: int, minutes: float, out: Path) -> Path | None:
+    """The rig procedure in-process as a rig sees it (RigLike under the supervisor); its run folder, None if it stopped."""
+    d = out / f"{p}-s{seed}"
+    if not (d / "pid_gains.json").is_file():
+        env = SafetyWrapper(RigLike(make_env(cfg.env, seed)), gate=for_preset(cfg.env.preset), log=lambda m: None)
+        try:
+            rec = tune_rig.tune_relay(cfg, env, run_episode, rig_s=60.0 * minutes, log=lambda s: None)
+        except (tune.TuningStopped, RuntimeError) as e:
+            print(f"{p} seed {seed}: {e}", flush=True)
+            return None
+        atomic_write_json(d / "pid_gains.json", rec)
+    return d
+
+
+def tuning_traj_mse(cfg, gains: PIDGains, runs: int) -> float:
+    """Mean MSE of `gains` on the rig's tuning trajectory over `runs` rig-like runs (fresh noise each)."""
+    env = SafetyWrapper(RigLike(make_env(cfg.env, 7)), gate=for_preset(cfg.env.preset), log=lambda m: None)
+    lo, hi = env.angle_range_deg
+    tracking, traj = TrackingEnv(env, cfg.task), tune_rig.rig_tuning_trajectory(lo, hi)
+    vals = []
+    for _ in range(runs):
+        try:
+            vals.append(tune.mean_mse(tracking, gains, [traj], cfg.env.p_limit_kpa, run_episode,
+                                      bounds=(lo - tune_rig.GUARD_MARGIN_DEG, hi + tune_rig.GUARD_MARGIN_DEG)))
+        except tune.TuningStopped:
+            env.acknowledge()
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def diagnose(a) -> None:
+    out = Path(a.out)
+    ratios, lower_on_traj, per = [], 0, {}
+    for p in a.participants:
+        off = out / "off" / p
+        if not (off / "pid_gains.json").is_file():
+            print(f"{p}: no offline tune in {off} (run `offline` first)")
+            continue
+        cfg = make_config("finger", {"env.participant": p})
+        suite = lambda d: {r["name"]: r["mse"] for r in evaluate_suite(cfg, "pid", "finger", seed=0,  # noqa: E731
+                                                                        controller_run_dir=d)["trajectories"]}
+        g_off = PIDGains.from_dict(json.loads((off / "pid_gains.json").read_text())["gains"])
+        s_off = suite(off)
+        dirs = [d for d in (rig_like_tune(cfg, p, s, a.minutes, out / f"rigsim-{a.minutes:g}min") for s in a.seeds) if d]
+        if not dirs:
+            continue
+        gs = [PIDGains.from_dict(json.loads((d / "pid_gains.json").read_text())["gains"]) for d in dirs]
+        s_rig = [suite(d) for d in dirs]
+        r = [np.mean(list(s.values())) / np.mean(list(s_off.values())) for s in s_rig]
+        ratios += r
+        for k in s_off:
+            per.setdefault(k, []).append(np.mean([s[k] for s in s_rig]) / s_off[k])
+        t_off, t_rig = tuning_traj_mse(cfg, g_off, a.runs), np.mean([tuning_traj_mse(cfg, g, a.runs) for g in gs])
+        lower_on_traj += int(t_off < t_rig)
+        print(f"{p}: suite ratio {' '.join(f'{x:.2f}' for x in r)} | per trajectory rig / offline "
+              + " ".join(f"{k} {np.mean([s[k] for s in s_rig]):.2f}/{s_off[k]:.2f}" for k in s_off)
+              + f" | ki/kp {' '.join(f'{g.ki / g.kp:.1f}' for g in gs)} / {g_off.ki / g_off.kp:.1f}, kv/kff "
+              + " ".join(f"{g.kv / max(g.kff, 1e-9):.2f}" for g in gs) + f" / {g_off.kv / max(g_off.kff, 1e-9):.2f}"
+              + f" | tuning trajectory (mean of {a.runs}) rig {t_rig:.2f}, offline {t_off:.2f}", flush=True)
+    ratios = np.array(ratios)
+    print(f"\n{len(ratios)} tunes at {a.minutes:g} min: suite ratio median {np.median(ratios):.2f}, mean {ratios.mean():.2f}, "
+          f"within 1.2x {np.sum(ratios <= 1.2)}; per trajectory (median over participants) "
+          + ", ".join(f"{k} {np.median(v):.2f}" for k, v in per.items())
+          + f"; the offline gains score lower on the rig's tuning trajectory for {lower_on_traj} participants")
+
+
 def kv(a) -> None:
     full = tuple(tune.SEARCH_KEYS)
     arms = (("without kv", tuple(k for k in full if k != "kv")), ("with kv", full))
@@ -209,13 +282,14 @@ def kv(a) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["rig", "compare", "kv", "rigsim"])
+    ap.add_argument("what", choices=["rig", "offline", "compare", "kv", "rigsim", "diagnose"])
     ap.add_argument("--out", required=True, help="folder of the runs (made by rig / kv, read by compare)")
     ap.add_argument("--participants", nargs="+", default=None,
                     help="default: pf pf12 rfric1..rfric20 (rig, compare); rfric31..rfric36 (kv); rfric21..28 (rigsim)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2], help="rigsim: noise seeds of each tuning")
     ap.add_argument("--speed", type=float, default=2.0, help="rig: the emulator's speed (device time / wall time)")
-    ap.add_argument("--minutes", type=float, default=5.0, help="rig: tune-pid --minutes")
+    ap.add_argument("--minutes", type=float, default=5.0, help="rig: tune-pid --minutes; diagnose: rig time")
+    ap.add_argument("--runs", type=int, default=6, help="diagnose: rig-like runs of each gains on the tuning trajectory")
     ap.add_argument("--no-offline", dest="offline", action="store_false",
                     help="rig: only the rig runs (the offline tunes in OUT/off/ come from another run)")
     ap.add_argument("--base-evals", type=int, default=60, help="kv: evaluations of the search without kv")
@@ -224,7 +298,7 @@ def main() -> None:
     if a.participants is None:
         a.participants = ([f"rfric{i}" for i in range(31, 37)] if a.what == "kv" else
                           [f"rfric{i}" for i in range(21, 29)] if a.what == "rigsim" else FIGURE_SET)
-    {"rig": rig, "compare": compare, "kv": kv, "rigsim": rigsim}[a.what](a)
+    {"rig": rig, "offline": rig, "compare": compare, "kv": kv, "rigsim": rigsim, "diagnose": diagnose}[a.what](a)
 
 
 if __name__ == "__main__":
