@@ -194,7 +194,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "pi4": {                           # the recipe a Pi 4 core holds at train_ratio 0.5: the residual controller
         "ac.controller": "tracker+pid",  # imagining 10 steps from 32 start states, 0.50x the default update
         "ac.residual_horizon": 10,       # (0.56 updates per step, against 0.42 at 15 and 64); its control figures
-        "ac.start_states": 32,           # (MSE 1-11 % above the residual's): docs/raspberry-pi.md, section 8
+        "ac.start_states": 32,           # (suite MSE 1-11 % above the residual's): docs/raspberry-pi.md, section 8
     },
     "tiny": {                          # mechanics only (tests of loops, files, threads): seconds, learns nothing
         "model.deter": 16, "model.stoch_groups": 4, "model.stoch_classes": 4,
