@@ -1,14 +1,16 @@
-"""Yield points: where the learner thread steps aside while the control thread acts.
+"""Yield points: where a helper thread of the control process steps aside while the control thread acts.
 
-The collector (control) thread and the learner thread of `train --realtime` share one GIL. When
-the OS preempts a learner that holds it (two cores, other work on them), a just-woken control
-thread waits for the GIL until the learner runs again: milliseconds, whatever the switch interval.
-So the control thread closes the gate shortly before an observation is due and opens it once the
-command has left; the learner's loops call `point()` once per step and, while the gate is closed,
-wait on it there, holding no GIL. Measured on a loaded 2-core machine (policy step every 20 ms
-beside a busy learner): latency p99 8.6-12.3 ms without the gate, 3.1 ms with it.
+The learner runs in its own process (run/learner_proc.py). In the collector's process the snapshot watcher
+loads each new policy, running the model's code, and shares one GIL with the control thread (run/runtime.py
+binds it here). When the OS preempts a thread that holds the GIL (two cores, other work on them), a just-woken
+control thread waits for it until that thread runs again: milliseconds, whatever the switch interval. So the
+control thread closes the gate shortly before an observation is due and opens it once the command has left;
+the model's loops call `point()` once per step and, on the bound thread while the gate is closed, wait there,
+holding no GIL. Measured on a loaded 2-core machine with a busy learner thread beside a policy stepping every
+20 ms: latency p99 8.6-12.3 ms without the gate, 3.1 ms with it.
 
-`point()` does nothing on any thread but the bound one, nor while the gate is open: about 0.1 us.
+`point()` does nothing on any thread but the bound one (none in the learner's process), nor while the gate is
+open: about 0.1 us.
 """
 from __future__ import annotations
 
