@@ -13,7 +13,8 @@ gains is put in each run directory before it trains, so the residual learns on t
 user of that finger has. Each run is `tracker-lite train --controller tracker+pid` (one process per
 run, `--jobs` at a time; finished runs in OUT are reused). The trained residual and that PID are then
 evaluated on the same seeds (the PID with the run's own copy of its gains, the residual's base): on the typed set (task/typed.py; two trajectories of each of five types)
-and on the preset's suite. `--at N` also evaluates the checkpoint after N env steps.
+and on the preset's suite. Each run's selection (run/select.py: where real episodes saw the residual beat its PID) is
+made again here with this code, as `train` makes it at the end, and the residual is also scored without it ("ungated"). `--at N` also evaluates the checkpoint after N env steps.
 
 Printed and written to OUT/residual.md: per run and type the MSE of both and their ratio, the typed
 set's mean ratio and the suite's, the residual's mean |size| on fast sines (kPa), the cells above 1.0
@@ -39,6 +40,7 @@ from tracker_lite.run.controllers import residual_base
 from tracker_lite.run.driver import run_episode, training_trajectories
 from tracker_lite.run.evaluate import TYPED, evaluate_suite
 from tracker_lite.run.policy import PolicyController, policy_from_run
+from tracker_lite.run.select import select_run
 from tracker_lite.task.suites import suite_for
 from tracker_lite.task.typed import TYPES
 
@@ -76,6 +78,16 @@ def checkpoint_policy(run_dir: Path, cfg, steps: int):
     agent.restore(run_dir / "checkpoints" / f"ckpt-{steps:08d}.npz")
     make = lambda c, run_dir=None, env=None: PolicyController(agent, rcfg.env.p_limit_kpa)   # noqa: E731
     make.label = f"tracker+pid @{steps}"
+    return make
+
+
+def ungated_policy(run_dir: Path, cfg):
+    """A PolicyController factory over the run's snapshot without its evidence (the residual wherever its envelope lets
+    it act), to show what the selection keeps and what it gives up."""
+    pol, rcfg = policy_from_run(run_dir, cfg)
+    pol.evidence = None
+    make = lambda c, run_dir=None, env=None: PolicyController(pol, rcfg.env.p_limit_kpa)   # noqa: E731
+    make.label = "tracker+pid ungated"
     return make
 
 
@@ -163,15 +175,19 @@ def main() -> None:
     for (p, s), run_dir in runs.items():
         cfg = cfgs[p]
         _, rcfg = policy_from_run(run_dir, cfg)
-        versions = [(f"{p} s{s}", ("tracker+pid", run_dir))]
+        sel = select_run(run_dir, cfg, log=lambda m: print(f"{p} s{s} {m}", file=sys.stderr, flush=True))
+        versions = [(f"{p} s{s}", ("tracker+pid", run_dir)), (f"{p} s{s} ungated", (ungated_policy(run_dir, cfg), None))]
         versions += [(f"{p} s{s} @{n}", (checkpoint_policy(run_dir, cfg, n), None)) for n in a.at]
         for label, ctrl in versions:
             ev = evaluate_pair(cfg, ctrl, run_dir)               # the PID beside it: the run's own base
             rows, cell = cell_lines(label, ev, residual_size(cfg, ctrl))
             lines += rows
             cells[label] = cell
+            if label == f"{p} s{s}":
+                cell["selection"] = {k: sel.record[k] for k in ("decision", "evidence_steps", "steps")}
             print(rows[0], flush=True)
-    final = {k: v for k, v in cells.items() if "@" not in k}
+    final = {k: v for k, v in cells.items() if "@" not in k and "ungated" not in k}
+    ungated = [v for k, v in cells.items() if k.endswith("ungated")]
     worst = {k: max(v["types"].values()) for k, v in final.items()}
     per_run = ", ".join(f"{v['typed']:.2f}" for v in final.values())
     summary = [f"Typed-set mean ratio over the {len(final)} final runs: {np.mean([v['typed'] for v in final.values()]):.2f}"
@@ -179,6 +195,9 @@ def main() -> None:
                f"Runs with every type <= 1.0: {sum(w <= 1.0 for w in worst.values())} of {len(final)}; "
                f"below the PID on the typed mean: {sum(v['typed'] < 1 for v in final.values())} of {len(final)}; "
                f"above 1.2x: {sum(v['typed'] > 1.2 for v in final.values())}.",
+               f"Ungated (no selection): typed mean ratio {np.mean([v['typed'] for v in ungated]):.2f}, runs with every "
+               f"type <= 1.0: {sum(max(v['types'].values()) <= 1.0 for v in ungated)} of {len(ungated)}.",
+               "Selection: " + ", ".join(f"{k} {v['selection']['decision']}" for k, v in final.items()) + ".",
                "Worst type per run: " + ", ".join(f"{k} {max(v['types'], key=v['types'].get)} {worst[k]:.2f}"
                                                   for k, v in final.items()) + "."]
     text = [f"# The residual controller on {a.preset} (MSE deg^2, evaluation seed {EVAL_SEED})", "", *summary, "",

@@ -13,14 +13,17 @@ from ..config import Config
 from ..nn import distributions as D
 from ..nn.tree import flatten, tree_copy, unflatten
 from . import actor_critic as AC
+from . import evidence as EV
 from . import world_model as WM
 
 
 def act_step(wm: dict, actor: dict, d: WM.Dims, cfg: Config, n_joints: int, rng: np.random.Generator,
-             carry: dict, obs: np.ndarray, tau: np.ndarray, explore: bool, envelope: np.ndarray | None = None):
+             carry: dict, obs: np.ndarray, tau: np.ndarray, explore: bool, envelope: np.ndarray | None = None,
+             evidence: EV.Evidence | None = None):
     """Raw obs (B, obs) and raw tau (B, tau) -> (carry, action (B, act) in [-1, 1]).
 
     envelope: the residual controller's (tau,) envelope (model/actor_critic.py, ff_gate), None for the paper's actor.
+    evidence: where real episodes saw the residual beat its PID (model/evidence.py); None: wherever the envelope lets it.
 
     explore=True samples the action from the actor; False takes the mean of its truncated normal.
     DreamerV2 evaluates with the mode clip(tanh(m)), but a wide distribution pressed against a bound
@@ -32,7 +35,8 @@ def act_step(wm: dict, actor: dict, d: WM.Dims, cfg: Config, n_joints: int, rng:
     B = o.shape[0]
     uniform = rng.random((B, d.groups)).astype(np.float32)                 # (B, G) latents sampled
     h, z = WM.obs_step(wm, d, carry["h"], carry["z"], carry["a"], o, carry["first"], uniform)
-    raw = AC.actor_forward(actor, cfg, n_joints, np.concatenate([z, h], axis=-1), t, envelope)[0]   # (B, 2 act)
+    raw = AC.actor_forward(actor, cfg, n_joints, np.concatenate([z, h], axis=-1), t, envelope,
+                            evidence)[0]                                   # (B, 2 act)
     if explore:
         a = D.actor_dist_forward(raw, D.actor_noise(rng, (B, d.act)).astype(np.float32))[0]
     else:
@@ -50,18 +54,20 @@ class ActingPolicy:
     """World model + deployed actor behind the Agent contract's acting half: init_state and act."""
 
     def __init__(self, cfg: Config, wm: dict, actor: dict, n_joints: int, n_muscles: int,
-                 rng: np.random.Generator, pid=None, ff_envelope: np.ndarray | None = None) -> None:
+                 rng: np.random.Generator, pid=None, ff_envelope: np.ndarray | None = None,
+                 evidence: EV.Evidence | None = None) -> None:
         self.cfg, self.n_joints = cfg, n_joints
         self.d = WM.Dims.from_config(cfg, n_joints, n_muscles)
         self.wm, self.actor, self.rng = wm, actor, rng
         self.pid = pid              # tracker+pid: the PID the actor's output is a residual on (run/policy.py adds it)
         self.ff_envelope = ff_envelope    # tracker+pid: where the residual acts (the training targets' envelope)
+        self.evidence = evidence          # tracker+pid: ... and where real episodes saw it win (model/evidence.py)
 
     @classmethod
     def from_agent(cls, agent, seed) -> "ActingPolicy":
         """A copy of a training agent's world model and deployed actor, with its own noise stream."""
         return cls(agent.cfg, tree_copy(agent.wm), tree_copy(agent.deployed_actor), agent.n_joints, agent.d.act,
-                   np.random.default_rng(seed), agent.pid, agent.ff_envelope)
+                   np.random.default_rng(seed), agent.pid, agent.ff_envelope, agent.evidence)
 
     @classmethod
     def from_params(cls, cfg: Config, params: dict[str, np.ndarray], n_joints: int = 1, n_muscles: int = 2,
@@ -82,17 +88,19 @@ class ActingPolicy:
             out[name] = unflatten({k: np.array(v, np.float32) for k, v in theirs.items()})
         if (cfg.ac.controller == "tracker+pid") != (pid is not None):
             raise ValueError("a tracker+pid policy acts on its PID (pid=), and only it takes one")
-        envelope = None
+        envelope = evidence = None
         if pid is not None:
             envelope = np.asarray(tree.get("ff", {}).get("envelope", np.zeros(0)), np.float32)
             if envelope.shape != (d.tau,) or not np.all(np.isfinite(envelope) & (envelope > 0)):
                 raise ValueError(f"snapshot ff/envelope: a tracker+pid snapshot carries its residual's envelope, "
                                  f"{d.tau} positive numbers; got shape {envelope.shape}")
-        return cls(cfg, out["wm"], out["actor"], n_joints, n_muscles, np.random.default_rng(seed), pid, envelope)
+            evidence = EV.from_tree(tree.get("ff", {}), d.tau)
+        return cls(cfg, out["wm"], out["actor"], n_joints, n_muscles, np.random.default_rng(seed), pid, envelope,
+                   evidence)
 
     def init_state(self, batch: int = 1) -> dict:
         return initial_carry(self.d, batch)
 
     def act(self, carry: dict, obs: np.ndarray, tau: np.ndarray, explore: bool = False):
         return act_step(self.wm, self.actor, self.d, self.cfg, self.n_joints, self.rng, carry, obs, tau, explore,
-                        self.ff_envelope)
+                        self.ff_envelope, None if explore else self.evidence)

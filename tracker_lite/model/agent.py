@@ -119,6 +119,7 @@ class Agent:
         self.lr_scale = 1.0                     # multiplies all three learning rates (run.schedules.lr_scale)
         self.tau_bank = TauBank(train_trajectories, cfg) if train_trajectories else None
         self.ff_envelope = None                 # tracker+pid: where its residual acts (model/actor_critic.py, ff_gate)
+        self.evidence = None                    # ... and where real episodes saw it win: set after training (run/select.py)
         if pid is not None:
             if self.tau_bank is None:
                 raise ValueError("a tracker+pid agent needs its training targets: its residual acts inside their envelope")
@@ -137,7 +138,7 @@ class Agent:
         """One control step (model/acting.py): explore=True samples the actor, False the deployed policy's mean."""
         actor = self.actor if explore else self.deployed_actor
         return act_step(self.wm, actor, self.d, self.cfg, self.n_joints, self.rng, carry, obs, tau, explore,
-                        self.ff_envelope)
+                        self.ff_envelope, None if explore else self.evidence)
 
     # ------------------------------------------------------------------ learning
     def train(self, batch: dict) -> dict:
@@ -226,6 +227,8 @@ class Agent:
         flat.update({f"actor/{k}": v.copy() for k, v in flatten(deployed).items()})
         if self.ff_envelope is not None:
             flat["ff/envelope"] = self.ff_envelope.copy()
+        if self.evidence is not None:
+            flat.update(self.evidence.flat())
         return flat
 
     def load(self, params: dict[str, np.ndarray]) -> None:

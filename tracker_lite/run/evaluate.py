@@ -14,7 +14,7 @@ from ..hw import factory
 from ..report.episode_log import write_episode_csv, write_episode_svg
 from ..task.reward import mse as task_mse
 from ..task.suites import load_suite, suite_for
-from ..task.typed import TYPES, scored_from, typed_trajectories
+from ..task.typed import TYPES, scored_from, selection_trajectories, typed_trajectories
 from ..task.trajectory import Trajectory, clip_trajectory
 from .controllers import build_controller, is_learned
 from .driver import EpisodeInterrupted, run_episode
@@ -22,6 +22,7 @@ from .policy import PolicyController
 
 
 TYPED = "typed"      # the suite name of the typed set (task/typed.py): per-type figures in the preset's range
+SELECTION = "selection"    # the residual's evidence set (task/typed.py, selection_trajectories), typed likewise
 
 
 class SuiteInterrupted(KeyboardInterrupt):
@@ -71,9 +72,9 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
         loaded = getattr(ctrl, "run_dir", None) or (controller_run_dir if is_learned(label) else None)
         rng = getattr(env, "angle_range_deg", None)
         kinds: dict[str, str] = {}
-        if suite_name == TYPED:                           # the typed set, generated inside the env's target range
+        if suite_name in (TYPED, SELECTION):              # generated inside the env's target range
             lo, hi = (float(v) for v in (rng if rng is not None else (cfg.task.angle_min_deg, cfg.task.angle_max_deg)))
-            by_type = typed_trajectories(lo, hi)
+            by_type = (typed_trajectories if suite_name == TYPED else selection_trajectories)(lo, hi)
             trajs = [t for ts in by_type.values() for t in ts]
             kinds = {t.name: k for k, ts in by_type.items() for t in ts}
         elif getattr(env, "clip_suite_to_range", False):   # a calibrated user's env: the suite clipped to their range

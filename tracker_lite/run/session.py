@@ -28,6 +28,8 @@ from .controllers import residual_base
 from .driver import training_trajectories
 from ..task.suites import suite_for
 from .evaluate import evaluate_policy
+from .policy import SNAPSHOT
+from .select import select_run
 from .replay import Replay
 
 
@@ -248,12 +250,21 @@ def jsonable(obj):
 
 
 def finish(run: TrainingRun, t_start: float, extra: dict | None = None) -> dict:
-    """The final evaluation (logs and plots in run_dir/eval-<suite>/), summary.json and the last metrics record."""
+    """The final evaluation (logs and plots in run_dir/eval-<suite>/), summary.json and the last metrics record.
+
+    A residual (tracker+pid) is first given its evidence, where real episodes saw it beat its PID (run/select.py), so
+    that the final figure is the deployed controller's."""
+    selection = None
+    if run.agent.pid is not None and not run.eval_skipped and (run.run_dir / SNAPSHOT).is_file():
+        sel = select_run(run.run_dir, run.cfg, run.port, log=run.log, limit_steps=run.eval_limit_steps)
+        run.agent.evidence, selection = sel.evidence, sel.record
     res = run.evaluate(run.run_dir)
     steps = run.progress.env_steps
     summary = {"run_dir": str(run.run_dir), "env_steps": steps, "updates": run.agent.updates,
                "wall_s": time.monotonic() - t_start, "eval_mse_mean": res["mean"], "eval_mse_std": res["std"],
                "eval": res, **(extra or {})}
+    if selection is not None:
+        summary["selection"] = selection
     if run.recovered:
         summary["recovered"] = run.recovered
     run.metrics({"step": steps, "wall_time": time.time(), "eval/mse_mean": res["mean"], "eval/mse_std": res["std"],

@@ -101,6 +101,24 @@ def staircase(n_steps: int, lo: float, hi: float, step_deg: float, every: int, s
     return from_angles(name, a, source=f"staircase(step_deg={step_deg:g}, every={every}, start={start_deg:g})")
 
 
+def random_steps(rng: np.random.Generator, n_steps: int, lo: float, hi: float, min_step_deg: float,
+                 max_step_deg: float, min_every: int = 15, max_every: int = 30, name: str = "random_steps") -> Trajectory:
+    """Steps of random sizes in [min_step_deg, max_step_deg] and random sign, held 15-30 periods, inside [lo, hi]."""
+    _check_range(lo, hi, n_steps)
+    if not 0 < min_step_deg <= max_step_deg:
+        raise ValueError(f"random_steps: need 0 < min_step_deg <= max_step_deg, got {min_step_deg}, {max_step_deg}")
+    a = np.empty(n_steps)
+    level, t = 0.5 * (lo + hi), 0
+    while t < n_steps:
+        hold = int(rng.integers(min_every, max_every + 1))
+        a[t:t + hold] = level
+        t += hold
+        d = float(rng.uniform(min_step_deg, max_step_deg)) * (1.0 if rng.random() < 0.5 else -1.0)
+        level = level + d if lo <= level + d <= hi else level - d
+        level = float(np.clip(level, lo, hi))
+    return from_angles(name, a, source=f"random_steps({min_step_deg:g}..{max_step_deg:g} deg)")
+
+
 def sine(n_steps: int, center_deg: float, amplitude_deg: float, period_s: float, name: str = "sine") -> Trajectory:
     """center + amplitude * sin(2 pi t / period)."""
     t = np.arange(n_steps) * PERIOD_S

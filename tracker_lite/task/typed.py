@@ -41,6 +41,28 @@ def typed_trajectories(lo: float, hi: float, seed: int = 2026, n_steps: int = 20
     }
 
 
+SELECTION_SEED = 7                 # the selection set's slow reaches; the typed set's are drawn from 2026
+SELECTION_STEPS = 150
+
+
+def selection_trajectories(lo: float, hi: float, seed: int = SELECTION_SEED,
+                           n_steps: int = SELECTION_STEPS) -> dict[str, list[Trajectory]]:
+    """The set the residual's evidence is gathered on (model/evidence.py): the typed set's moving kinds with other
+    sizes, speeds and periods than the typed set's (which scores it): steps of random sizes, ramps slower and faster,
+    sines of other periods; holds are left out, where the residual is exactly 0."""
+    rng = np.random.default_rng(seed)
+    span, mid = hi - lo, 0.5 * (lo + hi)
+    return {
+        "steps": [g.random_steps(rng, n_steps, lo + 0.1 * span, hi - 0.1 * span, 0.05 * span, 0.3 * span, 8, 20,
+                                 name=f"sel_steps_{i}") for i in range(2)],
+        "slow reaches": [g.human_like(rng, n_steps, "slow", lo, hi, name="sel_slow_reach")],
+        "ramps": [g.constant_velocity(n_steps, lo + 0.2 * span, hi - 0.2 * span, v, start_deg=mid,
+                                      name=f"sel_ramp_{v:g}dps") for v in (7.0, 25.0)],
+        "fast sines": [g.sine(n_steps, mid, 0.25 * span, 1.25, name="sel_sine_1.25s"),
+                       g.sine(n_steps, mid, 0.15 * span, 0.8, name="sel_sine_0.8s")],
+    }
+
+
 def scored_from(kind: str) -> int:
     """The first step a trajectory of `kind` is scored at (after the approach for holds, else 1)."""
     return HOLD_APPROACH if kind == "holds" else 1

@@ -35,6 +35,7 @@ from ..control import GAINS_FILE
 from ..run.controllers import residual_base
 from ..run.policy import SNAPSHOT, PolicyController, save_snapshot
 from ..run.replay import mark_base_chunks
+from ..run.select import select_run
 from ..run.runtime import train_threaded
 from ..run.train_loop import train
 from .calibrate import rezero
@@ -339,5 +340,9 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
               "eval_repeats": repeats, "residual_pid": seeded["gains_from"],
               "knobs": {k: config_value(cfg, k) for k in FINETUNE_KNOBS},
               "before": score_record(before), "after": score_record(after), "kept": kept}
+    if kept == "after" and "selection" in summary:       # where the kept residual acts in this fitting (run/select.py):
+        record["selection"] = summary["selection"]       # the training's end selected it
+    elif cfg.ac.controller == "tracker+pid":
+        record["selection"] = select_run(new, cfg, port, log=log, limit_steps=eval_limit_steps).record
     atomic_write_json(new / "finetune.json", record)
     return record
