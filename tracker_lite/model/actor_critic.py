@@ -49,7 +49,9 @@ the manipulator's random moves it beat the PID on them (0.86x) and lost on fast 
 in its own model as on the plant. So it is gated to the envelope of its training targets (`ff_gate`:
 full where every |phi| entry is within the largest the training windows hold, fading linearly to 0 at
 FF_FADE times it): outside what it learnt, the command is the PID's. Imagination runs along the
-replay's own targets (model/agent.py, targets_along), so the gate is 1 there.
+replay's own targets (model/agent.py, targets_along), so the gate is 1 there. Inside the envelope it can
+still lose on the plant where it wins in its model (the finger's fast sines), so the deployed residual is
+also gated by real episodes' evidence (model/evidence.py, gathered by run/select.py after training).
 
 The gradient reaches the actor through x_k, and through the PID's inputs: the decoded angle of
 every s_k (k >= 1) and the state the PID carries, back into earlier actions.

@@ -22,6 +22,7 @@ from ..model.acting import ActingPolicy
 from ..model.actor_critic import feedforward_features
 from ..model.world_model import preprocess_tau
 from .evaluate import SELECTION, evaluate_suite
+from ..task.typed import SELECTION_STEPS, selection_trajectories
 from .policy import SNAPSHOT, PolicyController, policy_from_run
 
 SELECTION_FILE = "selection.json"
@@ -93,6 +94,10 @@ def select_residual(cfg: Config, policy: ActingPolicy, seed: int, port: str | No
         return ctrl
 
     empty = EV.Evidence(np.zeros((0, policy.ff_envelope.size), np.float32), np.zeros(0, np.float32))
+    n = sum(len(ts) for ts in selection_trajectories(0.0, 60.0).values())
+    steps = 3 * n * ((SELECTION_STEPS if limit_steps is None else min(limit_steps, SELECTION_STEPS)) - 1)
+    log(f"selection: where the residual beats its PID, {n} trajectories x 3 passes (PID, residual, gated), "
+        f"{steps} steps, {steps * cfg.env.control_period_s / 60:.1f} min of control time")
     run("pid", empty)
     rec = run("residual", None, recording=True)
     ev = build_evidence(logs["pid"], logs["residual"], rec.taus[-len(logs["residual"]):], cfg, policy.ff_envelope)
