@@ -93,3 +93,19 @@ def test_train_selects_at_its_end_and_records_it(tmp_path):
     assert summary["selection"]["steps"] == 3 * 7 * 19                # three passes, 7 trajectories cut to 20 rows
     assert "ff/evidence_advantage" in load_npz(tmp_path / "r" / SNAPSHOT)
     assert json.loads((tmp_path / "r" / "summary.json").read_text())["selection"] == summary["selection"]
+
+
+def test_a_safe_state_in_a_pass_ends_the_selection_with_the_pid(tmp_path, monkeypatch):
+    import tracker_lite.run.select as S
+    real, calls = S.evaluate_suite, []
+
+    def suite(cfg, make, name, **kw):
+        calls.append(make.label)
+        res = real(cfg, make, name, **kw)
+        return dict(res, stopped_by="range") if make.label == "residual" else res
+    monkeypatch.setattr(S, "evaluate_suite", suite)
+    run = _run_with_a_residual(tmp_path, 2.0)
+    sel = select_run(run, log=lambda m: None)
+    assert calls == ["pid", "residual"]                             # no pass re-arms a rig a safe state stopped
+    assert sel.record["decision"] == "pid" and sel.record["stopped_by"] == "range"
+    assert policy_from_run(run)[0].evidence.advantage.size == 0

@@ -98,16 +98,24 @@ def select_residual(cfg: Config, policy: ActingPolicy, seed: int, port: str | No
     steps = 3 * n * ((SELECTION_STEPS if limit_steps is None else min(limit_steps, SELECTION_STEPS)) - 1)
     log(f"selection: where the residual beats its PID, {n} trajectories x 3 passes (PID, residual, gated), "
         f"{steps} steps, {steps * cfg.env.control_period_s / 60:.1f} min of control time")
-    run("pid", empty)
-    rec = run("residual", None, recording=True)
-    ev = build_evidence(logs["pid"], logs["residual"], rec.taus[-len(logs["residual"]):], cfg, policy.ff_envelope)
-    run("gated", ev)
-    pid_mean, gated_mean = passes["pid"]["mean"], passes["gated"]["mean"]
-    keep = pid_mean is not None and gated_mean is not None and gated_mean <= pid_mean
+    ev, stop = empty, None
+    for name in ("pid", "residual", "gated"):       # a safe state latches until the operator re-arms: no next pass
+        if name == "residual":
+            rec = run(name, None, recording=True)
+            ev = build_evidence(logs["pid"], logs["residual"], rec.taus[-len(logs["residual"]):], cfg,
+                                policy.ff_envelope)
+        else:
+            run(name, empty if name == "pid" else ev)
+        stop = passes[name].get("stopped_by")
+        if stop:
+            break
+    pid_mean, gated_mean = passes["pid"]["mean"], passes.get("gated", {}).get("mean")
+    keep = not stop and pid_mean is not None and gated_mean is not None and gated_mean <= pid_mean
     decision = ("the residual where the evidence says it wins" if keep else
+                f"the PID everywhere: the selection was stopped by {stop}" if stop else
                 "the PID everywhere: gated, the residual did not beat it over the selection set")
     log(f"selection: {decision} ({ev.advantage.size} evidence steps)")
-    record = {"decision": "gated" if keep else "pid", "evidence_steps": int(ev.advantage.size),
+    record = {"decision": "gated" if keep else "pid", "stopped_by": stop, "evidence_steps": int(ev.advantage.size),
               "steps": int(sum(p["steps_completed"] for p in passes.values())), "measured": passes["pid"]["measured"],
               "seed": seed, **{name: {"mean": p["mean"], "types": p.get("types", {})} for name, p in passes.items()}}
     return Selection(ev if keep else empty, record)
