@@ -54,18 +54,20 @@ def test_selection_writes_its_evidence_and_the_deployed_controller_is_no_worse_t
     assert np.array_equal(deployed.evidence.windows, sel.evidence.windows)
     pid_mean = _selection_mean(run, EV.Evidence(np.zeros((0, 6)), np.zeros(0)))
     assert _selection_mean(run, deployed.evidence) <= pid_mean + 1e-12
-    if rec["decision"] == "gated":
-        assert sel.evidence.advantage.size == sum(t.n_steps - 1 for ts in selection_trajectories(0, 60).values()
-                                                  for t in ts)
+    if rec["decision"] == "gated":                                   # every moving step of the set, none still
+        moving = sum(int(np.count_nonzero(np.diff(t.angle_deg[:, 0]) != 0)) for ts in
+                     selection_trajectories(0, 60).values() for t in ts)
+        assert 0.5 * moving < sel.evidence.advantage.size < sum(t.n_steps - 1 for ts in
+                                                                selection_trajectories(0, 60).values() for t in ts)
 
 
 def test_a_gated_residual_that_loses_over_the_set_leaves_exactly_the_pid(tmp_path, monkeypatch):
-    real_gate = EV.gate
-    monkeypatch.setattr(EV, "gate", lambda q, ev: real_gate(q, ev) if ev is None or ev.advantage.size == 0
-                        else np.ones(len(q), np.float32))           # whatever the evidence: the residual everywhere
+    real_gate = EV.pooled_gate
+    monkeypatch.setattr(EV, "pooled_gate", lambda q, ev, pool: real_gate(q, ev, pool) if ev is None or
+                        ev.advantage.size == 0 else (np.ones(len(q), np.float32), pool))   # the residual everywhere
     run = _run_with_a_residual(tmp_path, 6.0)
     sel = select_run(run, log=lambda m: None)
-    monkeypatch.setattr(EV, "gate", real_gate)
+    monkeypatch.setattr(EV, "pooled_gate", real_gate)
     assert sel.record["residual"]["mean"] > sel.record["pid"]["mean"]     # it loses over the set, so
     assert sel.record["decision"] == "pid" and sel.evidence.advantage.size == 0
     deployed, cfg = policy_from_run(run)

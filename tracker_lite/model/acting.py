@@ -35,14 +35,19 @@ def act_step(wm: dict, actor: dict, d: WM.Dims, cfg: Config, n_joints: int, rng:
     B = o.shape[0]
     uniform = rng.random((B, d.groups)).astype(np.float32)                 # (B, G) latents sampled
     h, z = WM.obs_step(wm, d, carry["h"], carry["z"], carry["a"], o, carry["first"], uniform)
-    raw = AC.actor_forward(actor, cfg, n_joints, np.concatenate([z, h], axis=-1), t, envelope,
-                            evidence)[0]                                   # (B, 2 act)
+    gate, pool = None, None
+    if evidence is not None:                                               # the kind's evidence, pooled over steps
+        gate, pool = EV.pooled_gate(AC.feedforward_features(t, n_joints) / envelope, evidence, carry.get("pool"))
+    raw = AC.actor_forward(actor, cfg, n_joints, np.concatenate([z, h], axis=-1), t, envelope, gate)[0]  # (B, 2 act)
     if explore:
         a = D.actor_dist_forward(raw, D.actor_noise(rng, (B, d.act)).astype(np.float32))[0]
     else:
         a = D.actor_mean(raw)
     a = np.asarray(a, np.float32)
-    return {"h": h, "z": z, "a": a, "first": np.zeros(B, bool)}, a
+    out = {"h": h, "z": z, "a": a, "first": np.zeros(B, bool)}
+    if pool is not None:
+        out["pool"] = pool
+    return out, a
 
 
 def initial_carry(d: WM.Dims, batch: int = 1) -> dict:

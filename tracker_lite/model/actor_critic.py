@@ -83,7 +83,6 @@ import numpy as np
 from ..config import Config
 from ..nn import distributions as D
 from ..nn.layers import GradSink, mlp_backward, mlp_forward, mlp_init
-from . import evidence as EV
 from .pace import point
 from ..task.reward import KPA_TO_WIRE
 from ..task.tau import tau_scale
@@ -132,13 +131,13 @@ def ff_gate(phi: np.ndarray, envelope: np.ndarray) -> np.ndarray:
 
 
 def actor_forward(actor: dict, cfg: Config, n: int, feat: np.ndarray, tau: np.ndarray,
-                  envelope: np.ndarray | None = None, evidence: EV.Evidence | None = None):
+                  envelope: np.ndarray | None = None, gate: np.ndarray | None = None):
     """The actor's raw output (N, 2m) for states feat (N, feat) and normalised tau (N, tau); returns (raw, cache).
 
     The residual's actor is a feedforward on the target's motion (module docstring): it sees phi(tau) only, its
     mean is taken relative to phi = 0's, so that it is exactly 0 wherever the target holds still, and it is
     gated to the envelope of the targets it was trained on (`ff_gate`; envelope (tau,), required for it) and, when
-    deployed with `evidence`, to where real episodes saw it beat its PID (model/evidence.py).
+    deployed, by `gate` (N,): where real episodes saw it beat its PID (model/evidence.py, pooled_gate).
     """
     if cfg.ac.controller != "tracker+pid":
         return mlp_forward(actor, np.concatenate([feat, tau], axis=-1))
@@ -149,8 +148,8 @@ def actor_forward(actor: dict, cfg: Config, n: int, feat: np.ndarray, tau: np.nd
     raw, c = mlp_forward(actor, np.concatenate([phi, np.zeros((1, tau.shape[-1]), tau.dtype)], axis=0))  # (N+1, 2m)
     m = raw.shape[-1] // 2                                             # the last row is phi = 0's
     g = ff_gate(phi, envelope)[:, None]                                # (N, 1)
-    if evidence is not None:
-        g = g * EV.gate(phi / envelope, evidence)[:, None]
+    if gate is not None:
+        g = g * gate[:, None]
     out = raw[:N].copy()
     out[:, :m] -= raw[N, :m]
     out[:, :m] *= g

@@ -1,22 +1,27 @@
-"""Where the residual acts: real episodes' evidence that it beats its PID on target windows like this one.
+"""Where the residual acts: real episodes' evidence that it beats its PID on targets like this one.
 
 The residual is learnt in the world model, and on some kinds of target it loses to its PID on the plant
 although it wins in the model (the finger's fast sines, 1.3-3.2x in its own model: docs/results.md, the
 residual). So after training, the run drives a set of selection trajectories (task/typed.py,
 `selection_trajectories`: the typed set's kinds with other shapes than the test's) twice, on the plant it
-trained on: with the PID alone and with the residual. For every step it keeps what the actor saw, the
-window q = phi(tau_t) / envelope (model/actor_critic.py), and the paired advantage
+trained on: with the PID alone and with the residual. For every step whose target moves it keeps what the
+actor saw, the window q = phi(tau_t) / envelope (model/actor_critic.py), and the paired advantage
 
     adv_t = mean_{s = t+1 .. t+W} (e_pid(s) - e_res(s)),      e(s) = (angle_s - target_s)^2  [deg^2]
 
-(the residual's command at t reaches the joint over the next W periods). At deployment the residual's mean
-is multiplied by the gate of its window q:
+(the residual's command at t reaches the joint over the next W periods). A window's neighbours are the evidence
+windows within RADIUS max(|q|, Q_FLOOR) of it; it is known with MIN_NEIGHBOURS of them, and then gives their
+mean advantage `net` and mean |advantage| `gross`.
 
-    neighbours: the evidence windows within RADIUS max(|q|, Q_FLOOR) of q (Euclidean); s = sum_k adv_k / sum_k |adv_k|  in [-1, 1]
-    gate = clip((s - S_OFF) / (S_FULL - S_OFF), 0, 1),  0 with fewer than MIN_NEIGHBOURS
+The decision is the kind's, not the window's: a window of 0.3 s is a phase of a movement (one phase of a sine
+looks like a ramp), and a residual switched on at one phase of every cycle kicks the joint there. So at
+deployment net and gross are pooled over the recent moving windows, N_t = LAMBDA N_{t-1} + net_t (G_t likewise;
+a still target leaves them as they are), and the residual's mean is multiplied by
 
-so the residual acts fully where the windows like this one saw it win by a clear net share, not at all
-where it lost or where no real episode looked like this one; there the command is the PID's, bit for bit.
+    gate_t = clip((N_t / G_t - S_OFF) / (S_FULL - S_OFF), 0, 1)     for a known window, 0 for an unknown one:
+
+on where the recent movement, window by window, is like movements on which it won by a clear net share; off
+where it lost, and where no real episode looked like this window; there the command is the PID's, bit for bit.
 An empty evidence (no windows) is the PID everywhere.
 """
 from __future__ import annotations
@@ -29,8 +34,10 @@ W = 5              # periods over which a command's effect on the error is count
 RADIUS = 0.3      # a window's neighbours: evidence windows within RADIUS x max(|q|, Q_FLOOR) of it
 Q_FLOOR = 0.3     # (relative: a large jump and a larger one are alike; envelope units)
 MIN_NEIGHBOURS = 2 # fewer than this, and no real episode looked like this window: the residual is off
-S_OFF = 0.1        # net share of the neighbours' advantage at or below which the residual is off
+S_OFF = 0.1        # pooled net share of the advantage at or below which the residual is off
 S_FULL = 0.3       # ... and at or above which it is fully on
+LAMBDA = 0.95      # the pool's memory per moving step (a time constant of 2 s at 10 Hz: more than a fast cycle)
+STILL = 1e-6       # |q| below this: a still target, where the residual is exactly 0 and there is no evidence
 
 
 @dataclass
@@ -75,21 +82,44 @@ def paired_advantage(err_pid: np.ndarray, err_res: np.ndarray) -> np.ndarray:
     return (c[hi] - c[t]) / (hi - t)
 
 
-def gate(q: np.ndarray, ev: Evidence | None) -> np.ndarray:
-    """(N,) in [0, 1] for windows q (N, D); all ones without evidence (the residual acts wherever the envelope
-    lets it), all zeros for an empty one."""
+def neighbours(q: np.ndarray, ev: Evidence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For windows q (N, D): (net (N,), gross (N,), known (N,) bool), the mean advantage and mean |advantage| of each
+    window's neighbours in `ev`, and whether it has MIN_NEIGHBOURS of them."""
     q = np.asarray(q, np.float32)
-    if ev is None:
-        return np.ones(q.shape[0], np.float32)
-    M = ev.advantage.size
-    if M == 0:
-        return np.zeros(q.shape[0], np.float32)
+    if ev.advantage.size == 0:
+        z = np.zeros(q.shape[0], np.float32)
+        return z, z, np.zeros(q.shape[0], bool)
     d2 = (np.sum(q * q, axis=1)[:, None] + np.sum(ev.windows * ev.windows, axis=1)[None, :]
           - 2.0 * q @ ev.windows.T)                                                    # (N, M)
     r = RADIUS * np.maximum(np.sqrt(np.sum(q * q, axis=1)), Q_FLOOR)                   # (N,)
-    near = d2 <= (r * r)[:, None]                                                      # (N, M)
-    net = near @ ev.advantage                                                          # (N,)
-    gross = near @ np.abs(ev.advantage)
-    share = net / np.maximum(gross, 1e-12)
-    g = np.clip((share - S_OFF) / (S_FULL - S_OFF), 0.0, 1.0)
-    return np.where(near.sum(axis=1) >= MIN_NEIGHBOURS, g, 0.0).astype(np.float32)
+    near = (d2 <= (r * r)[:, None]).astype(np.float32)                                # (N, M)
+    count = near.sum(axis=1)
+    c = np.maximum(count, 1.0)
+    return (near @ ev.advantage) / c, (near @ np.abs(ev.advantage)) / c, count >= MIN_NEIGHBOURS
+
+
+def moving(q: np.ndarray) -> np.ndarray:
+    """(N,) bool: the window's target moves (phi != 0), where the residual can act at all."""
+    return np.sqrt(np.sum(np.asarray(q, np.float32) ** 2, axis=1)) > STILL
+
+
+def init_pool(batch: int) -> dict:
+    return {"net": np.zeros(batch, np.float32), "gross": np.zeros(batch, np.float32)}
+
+
+def pooled_gate(q: np.ndarray, ev: Evidence | None, pool: dict | None) -> tuple[np.ndarray, dict | None]:
+    """(gate (N,) in [0, 1], the next pool) for this step's windows q (N, D) and the pool so far (None: empty).
+
+    Without evidence the gate is 1 (the residual acts wherever the envelope lets it) and there is no pool."""
+    q = np.asarray(q, np.float32)
+    if ev is None:
+        return np.ones(q.shape[0], np.float32), None
+    pool = init_pool(q.shape[0]) if pool is None else pool
+    net, gross, known = neighbours(q, ev)
+    use = moving(q) & known
+    lam = np.float32(LAMBDA)
+    n = np.where(use, lam * pool["net"] + net, pool["net"]).astype(np.float32)
+    g = np.where(use, lam * pool["gross"] + gross, pool["gross"]).astype(np.float32)
+    share = n / np.maximum(g, 1e-12)
+    out = np.clip((share - S_OFF) / (S_FULL - S_OFF), 0.0, 1.0)
+    return np.where(known, out, 0.0).astype(np.float32), {"net": n, "gross": g}

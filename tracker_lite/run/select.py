@@ -66,8 +66,10 @@ def build_evidence(logs_pid: list, logs_res: list, taus: list, cfg: Config, enve
         e_pid = np.sum((lp.angle_deg - lp.target_deg) ** 2, axis=1)               # (T,)
         e_res = np.sum((lr.angle_deg - lr.target_deg) ** 2, axis=1)
         a = EV.paired_advantage(e_pid, e_res)                                     # (T-1,) one per action
-        win.append(windows(np.stack(tr[:a.size]), cfg, envelope))
-        adv.append(a)
+        q = windows(np.stack(tr[:a.size]), cfg, envelope)                         # (T-1, D)
+        keep = EV.moving(q)                                                       # a still target has no residual
+        win.append(q[keep])
+        adv.append(a[keep])
     if not adv:
         return EV.Evidence(np.zeros((0, envelope.size), np.float32), np.zeros(0, np.float32))
     return EV.Evidence(np.concatenate(win), np.concatenate(adv))
