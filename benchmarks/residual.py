@@ -117,6 +117,8 @@ def residual_size(cfg, controller) -> float:
         ctrl.reset()
         obs, info = TrackingEnv(env, cfg.task).reset(seed=EVAL_SEED, options={"trajectory": tr})
         tracking = TrackingEnv(env, cfg.task)
+        if hasattr(ctrl, "begin_trajectory"):
+            ctrl.begin_trajectory(tr)
         obs, info = tracking.reset(seed=EVAL_SEED, options={"trajectory": tr})
         done = False
         while not done:

@@ -62,12 +62,12 @@ def test_selection_writes_its_evidence_and_the_deployed_controller_is_no_worse_t
 
 
 def test_a_gated_residual_that_loses_over_the_set_leaves_exactly_the_pid(tmp_path, monkeypatch):
-    real_gate = EV.pooled_gate
-    monkeypatch.setattr(EV, "pooled_gate", lambda q, ev, pool: real_gate(q, ev, pool) if ev is None or
-                        ev.advantage.size == 0 else (np.ones(len(q), np.float32), pool))   # the residual everywhere
+    real_gate = EV.trajectory_gate
+    monkeypatch.setattr(EV, "trajectory_gate", lambda q, ev: real_gate(q, ev) if ev is None or
+                        ev.advantage.size == 0 else 1.0)               # whatever the evidence: the residual everywhere
     run = _run_with_a_residual(tmp_path, 6.0)
     sel = select_run(run, log=lambda m: None)
-    monkeypatch.setattr(EV, "pooled_gate", real_gate)
+    monkeypatch.setattr(EV, "trajectory_gate", real_gate)
     assert sel.record["residual"]["mean"] > sel.record["pid"]["mean"]     # it loses over the set, so
     assert sel.record["decision"] == "pid" and sel.evidence.advantage.size == 0
     deployed, cfg = policy_from_run(run)

@@ -23,7 +23,8 @@ def act_step(wm: dict, actor: dict, d: WM.Dims, cfg: Config, n_joints: int, rng:
     """Raw obs (B, obs) and raw tau (B, tau) -> (carry, action (B, act) in [-1, 1]).
 
     envelope: the residual controller's (tau,) envelope (model/actor_critic.py, ff_gate), None for the paper's actor.
-    evidence: where real episodes saw the residual beat its PID (model/evidence.py); None: wherever the envelope lets it.
+    evidence: where real episodes saw the residual beat its PID (model/evidence.py); with it the residual is scaled by
+      carry["gate"] (B,), the trajectory's gate, 0 if absent; None: wherever the envelope lets it.
 
     explore=True samples the action from the actor; False takes the mean of its truncated normal.
     DreamerV2 evaluates with the mode clip(tanh(m)), but a wide distribution pressed against a bound
@@ -35,9 +36,9 @@ def act_step(wm: dict, actor: dict, d: WM.Dims, cfg: Config, n_joints: int, rng:
     B = o.shape[0]
     uniform = rng.random((B, d.groups)).astype(np.float32)                 # (B, G) latents sampled
     h, z = WM.obs_step(wm, d, carry["h"], carry["z"], carry["a"], o, carry["first"], uniform)
-    gate, pool = None, None
-    if evidence is not None:                                               # the kind's evidence, pooled over steps
-        gate, pool = EV.pooled_gate(AC.feedforward_features(t, n_joints) / envelope, evidence, carry.get("pool"))
+    gate = None
+    if evidence is not None:             # the trajectory's gate (evidence.trajectory_gate); never told it: the PID
+        gate = np.asarray(carry.get("gate", np.zeros(B)), np.float32)
     raw = AC.actor_forward(actor, cfg, n_joints, np.concatenate([z, h], axis=-1), t, envelope, gate)[0]  # (B, 2 act)
     if explore:
         a = D.actor_dist_forward(raw, D.actor_noise(rng, (B, d.act)).astype(np.float32))[0]
@@ -45,8 +46,8 @@ def act_step(wm: dict, actor: dict, d: WM.Dims, cfg: Config, n_joints: int, rng:
         a = D.actor_mean(raw)
     a = np.asarray(a, np.float32)
     out = {"h": h, "z": z, "a": a, "first": np.zeros(B, bool)}
-    if pool is not None:
-        out["pool"] = pool
+    if "gate" in carry:
+        out["gate"] = carry["gate"]
     return out, a
 
 

@@ -13,16 +13,19 @@ actor saw, the window q = phi(tau_t) / envelope (model/actor_critic.py), and the
 windows within RADIUS max(|q|, Q_FLOOR) of it; it is known with MIN_NEIGHBOURS of them, and then gives their
 mean advantage `net` and mean |advantage| `gross`.
 
-The decision is the kind's, not the window's: a window of 0.3 s is a phase of a movement (one phase of a sine
-looks like a ramp), and a residual switched on at one phase of every cycle kicks the joint there. So at
-deployment net and gross are pooled over the recent moving windows, N_t = LAMBDA N_{t-1} + net_t (G_t likewise;
-a still target leaves them as they are), and the residual's mean is multiplied by
+The decision is the movement's, not the window's, and it is made before the movement starts: a window of
+0.3 s is a phase of a movement (one phase of a sine looks like a ramp), and a residual switched on in some phases
+and off in others is worse than both (the finger's fast sines 1.12x the PID with a per-window gate, and pf's
+fast human-like target 4.08 against the PID's 3.50 and the residual's 3.12 with a gate pooled over 2 s). The
+targets are known ahead (a trajectory file), so the whole trajectory's moving windows are weighed together,
 
-    gate_t = clip((N_t / G_t - S_OFF) / (S_FULL - S_OFF), 0, 1)     for a known window, 0 for an unknown one:
+    share = sum_known net / sum_known gross,   gate = clip((share - S_OFF) / (S_FULL - S_OFF), 0, 1),
 
-on where the recent movement, window by window, is like movements on which it won by a clear net share; off
-where it lost, and where no real episode looked like this window; there the command is the PID's, bit for bit.
-An empty evidence (no windows) is the PID everywhere.
+0 when fewer than KNOWN_SHARE of its moving windows are known, and the residual's mean is multiplied by that one
+gate for the whole trajectory: on where movements like this one, window by window, saw it win by a clear net
+share; off where they saw it lose and where no real episode looked like them; there the command is the PID's,
+bit for bit. An empty evidence (no windows) is the PID everywhere, and so is a policy with evidence that is
+never told its trajectory (run/policy.py, PolicyController.begin_trajectory).
 """
 from __future__ import annotations
 
@@ -30,13 +33,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .actor_critic import feedforward_features
+from .world_model import preprocess_tau
+
 W = 5              # periods over which a command's effect on the error is counted (0.5 s at 10 Hz)
 RADIUS = 0.3      # a window's neighbours: evidence windows within RADIUS x max(|q|, Q_FLOOR) of it
 Q_FLOOR = 0.3     # (relative: a large jump and a larger one are alike; envelope units)
 MIN_NEIGHBOURS = 2 # fewer than this, and no real episode looked like this window: the residual is off
-S_OFF = 0.1        # pooled net share of the advantage at or below which the residual is off
+S_OFF = 0.1        # net share of the trajectory's advantage at or below which the residual is off
 S_FULL = 0.3       # ... and at or above which it is fully on
-LAMBDA = 0.95      # the pool's memory per moving step (a time constant of 2 s at 10 Hz: more than a fast cycle)
+KNOWN_SHARE = 0.5  # a trajectory fewer of whose moving windows than this have neighbours is new: the PID
 STILL = 1e-6       # |q| below this: a still target, where the residual is exactly 0 and there is no evidence
 
 
@@ -103,23 +109,21 @@ def moving(q: np.ndarray) -> np.ndarray:
     return np.sqrt(np.sum(np.asarray(q, np.float32) ** 2, axis=1)) > STILL
 
 
-def init_pool(batch: int) -> dict:
-    return {"net": np.zeros(batch, np.float32), "gross": np.zeros(batch, np.float32)}
+def windows(taus: np.ndarray, cfg, envelope: np.ndarray, n_joints: int = 1) -> np.ndarray:
+    """(T, D) q = phi(tau) / envelope of raw taus (T, D), as the residual's actor sees them (model/actor_critic.py)."""
+    t = preprocess_tau(np.asarray(taus, np.float32), cfg, n_joints)
+    return (feedforward_features(t, n_joints) / envelope).astype(np.float32)
 
 
-def pooled_gate(q: np.ndarray, ev: Evidence | None, pool: dict | None) -> tuple[np.ndarray, dict | None]:
-    """(gate (N,) in [0, 1], the next pool) for this step's windows q (N, D) and the pool so far (None: empty).
-
-    Without evidence the gate is 1 (the residual acts wherever the envelope lets it) and there is no pool."""
-    q = np.asarray(q, np.float32)
+def trajectory_gate(q: np.ndarray, ev: Evidence | None) -> float:
+    """The one gate in [0, 1] of a trajectory whose windows are q (T, D): 1 without evidence."""
     if ev is None:
-        return np.ones(q.shape[0], np.float32), None
-    pool = init_pool(q.shape[0]) if pool is None else pool
+        return 1.0
+    q = np.asarray(q, np.float32)[moving(q)]
+    if q.shape[0] == 0 or ev.advantage.size == 0:
+        return 0.0
     net, gross, known = neighbours(q, ev)
-    use = moving(q) & known
-    lam = np.float32(LAMBDA)
-    n = np.where(use, lam * pool["net"] + net, pool["net"]).astype(np.float32)
-    g = np.where(use, lam * pool["gross"] + gross, pool["gross"]).astype(np.float32)
-    share = n / np.maximum(g, 1e-12)
-    out = np.clip((share - S_OFF) / (S_FULL - S_OFF), 0.0, 1.0)
-    return np.where(known, out, 0.0).astype(np.float32), {"net": n, "gross": g}
+    if known.mean() < KNOWN_SHARE:
+        return 0.0
+    share = float(net[known].sum() / max(float(gross[known].sum()), 1e-12))
+    return float(np.clip((share - S_OFF) / (S_FULL - S_OFF), 0.0, 1.0))

@@ -126,6 +126,9 @@ def run_episode(tracking_env, controller, traj: Trajectory, seed: int | None = N
                                                     ("p", m), ("u", m))}
     rew = np.full(T, np.nan)
     controller.reset()
+    begin = getattr(controller, "begin_trajectory", None)     # a controller that decides per target (run/policy.py)
+    if begin is not None:
+        begin(traj)
     obs, info = tracking_env.reset(seed=seed, options={"trajectory": traj})
 
     def record(t: int, obs, info) -> None:

@@ -101,6 +101,8 @@ def evaluate_suite(cfg, controller_name_or_factory, suite_name: str, seed: int =
             rows.append({"name": traj.name, "mse": scores[0], "rmse": scores[1], "max_error": scores[2],
                          "steps": log.n_steps, "total_reward": log.total_reward, "stopped_by": log.stopped_by,
                          "steps_completed": log.steps_completed, "steps_planned": log.planned_steps})
+            if getattr(ctrl, "last_gate", None) is not None:      # how much a residual acted on it (run/select.py)
+                rows[-1]["residual_gate"] = float(ctrl.last_gate)
             if traj.name in kinds:                        # a hold is scored after its approach from rest
                 skip = scored_from(kinds[traj.name])
                 rows[-1].update(type=kinds[traj.name], mse=task_mse(log.angle_deg[skip:], log.target_deg[skip:])

@@ -17,9 +17,11 @@ from ..config import Config, from_dict, to_dict
 from ..control.pid import PIDController, PIDGains, PIDLaw, split_forward
 from ..files import DamagedFileError, atomic_save_npz, load_npz
 from ..envs.spaces import action_to_kpa, kpa_to_action
+from ..model import evidence as EV
 from ..model.acting import ActingPolicy
 from ..model.actor_critic import residual_effort
 from ..model.agent import Agent
+from ..task.tau import tau_windows
 
 SNAPSHOT = "snapshot.npz"
 
@@ -159,8 +161,20 @@ class PolicyController:
 
     def reset(self) -> None:
         self.carry = self.agent.init_state(1)
+        self.last_gate = None
         if self.residual is not None:
             self.residual.reset()
+
+    def begin_trajectory(self, traj) -> None:
+        """Told the episode's whole target (after `reset`): a residual with evidence decides here, once, how much it
+        acts on this trajectory (model/evidence.py, trajectory_gate); without being told, it is its PID."""
+        ev = getattr(self.agent, "evidence", None)
+        if self.residual is None or ev is None:
+            return
+        cfg = self.agent.cfg
+        q = EV.windows(tau_windows(traj, cfg.task.lookahead), cfg, self.agent.ff_envelope, self.agent.n_joints)
+        self.last_gate = EV.trajectory_gate(q, ev)
+        self.carry["gate"] = np.full(1, self.last_gate, np.float32)
 
     def act(self, obs: np.ndarray, tau_raw: np.ndarray) -> np.ndarray:
         self.carry, a = self.agent.act(self.carry, obs[None], tau_raw[None], explore=self.explore)

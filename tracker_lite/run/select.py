@@ -19,8 +19,6 @@ from ..config import Config
 from ..files import atomic_save_npz, atomic_write_json, load_npz
 from ..model import evidence as EV
 from ..model.acting import ActingPolicy
-from ..model.actor_critic import feedforward_features
-from ..model.world_model import preprocess_tau
 from .evaluate import SELECTION, evaluate_suite
 from ..task.typed import SELECTION_STEPS, selection_trajectories
 from .policy import SNAPSHOT, PolicyController, policy_from_run
@@ -51,12 +49,6 @@ class _Recording(PolicyController):
         return super().act(obs, tau_raw)
 
 
-def windows(taus: np.ndarray, cfg: Config, envelope: np.ndarray, n_joints: int = 1) -> np.ndarray:
-    """(T, D) q = phi(tau) / envelope of raw taus (T, D), as the actor sees them (model/actor_critic.py)."""
-    t = preprocess_tau(np.asarray(taus, np.float32), cfg, n_joints)
-    return (feedforward_features(t, n_joints) / envelope).astype(np.float32)
-
-
 def build_evidence(logs_pid: list, logs_res: list, taus: list, cfg: Config, envelope: np.ndarray) -> EV.Evidence:
     """The paired evidence of two passes over the same trajectories; an episode a safe state cut is left out."""
     win, adv = [], []
@@ -66,7 +58,7 @@ def build_evidence(logs_pid: list, logs_res: list, taus: list, cfg: Config, enve
         e_pid = np.sum((lp.angle_deg - lp.target_deg) ** 2, axis=1)               # (T,)
         e_res = np.sum((lr.angle_deg - lr.target_deg) ** 2, axis=1)
         a = EV.paired_advantage(e_pid, e_res)                                     # (T-1,) one per action
-        q = windows(np.stack(tr[:a.size]), cfg, envelope)                         # (T-1, D)
+        q = EV.windows(np.stack(tr[:a.size]), cfg, envelope)                         # (T-1, D)
         keep = EV.moving(q)                                                       # a still target has no residual
         win.append(q[keep])
         adv.append(a[keep])
