@@ -149,7 +149,11 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
         "rmse": log.rmse if ok else None, "max_error": log.max_error if ok else None, "steps": log.n_steps,
         "total_reward": log.total_reward, "seed": seed, "measured": where, "true_angle_mse": true_mse,
         "stopped_by": log.stopped_by, "steps_completed": log.steps_completed, "steps_planned": log.planned_steps,
-        "frame": log.frame, "policy_run": loaded})
+        "frame": log.frame, "policy_run": loaded, "residual_gate": getattr(ctrl, "last_gate", None)})
+    gate = getattr(ctrl, "last_gate", None)
+    if gate is not None:                                 # a residual with evidence decided for this trajectory
+        _status(f"residual on this trajectory: {gate:.2f} of it (run/select.py: the evidence of its selection "
+                "episodes; 0 is the PID alone)")
     _status(f"wrote {out}/episode.csv, episode.svg, config.json, summary.json")
     if log.stopped_by is not None:
         click.echo(stopped_line(log.stopped_by, log.steps_completed, log.planned_steps))

@@ -25,6 +25,7 @@ CFG = make_config("tiny", {"ac.controller": "tracker+pid"})
 
 
 def _run_with_a_residual(tmp_path, scale: float):
+    tmp_path.mkdir(parents=True, exist_ok=True)
     law = PIDLaw.make(build_pid(CFG).gains, 1, 2, CFG.env.p_limit_kpa, CFG.env.control_period_s)
     agent = Agent(CFG, training_trajectories(CFG, 0), seed=0, pid=law)
     rng = np.random.default_rng(1)
@@ -111,3 +112,19 @@ def test_a_safe_state_in_a_pass_ends_the_selection_with_the_pid(tmp_path, monkey
     assert calls == ["pid", "residual"]                             # no pass re-arms a rig a safe state stopped
     assert sel.record["decision"] == "pid" and sel.record["stopped_by"] == "range"
     assert policy_from_run(run)[0].evidence.advantage.size == 0
+
+
+def test_play_says_how_much_of_the_residual_acted_on_its_trajectory(tmp_path, monkeypatch):
+    from click.testing import CliRunner
+    from tracker_lite.cli import main
+    monkeypatch.setenv("TRACKER_LITE_RUNS", str(tmp_path / "runs"))
+    run = _run_with_a_residual(tmp_path / "r", 2.0)
+    sel = select_run(run, log=lambda m: None)
+    out = tmp_path / "play"
+    res = CliRunner().invoke(main, ["play", "trajectories/slow.csv", "--preset", "tiny", "--from-run", str(run),
+                                    "--run-dir", str(out)])
+    assert res.exit_code == 0, res.output
+    gate = json.loads((out / "summary.json").read_text())["residual_gate"]
+    assert 0.0 <= gate <= 1.0 and f"residual on this trajectory: {gate:.2f}" in res.output
+    if sel.record["decision"] == "pid":
+        assert gate == 0.0
