@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from tracker_lite.config import EnvConfig, make_config
@@ -26,6 +26,7 @@ kpa = st.floats(0.0, LIMIT)
 
 @settings(max_examples=200, deadline=None, derandomize=True)
 @given(st.floats(-20.0, 60.0), st.floats(-400.0, 400.0), kpa, kpa, kpa, kpa)
+@example(33.9375, 168.0, 0.0, 0.0, 164.0, 0.0)     # braking at the top while the far edge's cap slows the vent
 def test_gate_only_brakes(angle, vel, pf, pe, hf, he):
     q, changed = brake(angle, vel, [pf, pe], -10.0, 50.0, LIMIT, P, [hf, he])
     assert np.all(q >= 0.0) and np.all(q <= LIMIT)

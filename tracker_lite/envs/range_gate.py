@@ -119,16 +119,18 @@ def brake(angle: float, vel: float, command_kpa, lo: float, hi: float, p_limit_k
     lim = np.broadcast_to(np.asarray(p_limit_kpa, np.float64), (2,))
     held = np.zeros(2) if pressure_kpa is None else np.clip(np.asarray(pressure_kpa, np.float64).reshape(2), 0.0, lim)
     q = np.clip(p, 0.0, lim)
+    p_in = q.copy()                                                        # the command, in range
     up, down = room(float(angle), float(vel), float(lo), float(hi), params)
     edges = ((0, 1, up), (1, 0, down))                                     # flexor pushes up, extensor down
     for push, anta, r in edges:
         _limit_push(q, held, push, anta, r, params)
     push, anta, r = min(edges, key=lambda e: e[2])
     if r < 0:          # momentum alone carries it past edge - margin: brake (after both caps, so the other edge's
-        s = min(-r / params.ramp_deg, 1.0)                     # cap does not take back the antagonist's brake)
-        q[push] = (1.0 - s) * q[push]
+        s = min(-r / params.ramp_deg, 1.0)                     # cap does not take back the antagonist's brake;
+        q[push] = (1.0 - s) * min(q[push], p_in[push])         # nor the far edge's cap on venting raise the pusher)
         q[anta] = max(q[anta], s * params.brake_fraction * lim[anta])
     q = np.clip(q, 0.0, lim)
+    q = np.where(np.abs(q - p_in) <= 1e-9, p_in, q)                      # rounding (1e-14 kPa) is no change
     return q, bool(np.any(q != p))
 
 
