@@ -3,13 +3,15 @@ feedforward's held-out check. Prints tables for docs/results.md; writes nothing 
 
   rig      for each participant, one at a time: the emulator behind a pty, `calibrate --port`, `tune-pid --port`
            (a tuning a safe state stopped goes on with `tune-pid --resume`, twice at most, in the same rig time);
-           then `tune-pid` offline on the simulator
+           then `tune-pid --max-evals N` offline on the simulator (an evaluation budget, no wall clock: the
+           denominator does not depend on the machine's load)
   compare  per participant: the calibrated band and zero offset, how tune-pid --port found its gains and the rig
            time it took, and the finger-suite MSE of the rig-tuned and the offline gains on the simulator, under
            the rig's safety supervisor (what the rig-tuned gains were tuned under) and bare (`eval --from-run`)
   rigsim   the rig procedure in-process on held-out participants, as a rig sees it (fresh noise every episode, a 1 s
-           settle), in four arms: without the kp rule and the confirmation runs, with either, with both; the bare
-           finger-suite MSE of the gains each arm tunes (lower is better), per participant over --seeds
+           settle), in two arms: the search on the rig only, and with the plant fit (the fitted simulator's
+           offline search, confirmed on the rig); the bare finger-suite MSE of each arm's gains over the offline
+           tune's (OUT/off/X, made here if missing), per participant over --seeds
   diagnose where the rig-tuned gains lose to the offline ones (OUT/off/X, made by `rig` or `offline`): per
            participant the rigsim tune's bare suite MSE per trajectory against the offline gains', their ki / kp and
            kv, and both gains' mean MSE on the rig's own tuning trajectory over --runs rig-like runs (does the
@@ -21,7 +23,7 @@ feedforward's held-out check. Prints tables for docs/results.md; writes nothing 
   OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/friction_pid.py rig --out runs/friction
   python benchmarks/friction_pid.py compare --out runs/friction
   OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/friction_pid.py kv --out runs/kv --participants rfric31 rfric32
-  OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/friction_pid.py rigsim --out runs/rigsim   # about 12 min
+  OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/friction_pid.py rigsim --out runs/rigsim   # about 4 min a participant
   OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/friction_pid.py diagnose --out runs/friction   # about 5 min
 """
 from __future__ import annotations
@@ -96,8 +98,8 @@ def rig(a) -> None:
             if crc == 0 and trc == 0:
                 (out / f"ok-{p}").touch()
         if a.offline and not (out / "off" / p / "pid_gains.json").is_file():
-            _run(["tune-pid", "--preset", "finger", "--set", f"env.participant={p}", "--run-dir", str(out / "off" / p)],
-                 out / f"off-{p}.log", env)
+            _run(["tune-pid", "--preset", "finger", "--set", f"env.participant={p}", "--max-evals", str(a.max_evals),
+                  "--run-dir", str(out / "off" / p)], out / f"off-{p}.log", env)
 
 
 def supervised(cfg):
@@ -127,7 +129,8 @@ def compare(a) -> None:
             ratios.append(r)
         bare.append(b_rig / b_off)
         lo, hi = prof["rest_band_deg"]
-        method = "relay" if rec["method"] == "relay" else "step-FOPDT-SIMC"
+        method = ("relay" if rec["method"] == "relay" else "step-FOPDT-SIMC") + {
+            tune_rig.PLANT_FIT: ", plant fit", "rig search": ", rig search"}.get(rec.get("search"), "")
         again = f", resumed {rec['resumed']}x" if rec.get("resumed") else ""
         print(f"| {p} | {hi - lo:.1f} | {prof['zero_offset_deg']:+.2f} | {method} ({len(rec.get('relay_tries') or [])}{again}) | "
               f"{rec.get('rig_s_used', 0):.0f}{'' if rec.get('complete', True) else ' (stopped)'} | {fmt(m_rig)} | "
@@ -158,28 +161,52 @@ class RigLike:
         return self.env.step(action)
 
 
-RIGSIM_ARMS = {"neither": (float("inf"), 1), "kp rule": (tune_rig.KP_PER_KFF, 1),
-               "confirmation": (float("inf"), tune_rig.CONFIRM_RUNS), "both": (tune_rig.KP_PER_KFF, tune_rig.CONFIRM_RUNS)}
+RIGSIM_ARMS = {"rig search": False, "plant fit": True}      # tune_relay(plant_fit=...)
+
+
+def offline_tune(cfg, d: Path, max_evals: int) -> Path:
+    """`tune-pid --set env.participant=X --max-evals N` in-process (the same call): OUT/off/X, made once."""
+    if not (d / "pid_gains.json").is_file():
+        rec = tune.tune_pid(cfg, lambda: make_env(cfg.env, 0), run_episode, budget_s=float("inf"),
+                            log=lambda s: None, max_evals=max_evals)
+        atomic_write_json(d / "pid_gains.json", dict(rec, tuned_on="simulator"))
+    return d
 
 
 def rigsim(a) -> None:
-    tot = {arm: [] for arm in RIGSIM_ARMS}
+    """Per held-out participant: the offline tune, then the rig procedure in-process without and with the plant fit;
+    the bare finger-suite MSE of each arm's gains over the offline gains'."""
+    ratios = {arm: [] for arm in RIGSIM_ARMS}
     for p in a.participants:
         cfg = make_config("finger", {"env.participant": p})
-        row = []
-        for arm, (kp_per_kff, confirm) in RIGSIM_ARMS.items():
-            tune_rig.KP_PER_KFF, tune_rig.CONFIRM_RUNS = kp_per_kff, confirm
+        suite = lambda d: evaluate_suite(cfg, "pid", "finger", seed=0, controller_run_dir=d)["mean"]  # noqa: E731
+        m_off = suite(offline_tune(cfg, Path(a.out) / "off" / p, a.max_evals))
+        row = [f"offline {m_off:.2f}"]
+        for arm, fit in RIGSIM_ARMS.items():
             vals = []
             for seed in a.seeds:
-                env = SafetyWrapper(RigLike(make_env(cfg.env, seed)), gate=for_preset(cfg.env.preset), log=lambda m: None)
-                rec = tune_rig.tune_relay(cfg, env, run_episode, rig_s=60.0 * a.minutes, log=lambda s: None)
                 d = Path(a.out) / arm.replace(" ", "_") / f"{p}-s{seed}"
-                atomic_write_json(d / "pid_gains.json", rec)
-                vals.append(evaluate_suite(cfg, "pid", "finger", seed=0, controller_run_dir=d)["mean"])
-            tot[arm].append(float(np.mean(vals)))
-            row.append(f"{arm} {tot[arm][-1]:.2f}")
+                if not (d / "pid_gains.json").is_file():
+                    env = SafetyWrapper(RigLike(make_env(cfg.env, seed)), gate=for_preset(cfg.env.preset),
+                                        log=lambda m: None)
+                    rec = tune_rig.tune_relay(cfg, env, run_episode, rig_s=60.0 * a.minutes, log=lambda s: None,
+                                              max_evals=a.max_evals, plant_fit=fit)
+                    atomic_write_json(d / "pid_gains.json", rec)
+                rec = json.loads((d / "pid_gains.json").read_text())
+                vals.append(suite(d))
+                ratios[arm].append(vals[-1] / m_off)
+                if fit:
+                    pf = rec.get("plant_fit", {})
+                    row.append(f"[s{seed}: fit {pf.get('fit', {}).get('mse_deg2', float('nan')):.2f} deg^2, rig "
+                               f"{np.mean(pf.get('incumbent_runs') or [np.nan]):.2f} vs fit "
+                               f"{np.mean([x if x is not None else np.inf for x in pf.get('candidate_runs') or [np.nan]]):.2f}"
+                               f", kept {rec.get('search')}]")
+            row.append(f"{arm} {np.mean(vals):.2f} ({np.mean(vals) / m_off:.2f}x)")
         print(f"{p}: " + ", ".join(row), flush=True)
-    print("mean over participants: " + ", ".join(f"{arm} {np.mean(v):.2f}" for arm, v in tot.items()))
+    for arm, r in ratios.items():
+        r = np.array(r)
+        print(f"{arm}: ratio to offline median {np.median(r):.2f}, mean {r.mean():.2f}, within 1.2x {np.sum(r <= 1.2)} "
+              f"of {len(r)}")
 
 
 def rig_like_tune(cfg, p: str, seed: int, minutes: float, out: Path) -> Path | None:
@@ -292,6 +319,8 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=6, help="diagnose: rig-like runs of each gains on the tuning trajectory")
     ap.add_argument("--no-offline", dest="offline", action="store_false",
                     help="rig: only the rig runs (the offline tunes in OUT/off/ come from another run)")
+    ap.add_argument("--max-evals", type=int, default=400,
+                    help="offline tunes (and rigsim's searches): evaluations, with no wall-clock budget")
     ap.add_argument("--base-evals", type=int, default=60, help="kv: evaluations of the search without kv")
     ap.add_argument("--extra-evals", type=int, default=40, help="kv: more evaluations, with kv or without")
     a = ap.parse_args()

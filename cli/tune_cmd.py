@@ -7,11 +7,12 @@ import time
 from pathlib import Path
 
 import click
+import numpy as np
 
 from tracker_lite.config import save_config
 from tracker_lite.control import GAINS_FILE, shipped_gains_path
 from tracker_lite.control.tune import TuningStopped, same_fitting, tune_pid
-from tracker_lite.control.tune_rig import KP_PER_KFF, resumable, tune_relay
+from tracker_lite.control.tune_rig import KP_PER_KFF, PLANT_FIT, resumable, tune_relay
 from tracker_lite.envs.safety import SafeStateError, SafetyWrapper
 from tracker_lite.files import atomic_write_json
 from tracker_lite.hw.factory import make_env_for
@@ -133,7 +134,17 @@ def method_line(record: dict) -> str:
         how = (f"step tests (no relay cycled): first order plus dead time K {sm['k_deg_per_kpa']:.3g} deg/kPa, "
                f"tau {sm['tau_s']:.2f} s, dead time {sm['theta_s']:.2f} s, SIMC start")
     again = f", resumed {record['resumed']}x after a safe state" if record.get("resumed") else ""
-    return (f"method: {how}, then the search; rig time {record.get('rig_s_used', 0):.0f} s of "
+    fit = record.get("plant_fit") or {}
+    if fit.get("fit"):
+        inc, new = (np.mean([np.inf if x is None else x for x in fit[k]]) if fit[k] else float("nan")
+                    for k in ("incumbent_runs", "candidate_runs"))
+        then = (f"the search on the rig, then {PLANT_FIT} (fit {fit['fit']['mse_deg2']:.2f} deg^2 over "
+                f"{fit['fit']['steps']} logged steps, {fit['host_s']:.0f} s on the host; on the rig "
+                f"{len(fit['candidate_runs'])} runs each: {new:.2f} against the rig search's {inc:.2f} deg^2): "
+                f"kept the {'plant-fit' if record.get('search') == PLANT_FIT else 'rig search'} gains")
+    else:
+        then = "the search on the rig" + (f" (no plant fit: {fit['skipped']})" if fit.get("skipped") else "")
+    return (f"method: {how}, then {then}; rig time {record.get('rig_s_used', 0):.0f} s of "
             f"{record.get('rig_budget_s', 0):.0f} s{again}")
 
 
@@ -150,8 +161,16 @@ def method_line(record: dict) -> str:
                    "--minutes on the rig [default: relay with --port, else sweep].")
 @click.option("--minutes", default=5.0, type=click.FloatRange(min=0, min_open=True),
               help="relay: most time on the rig (device time: steps and settling).")
-@click.option("--budget-s", default=120.0, type=click.FloatRange(min=0), help="sweep: wall-clock budget of the refinement.")
-@click.option("--max-evals", default=400, type=click.IntRange(min=1), help="Most evaluations in the refinement.")
+@click.option("--budget-s", default=None, type=click.FloatRange(min=0),
+              help="sweep: wall-clock budget of the refinement [default: 120 s, none with --max-evals].")
+@click.option("--max-evals", default=None, type=click.IntRange(min=1),
+              help="Most evaluations in the refinement (and in the offline search on the fitted plant); given "
+                   "alone, it is the only budget, so the result does not depend on the machine's load [default: 400].")
+@click.option("--plant-fit/--no-plant-fit", default=True, show_default=True,
+              help="relay, finger: fit the finger plant to the rig's logged experiments and episodes, search the "
+                   "gains offline on the fitted simulator, and keep them if they beat the rig search's on the rig.")
+@click.option("--fit-evals", default=200, show_default=True, type=click.IntRange(min=1),
+              help="relay, finger: simulations of the logged episodes the plant fit may spend.")
 @click.option("--run-dir", default=None, type=click.Path(file_okay=False),
               help="Where to save pid_gains.json [default: runs/NAME/ with --user, else runs/tune-pid-<timestamp>].")
 @click.option("--save-default", is_flag=True,
@@ -161,12 +180,15 @@ def method_line(record: dict) -> str:
                    "search continues from its best gains within what is left of --minutes; the experiments are "
                    "not repeated.")
 @click.option("--seed", default=0, type=int, help="Simulator seed.")
-def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir, save_default, resume, seed):
+def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, plant_fit, fit_evals, run_dir, save_default,
+                 resume, seed):
     """Tune the PID: on the simulator (Ziegler-Nichols sweep) or on the rig (relay test), then a bounded search.
 
     Saves pid_gains.json (the gains, the experiments and the search history) and prints the gains.
     On the rig (--port) it runs a relay experiment within the user's pressure limit and calibrated
-    range, then refines the gains on a 10 s trajectory for at most --minutes; every command goes
+    range, then refines the gains on a 10 s trajectory for at most --minutes; on a finger it then fits
+    the simulator's finger to what the rig logged (the rig vented meanwhile), searches the gains offline
+    on the fitted plant, and keeps them if they beat the rig search's on a few rig runs. Every command goes
     through the safety supervisor, which vents on any fault. The gains file is rewritten (atomically)
     after every improvement, so a fault or Ctrl-C keeps the best gains found so far.
 
@@ -178,6 +200,9 @@ def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir,
     """
 
     method = method or ("relay" if port else "sweep")
+    if budget_s is None:                 # an evaluation count alone is a budget that does not depend on load
+        budget_s = float("inf") if max_evals is not None else 120.0
+    max_evals = 400 if max_evals is None else max_evals
     if method == "sweep" and port:
         raise click.UsageError("--method sweep drives the joint into a sustained oscillation: simulator only; "
                                "on a rig use --method relay (the default with --port)")
@@ -232,7 +257,8 @@ def tune_pid_cmd(cfg, port, user, method, minutes, budget_s, max_evals, run_dir,
         try:
             with scope:
                 record = tune_relay(cfg, env, run_episode, rig_s=60.0 * minutes, log=_status, max_evals=max_evals,
-                                    on_progress=lambda rec: keep(dict(rec, tuned_on=where)), resume=previous)
+                                    on_progress=lambda rec: keep(dict(rec, tuned_on=where)), resume=previous,
+                                    plant_fit=plant_fit, fit_evals=fit_evals)
                 record["tuned_on"] = where
         except KeyboardInterrupt:
             raise click.ClickException("interrupted: the muscles were vented" + (

@@ -29,19 +29,27 @@ from ..envs.safety import SafeStateError
 from ..envs.tracking import TrackingEnv
 from ..task.trajectory import Trajectory, from_angles
 from .pid import PIDGains
+from .plant_fit import FIT_EVALS, fit_plant, pick_segments, search_fitted
 from .tune import (CONFIRM_SEED, NoLimitCycle, NoStepResponse, RelayTooLarge, Rollout, TuningStopped, fit_fopdt,
                    fitting_of, identify_feedforward, mean_mse, refine, relay_experiment, simc_pid, step_test, zn_classic)
 
 
 class RigClock:
     """Device time an env has used: steps x period, plus the vented settle of each reset after the first,
-    plus `before_s` (what an interrupted tuning this one resumes had used)."""
+    plus `before_s` (what an interrupted tuning this one resumes had used).
+
+    It also logs what the plant fit needs: one segment per reset, {"phase", "y": angle of joint 0 read at the
+    reset and after every step (T+1,), "u": the pressures the supervisor applied (T, m)}; `phase` is what the
+    tuning was doing (set by the caller: "feedforward", "relay", "step", "search", "confirm"). A step the
+    supervisor cut short (a safe state) is not logged."""
 
     def __init__(self, env, before_s: float = 0.0):
         self.env = env
         self.steps = 0
         self.resets = 0
         self.before_s = float(before_s)
+        self.phase = "experiment"
+        self.segments: list[dict] = []
 
     def __getattr__(self, name: str):                 # n_joints, period_s, p_limit_kpa, latched, vent ...
         if name == "env":
@@ -55,11 +63,18 @@ class RigClock:
 
     def reset(self, seed=None, options=None):
         self.resets += 1
-        return self.env.reset(seed=seed, options=options)
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.segments.append({"phase": self.phase, "y": [float(obs[0])], "u": []})
+        return obs, info
 
     def step(self, action):
         self.steps += 1
-        return self.env.step(action)
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if not truncated and self.segments:
+            applied = info.get("action_applied_kpa", action) if isinstance(info, dict) else action
+            self.segments[-1]["u"].append(np.asarray(applied, np.float64).reshape(-1).copy())
+            self.segments[-1]["y"].append(float(obs[0]))
+        return obs, reward, terminated, truncated, info
 
 
 def rig_tuning_trajectory(lo: float, hi: float) -> Trajectory:
@@ -83,6 +98,7 @@ FLOOR_START = 0.15          # co-contraction, x the pressure limit: the refined 
 GUARD_MARGIN_DEG = 3.0       # a candidate stops this far outside the target range (the hard range is 10 deg out)
 KP_PER_KFF = 0.65           # the start's kp at most this x the identified kff (relay_start)
 CONFIRM_RUNS = 2            # a candidate that beats the incumbent on one run is kept on the mean of this many
+CONFIRM_FIT = 3             # rig runs each of the plant-fit gains and the rig search's before one is kept
 
 
 RELAY_TRIES = 6             # relay tests at most: enlarged x2 while the joint sticks, halved while the cycle is too large
@@ -210,7 +226,8 @@ def resumable(record: dict | None) -> str | None:
 
 def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[str], None] = print,
                max_evals: int = 400, accept_rel: float = 0.03,
-               on_progress: Callable[[dict], None] | None = None, resume: dict | None = None) -> dict:
+               on_progress: Callable[[dict], None] | None = None, resume: dict | None = None,
+               plant_fit: bool = True, fit_evals: int = FIT_EVALS) -> dict:
     """Relay test, then a refinement bounded by `rig_s` seconds of device time, on `env` (rig or simulator).
 
     `env` should be a SafetyWrapper (it clamps to the user's limit, gates the range, vents on faults).
@@ -219,12 +236,18 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
     A safe state before the first gains raises TuningStopped; after it the record keeps the best so far.
     `resume`: such a record (`resumable`): the experiments are not repeated; the search goes on from its best
     gains within what is left of `rig_s` (its rig time counts), so a safe state costs one episode, not the tuning.
+    `plant_fit` (finger preset): the search on the rig stops CONFIRM_FIT x 2 episodes early; the finger plant is
+    fitted to the logged experiments and episodes with the rig vented (`fit_and_confirm`), the offline search
+    runs on the fitted simulator (at most `max_evals` evaluations), and the rig then runs its gains and the
+    rig search's alternately, CONFIRM_FIT times each: the lower mean is kept ("search" in the record).
     """
     settle_s = float(getattr(env, "settle_s", 0.0) or 0.0)
     p_lim = float(np.min(np.minimum(np.asarray(env.p_limit_kpa, np.float64), cfg.env.p_limit_kpa)))
     lo, hi = (float(x) for x in getattr(env, "angle_range_deg", (cfg.task.angle_min_deg, cfg.task.angle_max_deg)))
     traj = rig_tuning_trajectory(lo, hi)
     cost = traj.n_steps * float(env.period_s) + settle_s
+    fit_on = bool(plant_fit) and cfg.env.preset == "finger"      # the fit knows the finger's participant layer
+    search_s = rig_s - (2 * CONFIRM_FIT * cost if fit_on else 0.0)     # the rig time the search on the rig may use
     if resume is not None:
         why = resumable(resume)
         if why is not None:
@@ -235,6 +258,7 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
         log(f"resuming the search from the best gains so far ({clock.used_s:.0f} s of {rig_s:.0f} s on the rig used)")
     else:
         clock, record, start = _experiments(cfg, env, rig_s, log, p_lim, lo, hi, settle_s, traj)
+    clock.phase = "search"
 
     def progress(gains: PIDGains, mse: float) -> None:
         record.update(gains=gains.to_dict(), tuning_mse=mse, rig_s_used=round(clock.used_s, 1))
@@ -244,7 +268,7 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
     def runs(g: PIDGains, n: int = CONFIRM_RUNS, first: int = 0) -> float:
         """The mean tuning MSE of `n` runs of `g` (fewer when the rig time runs out; inf if it left the range)."""
         vals = []
-        while len(vals) < n and clock.used_s + cost <= rig_s:
+        while len(vals) < n and clock.used_s + cost <= search_s:
             vals.append(mean_mse(tracking, g, [traj], p_lim, rollout, seed=CONFIRM_SEED * (first + len(vals)),
                                  bounds=bounds))
             if not np.isfinite(vals[-1]):
@@ -257,7 +281,7 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
     tracking = TrackingEnv(clock, cfg.task)
     start_mse, stopped = None, None
     try:
-        if clock.used_s + cost <= rig_s:
+        if clock.used_s + cost <= search_s:
             start_mse = runs(start)
             if np.isfinite(start_mse):
                 progress(start, start_mse)
@@ -265,12 +289,12 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
                 start_mse = float("inf") if not np.isnan(start_mse) else None
         base = start                   # the feedback x1/2, x1/4, x1/8, the best kept: a start that leaves the range,
         for f in (0.5, 0.25, 0.125):   # or rings where the relay's small cycle did not (large commands reshaped by
-            if resume is not None or start_mse is None or clock.used_s + cost > rig_s:     # the safety wrapper's
+            if resume is not None or start_mse is None or clock.used_s + cost > search_s:  # the safety wrapper's
                 break                  # range gate, more loop delay), is far from where one gain at a time helps;
                                        # half may ring where a quarter does not. A resumed search has done this.
             cand = base.replace(kp=f * base.kp, ki=f * base.ki, kd=f * base.kd)
             m = runs(cand, 1)
-            if CONFIRM_RUNS > 1 and np.isfinite(m) and m < start_mse * (1 - accept_rel) and clock.used_s + cost <= rig_s:
+            if CONFIRM_RUNS > 1 and np.isfinite(m) and m < start_mse * (1 - accept_rel) and clock.used_s + cost <= search_s:
                 m = float(np.mean([m, runs(cand, 1, first=1)]))      # confirmed on a second run, as the search does
             if (m < start_mse * (1 - accept_rel) or not np.isfinite(start_mse)) and not np.isnan(m):
                 start, start_mse = cand, m
@@ -284,16 +308,72 @@ def tune_relay(cfg, env, rollout: Rollout, rig_s: float = 300.0, log: Callable[[
         record["start_gains"] = start.to_dict()
     if stopped is None:
         gains, ref = refine(tracking, start, [traj], p_lim, rollout, float("inf"), log, max_evals, accept_rel,
-                            out_of_budget=lambda: clock.used_s + cost > rig_s, on_improve=progress, bounds=bounds,
+                            out_of_budget=lambda: clock.used_s + cost > search_s, on_improve=progress, bounds=bounds,
                             start_mse=start_mse if start_mse is not None and np.isfinite(start_mse) else float("inf"),
                             confirm=CONFIRM_RUNS)
     else:
         gains, ref = start, {"mse_before": None, "mse_after": None, "evaluations": 0, "history": [],
                              "stopped_by": stopped}
-    record.update(gains=gains.to_dict(), refine=ref, rig_s_used=round(clock.used_s, 1),
-                  complete=not ref["stopped_by"].startswith("safe_state"),
+    complete = not ref["stopped_by"].startswith("safe_state")
+    record["search"] = "rig search"
+    if fit_on and complete:
+        gains, record["plant_fit"] = fit_and_confirm(cfg, clock, tracking, traj, gains, rollout, p_lim, rig_s, cost,
+                                                     bounds, log, max_evals, fit_evals)
+        record["search"] = record["plant_fit"]["kept"]
+    record.update(gains=gains.to_dict(), refine=ref, rig_s_used=round(clock.used_s, 1), complete=complete,
                   made_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
     return record
+
+
+PLANT_FIT = "plant fit + offline search"
+
+
+def fit_and_confirm(cfg, clock: RigClock, tracking, traj: Trajectory, incumbent: PIDGains, rollout: Rollout,
+                    p_lim: float, rig_s: float, cost: float, bounds: tuple[float, float],
+                    log: Callable[[str], None], max_evals: int, fit_evals: int) -> tuple[PIDGains, dict]:
+    """Vent the rig; fit the finger plant to the logged segments; the offline search on the fitted simulator; then
+    that search's gains and the `incumbent` alternately on the rig, CONFIRM_FIT runs each (fewer if the rig time
+    runs out): the gains with the lower mean tuning MSE, and what was done ("kept": PLANT_FIT or "rig search").
+    A safe state during the runs keeps the incumbent; the fit and search cost host time, not rig time."""
+    segs = pick_segments(clock.segments)
+    if not any(s.get("phase") == "search" for s in segs):
+        return incumbent, {"kept": "rig search", "skipped": "no episode on the rig was logged to fit the plant to"}
+    vent = getattr(clock.env, "vent", None)         # the rig waits vented (no watchdog) while the host computes
+    if vent is not None:
+        vent()
+    t0 = time.monotonic()
+    period = float(clock.period_s)
+    fit = fit_plant(segs, period, max_evals=fit_evals, log=log)
+    off = search_fitted(cfg, fit["values"], rollout, p_lim, period, max_evals=max_evals)
+    cand = PIDGains.from_dict(off["gains"])
+    host_s = round(time.monotonic() - t0, 1)
+    log(f"offline search on the fitted plant: tuning-set MSE {off['refine']['mse_after'] or float('nan'):.2f} deg^2 in "
+        f"{off['refine']['evaluations']} evaluations ({host_s:.0f} s with the fit, on the host; the rig was vented)")
+    out = {"fit": fit, "offline": {"gains": off["gains"], "refine": {k: off["refine"][k] for k in
+                                                                    ("mse_before", "mse_after", "evaluations")}},
+           "host_s": host_s, "incumbent_runs": [], "candidate_runs": [], "kept": "rig search"}
+    clock.phase = "confirm"
+    try:
+        for k in range(CONFIRM_FIT):                 # alternate, so a slow drift of the rig hits both alike
+            if clock.used_s + 2 * cost > rig_s:
+                break
+            out["incumbent_runs"].append(mean_mse(tracking, incumbent, [traj], p_lim, rollout,
+                                                  seed=CONFIRM_SEED * (10 + k), bounds=bounds))
+            out["candidate_runs"].append(mean_mse(tracking, cand, [traj], p_lim, rollout,
+                                                  seed=CONFIRM_SEED * (10 + k), bounds=bounds))
+    except (TuningStopped, SafeStateError) as e:
+        out["stopped_by"] = f"safe_state: {e.reason}"
+        log(f"confirmation: stopped by a safe state ({e}); keeping the rig search's gains")
+    n = min(len(out["incumbent_runs"]), len(out["candidate_runs"]))
+    inc, new = (float(np.mean(out[k][:n])) if n else float("inf") for k in ("incumbent_runs", "candidate_runs"))
+    if n and "stopped_by" not in out and new < inc:
+        out["kept"] = PLANT_FIT
+    finite = lambda x: float(x) if np.isfinite(x) else None     # noqa: E731 - JSON has no inf
+    out["incumbent_runs"], out["candidate_runs"] = ([finite(v) for v in out[k]] for k in ("incumbent_runs",
+                                                                                         "candidate_runs"))
+    log(f"confirmation on the rig ({n} runs each): rig search {inc:.2f}, plant fit + offline search {new:.2f} deg^2; "
+        f"kept the {'plant-fit' if out['kept'] == PLANT_FIT else 'rig search'} gains")
+    return (cand if out["kept"] == PLANT_FIT else incumbent), out
 
 
 def _experiments(cfg, env, rig_s: float, log: Callable[[str], None], p_lim: float, lo: float, hi: float,
@@ -307,11 +387,13 @@ def _experiments(cfg, env, rig_s: float, log: Callable[[str], None], p_lim: floa
     floor = PIDGains().floor_kpa
     scale = min(1.0, (p_lim - floor) / 140.0)                    # the efforts fit under a low pressure limit
     efforts = tuple(round(u * scale, 1) for u in (0, 60, 120, 0, -60, -120, 0))
+    clock.phase = "feedforward"
     ff = identify_feedforward(clock, floor, p_lim, efforts=efforts, hold_steps=20, bounds=(lo, hi))
     log(f"feedforward: kff {ff['kff']:.3g} kPa/deg around {ff['ff_center_deg']:.2f} deg ({clock.used_s:.0f} s on the rig)")
     setpoint = 0.5 * (lo + hi)
     step_cost = 2 * ((STEP_STEPS + 20) * float(env.period_s) + settle_s)     # kept for one step each way
     relay_cost = (20 + 120) * float(env.period_s) + settle_s
+    clock.phase = "relay"
     relay, tries = relay_cycle(clock, setpoint, ff, floor, p_lim, 40.0 * scale, 0.25 * (hi - lo), log,
                                out_of_time=lambda: clock.used_s + relay_cost + step_cost > rig_s)
     if relay is not None:
@@ -323,6 +405,7 @@ def _experiments(cfg, env, rig_s: float, log: Callable[[str], None], p_lim: floa
     else:
         log(f"relay: no usable limit cycle between {min(t['relay_kpa'] for t in tries):.3g} and "
             f"{max(t['relay_kpa'] for t in tries):.3g} kPa; identifying a first-order-plus-dead-time model by step tests")
+        clock.phase = "step"
         model = step_model(clock, setpoint, ff, floor, p_lim, 40.0 * scale, (lo, hi), log,
                            out_of_time=lambda: clock.used_s + (STEP_STEPS + 20) * float(env.period_s) + settle_s > rig_s)
         log(f"step tests: K {model['k_deg_per_kpa']:.3g} deg/kPa, tau {model['tau_s']:.2f} s, dead time "
