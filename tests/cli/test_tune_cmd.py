@@ -66,6 +66,25 @@ def test_relay_over_the_emulator_matches_the_simulator(tmp_path):
         assert b["relay"][k] == pytest.approx(a["relay"][k], rel=0.6), k
 
 
+def test_tune_pid_over_the_emulator_fits_the_plant_and_ends_with_gains(tmp_path):
+    """Over the pty: the search on the rig, the plant fit and the offline search with the rig vented, then the
+    confirmation runs on the rig; the gains are saved and printed, the method and the rig time said."""
+    out = tmp_path / "rig"
+    with _finger_emulator() as emu:
+        res = CliRunner().invoke(main, ["tune-pid", "--preset", "finger", "--port", emu.path, "--minutes", "2",
+                                        "--fit-evals", "15", "--max-evals", "3", "--run-dir", str(out)])
+        assert not emu.snapshot()["armed"]                                   # vented at the end
+    assert res.exit_code == 0, res.output
+    assert "plant fit: reading MSE" in res.output and "plant fit + offline search (fit" in res.output, res.output
+    rec = json.loads((out / "pid_gains.json").read_text())
+    fit = rec["plant_fit"]
+    assert rec["complete"] and rec["rig_s_used"] <= 120.0 and fit["fit"]["evaluations"] <= 15
+    assert 1 <= len(fit["candidate_runs"]) == len(fit["incumbent_runs"]) <= 3
+    assert rec["search"] == fit["kept"] in ("plant fit + offline search", "rig search")
+    kept = fit["offline"]["gains"] if rec["search"] != "rig search" else rec["gains"]
+    assert json.loads(res.stdout)["kp"] == rec["gains"]["kp"] == kept["kp"]
+
+
 def test_fault_mid_tuning_vents_and_keeps_the_gains_so_far(tmp_path):
     """The emulator goes silent during the refinement: the host vents, exits non-zero, keeps the gains."""
     out = tmp_path / "rig"
