@@ -16,6 +16,13 @@ after the operator's acknowledge, `tune_relay(resume=record)` (`tune-pid --resum
 what is left of the rig time. A rig never repeats an episode's noise, and on a sticking joint one run of an
 aggressive loop may slip luckily: the start and every candidate that beats the incumbent are scored on the
 mean of CONFIRM_RUNS runs. The same procedure runs on the simulator and behind the emulator's pty.
+
+Five minutes of rig time afford some twenty evaluations: one pass over six gains, so ki and kv stay near their
+starts. On the finger the search on the rig therefore stops 2 x CONFIRM_FIT episodes early; the finger plant is
+fitted to everything the rig logged (the holds, the relay or step tests and a few episodes, `plant_fit`) while
+the rig waits vented, the offline search (`tune.tune_pid`) runs on the fitted simulator, and its gains and the
+rig search's then run alternately on the rig, CONFIRM_FIT times each: the lower mean is kept ("search" in the
+record: "plant fit + offline search" or "rig search"), so the rig search's gains are the fallback, never none.
 """
 from __future__ import annotations
 
