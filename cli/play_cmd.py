@@ -144,14 +144,14 @@ def play(trajectory, controller, cfg, port, run_dir, from_run, seed, user):
     write_episode_svg(log, out / "episode.svg", f"{traj.name}: {controller} ({cfg.env.preset}/{cfg.env.participant})")
     ok = log.steps_completed > 0
     true_mse = _true_mse(log) if ok else None
+    gate = getattr(ctrl, "last_gate", None)              # a residual with evidence: how much of it acted here
     atomic_write_json(out / "summary.json", {
         "trajectory": str(trajectory), "controller": controller, "mse": log.mse if ok else None,
         "rmse": log.rmse if ok else None, "max_error": log.max_error if ok else None, "steps": log.n_steps,
         "total_reward": log.total_reward, "seed": seed, "measured": where, "true_angle_mse": true_mse,
         "stopped_by": log.stopped_by, "steps_completed": log.steps_completed, "steps_planned": log.planned_steps,
-        "frame": log.frame, "policy_run": loaded, "residual_gate": getattr(ctrl, "last_gate", None)})
-    gate = getattr(ctrl, "last_gate", None)
-    if gate is not None:                                 # a residual with evidence decided for this trajectory
+        "frame": log.frame, "policy_run": loaded, "residual_gate": gate})
+    if gate is not None:
         _status(f"residual on this trajectory: {gate:.2f} of it (run/select.py: the evidence of its selection "
                 "episodes; 0 is the PID alone)")
     _status(f"wrote {out}/episode.csv, episode.svg, config.json, summary.json")

@@ -137,7 +137,7 @@ def actor_forward(actor: dict, cfg: Config, n: int, feat: np.ndarray, tau: np.nd
     The residual's actor is a feedforward on the target's motion (module docstring): it sees phi(tau) only, its
     mean is taken relative to phi = 0's, so that it is exactly 0 wherever the target holds still, and it is
     gated to the envelope of the targets it was trained on (`ff_gate`; envelope (tau,), required for it) and, when
-    deployed, by `gate` (N,): where real episodes saw it beat its PID (model/evidence.py, pooled_gate).
+    deployed, by `gate` (N,): where real episodes saw it beat its PID (model/evidence.py, trajectory_gate).
     """
     if cfg.ac.controller != "tracker+pid":
         return mlp_forward(actor, np.concatenate([feat, tau], axis=-1))
