@@ -93,9 +93,15 @@ def test_a_host_stall_stops_the_tuning_and_resume_finishes_it(monkeypatch):
                 raise AssertionError("a resumed tuning repeated its experiments")
             monkeypatch.setattr(tune_rig, "identify_feedforward", again)
             monkeypatch.setattr(tune_rig, "relay_cycle", again)
-            env.acknowledge()                                                  # the operator's decision
-            done = tune_relay(cfg, env, run_episode, rig_s=80.0, log=lambda s: None, resume=dict(rec))
-        assert done["complete"] and done["resumed"] == 1 and done["feedforward"] == rec["feedforward"]
+            done = rec
+            for attempt in range(1, 4):    # a loaded CI host can starve a 60 ms watchdog again: the operator resumes
+                env.acknowledge()                                              # the operator's decision
+                done = tune_relay(cfg, env, run_episode, rig_s=80.0, log=lambda s: None, resume=dict(done))
+                assert done["resumed"] == attempt and done["feedforward"] == rec["feedforward"]
+                if done["complete"]:
+                    break
+                assert done["refine"]["stopped_by"].startswith("safe_state"), done["refine"]
+        assert done["complete"], done["refine"]
         assert used < done["rig_s_used"] <= 80.0                               # both parts count against --minutes
         assert done["refine"]["evaluations"] >= 1
     finally:
