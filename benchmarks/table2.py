@@ -331,6 +331,41 @@ def finetune_scores(a, runs: Path, r: int, ft: dict) -> dict:
     return out
 
 
+def first_deployed(a, runs: Path) -> dict:
+    """The first training's snapshot with its selection, in its own fitting, scored as first_training; cached."""
+    path = runs / f"first-deployed-{a.train_steps}{_x(score_repeats(a))}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    from tracker_lite.config import load_config
+    from tracker_lite.users.finetune import evaluate_deployed, score_record
+    base = runs / f"train-{a.train_steps}"
+    out = score_record(evaluate_deployed(load_config(base / "config.json"), base, limit_steps=a.limit_steps,
+                                         repeats=score_repeats(a)))
+    atomic_write_text(path, json.dumps(out) + "\n")
+    return out
+
+
+def deployed_scores(a, runs: Path, r: int, ft: dict) -> dict:
+    """A residual's three Tracker cells as play would run them: each run's snapshot with its selection (run/select.py),
+    not the checkpoint (the residual everywhere). "first": the first training in its fitting; "before": that policy
+    in the re-fitting (re-zeroed as the fine-tune's config is); "after": the fine-tune's kept policy, finetune.json's
+    own "deployed" when it was scored with the same passes; cached as deployed-x<N>.json in the fine-tune folder."""
+    new, n = finetune_dir(a, runs, r), score_repeats(a)
+    path = new / f"deployed{_x(n)}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    from tracker_lite.config import load_config
+    from tracker_lite.users.finetune import evaluate_deployed, score_record
+    score = lambda cfg, run: score_record(evaluate_deployed(cfg, run, limit_steps=a.limit_steps,   # noqa: E731
+                                                            repeats=n))
+    base, cfg = runs / f"train-{a.train_steps}", load_config(new / "config.json")
+    own = "deployed" in ft and n == ft.get("eval_repeats", a.eval_repeats)
+    out = {"first": first_deployed(a, runs), "before": score(cfg, base),
+           "after": ft["deployed"] if own else score(cfg, new)}
+    atomic_write_text(path, json.dumps(out) + "\n")
+    return out
+
+
 def _pid_cell(cfg, gains_dir, limit_steps, repeats: int) -> dict:
     """A PID (gains from gains_dir/pid_gains.json) on the user's suite: per-trajectory MSE, mean over passes."""
     from tracker_lite.control import GAINS_FILE
@@ -520,8 +555,13 @@ def collect(a, participants, reattach) -> list[dict]:
         stale = not_rezeroed(a, runs, r)
         ft = json.loads((finetune_dir(a, runs, r) / "finetune.json").read_text())
         sc = finetune_scores(a, runs, r, ft)
+        ungated = None
+        if is_residual(a):                   # the cells are what play runs; the checkpoints' beside them
+            ungated = {"first": first["mean"], "reattached": sc["before"]["mean"], "finetuned": sc["after"]["mean"]}
+            dep = deployed_scores(a, runs, r, ft)
+            first, sc = dep["first"], {"before": dep["before"], "after": dep["after"]}
         prof = json.loads((Path(a.out) / "calibration" / f"table2-{p}.json").read_text())
-        rows.append({"participant": p, "reattach_seed": r, "first": first,
+        rows.append({"participant": p, "reattach_seed": r, "first": first, "ungated": ungated,
                      "first_env_steps": summary["env_steps"], "reattached": sc["before"], "finetuned": sc["after"],
                      "reattached_not_rezeroed": stale, "pid": pid_reference(a, runs, r),
                      "tuned_pid": tuned_pid(a, runs, r),
@@ -607,7 +647,7 @@ def first_only_row(a, p: str) -> dict:
     """One participant's first training and the PID tuned for its first fitting, on the same suite and passes."""
     from tracker_lite.config import load_config
     runs = Path(a.out) / "runs" / f"table2-{p}"
-    first = first_training(a, runs)
+    first = first_deployed(a, runs) if is_residual(a) else first_training(a, runs)
     cfg = load_config(runs / f"train-{a.train_steps}" / "config.json")
     path = runs / f"pid-tuned-first-{a.train_steps}{_x(score_repeats(a))}.json"
     if path.is_file():
@@ -653,6 +693,12 @@ def format_table(rows: list[dict], command: str, a) -> str:
     noise = [(r["participant"], *ratio_noise(r)) for r in rows]
     lines += ["", "fine-tuned / first (the target: <= 1.10), +/- its standard error from the passes' spread: "
               + ", ".join(f"{p} {q:.2f}" + ("" if se is None else f" +/- {se:.2f}") for p, q, se in noise)]
+    ungated = [r for r in rows if r.get("ungated")]
+    if ungated:
+        lines += ["", "Tracker's cells are each run's deployed policy (the residual where its selection says, else the "
+                  "PID); the same runs' checkpoints, the residual everywhere (first / re-attached / fine-tuned): "
+                  + ", ".join(f"{r['participant']} {r['ungated']['first']:.2f} / {r['ungated']['reattached']:.2f} / "
+                              f"{r['ungated']['finetuned']:.2f}" for r in ungated)]
     lines += ["", *tuned_pid_table(rows), "", *per_trajectory_table(rows)]
     lines += ["", "per trajectory (first / re-attached / fine-tuned):"]
     for r in rows:

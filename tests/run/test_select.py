@@ -128,3 +128,20 @@ def test_play_says_how_much_of_the_residual_acted_on_its_trajectory(tmp_path, mo
     assert 0.0 <= gate <= 1.0 and f"residual on this trajectory: {gate:.2f}" in res.output
     if sel.record["decision"] == "pid":
         assert gate == 0.0
+
+
+def test_the_deployed_policy_is_scored_with_its_selection(tmp_path, monkeypatch):
+    """finetune's "deployed" figure (users/finetune.py, evaluate_deployed) scores what play would run: before the
+    selection the residual acts everywhere; after a selection that kept the PID it is the PID's score exactly."""
+    from tracker_lite.users.finetune import _evaluate, evaluate_deployed
+    run = _run_with_a_residual(tmp_path, 6.0)
+    pid = _evaluate(CFG, lambda: build_pid(CFG), None, 40, None, 1)
+    ungated = evaluate_deployed(CFG, run, limit_steps=40)
+    assert [r["mse"] for r in ungated["trajectories"]] != [r["mse"] for r in pid["trajectories"]]
+    real_gate = EV.trajectory_gate
+    monkeypatch.setattr(EV, "trajectory_gate", lambda q, ev: real_gate(q, ev) if ev is None or
+                        ev.advantage.size == 0 else 1.0)
+    assert select_run(run, log=lambda m: None).record["decision"] == "pid"
+    monkeypatch.setattr(EV, "trajectory_gate", real_gate)
+    deployed = evaluate_deployed(CFG, run, limit_steps=40)
+    assert [r["mse"] for r in deployed["trajectories"]] == [r["mse"] for r in pid["trajectories"]]

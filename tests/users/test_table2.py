@@ -209,6 +209,10 @@ def test_the_residual_learns_on_the_pid_each_fitting_was_tuned_for(tmp_path):
     assert gains(runs / "train-300" / "pid_gains.json") == gains(runs / "pid-first" / "pid_gains.json")
     assert gains(ft / "pid_gains.json") == gains(runs / "pid-refit-r3" / "pid_gains.json")
     assert gains(runs / "pid-first" / "pid_gains.json") != gains(runs / "pid-refit-r3" / "pid_gains.json")
-    assert json.loads((ft / "finetune.json").read_text())["residual_pid"] == str(runs / "pid_gains.json")
+    rec = json.loads((ft / "finetune.json").read_text())
+    assert rec["residual_pid"] == str(runs / "pid_gains.json")
+    (row,) = json.loads((out / "table2.json").read_text())["rows"]           # the cells are what play runs
+    assert row["finetuned"]["mean"] == rec["deployed"]["mean"] and row["ungated"]["finetuned"] == rec["after"]["mean"]
+    assert "the same runs' checkpoints, the residual everywhere" in res.stdout
     for name in ("slow", "faster", "fast", "step"):
         assert re.search(rf"\| p2 \| {name} \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+ \|", res.stdout), res.stdout

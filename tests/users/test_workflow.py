@@ -307,7 +307,10 @@ def test_a_users_residual_learns_on_the_users_tuned_pid(world):
     assert "re-tuned since the base run" in res.output, res.output
     (ft,) = list((root / "runs" / "ivan").glob("finetune-*"))
     assert json.loads((ft / "pid_gains.json").read_text())["gains"]["kp"] == 6.5
-    assert json.loads((ft / "finetune.json").read_text())["residual_pid"] == str(root / "runs" / "ivan" / "pid_gains.json")
+    rec = json.loads((ft / "finetune.json").read_text())
+    assert rec["residual_pid"] == str(root / "runs" / "ivan" / "pid_gains.json")
+    assert rec["selection"]["decision"] in ("gated", "pid") and (ft / "deployed").is_dir()     # what play runs, scored
+    assert f"deployed (the kept policy's residual where its selection says, else its PID): MSE {rec['deployed']['mean']:.2f}" in res.output
     assert load_snapshot(ft / "snapshot.npz")[2]["pid"]["gains"]["kp"] == 6.5
     # not re-tuned since: the base run's PID goes on, and the message says how to re-tune it
     res = run(["finetune", "--user", "ivan", "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60",

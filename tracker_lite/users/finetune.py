@@ -33,7 +33,7 @@ from ..run.driver import training_trajectories
 from ..run.evaluate import evaluate_suite
 from ..control import GAINS_FILE
 from ..run.controllers import residual_base
-from ..run.policy import SNAPSHOT, PolicyController, save_snapshot
+from ..run.policy import SNAPSHOT, PolicyController, policy_from_run, save_snapshot
 from ..run.replay import mark_base_chunks
 from ..run.select import select_run
 from ..run.runtime import train_threaded
@@ -202,13 +202,26 @@ def evaluate_checkpoint(cfg: Config, ckpt: Path, out: Path | None = None, limit_
     always scores the same on the simulator: before and after are measured the same way. With
     `repeats` > 1 the suite is run that many times (other sensor-noise and acting-noise draws) and each
     trajectory's MSE is the mean over the repeats; `repeat_means` keeps each pass's suite mean, so the
-    evaluation noise is visible beside the figure.
+    evaluation noise is visible beside the figure. A checkpoint holds no selection: a residual acts everywhere.
     """
+    agent = checkpoint_agent(cfg, ckpt)
+    return _evaluate(cfg, lambda: PolicyController(agent, cfg.env.p_limit_kpa), out, limit_steps, port, repeats)
+
+
+def evaluate_deployed(cfg: Config, run_dir: Path, out: Path | None = None, limit_steps: int | None = None,
+                      port: str | None = None, repeats: int = 1) -> dict:
+    """The policy `play` and `eval` would use from run_dir (its snapshot.npz, with its residual's selection) on the
+    user's suite in `cfg`'s fitting, scored as `evaluate_checkpoint` scores a checkpoint."""
+    policy, pcfg = policy_from_run(run_dir, cfg)
+    return _evaluate(cfg, lambda: PolicyController(policy, pcfg.env.p_limit_kpa), out, limit_steps, port, repeats)
+
+
+def _evaluate(cfg: Config, controller: Callable[[], PolicyController], out: Path | None, limit_steps: int | None,
+              port: str | None, repeats: int) -> dict:
     if repeats < 1:
         raise ValueError(f"repeats {repeats}: must be >= 1")
-    agent = checkpoint_agent(cfg, ckpt)
     suite = "finger" if cfg.env.preset == "finger" else "manip"
-    make = lambda c, run_dir=None, env=None: PolicyController(agent, cfg.env.p_limit_kpa)   # noqa: E731
+    make = lambda c, run_dir=None, env=None: controller()   # noqa: E731
     passes = [evaluate_suite(cfg, make, suite, seed=cfg.train.seed + REPEAT_SEED_STRIDE * k,
                              run_dir=out if k == 0 else None, port=port, limit_steps=limit_steps)
               for k in range(repeats)]
@@ -340,9 +353,17 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
               "eval_repeats": repeats, "residual_pid": seeded["gains_from"],
               "knobs": {k: config_value(cfg, k) for k in FINETUNE_KNOBS},
               "before": score_record(before), "after": score_record(after), "kept": kept}
-    if kept == "after" and "selection" in summary:       # where the kept residual acts in this fitting (run/select.py):
-        record["selection"] = summary["selection"]       # the training's end selected it
-    elif cfg.ac.controller == "tracker+pid":
-        record["selection"] = select_run(new, cfg, port, log=log, limit_steps=eval_limit_steps).record
+    if cfg.ac.controller == "tracker+pid":               # where the kept residual acts in this fitting (run/select.py):
+        if kept == "after" and "selection" in summary:   # the training's end selected it
+            record["selection"] = summary["selection"]
+        else:
+            record["selection"] = select_run(new, cfg, port, log=log, limit_steps=eval_limit_steps).record
+        if record["selection"].get("stopped_by"):        # the rig waits for its operator: not re-armed here
+            log("deployed: not scored (the selection was stopped by a safe state; the policy is the PID)")
+        else:
+            deployed = evaluate_deployed(cfg, new, new / "deployed", eval_limit_steps, port, repeats)
+            record["deployed"] = score_record(deployed)
+            log(f"deployed (the kept policy's residual where its selection says, else its PID): MSE "
+                f"{deployed['mean']:.2f} +/- {deployed['std']:.2f} deg^2 measured {deployed['measured']}")
     atomic_write_json(new / "finetune.json", record)
     return record
