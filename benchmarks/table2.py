@@ -425,10 +425,14 @@ def tuned_pid(a, runs: Path, r: int) -> dict:
 
 def first_fitting_config(a, p: str):
     """The first training's config, built as `train --user table2-<p> --preset P --steps N1 --seed S --reattach -1
-    --set ...` (stage_commands) builds it: the preset, the user's profile (apply_profile), then the run's values."""
-    from tracker_lite.config import make_config, parse_set, with_overrides
+    --set ...` (stage_commands) builds it: the preset, the user's profile (apply_profile), then the run's values.
+    Once that training ran, its own config.json: a fine-tune since has moved the profile's offset to the re-fitting."""
+    from tracker_lite.config import load_config, make_config, parse_set, with_overrides
     from tracker_lite.users.profile import load_profile
     from tracker_lite.users.ranges import apply_profile, check_fitting
+    ran = Path(a.out) / "runs" / f"table2-{p}" / f"train-{a.train_steps}" / "config.json"
+    if ran.is_file():
+        return load_config(ran)
     profile = load_profile(f"table2-{p}")
     cfg = with_overrides(apply_profile(make_config(a.preset, parse_set(a.sets)), profile),
                          {"train.steps": a.train_steps, "train.seed": a.seed, "env.reattach_seed": -1})
