@@ -308,7 +308,7 @@ def finetune_scores(a, runs: Path, r: int, ft: dict) -> dict:
     new = finetune_dir(a, runs, r)
     own = {"before": ft["before"], "after": ft["after"]}
     n = score_repeats(a)
-    if n == ft.get("eval_repeats", a.eval_repeats):
+    if n == ft.get("eval_repeats", a.eval_repeats) and ft.get("scored") != "deployed":   # a residual's are deployed
         return own
     path = new / f"scores{_x(score_repeats(a))}.json"
     if path.is_file():
@@ -326,7 +326,8 @@ def finetune_scores(a, runs: Path, r: int, ft: dict) -> dict:
             base_ckpt = Path(shutil.copy(base_ckpt, Path(tmp) / base_ckpt.name))
             widen_fitting_input(base_ckpt, Dims.from_config(cfg))
         before = score(cfg, base_ckpt)
-    out = {"before": before, "after": score(cfg, latest_checkpoint(new))}
+    kept_aside = sorted((new / "finetuned-checkpoints").glob("ckpt-*.npz"))     # before won: the fine-tuned ones
+    out = {"before": before, "after": score(cfg, kept_aside[-1] if kept_aside else latest_checkpoint(new))}
     atomic_write_text(path, json.dumps(out) + "\n")
     return out
 
@@ -348,8 +349,9 @@ def first_deployed(a, runs: Path) -> dict:
 def deployed_scores(a, runs: Path, r: int, ft: dict) -> dict:
     """A residual's three Tracker cells as play would run them: each run's snapshot with its selection (run/select.py),
     not the checkpoint (the residual everywhere). "first": the first training in its fitting; "before": that policy
-    in the re-fitting (re-zeroed as the fine-tune's config is); "after": the fine-tune's kept policy, finetune.json's
-    own "deployed" when it was scored with the same passes; cached as deployed-x<N>.json in the fine-tune folder."""
+    in the re-fitting (re-zeroed as the fine-tune's config is); "after": the fine-tuned policy. finetune.json's own
+    when finetune scored them so (its "scored": "deployed") with the same passes, else scored here (then "after" is
+    the policy finetune kept); cached as deployed-x<N>.json in the fine-tune folder."""
     new, n = finetune_dir(a, runs, r), score_repeats(a)
     path = new / f"deployed{_x(n)}.json"
     if path.is_file():
@@ -359,9 +361,11 @@ def deployed_scores(a, runs: Path, r: int, ft: dict) -> dict:
     score = lambda cfg, run: score_record(evaluate_deployed(cfg, run, limit_steps=a.limit_steps,   # noqa: E731
                                                             repeats=n))
     base, cfg = runs / f"train-{a.train_steps}", load_config(new / "config.json")
-    own = "deployed" in ft and n == ft.get("eval_repeats", a.eval_repeats)
-    out = {"first": first_deployed(a, runs), "before": score(cfg, base),
-           "after": ft["deployed"] if own else score(cfg, new)}
+    if ft.get("scored") == "deployed" and n == ft.get("eval_repeats", a.eval_repeats):
+        before, after = ft["before"], ft["after"]
+    else:
+        before, after = score(cfg, base), score(cfg, new)
+    out = {"first": first_deployed(a, runs), "before": before, "after": after}
     atomic_write_text(path, json.dumps(out) + "\n")
     return out
 

@@ -212,7 +212,8 @@ def test_the_residual_learns_on_the_pid_each_fitting_was_tuned_for(tmp_path):
     rec = json.loads((ft / "finetune.json").read_text())
     assert rec["residual_pid"] == str(runs / "pid_gains.json")
     (row,) = json.loads((out / "table2.json").read_text())["rows"]           # the cells are what play runs
-    assert row["finetuned"]["mean"] == rec["deployed"]["mean"] and row["ungated"]["finetuned"] == rec["after"]["mean"]
+    assert rec["scored"] == "deployed" and row["finetuned"]["mean"] == rec["after"]["mean"]
+    assert row["reattached"]["mean"] == rec["before"]["mean"] and row["ungated"]["finetuned"] > 0
     assert "the same runs' checkpoints, the residual everywhere" in res.stdout
     for name in ("slow", "faster", "fast", "step"):
         assert re.search(rf"\| p2 \| {name} \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+ \| [\d.]+ \|", res.stdout), res.stdout

@@ -309,11 +309,40 @@ def test_a_users_residual_learns_on_the_users_tuned_pid(world):
     assert json.loads((ft / "pid_gains.json").read_text())["gains"]["kp"] == 6.5
     rec = json.loads((ft / "finetune.json").read_text())
     assert rec["residual_pid"] == str(root / "runs" / "ivan" / "pid_gains.json")
-    assert rec["selection"]["decision"] in ("gated", "pid") and (ft / "deployed").is_dir()     # what play runs, scored
-    assert f"deployed (the kept policy's residual where its selection says, else its PID): MSE {rec['deployed']['mean']:.2f}" in res.output
+    assert rec["scored"] == "deployed" and rec["selection"]["decision"] in ("gated", "pid")    # what play runs, scored
+    assert f"after fine-tuning: MSE {rec['after']['mean']:.2f}" in res.output and "(as deployed: the residual" in res.output
     assert load_snapshot(ft / "snapshot.npz")[2]["pid"]["gains"]["kp"] == 6.5
     # not re-tuned since: the base run's PID goes on, and the message says how to re-tune it
     res = run(["finetune", "--user", "ivan", "--preset", "finetune+tiny", "--reattach", "3", "--limit-steps", "60",
                "--base", str(ft)])
     assert res.exit_code == 0, res.output
     assert f"(the base run's; after a re-fitting, `tracker-lite tune-pid --user ivan` re-tunes it)" in res.output
+
+
+def test_a_residual_fine_tune_that_loses_as_deployed_leaves_the_base_policy_and_its_selection(world, monkeypatch):
+    """tracker+pid: before and after are the deployed policies (each snapshot with its selection); when the fine-tuned
+    one loses, the run's snapshot is the base's, byte for byte with its evidence, and so is its selection."""
+    import tracker_lite.users.finetune as F
+    from tracker_lite.files import load_npz
+    root, run = world
+    real = F.evaluate_deployed
+
+    def worse_after(cfg, run_dir, out=None, *args, **kw):
+        res = real(cfg, run_dir, out, *args, **kw)
+        return dict(res, mean=res["mean"] + 100.0) if out is not None and out.name == "after" else res
+
+    monkeypatch.setattr(F, "evaluate_deployed", worse_after)
+    _calibrate_and_train(world, "ines", "p1", "--preset", "finger+tiny", "--controller", "tracker+pid")
+    (base,) = list((root / "runs" / "ines").glob("train-*"))
+    res = run(["finetune", "--user", "ines", "--preset", "finetune+tiny", "--limit-steps", "40",
+               "--set", "train.train_ratio=0.2"])
+    assert res.exit_code == 0, res.output
+    (new,) = list((root / "runs" / "ines").glob("finetune-*"))
+    rec = json.loads((new / "finetune.json").read_text())
+    assert rec["kept"] == "before" and rec["scored"] == "deployed"
+    a, b = load_npz(new / "snapshot.npz"), load_npz(base / "snapshot.npz")
+    assert sorted(a) == sorted(b) and all(np.array_equal(a[k], b[k]) for k in a)
+    assert "ff/evidence_advantage" in a
+    sel = json.loads((new / "selection.json").read_text())
+    assert sel["selected_in"] == str(base) and sel["decision"] == json.loads((base / "selection.json").read_text())["decision"]
+    assert (new / "selection-finetuned.json").is_file() and (new / "snapshot-finetuned.npz").is_file()

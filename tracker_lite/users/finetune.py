@@ -25,7 +25,7 @@ import numpy as np
 from ..config import PRESETS, RENAMED_KEYS, Config, ConfigError, config_value, load_config, make_config, with_overrides
 from ..envs.safety import SafeStateError
 from ..hw.factory import make_env_for
-from ..files import atomic_write_json
+from ..files import atomic_save_npz, atomic_write_json, load_npz
 from ..model.agent import Agent
 from ..model.fitting import widen_fitting_input
 from ..model.world_model import Dims
@@ -35,7 +35,7 @@ from ..control import GAINS_FILE
 from ..run.controllers import residual_base
 from ..run.policy import SNAPSHOT, PolicyController, policy_from_run, save_snapshot
 from ..run.replay import mark_base_chunks
-from ..run.select import select_run
+from ..run.select import SELECTION_FILE, select_run
 from ..run.runtime import train_threaded
 from ..run.train_loop import train
 from .calibrate import rezero
@@ -246,12 +246,14 @@ def checkpoint_agent(cfg: Config, ckpt: Path) -> Agent:
     return agent
 
 
-def keep_better(cfg: Config, new: Path, before_ckpt: Path, before: dict, after: dict) -> str:
+def keep_better(cfg: Config, new: Path, before_ckpt: Path, before: dict, after: dict,
+                base_snapshot: Path | None = None) -> str:
     """Leave the better of before and after as the run's policy (by the fine-tune's own evaluation); "before"/"after".
 
     When before wins, the fine-tuned policy stays in the run folder as snapshot-finetuned.npz and its
     checkpoints move to finetuned-checkpoints/; snapshot.npz and checkpoints/ then hold the base policy in
-    this fitting, so play, eval and the next finetune use it.
+    this fitting, so play, eval and the next finetune use it. With `base_snapshot` (a residual, scored as deployed)
+    snapshot.npz becomes a copy of it, its selection included: the very policy "before" measured.
     """
     if after["mean"] <= before["mean"]:
         return "after"
@@ -263,10 +265,20 @@ def keep_better(cfg: Config, new: Path, before_ckpt: Path, before: dict, after: 
     for f in sorted((new / "checkpoints").glob("ckpt-*")):
         if f.stem != before_ckpt.stem:
             os.replace(f, aside / f.name)
+    if base_snapshot is not None:
+        atomic_save_npz(snap, load_npz(base_snapshot))
+        return "before"
     agent = checkpoint_agent(cfg, before_ckpt)
     meta = json.loads(before_ckpt.with_suffix(".json").read_text(encoding="utf-8"))
     save_snapshot(agent, snap, agent.updates, int(meta["env_steps"]))
     return "before"
+
+
+def base_selection(base: Path) -> dict:
+    """The base run's selection record (selection.json, made in the base run's fitting), with where it is from."""
+    path = base / SELECTION_FILE
+    rec = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {"decision": "none"}
+    return dict(rec, selected_in=str(base))
 
 
 def score_record(res: dict) -> dict:
@@ -320,11 +332,17 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
 
     # 3. before, train, after
     repeats = (1 if port is not None else 3) if eval_repeats is None else int(eval_repeats)
+    residual = cfg.ac.controller == "tracker+pid"     # scored as deployed: each snapshot with its selection
+    as_deployed = " (as deployed: the residual where its selection says, else its PID)" if residual else ""
     stage = "the evaluation before"
     try:
-        before = evaluate_checkpoint(cfg, new / "checkpoints" / seeded["checkpoint"], new / "before", eval_limit_steps,
-                                     port, repeats)
-        log(f"before fine-tuning: MSE {before['mean']:.2f} +/- {before['std']:.2f} deg^2 measured {before['measured']}")
+        if residual:
+            before = evaluate_deployed(cfg, base, new / "before", eval_limit_steps, port, repeats)
+        else:
+            before = evaluate_checkpoint(cfg, new / "checkpoints" / seeded["checkpoint"], new / "before",
+                                         eval_limit_steps, port, repeats)
+        log(f"before fine-tuning: MSE {before['mean']:.2f} +/- {before['std']:.2f} deg^2 measured {before['measured']}"
+            f"{as_deployed}")
         stage = "training"
         if port is None:
             summary = train(cfg, new, resume=True, minutes=minutes, log=log, eval_limit_steps=eval_limit_steps)
@@ -336,14 +354,26 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
                                  f"{summary['steps_completed']} of {summary['steps_planned']} steps; the rig is vented "
                                  f"and waits for the operator; no 'after' evaluation; {new} keeps the data and a "
                                  "checkpoint")
+        stopped = summary.get("selection", {}).get("stopped_by")
+        if stopped:                                 # the selection's safe state: the rig waits for its operator
+            raise SafeStateError(stopped, f"the residual's selection was stopped by {stopped}; the rig is vented and "
+                                 f"waits for the operator; no 'after' evaluation; {new} holds the fine-tuned policy "
+                                 "as its PID (run `tracker-lite finetune` again, or select it on the rig)")
         stage = "the evaluation after"
-        after = evaluate_checkpoint(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port, repeats)
+        if residual:
+            if "selection" not in summary:          # session.finish selects; a run that did not is selected here
+                summary["selection"] = select_run(new, cfg, port, log=log, limit_steps=eval_limit_steps).record
+            after = evaluate_deployed(cfg, new, new / "after", eval_limit_steps, port, repeats)
+        else:
+            after = evaluate_checkpoint(cfg, latest_checkpoint(new), new / "after", eval_limit_steps, port, repeats)
     except KeyboardInterrupt as e:                  # vented already; the new run keeps its data and a checkpoint
         done = checkpoint_steps(new)
         raise FinetuneInterrupted(new, stage, None if done is None else done - base_steps, budget) from e
     deployed = f" (the averaged actor, ac.actor_ema {cfg.ac.actor_ema:g})" if cfg.ac.actor_ema > 0 else ""
-    log(f"after fine-tuning: MSE {after['mean']:.2f} +/- {after['std']:.2f} deg^2 measured {after['measured']}{deployed}")
-    kept = keep_better(cfg, new, new / "checkpoints" / seeded["checkpoint"], before, after)
+    log(f"after fine-tuning: MSE {after['mean']:.2f} +/- {after['std']:.2f} deg^2 measured {after['measured']}{deployed}"
+        f"{as_deployed}")
+    kept = keep_better(cfg, new, new / "checkpoints" / seeded["checkpoint"], before, after,
+                       base / SNAPSHOT if residual else None)
     log("kept the fine-tuned policy (after <= before)" if kept == "after" else
         f"kept the policy from before fine-tuning: it scored better in this fitting ({before['mean']:.2f} against "
         f"{after['mean']:.2f} deg^2); the fine-tuned one is in {new / 'snapshot-finetuned.npz'}")
@@ -353,17 +383,12 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
               "eval_repeats": repeats, "residual_pid": seeded["gains_from"],
               "knobs": {k: config_value(cfg, k) for k in FINETUNE_KNOBS},
               "before": score_record(before), "after": score_record(after), "kept": kept}
-    if cfg.ac.controller == "tracker+pid":               # where the kept residual acts in this fitting (run/select.py):
-        if kept == "after" and "selection" in summary:   # the training's end selected it
-            record["selection"] = summary["selection"]
-        else:
-            record["selection"] = select_run(new, cfg, port, log=log, limit_steps=eval_limit_steps).record
-        if record["selection"].get("stopped_by"):        # the rig waits for its operator: not re-armed here
-            log("deployed: not scored (the selection was stopped by a safe state; the policy is the PID)")
-        else:
-            deployed = evaluate_deployed(cfg, new, new / "deployed", eval_limit_steps, port, repeats)
-            record["deployed"] = score_record(deployed)
-            log(f"deployed (the kept policy's residual where its selection says, else its PID): MSE "
-                f"{deployed['mean']:.2f} +/- {deployed['std']:.2f} deg^2 measured {deployed['measured']}")
+    if residual:                                     # where the kept residual acts (run/select.py)
+        record["scored"] = "deployed"
+        record["selection"] = summary["selection"] if kept == "after" else base_selection(base)
+        if kept == "before":                         # the fine-tuned policy's selection goes aside with it
+            if (new / SELECTION_FILE).is_file():
+                os.replace(new / SELECTION_FILE, new / "selection-finetuned.json")
+            atomic_write_json(new / SELECTION_FILE, record["selection"])
     atomic_write_json(new / "finetune.json", record)
     return record
