@@ -265,16 +265,18 @@ def not_rezeroed(a, runs: Path, r: int) -> dict:
     return out
 
 
-def first_training(a, runs: Path) -> dict:
-    """The first training's final checkpoint on its own fitting, scored as finetune scores its two; cached."""
-    path = runs / f"first-eval-{a.train_steps}{_x(score_repeats(a))}.json"
+def first_training(a, runs: Path, deployed: bool = False) -> dict:
+    """The first training on its own fitting, scored as finetune scores its two; cached. Its final checkpoint (the
+    residual everywhere), or with `deployed` its snapshot with its selection, as play runs it."""
+    path = runs / f"first-{'deployed' if deployed else 'eval'}-{a.train_steps}{_x(score_repeats(a))}.json"
     if path.is_file():
         return json.loads(path.read_text())
     from tracker_lite.config import load_config
-    from tracker_lite.users.finetune import evaluate_checkpoint, latest_checkpoint, score_record
+    from tracker_lite.users.finetune import evaluate_checkpoint, evaluate_deployed, latest_checkpoint, score_record
     base = runs / f"train-{a.train_steps}"
-    res = evaluate_checkpoint(load_config(base / "config.json"), latest_checkpoint(base), limit_steps=a.limit_steps,
-                              repeats=score_repeats(a))
+    cfg = load_config(base / "config.json")
+    res = (evaluate_deployed(cfg, base, limit_steps=a.limit_steps, repeats=score_repeats(a)) if deployed else
+           evaluate_checkpoint(cfg, latest_checkpoint(base), limit_steps=a.limit_steps, repeats=score_repeats(a)))
     out = score_record(res)
     atomic_write_text(path, json.dumps(out) + "\n")
     return out
@@ -332,20 +334,6 @@ def finetune_scores(a, runs: Path, r: int, ft: dict) -> dict:
     return out
 
 
-def first_deployed(a, runs: Path) -> dict:
-    """The first training's snapshot with its selection, in its own fitting, scored as first_training; cached."""
-    path = runs / f"first-deployed-{a.train_steps}{_x(score_repeats(a))}.json"
-    if path.is_file():
-        return json.loads(path.read_text())
-    from tracker_lite.config import load_config
-    from tracker_lite.users.finetune import evaluate_deployed, score_record
-    base = runs / f"train-{a.train_steps}"
-    out = score_record(evaluate_deployed(load_config(base / "config.json"), base, limit_steps=a.limit_steps,
-                                         repeats=score_repeats(a)))
-    atomic_write_text(path, json.dumps(out) + "\n")
-    return out
-
-
 def deployed_scores(a, runs: Path, r: int, ft: dict) -> dict:
     """A residual's three Tracker cells as play would run them: each run's snapshot with its selection (run/select.py),
     not the checkpoint (the residual everywhere). "first": the first training in its fitting; "before": that policy
@@ -365,7 +353,7 @@ def deployed_scores(a, runs: Path, r: int, ft: dict) -> dict:
         before, after = ft["before"], ft["after"]
     else:
         before, after = score(cfg, base), score(cfg, new)
-    out = {"first": first_deployed(a, runs), "before": before, "after": after}
+    out = {"first": first_training(a, runs, deployed=True), "before": before, "after": after}
     atomic_write_text(path, json.dumps(out) + "\n")
     return out
 
@@ -655,7 +643,7 @@ def first_only_row(a, p: str) -> dict:
     """One participant's first training and the PID tuned for its first fitting, on the same suite and passes."""
     from tracker_lite.config import load_config
     runs = Path(a.out) / "runs" / f"table2-{p}"
-    first = first_deployed(a, runs) if is_residual(a) else first_training(a, runs)
+    first = first_training(a, runs, deployed=True) if is_residual(a) else first_training(a, runs)
     cfg = load_config(runs / f"train-{a.train_steps}" / "config.json")
     path = runs / f"pid-tuned-first-{a.train_steps}{_x(score_repeats(a))}.json"
     if path.is_file():

@@ -257,18 +257,20 @@ def test_finetune_with_the_fitting_input(world, gain):
     assert not any(k.startswith(f"runs/{user}/{base.name}/") for k in changed)
 
 
+def _worse_after(evaluate):
+    """finetune's evaluation, 100 deg^2 worse for its "after" folder: a fine-tune that loses."""
+    def worse(cfg, what, out=None, *args, **kw):
+        res = evaluate(cfg, what, out, *args, **kw)
+        return dict(res, mean=res["mean"] + 100.0) if out is not None and out.name == "after" else res
+    return worse
+
+
 def test_finetune_keeps_the_better_of_before_and_after(world, monkeypatch):
     """A fine-tune that scores worse than the policy it started from leaves that policy as the user's latest."""
     import tracker_lite.users.finetune as F
     from tracker_lite.run.policy import load_snapshot
     root, run = world
-    real = F.evaluate_checkpoint
-
-    def worse_after(cfg, ckpt, out=None, *args, **kw):
-        res = real(cfg, ckpt, out, *args, **kw)
-        return dict(res, mean=res["mean"] + 100.0) if out is not None and out.name == "after" else res
-
-    monkeypatch.setattr(F, "evaluate_checkpoint", worse_after)
+    monkeypatch.setattr(F, "evaluate_checkpoint", _worse_after(F.evaluate_checkpoint))
     _calibrate_and_train(world, "hana", "p1", "--preset", "finger+tiny")
     res = run(["finetune", "--user", "hana", "--preset", "finetune+tiny", "--limit-steps", "40",
                "--set", "train.train_ratio=0.2"])
@@ -325,13 +327,7 @@ def test_a_residual_fine_tune_that_loses_as_deployed_leaves_the_base_policy_and_
     import tracker_lite.users.finetune as F
     from tracker_lite.files import load_npz
     root, run = world
-    real = F.evaluate_deployed
-
-    def worse_after(cfg, run_dir, out=None, *args, **kw):
-        res = real(cfg, run_dir, out, *args, **kw)
-        return dict(res, mean=res["mean"] + 100.0) if out is not None and out.name == "after" else res
-
-    monkeypatch.setattr(F, "evaluate_deployed", worse_after)
+    monkeypatch.setattr(F, "evaluate_deployed", _worse_after(F.evaluate_deployed))
     _calibrate_and_train(world, "ines", "p1", "--preset", "finger+tiny", "--controller", "tracker+pid")
     (base,) = list((root / "runs" / "ines").glob("train-*"))
     res = run(["finetune", "--user", "ines", "--preset", "finetune+tiny", "--limit-steps", "40",
