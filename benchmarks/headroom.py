@@ -32,14 +32,13 @@ from tracker_lite.config import make_config
 from tracker_lite.control import build_pid
 from tracker_lite.control.pid import split_forward
 from tracker_lite.envs.tracking import TrackingEnv
-from tracker_lite.files import atomic_write_json
 from tracker_lite.hw.factory import make_env_for
 from tracker_lite.run.driver import run_episode
 from tracker_lite.run.evaluate import TYPED, evaluate_suite
 from tracker_lite.task.suites import load_suite, suite_for
 from tracker_lite.task.typed import TYPES, typed_trajectories
 
-from residual import EVAL_SEED, tuned_gains                     # this folder
+from residual import EVAL_SEED, publish, tuned_gains                    # this folder
 
 ILC_SEED = 7
 
@@ -139,10 +138,7 @@ def main() -> None:
             "", "| participant | " + " | ".join(f"{k}: ILC / PID (ratio)" for k in TYPES)
             + " | typed mean ratio | suite ratio |", "|---|" + "---|" * (len(TYPES) + 2), *rows, "",
             f"Command: `{command}`", ""]
-    a.out.mkdir(parents=True, exist_ok=True)
-    (a.out / "headroom.md").write_text("\n".join(text))
-    atomic_write_json(a.out / "headroom.json", {"participants": record, "command": command})
-    print("\n".join(text))
+    publish(a.out / "headroom", text, {"participants": record, "command": command})
 
 
 if __name__ == "__main__":

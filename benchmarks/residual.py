@@ -206,9 +206,14 @@ def main() -> None:
             *lines, "", "PID beside each run: the run's own pid_gains.json, the residual's base (tuned for the "
             "participant when the run was made: " + ", ".join(f"{p} {g}" for p, g in gains.items()) + ")", "",
             f"Command: `{command}`", ""]
-    a.out.mkdir(parents=True, exist_ok=True)
-    (a.out / "residual.md").write_text("\n".join(text))
-    atomic_write_json(a.out / "residual.json", {"cells": cells, "command": command})
+    publish(a.out / "residual", text, {"cells": cells, "command": command})
+
+
+def publish(stem: Path, text: list[str], record: dict) -> None:
+    """The report as stem.md, its record as stem.json, and the report on stdout."""
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    stem.with_suffix(".md").write_text("\n".join(text))
+    atomic_write_json(stem.with_suffix(".json"), record)
     print("\n".join(text))
 
 
