@@ -176,13 +176,14 @@ def offline_tune(cfg, d: Path, max_evals: int) -> Path:
 def rigsim(a) -> None:
     """Per held-out participant: the offline tune, then the rig procedure in-process without and with the plant fit;
     the bare finger-suite MSE of each arm's gains over the offline gains'."""
-    ratios = {arm: [] for arm in RIGSIM_ARMS}
+    arms = {arm: RIGSIM_ARMS[arm] for arm in a.arms}
+    ratios = {arm: [] for arm in arms}
     for p in a.participants:
         cfg = make_config("finger", {"env.participant": p})
         suite = lambda d: evaluate_suite(cfg, "pid", "finger", seed=0, controller_run_dir=d)["mean"]  # noqa: E731
         m_off = suite(offline_tune(cfg, Path(a.out) / "off" / p, a.max_evals))
         row = [f"offline {m_off:.2f}"]
-        for arm, fit in RIGSIM_ARMS.items():
+        for arm, fit in arms.items():
             vals = []
             for seed in a.seeds:
                 d = Path(a.out) / arm.replace(" ", "_") / f"{p}-s{seed}"
@@ -314,6 +315,8 @@ def main() -> None:
     ap.add_argument("--participants", nargs="+", default=None,
                     help="default: pf pf12 rfric1..rfric20 (rig, compare); rfric31..rfric36 (kv); rfric21..28 (rigsim)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2], help="rigsim: noise seeds of each tuning")
+    ap.add_argument("--arms", nargs="+", choices=list(RIGSIM_ARMS), default=list(RIGSIM_ARMS),
+                    help="rigsim: which arms to run")
     ap.add_argument("--speed", type=float, default=2.0, help="rig: the emulator's speed (device time / wall time)")
     ap.add_argument("--minutes", type=float, default=5.0, help="rig: tune-pid --minutes; diagnose: rig time")
     ap.add_argument("--runs", type=int, default=6, help="diagnose: rig-like runs of each gains on the tuning trajectory")
