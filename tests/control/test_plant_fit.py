@@ -68,3 +68,43 @@ def test_plant_fit_gains_that_lose_on_the_rig_are_not_kept(monkeypatch):
     assert fit["candidate_runs"] and len(fit["candidate_runs"]) == len(fit["incumbent_runs"])
     assert rec["search"] == fit["kept"] == "rig search" and rec["gains"]["kp"] != wild["kp"]
     assert rec["complete"] and rec["rig_s_used"] <= 120.0
+
+
+def _rig_and_fitted(values: dict):
+    """The rig's supervisor as tune_relay sees it (the simulator under SafetyWrapper and the finger's range gate),
+    its tuning trajectory and guard band, and the fitted participant's simulator."""
+    from tracker_lite.envs.range_gate import for_preset
+    cfg = make_config("finger", {"env.participant": "pf"})
+    rig = SafetyWrapper(make_env(cfg.env, 0), gate=for_preset("finger"), log=lambda m: None)
+    lo, hi = rig.angle_range_deg
+    guard = (lo - tune_rig.GUARD_MARGIN_DEG, hi + tune_rig.GUARD_MARGIN_DEG)
+    return cfg, rig, tune_rig.rig_tuning_trajectory(lo, hi), guard, pf.fitted_env_factory(values, 300.0)()
+
+
+def test_the_fitted_search_returns_gains_that_stay_in_the_guard_band():
+    """On a fitted finger whose Ziegler-Nichols gains leave the guard band (3 deg outside the range) on the rig's
+    tuning trajectory, the fitted search hands back gains that stay inside it on every trajectory it tuned on,
+    under the rig's supervisor: gains the rig's confirmation can run, not ones its guard stops."""
+    from tracker_lite.control import tune
+    from tracker_lite.control.pid import PIDGains
+    from tracker_lite.envs.tracking import TrackingEnv
+    cfg, rig, traj, guard, env = _rig_and_fitted(dict(pf.centre(), band_deg=8.0))
+    rec = pf.search_fitted(cfg, dict(pf.centre(), band_deg=8.0), run_episode, 300.0, 0.1, rig, traj, guard,
+                           max_evals=8)
+    tracking = TrackingEnv(pf.supervised_like(rig, env, 300.0), cfg.task)
+    lo, hi = cfg.task.angle_min_deg, cfg.task.angle_max_deg
+    score = lambda g, trajs: tune.mean_mse(tracking, PIDGains.from_dict(g), trajs, 300.0, run_episode,  # noqa: E731
+                                           bounds=guard)
+    assert score(rec["zn_gains"], [traj]) == float("inf")
+    assert all(np.isfinite(score(rec["gains"], [t])) for t in tune.tuning_set("finger", lo, hi) + [traj])
+    assert traj.source in rec["tuning_set"]
+
+
+def test_a_candidate_the_supervisor_vents_is_a_loss_not_the_end_of_the_fitted_search():
+    """The rig's hard range inside the target range: every episode is vented at once. Offline that scores each
+    candidate inf and the search goes on to its budget (a rig would stop; a simulator needs no operator)."""
+    cfg, _, traj, guard, _ = _rig_and_fitted(pf.centre())
+    tight = SafetyWrapper(make_env(cfg.env, 0), angle_range_deg=(19.0, 21.0), log=lambda m: None)
+    rec = pf.search_fitted(cfg, pf.centre(), run_episode, 300.0, 0.1, tight, traj, guard, max_evals=6)
+    assert rec["refine"]["stopped_by"] in ("max_evals", "converged") and rec["refine"]["mse_after"] is None
+    assert rec["refine"]["evaluations"] == 6

@@ -37,7 +37,9 @@ import numpy as np
 
 from ..envs.finger_env import FingerEnv
 from ..envs.params import FRICTION_RANGES, HUMAN_RANGES, RAD, UNIT_SPREAD, apply_participant, preset_params
+from ..envs.safety import SafetyWrapper, safe_range
 from ..envs.sim import safe_dt
+from ..task.trajectory import Trajectory
 from .tune import Rollout, tune_pid
 
 FIT_PARAMS = (      # (name, low, high, log scale)
@@ -225,9 +227,38 @@ def fitted_env_factory(values: dict[str, float], p_limit_kpa: float, period_s: f
     return make
 
 
-def search_fitted(cfg, values: dict[str, float], rollout: Rollout, p_limit_kpa: float, period_s: float,
-                  max_evals: int = 400, log: Callable[[str], None] = lambda s: None) -> dict:
-    """The offline tune (`tune_pid`: feedforward, Ziegler-Nichols sweep, search on the tuning set) on the fitted
-    participant, bounded by `max_evals` evaluations only (no wall clock): its record."""
-    return tune_pid(cfg, fitted_env_factory(values, p_limit_kpa, period_s), rollout, budget_s=float("inf"),
-                    log=log, max_evals=max_evals)
+class _Lost:
+    """The log of an episode the supervisor stopped: on the rig that loses the confirmation, so it scores inf."""
+
+    mse = float("inf")
+
+    def __init__(self, n_steps: int):
+        self.n_steps = n_steps
+
+
+def supervised_like(rig, env, p_limit_kpa: float) -> SafetyWrapper:
+    """`env` under the safety supervisor `rig` runs under: its hard range, rate limit and range gate."""
+    return SafetyWrapper(env, p_limit_kpa=p_limit_kpa, angle_range_deg=safe_range(rig),
+                         rate_limit_kpa_s=getattr(rig, "rate_limit_kpa_s", None), gate=getattr(rig, "gate", None),
+                         log=lambda m: None)
+
+
+def search_fitted(cfg, values: dict[str, float], rollout: Rollout, p_limit_kpa: float, period_s: float, rig,
+                  traj: Trajectory, bounds: tuple[float, float], max_evals: int = 400,
+                  log: Callable[[str], None] = lambda s: None) -> dict:
+    """The offline tune (`tune_pid`: feedforward, Ziegler-Nichols sweep, search) on the fitted participant as the
+    rig will run its gains: the search under `rig`'s supervisor (`supervised_like`), the rig's tuning trajectory
+    `traj` in the tuning set, every candidate stopped outside the guard band `bounds` (GuardedPID: inf) and one
+    the supervisor vents scoring inf too (the rig would keep the incumbent). Bounded by `max_evals` evaluations
+    only (no wall clock): its record."""
+    env = fitted_env_factory(values, p_limit_kpa, period_s)()
+    sup = supervised_like(rig, env, min(p_limit_kpa, float(env.p_limit_kpa)))
+
+    def scored(tracking_env, controller, trajectory, seed=None):
+        out = rollout(tracking_env, controller, trajectory, seed=seed)
+        if sup.latched is not None:              # vented: re-armed at once, the simulator needs no operator
+            sup.acknowledge()
+            return _Lost(trajectory.n_steps)
+        return out
+    return tune_pid(cfg, lambda: env, scored, budget_s=float("inf"), log=log, max_evals=max_evals, search_on=sup,
+                    extra_trajs=(traj,), bounds=bounds)
