@@ -190,8 +190,12 @@ def rigsim(a) -> None:
                 if not (d / "pid_gains.json").is_file():
                     env = SafetyWrapper(RigLike(make_env(cfg.env, seed)), gate=for_preset(cfg.env.preset),
                                         log=lambda m: None)
-                    rec = tune_rig.tune_relay(cfg, env, run_episode, rig_s=60.0 * a.minutes, log=lambda s: None,
-                                              max_evals=a.max_evals, plant_fit=fit)
+                    try:
+                        rec = tune_rig.tune_relay(cfg, env, run_episode, rig_s=60.0 * a.minutes, log=lambda s: None,
+                                                  max_evals=a.max_evals, plant_fit=fit)
+                    except tune.TuningStopped as e:          # the experiments left the range: no gains to compare
+                        print(f"{p} seed {seed}: {arm}: stopped ({e})", flush=True)
+                        continue
                     atomic_write_json(d / "pid_gains.json", rec)
                 rec = json.loads((d / "pid_gains.json").read_text())
                 vals.append(suite(d))
