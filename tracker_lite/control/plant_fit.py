@@ -248,9 +248,10 @@ def search_fitted(cfg, values: dict[str, float], rollout: Rollout, p_limit_kpa: 
                   log: Callable[[str], None] = lambda s: None) -> dict:
     """The offline tune (`tune_pid`: feedforward, Ziegler-Nichols sweep, search) on the fitted participant as the
     rig will run its gains: the search under `rig`'s supervisor (`supervised_like`), the rig's tuning trajectory
-    `traj` in the tuning set, every candidate stopped outside the guard band `bounds` (GuardedPID: inf) and one
-    the supervisor vents scoring inf too (the rig would keep the incumbent). Bounded by `max_evals` evaluations
-    only (no wall clock): its record."""
+    `traj` in the tuning set; a run of `traj` that leaves the guard band `bounds` (where the rig's GuardedPID
+    stops it) or that the supervisor vents scores inf (the rig would keep the incumbent). The suite-like tuning
+    trajectories reach the range's edges and are not guarded, as the suite is not. Bounded by `max_evals`
+    evaluations only (no wall clock): its record."""
     env = fitted_env_factory(values, p_limit_kpa, period_s)()
     sup = supervised_like(rig, env, min(p_limit_kpa, float(env.p_limit_kpa)))
 
@@ -259,6 +260,9 @@ def search_fitted(cfg, values: dict[str, float], rollout: Rollout, p_limit_kpa: 
         if sup.latched is not None:              # vented: re-armed at once, the simulator needs no operator
             sup.acknowledge()
             return _Lost(trajectory.n_steps)
+        a = np.asarray(out.angle_deg, np.float64)
+        if trajectory is traj and (np.any(a < bounds[0]) or np.any(a > bounds[1])):
+            return _Lost(trajectory.n_steps)
         return out
     return tune_pid(cfg, lambda: env, scored, budget_s=float("inf"), log=log, max_evals=max_evals, search_on=sup,
-                    extra_trajs=(traj,), bounds=bounds)
+                    extra_trajs=(traj,))

@@ -455,12 +455,12 @@ def same_fitting(record: dict, cfg) -> bool:
 
 def tune_pid(cfg, make_env: Callable[[], object], rollout: Rollout, budget_s: float = 120.0,
              log: Callable[[str], None] = print, max_evals: int = 400, search_on=None,
-             extra_trajs: tuple[Trajectory, ...] = (), bounds: tuple[float, float] | None = None) -> dict:
+             extra_trajs: tuple[Trajectory, ...] = ()) -> dict:
     """Full procedure on fresh simulator envs from `make_env()`; returns a JSON-ready record with "gains".
 
     The experiments run on `make_env()`'s env, the search on `search_on` if given (that env under a rig's
-    supervisor), over the tuning set plus `extra_trajs`, each candidate stopped (inf) outside `bounds` (GuardedPID);
-    a Ziegler-Nichols start that leaves them has its feedback halved (up to 3 times) until one stays inside."""
+    supervisor, where `rollout` may score a candidate inf), over the tuning set plus `extra_trajs`; a
+    Ziegler-Nichols start that scores inf there has its feedback halved (up to 3 times) until one does not."""
     env = make_env()
     p_lim = float(np.min(np.minimum(np.asarray(env.p_limit_kpa, np.float64), cfg.env.p_limit_kpa)))
     floor = PIDGains().floor_kpa
@@ -482,13 +482,12 @@ def tune_pid(cfg, make_env: Callable[[], object], rollout: Rollout, budget_s: fl
     tracking = TrackingEnv(env if search_on is None else search_on, cfg.task)
     trajs = tuning_set(cfg.env.preset, lo, hi) + list(extra_trajs)
     start, start_mse = zn_gains, None
-    for f in ((1.0, 0.5, 0.25, 0.125) if bounds is not None else ()):
+    for f in ((1.0, 0.5, 0.25, 0.125) if search_on is not None else ()):
         start = zn_gains.replace(kp=f * zn_gains.kp, ki=f * zn_gains.ki, kd=f * zn_gains.kd)
-        start_mse = mean_mse(tracking, start, trajs, p_lim, rollout, bounds=bounds)
+        start_mse = mean_mse(tracking, start, trajs, p_lim, rollout)
         if np.isfinite(start_mse):
             break
-    gains, ref = refine(tracking, start, trajs, p_lim, rollout, budget_s, log, max_evals, bounds=bounds,
-                        start_mse=start_mse)
+    gains, ref = refine(tracking, start, trajs, p_lim, rollout, budget_s, log, max_evals, start_mse=start_mse)
     return {"gains": gains.to_dict(), "zn_gains": zn_gains.to_dict(), "method": "sweep", "ultimate": sweep,
             "relay": relay, "feedforward": ff, "refine": ref, "preset": cfg.preset, "env": asdict(cfg.env),
             "fitting": fitting_of(cfg), "tuning_set": [t.source for t in trajs],
