@@ -202,10 +202,9 @@ def rigsim(a) -> None:
                 ratios[arm].append(vals[-1] / m_off)
                 if fit:
                     pf = rec.get("plant_fit", {})
+                    runs = lambda k: np.mean([np.inf if x is None else x for x in pf.get(k) or [np.nan]])  # noqa: E731
                     row.append(f"[s{seed}: fit {pf.get('fit', {}).get('mse_deg2', float('nan')):.2f} deg^2, rig "
-                               f"{np.mean(pf.get('incumbent_runs') or [np.nan]):.2f} vs fit "
-                               f"{np.mean([x if x is not None else np.inf for x in pf.get('candidate_runs') or [np.nan]]):.2f}"
-                               f", kept {rec.get('search')}]")
+                               f"{runs('incumbent_runs'):.2f} vs fit {runs('candidate_runs'):.2f}, kept {rec.get('search')}]")
             row.append(f"{arm} {np.mean(vals):.2f} ({np.mean(vals) / m_off:.2f}x)")
         print(f"{p}: " + ", ".join(row), flush=True)
     for arm, r in ratios.items():
