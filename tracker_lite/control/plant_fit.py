@@ -39,6 +39,7 @@ from ..envs.finger_env import FingerEnv
 from ..envs.params import FRICTION_RANGES, HUMAN_RANGES, RAD, UNIT_SPREAD, apply_participant, preset_params
 from ..envs.safety import SafetyWrapper, safe_range
 from ..envs.sim import safe_dt
+from ..envs.tracking import TrackingEnv
 from ..task.trajectory import Trajectory
 from .tune import Rollout, tune_pid
 
@@ -246,23 +247,24 @@ def supervised_like(rig, env, p_limit_kpa: float) -> SafetyWrapper:
 def search_fitted(cfg, values: dict[str, float], rollout: Rollout, p_limit_kpa: float, period_s: float, rig,
                   traj: Trajectory, bounds: tuple[float, float], max_evals: int = 400,
                   log: Callable[[str], None] = lambda s: None) -> dict:
-    """The offline tune (`tune_pid`: feedforward, Ziegler-Nichols sweep, search) on the fitted participant as the
-    rig will run its gains: the search under `rig`'s supervisor (`supervised_like`), the rig's tuning trajectory
-    `traj` in the tuning set; a run of `traj` that leaves the guard band `bounds` (where the rig's GuardedPID
-    stops it) or that the supervisor vents scores inf (the rig would keep the incumbent). The suite-like tuning
-    trajectories reach the range's edges and are not guarded, as the suite is not. Bounded by `max_evals`
-    evaluations only (no wall clock): its record."""
-    env = fitted_env_factory(values, p_limit_kpa, period_s)()
-    sup = supervised_like(rig, env, min(p_limit_kpa, float(env.p_limit_kpa)))
+    """The offline tune (`tune_pid`: feedforward, Ziegler-Nichols sweep, search) on the fitted participant, with the
+    rig's tuning trajectory `traj` in the tuning set and run as the rig's confirmation runs it: under `rig`'s
+    supervisor (`supervised_like`), a run that leaves the guard band `bounds` (where the rig's GuardedPID stops
+    it) or that the supervisor vents scoring inf (the rig would keep the incumbent). The suite-like trajectories
+    run bare, as the suite is scored. Bounded by `max_evals` evaluations only (no wall clock): its record."""
+    make = fitted_env_factory(values, p_limit_kpa, period_s)
+    env = make()
+    sup = supervised_like(rig, make(), min(p_limit_kpa, float(env.p_limit_kpa)))
+    on_rig = TrackingEnv(sup, cfg.task)
 
     def scored(tracking_env, controller, trajectory, seed=None):
-        out = rollout(tracking_env, controller, trajectory, seed=seed)
+        if trajectory is not traj:
+            return rollout(tracking_env, controller, trajectory, seed=seed)
+        out = rollout(on_rig, controller, traj, seed=seed)
+        a = np.asarray(out.angle_deg, np.float64)
         if sup.latched is not None:              # vented: re-armed at once, the simulator needs no operator
             sup.acknowledge()
-            return _Lost(trajectory.n_steps)
-        a = np.asarray(out.angle_deg, np.float64)
-        if trajectory is traj and (np.any(a < bounds[0]) or np.any(a > bounds[1])):
-            return _Lost(trajectory.n_steps)
-        return out
-    return tune_pid(cfg, lambda: env, scored, budget_s=float("inf"), log=log, max_evals=max_evals, search_on=sup,
+            return _Lost(traj.n_steps)
+        return _Lost(traj.n_steps) if np.any(a < bounds[0]) or np.any(a > bounds[1]) else out
+    return tune_pid(cfg, lambda: env, scored, budget_s=float("inf"), log=log, max_evals=max_evals,
                     extra_trajs=(traj,))

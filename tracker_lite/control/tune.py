@@ -454,13 +454,13 @@ def same_fitting(record: dict, cfg) -> bool:
 
 
 def tune_pid(cfg, make_env: Callable[[], object], rollout: Rollout, budget_s: float = 120.0,
-             log: Callable[[str], None] = print, max_evals: int = 400, search_on=None,
+             log: Callable[[str], None] = print, max_evals: int = 400,
              extra_trajs: tuple[Trajectory, ...] = ()) -> dict:
     """Full procedure on fresh simulator envs from `make_env()`; returns a JSON-ready record with "gains".
 
-    The experiments run on `make_env()`'s env, the search on `search_on` if given (that env under a rig's
-    supervisor, where `rollout` may score a candidate inf), over the tuning set plus `extra_trajs`; a
-    Ziegler-Nichols start that scores inf there has its feedback halved (up to 3 times) until one does not."""
+    The search's tuning set is `tuning_set` plus `extra_trajs`. A Ziegler-Nichols start that scores inf (a
+    `rollout` may score a run so: plant_fit.search_fitted) has its feedback halved, 3 times at most, until one
+    does not."""
     env = make_env()
     p_lim = float(np.min(np.minimum(np.asarray(env.p_limit_kpa, np.float64), cfg.env.p_limit_kpa)))
     floor = PIDGains().floor_kpa
@@ -479,10 +479,9 @@ def tune_pid(cfg, make_env: Callable[[], object], rollout: Rollout, budget_s: fl
     log(f"Ziegler-Nichols: kp {zn['kp']:.3g}, ki {zn['ki']:.3g}, kd {zn['kd']:.3g}")
     zn_gains = PIDGains(kp=zn["kp"], ki=zn["ki"], kd=zn["kd"], kff=ff["kff"], ff_center_deg=ff["ff_center_deg"],
                         floor_kpa=floor)
-    tracking = TrackingEnv(env if search_on is None else search_on, cfg.task)
+    tracking = TrackingEnv(env, cfg.task)
     trajs = tuning_set(cfg.env.preset, lo, hi) + list(extra_trajs)
-    start, start_mse = zn_gains, None
-    for f in ((1.0, 0.5, 0.25, 0.125) if search_on is not None else ()):
+    for f in (1.0, 0.5, 0.25, 0.125):
         start = zn_gains.replace(kp=f * zn_gains.kp, ki=f * zn_gains.ki, kd=f * zn_gains.kd)
         start_mse = mean_mse(tracking, start, trajs, p_lim, rollout)
         if np.isfinite(start_mse):
