@@ -37,10 +37,7 @@ import numpy as np
 
 from ..envs.finger_env import FingerEnv
 from ..envs.params import FRICTION_RANGES, HUMAN_RANGES, RAD, UNIT_SPREAD, apply_participant, preset_params
-from ..envs.safety import SafetyWrapper, safe_range
 from ..envs.sim import safe_dt
-from ..envs.tracking import TrackingEnv
-from ..task.trajectory import Trajectory
 from .tune import Rollout, tune_pid
 
 FIT_PARAMS = (      # (name, low, high, log scale)
@@ -228,43 +225,9 @@ def fitted_env_factory(values: dict[str, float], p_limit_kpa: float, period_s: f
     return make
 
 
-class _Lost:
-    """The log of an episode the supervisor stopped: on the rig that loses the confirmation, so it scores inf."""
-
-    mse = float("inf")
-
-    def __init__(self, n_steps: int):
-        self.n_steps = n_steps
-
-
-def supervised_like(rig, env, p_limit_kpa: float) -> SafetyWrapper:
-    """`env` under the safety supervisor `rig` runs under: its hard range, rate limit and range gate."""
-    return SafetyWrapper(env, p_limit_kpa=p_limit_kpa, angle_range_deg=safe_range(rig),
-                         rate_limit_kpa_s=getattr(rig, "rate_limit_kpa_s", None), gate=getattr(rig, "gate", None),
-                         log=lambda m: None)
-
-
-def search_fitted(cfg, values: dict[str, float], rollout: Rollout, p_limit_kpa: float, period_s: float, rig,
-                  traj: Trajectory, bounds: tuple[float, float], max_evals: int = 400,
-                  log: Callable[[str], None] = lambda s: None) -> dict:
-    """The offline tune (`tune_pid`: feedforward, Ziegler-Nichols sweep, search) on the fitted participant, with the
-    rig's tuning trajectory `traj` in the tuning set and run as the rig's confirmation runs it: under `rig`'s
-    supervisor (`supervised_like`), a run that leaves the guard band `bounds` (where the rig's GuardedPID stops
-    it) or that the supervisor vents scoring inf (the rig would keep the incumbent). The suite-like trajectories
-    run bare, as the suite is scored. Bounded by `max_evals` evaluations only (no wall clock): its record."""
-    make = fitted_env_factory(values, p_limit_kpa, period_s)
-    env = make()
-    sup = supervised_like(rig, make(), min(p_limit_kpa, float(env.p_limit_kpa)))
-    on_rig = TrackingEnv(sup, cfg.task)
-
-    def scored(tracking_env, controller, trajectory, seed=None):
-        if trajectory is not traj:
-            return rollout(tracking_env, controller, trajectory, seed=seed)
-        out = rollout(on_rig, controller, traj, seed=seed)
-        a = np.asarray(out.angle_deg, np.float64)
-        if sup.latched is not None:              # vented: re-armed at once, the simulator needs no operator
-            sup.acknowledge()
-            return _Lost(traj.n_steps)
-        return _Lost(traj.n_steps) if np.any(a < bounds[0]) or np.any(a > bounds[1]) else out
-    return tune_pid(cfg, lambda: env, scored, budget_s=float("inf"), log=log, max_evals=max_evals,
-                    extra_trajs=(traj,))
+def search_fitted(cfg, values: dict[str, float], rollout: Rollout, p_limit_kpa: float, period_s: float,
+                  max_evals: int = 400, log: Callable[[str], None] = lambda s: None) -> dict:
+    """The offline tune (`tune_pid`: feedforward, Ziegler-Nichols sweep, search on the tuning set) on the fitted
+    participant, bounded by `max_evals` evaluations only (no wall clock): its record."""
+    return tune_pid(cfg, fitted_env_factory(values, p_limit_kpa, period_s), rollout, budget_s=float("inf"),
+                    log=log, max_evals=max_evals)

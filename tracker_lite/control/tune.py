@@ -454,13 +454,8 @@ def same_fitting(record: dict, cfg) -> bool:
 
 
 def tune_pid(cfg, make_env: Callable[[], object], rollout: Rollout, budget_s: float = 120.0,
-             log: Callable[[str], None] = print, max_evals: int = 400,
-             extra_trajs: tuple[Trajectory, ...] = ()) -> dict:
-    """Full procedure on fresh simulator envs from `make_env()`; returns a JSON-ready record with "gains".
-
-    The search's tuning set is `tuning_set` plus `extra_trajs`. A Ziegler-Nichols start that scores inf (a
-    `rollout` may score a run so: plant_fit.search_fitted) has its feedback halved, 3 times at most, until one
-    does not."""
+             log: Callable[[str], None] = print, max_evals: int = 400) -> dict:
+    """Full procedure on fresh simulator envs from `make_env()`; returns a JSON-ready record with "gains"."""
     env = make_env()
     p_lim = float(np.min(np.minimum(np.asarray(env.p_limit_kpa, np.float64), cfg.env.p_limit_kpa)))
     floor = PIDGains().floor_kpa
@@ -480,13 +475,8 @@ def tune_pid(cfg, make_env: Callable[[], object], rollout: Rollout, budget_s: fl
     zn_gains = PIDGains(kp=zn["kp"], ki=zn["ki"], kd=zn["kd"], kff=ff["kff"], ff_center_deg=ff["ff_center_deg"],
                         floor_kpa=floor)
     tracking = TrackingEnv(env, cfg.task)
-    trajs = tuning_set(cfg.env.preset, lo, hi) + list(extra_trajs)
-    for f in (1.0, 0.5, 0.25, 0.125):
-        start = zn_gains.replace(kp=f * zn_gains.kp, ki=f * zn_gains.ki, kd=f * zn_gains.kd)
-        start_mse = mean_mse(tracking, start, trajs, p_lim, rollout)
-        if np.isfinite(start_mse):
-            break
-    gains, ref = refine(tracking, start, trajs, p_lim, rollout, budget_s, log, max_evals, start_mse=start_mse)
+    trajs = tuning_set(cfg.env.preset, lo, hi)
+    gains, ref = refine(tracking, zn_gains, trajs, p_lim, rollout, budget_s, log, max_evals)
     return {"gains": gains.to_dict(), "zn_gains": zn_gains.to_dict(), "method": "sweep", "ultimate": sweep,
             "relay": relay, "feedforward": ff, "refine": ref, "preset": cfg.preset, "env": asdict(cfg.env),
             "fitting": fitting_of(cfg), "tuning_set": [t.source for t in trajs],

@@ -351,7 +351,7 @@ def fit_and_confirm(cfg, clock: RigClock, tracking, traj: Trajectory, incumbent:
     t0 = time.monotonic()
     period = float(clock.period_s)
     fit = fit_plant(segs, period, max_evals=fit_evals, log=log)
-    off = search_fitted(cfg, fit["values"], rollout, p_lim, period, clock, traj, bounds, max_evals=max_evals)
+    off = search_fitted(cfg, fit["values"], rollout, p_lim, period, max_evals=max_evals)
     cand = PIDGains.from_dict(off["gains"])
     host_s = round(time.monotonic() - t0, 1)
     log(f"offline search on the fitted plant: tuning-set MSE {off['refine']['mse_after'] or float('nan'):.2f} deg^2 in "
