@@ -73,18 +73,17 @@ def learn(cfg, gains_dir: Path, traj, iterations: int, gain: float, delay: int) 
     """ILC's feedforward (T, n) kPa for one trajectory and delay, and the true-angle MSE of its last repetition."""
     env = make_env_for(cfg, seed=ILC_SEED)
     pid = build_pid(cfg, run_dir=gains_dir, env=env)
-    ctrl, T = ILC(pid, {}), traj.n_steps
-    u = np.zeros((T, pid.n))
-    k = gain * float(pid.gains.kp)
+    T = traj.n_steps
+    u = np.zeros((T, pid.n))                                                        # updated in place
+    ctrl, k = ILC(pid, {traj.name: u}), gain * float(pid.gains.kp)
     mse = float("inf")
     for _ in range(iterations):
-        ctrl.ff = {traj.name: u}
         log = run_episode(TrackingEnv(env, cfg.task), ctrl, traj, seed=ILC_SEED)
         mse = true_mse(log)
         e = log.target_deg - log.true_angle_deg                                       # (T, n), row 0 the start
         e = np.concatenate([e, np.repeat(e[-1:], delay + 2, axis=0)])
         smooth = (e[delay - 1:delay - 1 + T] + e[delay:delay + T] + e[delay + 1:delay + 1 + T]) / 3.0
-        u = u + k * smooth
+        u += k * smooth
     return u, mse
 
 

@@ -247,13 +247,14 @@ def checkpoint_agent(cfg: Config, ckpt: Path) -> Agent:
 
 
 def keep_better(cfg: Config, new: Path, before_ckpt: Path, before: dict, after: dict,
-                base_snapshot: Path | None = None) -> str:
+                base_run: Path | None = None) -> str:
     """Leave the better of before and after as the run's policy (by the fine-tune's own evaluation); "before"/"after".
 
     When before wins, the fine-tuned policy stays in the run folder as snapshot-finetuned.npz and its
     checkpoints move to finetuned-checkpoints/; snapshot.npz and checkpoints/ then hold the base policy in
-    this fitting, so play, eval and the next finetune use it. With `base_snapshot` (a residual, scored as deployed)
-    snapshot.npz becomes a copy of it, its selection included: the very policy "before" measured.
+    this fitting, so play, eval and the next finetune use it. With `base_run` (a residual, scored as deployed)
+    snapshot.npz becomes a copy of its snapshot, evidence included, and selection.json its selection (the fine-tuned
+    one goes aside as selection-finetuned.json): the very policy "before" measured.
     """
     if after["mean"] <= before["mean"]:
         return "after"
@@ -265,8 +266,11 @@ def keep_better(cfg: Config, new: Path, before_ckpt: Path, before: dict, after: 
     for f in sorted((new / "checkpoints").glob("ckpt-*")):
         if f.stem != before_ckpt.stem:
             os.replace(f, aside / f.name)
-    if base_snapshot is not None:
-        atomic_save_npz(snap, load_npz(base_snapshot))
+    if base_run is not None:
+        if (new / SELECTION_FILE).is_file():
+            os.replace(new / SELECTION_FILE, new / "selection-finetuned.json")
+        atomic_save_npz(snap, load_npz(base_run / SNAPSHOT))
+        atomic_write_json(new / SELECTION_FILE, base_selection(base_run))
         return "before"
     agent = checkpoint_agent(cfg, before_ckpt)
     meta = json.loads(before_ckpt.with_suffix(".json").read_text(encoding="utf-8"))
@@ -373,7 +377,7 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     log(f"after fine-tuning: MSE {after['mean']:.2f} +/- {after['std']:.2f} deg^2 measured {after['measured']}{deployed}"
         f"{as_deployed}")
     kept = keep_better(cfg, new, new / "checkpoints" / seeded["checkpoint"], before, after,
-                       base / SNAPSHOT if residual else None)
+                       base if residual else None)
     log("kept the fine-tuned policy (after <= before)" if kept == "after" else
         f"kept the policy from before fine-tuning: it scored better in this fitting ({before['mean']:.2f} against "
         f"{after['mean']:.2f} deg^2); the fine-tuned one is in {new / 'snapshot-finetuned.npz'}")
@@ -386,9 +390,5 @@ def finetune(user: str, *, preset: str = "finetune", steps: int | None = None, m
     if residual:                                     # where the kept residual acts (run/select.py)
         record["scored"] = "deployed"
         record["selection"] = summary["selection"] if kept == "after" else base_selection(base)
-        if kept == "before":                         # the fine-tuned policy's selection goes aside with it
-            if (new / SELECTION_FILE).is_file():
-                os.replace(new / SELECTION_FILE, new / "selection-finetuned.json")
-            atomic_write_json(new / SELECTION_FILE, record["selection"])
     atomic_write_json(new / "finetune.json", record)
     return record
