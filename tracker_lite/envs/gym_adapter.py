@@ -30,6 +30,7 @@ import numpy as np
 
 from ..config import Config, EnvConfig, make_config
 from ..task.generate import training_set
+from ..task.suites import training_kind
 from ..task.trajectory import Trajectory, load_csv
 from .finger_env import make_env
 from .tracking import TrackingEnv
@@ -64,7 +65,7 @@ def _as_config(cfg: Any) -> Config:
 
 def draw_set(cfg: Config, seed: int = 0) -> list[Trajectory]:
     """The preset's seeded training targets, one episode (episode_steps + 1 rows) each."""
-    kind = "finger" if cfg.env.preset == "finger" else "manip"
+    kind = training_kind(cfg)
     return list(_training_set(kind, cfg.env.episode_steps + 1, cfg.task.angle_min_deg, cfg.task.angle_max_deg, seed))
 
 

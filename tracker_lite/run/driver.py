@@ -29,7 +29,7 @@ from ..envs.spaces import kpa_to_action
 from ..task.generate import training_set
 from ..task.reward import mse as task_mse
 from ..task.reward import reward as task_reward
-from ..task.suites import suite_for
+from ..task.suites import training_kind
 from ..task.trajectory import Trajectory
 from .controllers import build_controller
 from .explore import NoisyController, RandomPressures
@@ -178,7 +178,7 @@ def run_episode(tracking_env, controller, traj: Trajectory, seed: int | None = N
 # ---------------------------------------------------------------------- training behaviour
 def training_trajectories(cfg: Config, seed: int) -> list:
     """The seeded training-target set for the config's preset and angle range."""
-    return training_set(np.random.default_rng([seed, 11]), suite_for(cfg), TRAIN_SET_SIZE, cfg.env.episode_steps + 1,
+    return training_set(np.random.default_rng([seed, 11]), training_kind(cfg), TRAIN_SET_SIZE, cfg.env.episode_steps + 1,
                         cfg.task.angle_min_deg, cfg.task.angle_max_deg)
 
 

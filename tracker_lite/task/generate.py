@@ -130,7 +130,8 @@ def sine(n_steps: int, center_deg: float, amplitude_deg: float, period_s: float,
 
 def training_set(rng: np.random.Generator, kind: str, count: int, n_steps: int, lo: float, hi: float) -> list[Trajectory]:
     """`count` training targets: "manip" = random moves (step size drawn per trajectory, as the paper
-    trains), "finger" = human-like motions cycling through the four speeds."""
+    trains), "finger" = human-like motions cycling through the four speeds, "kinds" = random moves, steps,
+    triangles and sines in turn (`task.train_targets kinds`: the residual's envelope holds jumps and fast ramps)."""
     if count < 1:
         raise ValueError(f"count must be >= 1, got {count}")
     if kind == "manip":
@@ -139,4 +140,20 @@ def training_set(rng: np.random.Generator, kind: str, count: int, n_steps: int, 
     if kind == "finger":
         speeds = list(HUMAN_SPEEDS)
         return [human_like(rng, n_steps, speeds[i % len(speeds)], lo, hi, name=f"train_{i:03d}") for i in range(count)]
-    raise ValueError(f"unknown training-set kind {kind!r}: choose 'manip' or 'finger'")
+    if kind == "kinds":
+        return [_of_kind(rng, i % 4, n_steps, lo, hi, f"train_{i:03d}") for i in range(count)]
+    raise ValueError(f"unknown training-set kind {kind!r}: choose 'manip', 'finger' or 'kinds'")
+
+
+def _of_kind(rng: np.random.Generator, k: int, n_steps: int, lo: float, hi: float, name: str) -> Trajectory:
+    """The "kinds" set's k-th kind, its size and speed drawn: random moves, steps, triangles, sines."""
+    span = hi - lo
+    if k == 0:
+        return random_moves(rng, n_steps, lo, hi, max_step_deg=float(rng.uniform(0.5, 5.0)), name=name)
+    if k == 1:
+        return random_steps(rng, n_steps, lo, hi, 0.03 * span, 0.25 * span, name=name)
+    if k == 2:
+        return constant_velocity(n_steps, lo + 0.1 * span, hi - 0.1 * span, float(rng.uniform(5.0, 100.0)),
+                                 start_deg=float(rng.uniform(lo + 0.1 * span, hi - 0.1 * span)), name=name)
+    amp = float(rng.uniform(0.05, 0.35)) * span
+    return sine(n_steps, float(rng.uniform(lo + amp, hi - amp)), amp, float(rng.uniform(0.8, 5.0)), name=name)

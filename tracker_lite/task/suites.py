@@ -46,3 +46,8 @@ def load_suite(name: str, angle_range_deg=None, max_speed_dps: float = 400.0) ->
 def suite_for(cfg) -> str:
     """The evaluation suite of a config's simulator preset (finger -> finger suite, else manip)."""
     return "finger" if cfg.env.preset == "finger" else "manip"
+
+
+def training_kind(cfg) -> str:
+    """The kind of training targets (task/generate.py, training_set) a config trains on."""
+    return "kinds" if cfg.task.train_targets == "kinds" else suite_for(cfg)
