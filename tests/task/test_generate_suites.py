@@ -39,6 +39,24 @@ def test_generators_are_seeded():
         g.training_set(np.random.default_rng(0), "hand", 1, 10, 0, 1)
 
 
+@settings(deadline=None, max_examples=examples(15))
+@given(seed=st.integers(0, 10_000), lo=st.floats(-30, 10), width=st.floats(20, 70))
+def test_the_kinds_set_holds_jumps_fast_ramps_and_sines_inside_its_range(seed, lo, width):
+    hi = lo + width
+    ts = g.training_set(np.random.default_rng(seed), "kinds", 8, 200, lo, hi)
+    for t in ts:
+        assert t.angle_deg.min() >= lo - 1e-9 and t.angle_deg.max() <= hi + 1e-9
+    moves, steps, ramps, sines = (ts[k::4] for k in range(4))
+    assert all(np.abs(np.diff(t.angle_deg[:, 0])).max() <= 5.0 + 1e-9 for t in moves)
+    jumps = [np.abs(np.diff(t.angle_deg[:, 0])) for t in steps]              # a step holds, then jumps
+    assert all(np.count_nonzero(j > 1e-9) <= 200 // 15 and j.max() >= 0.03 * width - 1e-9 for j in jumps)
+    for t in ramps:                                                         # one speed, turning at the ends
+        v = np.abs(np.diff(t.angle_deg[:, 0]))
+        assert np.median(v) > 0.5 - 1e-9 and np.median(v) <= 10.0 + 1e-9
+    for t in sines:
+        assert np.all(np.isfinite(t.velocity_dps)) and np.ptp(t.angle_deg) > 0.09 * width
+
+
 def test_shapes_by_hand():
     s = g.staircase(7, 0, 10, 4.0, 2, 2.0)
     np.testing.assert_allclose(s.angle_deg[:, 0], [2, 2, 6, 6, 10, 10, 6])      # reverses at the top
