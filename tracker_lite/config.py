@@ -55,8 +55,6 @@ class TaskConfig:
     angle_scale_deg: float = 40.0      # observation normalisation: angle / 40 deg
     velocity_scale_dps: float = 100.0  # observation normalisation of angular velocity
     max_speed_dps: float = 400.0       # trajectories faster than this are refused
-    train_targets: str = "preset"      # the training targets: "preset" (manip random moves as the paper, finger
-                                       # human-like) or "kinds" (random moves, steps, triangles, sines)
 
 
 @dataclass(frozen=True)
@@ -317,7 +315,6 @@ def validate(cfg: Config) -> None:
         ("env.hard_max_deg", (cfg.env.hard_min_deg == cfg.env.hard_max_deg == 0.0)
          or cfg.env.hard_min_deg < cfg.env.hard_max_deg, "must exceed env.hard_min_deg (or both 0: the default)"),
         ("task.lookahead", cfg.task.lookahead >= 1, "must be >= 1"),
-        ("task.train_targets", cfg.task.train_targets in ("preset", "kinds"), "must be 'preset' or 'kinds'"),
         ("task.angle_max_deg", cfg.task.angle_max_deg > cfg.task.angle_min_deg, "must exceed task.angle_min_deg"),
         ("model.deter", cfg.model.deter >= 1, "must be >= 1"),
         ("model.kl_balance", 0 <= cfg.model.kl_balance <= 1, "must be in [0, 1]"),

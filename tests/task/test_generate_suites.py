@@ -57,6 +57,17 @@ def test_the_kinds_set_holds_jumps_fast_ramps_and_sines_inside_its_range(seed, l
         assert np.all(np.isfinite(t.velocity_dps)) and np.ptp(t.angle_deg) > 0.09 * width
 
 
+def test_the_residual_on_the_manipulator_trains_on_kinds_and_everything_else_on_its_suites_targets():
+    from tracker_lite.config import make_config
+    from tracker_lite.run.driver import training_trajectories
+    kinds = lambda c: {t.source.split("(")[0] for t in training_trajectories(c, 0)}              # noqa: E731
+    assert kinds(make_config("default", {"ac.controller": "tracker+pid"})) == {
+        "random_moves", "random_steps", "constant_velocity", "sine"}
+    assert kinds(make_config("default")) == {"random_moves"}                                   # the paper's
+    assert kinds(make_config("finger", {"ac.controller": "tracker+pid"})) == kinds(make_config("finger")) == {
+        "human_like"}
+
+
 def test_shapes_by_hand():
     s = g.staircase(7, 0, 10, 4.0, 2, 2.0)
     np.testing.assert_allclose(s.angle_deg[:, 0], [2, 2, 6, 6, 10, 10, 6])      # reverses at the top

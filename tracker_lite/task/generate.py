@@ -131,7 +131,7 @@ def sine(n_steps: int, center_deg: float, amplitude_deg: float, period_s: float,
 def training_set(rng: np.random.Generator, kind: str, count: int, n_steps: int, lo: float, hi: float) -> list[Trajectory]:
     """`count` training targets: "manip" = random moves (step size drawn per trajectory, as the paper
     trains), "finger" = human-like motions cycling through the four speeds, "kinds" = random moves, steps,
-    triangles and sines in turn (`task.train_targets kinds`: the residual's envelope holds jumps and fast ramps)."""
+    triangles and sines in turn (the residual controller's on the manipulator: task/suites.py, training_kind)."""
     if count < 1:
         raise ValueError(f"count must be >= 1, got {count}")
     if kind == "manip":

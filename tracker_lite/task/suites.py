@@ -49,5 +49,13 @@ def suite_for(cfg) -> str:
 
 
 def training_kind(cfg) -> str:
-    """The kind of training targets (task/generate.py, training_set) a config trains on."""
-    return "kinds" if cfg.task.train_targets == "kinds" else suite_for(cfg)
+    """The kind of training targets (task/generate.py, training_set) a config trains on: its suite's, except the
+    residual controller on the manipulator, which trains on "kinds" (random moves, steps, triangles, sines).
+
+    The residual acts only inside the envelope of its training targets. On the paper's random moves that envelope
+    holds no jump and no fast ramp, so on the manipulator's steps and its 100 deg/s ramp the residual was the PID
+    (suite 0.97-0.99 x the PID over seeds 0-4; on "kinds" 0.65-0.87: docs/results.md, the residual controller). The
+    finger's human-like targets already move like its suite: there "kinds" tied (typed mean 0.89 both)."""
+    if cfg.ac.controller == "tracker+pid" and suite_for(cfg) == "manip":
+        return "kinds"
+    return suite_for(cfg)
