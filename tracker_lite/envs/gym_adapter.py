@@ -29,8 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..config import Config, EnvConfig, make_config
-from ..task.generate import training_set
-from ..task.suites import training_kind
+from ..task.suites import training_trajectories
 from ..task.trajectory import Trajectory, load_csv
 from .finger_env import make_env
 from .tracking import TrackingEnv
@@ -38,7 +37,6 @@ import dataclasses
 from ..resources import user_path
 
 ENV_IDS = {"tracker_lite/Finger-v0": "finger", "tracker_lite/Manip-v0": "manip"}   # id -> config preset
-TRAIN_SET_SIZE = 200                 # targets in the drawn-from training set (run/train_loop.py's size)
 RENDER_SIZE = (160, 320)             # (H, W) of an rgb_array frame
 
 _CLASS = None
@@ -64,15 +62,14 @@ def _as_config(cfg: Any) -> Config:
 
 
 def draw_set(cfg: Config, seed: int = 0) -> list[Trajectory]:
-    """The preset's seeded training targets, one episode (episode_steps + 1 rows) each."""
-    kind = training_kind(cfg)
-    return list(_training_set(kind, cfg.env.episode_steps + 1, cfg.task.angle_min_deg, cfg.task.angle_max_deg, seed))
+    """The config's seeded training targets (task/suites.py), one episode (episode_steps + 1 rows) each."""
+    return list(_training_set(cfg, seed))
 
 
 @functools.lru_cache(maxsize=8)
-def _training_set(kind: str, rows: int, lo: float, hi: float, seed: int) -> tuple[Trajectory, ...]:
+def _training_set(cfg: Config, seed: int) -> tuple[Trajectory, ...]:
     # generating the set takes about a second: vectorised envs and checkers build many instances
-    return tuple(training_set(np.random.default_rng([seed, 11]), kind, TRAIN_SET_SIZE, rows, lo, hi))
+    return tuple(training_trajectories(cfg, seed))
 
 
 def _frame(target: np.ndarray, measured: np.ndarray, lo: float, hi: float, size=RENDER_SIZE) -> np.ndarray:

@@ -26,15 +26,12 @@ from ..config import Config, TaskConfig
 from ..envs.range_gate import GateParams, within
 from ..envs.safety import safe_range
 from ..envs.spaces import kpa_to_action
-from ..task.generate import training_set
 from ..task.reward import mse as task_mse
 from ..task.reward import reward as task_reward
-from ..task.suites import training_kind
+from ..task.suites import training_trajectories  # noqa: F401  (the training targets: run/'s callers import them here)
 from ..task.trajectory import Trajectory
 from .controllers import build_controller
 from .explore import NoisyController, RandomPressures
-
-TRAIN_SET_SIZE = 200
 
 
 @dataclass
@@ -176,12 +173,6 @@ def run_episode(tracking_env, controller, traj: Trajectory, seed: int | None = N
 
 
 # ---------------------------------------------------------------------- training behaviour
-def training_trajectories(cfg: Config, seed: int) -> list:
-    """The seeded training-target set for the config's preset and angle range."""
-    return training_set(np.random.default_rng([seed, 11]), training_kind(cfg), TRAIN_SET_SIZE, cfg.env.episode_steps + 1,
-                        cfg.task.angle_min_deg, cfg.task.angle_max_deg)
-
-
 def prefill_behaviour(cfg: Config, env, episode: int, rng: np.random.Generator):
     """Exploratory prefill: random pressures on even episodes, a noisy tuned PID on odd ones."""
     p_lim = cfg.env.p_limit_kpa

@@ -4,6 +4,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
+
+from .generate import training_set
 from .trajectory import Trajectory, load_csv
 from ..resources import shipped_dir
 
@@ -12,6 +15,7 @@ SUITES = {
     "finger": (("slow.csv", "faster.csv", "fast.csv", "step.csv"), "finger"),   # experiment II
 }
 SUITE_PRESET = {"manip": "manip", "finger": "finger"}     # the config preset each suite is run with
+TRAIN_SET_SIZE = 200                                      # targets in a seeded training set
 
 
 def trajectories_dir() -> Path:
@@ -59,3 +63,9 @@ def training_kind(cfg) -> str:
     if cfg.ac.controller == "tracker+pid" and suite_for(cfg) == "manip":
         return "kinds"
     return suite_for(cfg)
+
+
+def training_trajectories(cfg, seed: int) -> list[Trajectory]:
+    """The seeded training-target set for the config's controller, preset and angle range, one episode each."""
+    return training_set(np.random.default_rng([seed, 11]), training_kind(cfg), TRAIN_SET_SIZE,
+                        cfg.env.episode_steps + 1, cfg.task.angle_min_deg, cfg.task.angle_max_deg)
