@@ -115,7 +115,6 @@ def residual_size(cfg, controller) -> float:
     sizes = []
     for tr in typed_trajectories(lo, hi)["fast sines"]:
         ctrl.reset()
-        obs, info = TrackingEnv(env, cfg.task).reset(seed=EVAL_SEED, options={"trajectory": tr})
         tracking = TrackingEnv(env, cfg.task)
         if hasattr(ctrl, "begin_trajectory"):
             ctrl.begin_trajectory(tr)
