@@ -59,7 +59,7 @@ def test_the_kinds_set_holds_jumps_fast_ramps_and_sines_inside_its_range(seed, l
 
 def test_the_residual_on_the_manipulator_trains_on_kinds_and_everything_else_on_its_suites_targets():
     from tracker_lite.config import make_config
-    from tracker_lite.run.driver import training_trajectories
+    from tracker_lite.task.suites import training_trajectories
     kinds = lambda c: {t.source.split("(")[0] for t in training_trajectories(c, 0)}              # noqa: E731
     assert kinds(make_config("default", {"ac.controller": "tracker+pid"})) == {
         "random_moves", "random_steps", "constant_velocity", "sine"}
